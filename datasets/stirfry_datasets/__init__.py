@@ -1,0 +1,1 @@
+"""Stir-fry demonstrations -> LeRobot v3 datasets (`stirfry-data`)."""

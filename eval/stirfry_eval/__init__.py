@@ -1,0 +1,1 @@
+"""Displacement-success evaluation and the LeRobot `stirfry` env config."""

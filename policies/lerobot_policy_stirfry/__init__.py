@@ -1,0 +1,1 @@
+"""LeRobot plugin: the `structured_transformer` policy and the `stirfry` env."""

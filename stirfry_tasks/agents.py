@@ -1,0 +1,188 @@
+"""The two tool-arms: a Franka Panda holding the wok (left, leader) and one holding the spatula (right).
+
+Each tool replaces the gripper as a fixed URDF link after `panda_link8`, so it is part of the arm for
+dynamics and for IK (ManiSkill's IK needs the end-effector link in the URDF chain). The tool frame
+(`wok_frame` / `spatula_frame`) is chosen so that at the rest posture it is aligned with the world axes:
+the 12-D pose actions then sit near roll = pitch = yaw = 0, far from Euler-angle wrap-around.
+
+URDFs are generated from `geometry.py` (one source of truth for sizes used by the task logic as well) into
+a cache folder, written atomically so that parallel workers never read half a file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import tempfile
+from copy import deepcopy
+from pathlib import Path
+
+import numpy as np
+import sapien
+from scipy.spatial.transform import Rotation
+
+from mani_skill import PACKAGE_ASSET_DIR
+from mani_skill.agents.base_agent import BaseAgent, Keyframe
+from mani_skill.agents.controllers import PDEEPoseControllerConfig, PDJointPosControllerConfig, deepcopy_dict
+from mani_skill.agents.registration import register_agent
+from mani_skill.utils import sapien_utils
+
+from .geometry import WOOD, Box, SpatulaGeometry, WokGeometry, box_urdf
+
+WOK = WokGeometry()
+SPATULA = SpatulaGeometry()
+
+ARM_Y = 0.29  # the paper: two Pandas along world Y, 58 cm apart, both facing +X
+LEFT_BASE = sapien.Pose([0.0, ARM_Y, 0.0])
+RIGHT_BASE = sapien.Pose([0.0, -ARM_Y, 0.0])
+# Rest postures (hand pointing down). Left: flange at (0.556, 0, 0.245) in its base frame; right: flange
+# higher, at (0.45, 0, 0.40), so the spatula handle clears the wok rim. Solved once with Pinocchio IK.
+LEFT_REST_QPOS = np.array([0.0, 0.3002, 0.0, -2.2003, 0.0, 2.5004, np.pi / 4])
+RIGHT_REST_QPOS = np.array([0.0, -0.2548, 0.0, -2.4365, 0.0, 2.1817, np.pi / 4])
+# Tool frames at rest, world frame (identity orientation): wok rim centre under the top camera, and the
+# spatula blade centre 5 cm above the wok bottom, on the right arm's side of the bowl.
+WOK_REST_POSITION = np.array([0.50, 0.0, 0.19])
+SPATULA_REST_POSITION = np.array([0.50, -0.06, 0.16])
+
+ARM_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
+CACHE = Path(os.environ.get("STIRFRY_CACHE", Path.home() / ".cache" / "stirfry"))
+
+
+def _panda_arm_urdf_body() -> str:
+    """panda_stick.urdf up to panda_link8 (hand and stick removed), mesh paths made absolute."""
+    src = Path(PACKAGE_ASSET_DIR) / "robots" / "panda" / "panda_stick.urdf"
+    text = src.read_text()
+    body = text[text.index("<robot"):text.index('<joint name="panda_hand_joint"')]
+    body = body[body.index(">") + 1:]
+    return re.sub(r'filename="(franka_description/[^"]+)"', lambda m: f'filename="{src.parent / m.group(1)}"', body)
+
+
+def _flange_pose(qpos: np.ndarray) -> sapien.Pose:
+    """Pose of panda_link8 in the robot base frame, by forward kinematics on the stock URDF."""
+    import pytorch_kinematics as pk
+    import torch
+
+    urdf = (Path(PACKAGE_ASSET_DIR) / "robots" / "panda" / "panda_stick.urdf").read_bytes()
+    chain = pk.build_serial_chain_from_urdf(urdf, "panda_link8").to(dtype=torch.float64)
+    m = chain.forward_kinematics(torch.tensor(qpos[None], dtype=torch.float64)).get_matrix()[0].numpy()
+    return sapien.Pose(m)
+
+
+def _inertial(mass: float) -> str:
+    i = mass * 0.01
+    return (f'<inertial><origin xyz="0 0 0"/><mass value="{mass}"/>'
+            f'<inertia ixx="{i}" ixy="0" ixz="0" iyy="{i}" iyz="0" izz="{i}"/></inertial>')
+
+
+def _tool_urdf(tool: str, base: sapien.Pose, qpos: np.ndarray, tool_world: np.ndarray) -> str:
+    flange_world = base * _flange_pose(qpos)
+    tool_pose = sapien.Pose(tool_world)  # identity orientation in the world at rest
+    joint = flange_world.inv() * tool_pose  # tool frame in the flange frame
+    rpy = Rotation.from_quat(joint.q, scalar_first=True).as_euler("xyz")
+    flange_in_tool = (tool_pose.inv() * flange_world).p
+    if tool == "wok":
+        handle_start = np.array([0.0, WOK.rim_radius + WOK.lip_width, -0.004])
+        boxes = WOK.boxes() + [_beam("handle", handle_start, flange_in_tool, 0.025, 0.012)]
+        mass = WOK.mass
+    else:
+        boxes = SPATULA.boxes(flange_in_tool)
+        mass = SPATULA.mass
+    return f"""<?xml version="1.0"?>
+<robot name="panda_{tool}">
+{_panda_arm_urdf_body()}
+  <joint name="{tool}_mount" type="fixed">
+    <origin xyz="{joint.p[0]:.6f} {joint.p[1]:.6f} {joint.p[2]:.6f}" rpy="{rpy[0]:.6f} {rpy[1]:.6f} {rpy[2]:.6f}"/>
+    <parent link="panda_link8"/>
+    <child link="{tool}_frame"/>
+  </joint>
+  <link name="{tool}_frame">
+    {_inertial(mass)}
+{box_urdf(boxes)}
+  </link>
+</robot>
+"""
+
+
+def _beam(name: str, start: np.ndarray, end: np.ndarray, width: float, height: float):
+    """A box from `start` to `end` (used for the wok handle and its mounting arm)."""
+    d = end - start
+    y = d / np.linalg.norm(d)
+    x = np.cross(y, [0.0, 0.0, 1.0])
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    rot = np.stack([x, y, np.cross(x, y)], axis=1)
+    return Box(name, tuple((start + end) / 2), tuple(Rotation.from_matrix(rot).as_euler("xyz")),
+               (width, float(np.linalg.norm(d)), height), WOOD)
+
+
+def _srdf(tool: str) -> str:
+    pairs = [(f"panda_link{i}", f"panda_link{j}") for i in range(8) for j in range(i + 1, 8) if j - i <= 2]
+    pairs += [("panda_link5", f"{tool}_frame"), ("panda_link6", f"{tool}_frame"), ("panda_link7", f"{tool}_frame")]
+    rows = "\n".join(f'  <disable_collisions link1="{a}" link2="{b}" reason="Adjacent"/>' for a, b in pairs)
+    return f'<?xml version="1.0"?>\n<robot name="panda_{tool}">\n{rows}\n</robot>\n'
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def tool_urdf_path(tool: str) -> str:
+    base, qpos, world = ((LEFT_BASE, LEFT_REST_QPOS, WOK_REST_POSITION) if tool == "wok"
+                         else (RIGHT_BASE, RIGHT_REST_QPOS, SPATULA_REST_POSITION))
+    text = _tool_urdf(tool, base, qpos, world)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = CACHE / f"panda_{tool}_{digest}.urdf"
+    if not path.exists():
+        _write_atomic(path, text)
+        _write_atomic(path.with_suffix(".srdf"), _srdf(tool))
+    return str(path)
+
+
+class _PandaTool(BaseAgent):
+    """A Panda whose end-effector link is a rigidly mounted tool. Subclasses set uid/urdf/tool link."""
+
+    tool_link_name: str
+    # Cookware steel is oiled: low friction, no bounce (PhysX averages it with the content's friction).
+    urdf_config = dict(_materials=dict(oiled_steel=dict(static_friction=0.05, dynamic_friction=0.05, restitution=0.0)),
+                       link=dict(wok_frame=dict(material="oiled_steel"), spatula_frame=dict(material="oiled_steel")))
+    # Stiff joint PD (an impedance-controlled Panda in the paper) so the fast stir-fry motion is tracked
+    # within a few mm; see README "Tracking" for the measured error.
+    arm_stiffness = 1e4
+    arm_damping = 1.5e2
+    arm_force_limit = 300
+
+    @property
+    def _controller_configs(self):
+        pd_joint_pos = PDJointPosControllerConfig(
+            ARM_JOINTS, lower=None, upper=None, stiffness=self.arm_stiffness, damping=self.arm_damping,
+            force_limit=self.arm_force_limit, normalize_action=False)
+        # Absolute tool pose in the robot root frame (the env converts its world-frame 12-D action to this).
+        pd_ee_pose = PDEEPoseControllerConfig(
+            ARM_JOINTS, pos_lower=-2.0, pos_upper=2.0, rot_lower=-2 * np.pi, rot_upper=2 * np.pi,
+            stiffness=self.arm_stiffness, damping=self.arm_damping, force_limit=self.arm_force_limit,
+            ee_link=self.tool_link_name, urdf_path=self.urdf_path, use_delta=False, normalize_action=False)
+        return deepcopy_dict(dict(pd_ee_pose=dict(arm=pd_ee_pose), pd_joint_pos=dict(arm=pd_joint_pos)))
+
+    def _after_init(self):
+        self.tool = sapien_utils.get_obj_by_name(self.robot.get_links(), self.tool_link_name)
+        self.tcp = self.tool
+
+
+@register_agent()
+class PandaWok(_PandaTool):
+    uid = "panda_wok"
+    urdf_path = tool_urdf_path("wok")
+    tool_link_name = "wok_frame"
+    keyframes = dict(rest=Keyframe(qpos=LEFT_REST_QPOS, pose=LEFT_BASE))
+
+
+@register_agent()
+class PandaSpatula(_PandaTool):
+    uid = "panda_spatula"
+    urdf_path = tool_urdf_path("spatula")
+    tool_link_name = "spatula_frame"
+    keyframes = dict(rest=Keyframe(qpos=RIGHT_REST_QPOS, pose=RIGHT_BASE))

@@ -1,0 +1,327 @@
+from __future__ import annotations
+
+from typing import Any, Tuple
+
+import gymnasium as gym
+import numpy as np
+import sapien
+import torch
+
+from mani_skill.agents.multi_agent import MultiAgent
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.building.ground import build_ground
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.pose import Pose
+from mani_skill.utils.structs.types import GPUMemoryConfig, SceneConfig, SimConfig
+
+from ..agents import LEFT_BASE, LEFT_REST_QPOS, RIGHT_BASE, RIGHT_REST_QPOS, WOK, WOK_REST_POSITION, PandaSpatula, PandaWok
+from ..content import CONTENT_TYPES, ContentParams, Particles
+from ..poses import pose_to_xyzrpy, world_to_root_action
+
+SIM_FREQ = 250      # Hz: 4 ms steps keep capped particle travel (12 mm) below the 20 mm wok wall
+CONTROL_FREQ = 50   # Hz: the rate of demonstrations, datasets and policies
+TOP_CAMERA_EYE = (0.50, 0.0, 1.30)  # the paper's camera, looking straight down
+
+
+@register_env("StirFry-v1", max_episode_steps=500)
+class StirFryEnv(BaseEnv):
+    """
+    **Task Description:**
+    Bimanual stir-fry (Liu et al., RA-L 2022). Two Franka Pandas stand on a table 0.58 m apart along the world
+    Y axis, both facing +X. The left arm holds a 0.5 kg wok with a green rim, the right arm a spatula; both
+    tools replace the gripper. The wok holds semi-fluid content: N sticky rigid particles
+    (`stirfry_tasks.content`). The canonical motion is a static phase then cycles of push forward, tilt and
+    pull back. The goal is to make the content move like in the demonstrations: every cycle, the content's
+    maximum relative displacement delta = |c_content - c_wok| / R_wok (in the wok frame, seen from above) must
+    reach the target, without spilling.
+
+    Actions (default `pd_ee_pose`): 12-D absolute tool poses in the world frame, [left | right] each
+    (x, y, z, roll, pitch, yaw), R = Rz(yaw) Ry(pitch) Rx(roll), tracked through ManiSkill's IK + joint PD.
+    `pd_joint_pos`: 14-D joint targets [left 7 | right 7]. Sim 250 Hz, control 50 Hz.
+
+    **Randomizations:**
+    - content type (`content=` "rice" | "vegetables" | "sauce" | "random"), and per content type the particle
+      radius, density, friction and drag at each (re)configuration, cohesion and viscosity every episode,
+      within the ranges of `stirfry_tasks.content.CONTENT_TYPES`
+    - initial particle placement: a jittered pack in the bottom of the wok
+    - small joint noise on the initial arm postures (`robot_init_qpos_noise`)
+
+    **Success Conditions:**
+    - the last `success_cycles` completed cycles each had a maximum delta within `displacement_tolerance` of
+      `target_displacement` (reset option or constructor argument), and no particle has spilled
+    A cycle starts each time the wok moves more than 1.5 cm forward of its rest position, after having come
+    back within 0.75 cm of it.
+    """
+
+    SUPPORTED_ROBOTS = [("panda_wok", "panda_spatula")]
+    SUPPORTED_REWARD_MODES = ("normalized_dense", "dense", "sparse", "none")
+    agent: MultiAgent[Tuple[PandaWok, PandaSpatula]]
+    cycle_start = 0.015
+    cycle_rearm = 0.0075
+    max_cycles = 64
+
+    def __init__(self, *args, robot_uids=("panda_wok", "panda_spatula"), content: str = "rice",
+                 num_particles: int = 200, target_displacement: float = 0.35, displacement_tolerance: float = 0.08,
+                 success_cycles: int = 2, robot_init_qpos_noise: float = 0.0, settle_steps: int = 60,
+                 top_camera_size: int = 128, **kwargs):
+        if content != "random" and content not in CONTENT_TYPES:
+            raise ValueError(f"content={content!r}: choose one of {sorted(CONTENT_TYPES)} or 'random'")
+        if not 1 <= num_particles <= 5000:
+            raise ValueError(f"num_particles={num_particles} must be in 1..5000 (default 200; 50-1000 is typical)")
+        self.content_choice = content
+        self.num_particles = num_particles
+        self.target_displacement = target_displacement
+        self.displacement_tolerance = displacement_tolerance
+        self.success_cycles = success_cycles
+        self.robot_init_qpos_noise = robot_init_qpos_noise
+        self.settle_steps = settle_steps
+        self.top_camera_size = top_camera_size
+        kwargs.setdefault("control_mode", "pd_ee_pose")
+        if kwargs.get("num_envs", 1) == 1:
+            kwargs.setdefault("reconfiguration_freq", 1)  # resample particle radius/friction every episode
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+        self._set_flat_action_space()
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def _default_sim_config(self):
+        return SimConfig(
+            sim_freq=SIM_FREQ, control_freq=CONTROL_FREQ,
+            # contact_offset dominates the particle cost (0.02 -> 0.002 is ~10x faster) at no loss here
+            scene_config=SceneConfig(contact_offset=0.002, solver_position_iterations=8,
+                                     solver_velocity_iterations=1, bounce_threshold=0.5),
+            gpu_memory_config=GPUMemoryConfig(found_lost_pairs_capacity=2**25, max_rigid_patch_count=2**19,
+                                              max_rigid_contact_count=2**21),
+        )
+
+    @property
+    def _default_sensor_configs(self):
+        eye = np.array(TOP_CAMERA_EYE)
+        pose = sapien_utils.look_at(eye, eye - [0, 0, 1.0], up=(1, 0, 0))
+        s = self.top_camera_size
+        return [CameraConfig("top", pose, s, s, fov=0.56, near=0.05, far=3.0)]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at([1.25, -0.7, 0.95], [0.45, 0.0, 0.15])
+        return CameraConfig("render_camera", pose, 512, 512, 0.9, 0.01, 10)
+
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, [LEFT_BASE, RIGHT_BASE])
+
+    def _load_scene(self, options: dict):
+        table = self.scene.create_actor_builder()
+        table.add_box_collision(sapien.Pose([0.3, 0, -0.02]), half_size=[0.7, 0.8, 0.02])
+        table.add_box_visual(sapien.Pose([0.3, 0, -0.02]), half_size=[0.7, 0.8, 0.02],
+                             material=sapien.render.RenderMaterial(base_color=[0.72, 0.72, 0.70, 1]))
+        table.initial_pose = sapien.Pose()
+        self.table = table.build_static(name="table")
+        self.ground = build_ground(self.scene, altitude=-0.76)
+        rng = np.random.default_rng(int(self._batched_episode_rng[0].randint(2**31)))
+        kind = self.content_choice if self.content_choice != "random" else str(rng.choice(sorted(CONTENT_TYPES)))
+        self.content_params = ContentParams.sample(kind, rng)
+        self.particles = Particles(self.scene, self.content_params, self.num_particles, rng)
+
+    def _set_flat_action_space(self):
+        dim = 12 if self.control_mode_name == "pd_ee_pose" else 14
+        if self.control_mode_name == "pd_ee_pose":
+            low = np.array([-0.2, -0.9, -0.1, -np.pi, -np.pi, -np.pi] * 2, dtype=np.float32)
+            high = np.array([1.0, 0.9, 1.0, np.pi, np.pi, np.pi] * 2, dtype=np.float32)
+        else:
+            joint_limits = self.left_agent.robot.get_qlimits()[0].cpu().numpy()
+            low = np.tile(joint_limits[:, 0], 2).astype(np.float32)
+            high = np.tile(joint_limits[:, 1], 2).astype(np.float32)
+        self.single_action_space = gym.spaces.Box(low, high, (dim,), np.float32)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs) \
+            if self.num_envs > 1 else self.single_action_space
+
+    @property
+    def control_mode_name(self) -> str:
+        return self.left_agent.control_mode
+
+    @property
+    def left_agent(self) -> PandaWok:
+        return self.agent.agents[0]
+
+    @property
+    def right_agent(self) -> PandaSpatula:
+        return self.agent.agents[1]
+
+    # ------------------------------------------------------------------ episode
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            b = len(env_idx)
+            for agent, qpos in ((self.left_agent, LEFT_REST_QPOS), (self.right_agent, RIGHT_REST_QPOS)):
+                noise = torch.randn((b, 7)) * self.robot_init_qpos_noise
+                agent.reset(torch.as_tensor(qpos, dtype=torch.float32) + noise)  # one by one: MultiAgent.reset bug
+                agent.robot.set_pose(agent.robot.initial_pose)
+            self._init_episode_state(env_idx, options)
+            spec = CONTENT_TYPES[self.content_params.kind]
+            lo, hi = torch.tensor([spec.cohesion[0], spec.viscosity[0]]), torch.tensor([spec.cohesion[1], spec.viscosity[1]])
+            u = torch.rand((b, 2))
+            self.cohesion[env_idx] = lo[0] + u[:, 0] * (hi[0] - lo[0])
+            self.viscosity[env_idx] = lo[1] + u[:, 1] * (hi[1] - lo[1])
+            self._place_particles(env_idx)
+        if not self.gpu_sim_enabled and self.settle_steps:
+            self._settle()
+
+    def _init_episode_state(self, env_idx, options):
+        n = self.num_envs
+        if not hasattr(self, "cycle_index") or self.cycle_index.shape[0] != n:
+            z = lambda dtype=torch.float32: torch.zeros(n, dtype=dtype, device=self.device)  # noqa: E731
+            self.cycle_index, self.cycle_armed = z(torch.int32), z(torch.bool)
+            self.cycle_max, self.cohesion, self.viscosity, self.target = z(), z(), z(), z()
+            self.cycle_history = torch.zeros(n, self.max_cycles, device=self.device)
+            self.spilled = torch.zeros(n, self.num_particles, dtype=torch.bool, device=self.device)
+            self._tracked_step = torch.full((n,), -1, dtype=torch.int32, device=self.device)
+        self.cycle_index[env_idx] = 0
+        self.cycle_armed[env_idx] = True
+        self.cycle_max[env_idx] = 0
+        self.cycle_history[env_idx] = 0
+        self.spilled[env_idx] = False
+        self._tracked_step[env_idx] = -1
+        self.target[env_idx] = float(options.get("target_displacement", self.target_displacement))
+
+    def _place_particles(self, env_idx):
+        """A jittered pack in the bottom of the bowl, in the wok's rest frame."""
+        r = self.content_params.radius
+        step = 2.05 * r
+        span = np.arange(-WOK.rim_radius, WOK.rim_radius + 1e-9, step)
+        grid = np.stack(np.meshgrid(span, span, np.arange(-WOK.depth + r, 0.1, step), indexing="ij"), -1).reshape(-1, 3)
+        centre = np.array([0, 0, WOK.sphere_centre_z])
+        inside = np.linalg.norm(grid - centre, axis=1) < WOK.sphere_radius - 1.3 * r
+        grid = grid[inside]
+        grid = grid[np.lexsort((np.linalg.norm(grid[:, :2], axis=1), grid[:, 2]))][: self.num_particles]
+        if len(grid) < self.num_particles:
+            raise ValueError(f"{self.num_particles} particles of radius {r * 1000:.1f} mm do not fit in the wok")
+        pts = torch.as_tensor(grid, dtype=torch.float32, device=self.device) + torch.as_tensor(WOK_REST_POSITION, dtype=torch.float32, device=self.device)
+        jitter = (torch.rand((self.num_envs, self.num_particles, 3), device=self.device) - 0.5) * 0.1 * r
+        all_pos = self.particles.positions().to(self.device)
+        all_pos[env_idx] = pts[None] + jitter[env_idx]
+        self.particles.set_positions(all_pos)
+
+    def _settle(self):
+        """Let the content come to rest in the still wok before the episode's first observation (CPU only)."""
+        for agent in self.agent.agents:
+            agent.robot.set_joint_drive_targets(agent.robot.get_qpos(), joints=agent.robot.get_active_joints())
+        for _ in range(self.settle_steps):
+            self._before_simulation_step()
+            self.scene.step()
+
+    # ------------------------------------------------------------------ stepping
+    def _step_action(self, action):
+        if isinstance(action, (np.ndarray, torch.Tensor)):
+            action = torch.as_tensor(action, dtype=torch.float32, device=self.device)
+            dim = self.single_action_space.shape[0]
+            if action.shape[-1] != dim:
+                raise ValueError(f"StirFry-v1 ({self.control_mode_name}) takes {dim}-D actions "
+                                 f"[left | right], got shape {tuple(action.shape)}")
+            if not torch.isfinite(action).all():
+                raise ValueError("action contains NaN or inf")
+            action = action.reshape(-1, dim)
+            half = dim // 2
+            left, right = action[:, :half], action[:, half:]
+            if self.control_mode_name == "pd_ee_pose":
+                left = world_to_root_action(left, self.left_agent.robot.pose)
+                right = world_to_root_action(right, self.right_agent.robot.pose)
+            uids = list(self.agent.agents_dict)
+            action = {uids[0]: left, uids[1]: right}
+        return super()._step_action(action)
+
+    def _before_simulation_step(self):
+        self.particles.apply_cohesion(self.cohesion, self.viscosity, 1.0 / SIM_FREQ)
+
+    # ------------------------------------------------------------------ task state
+    def content_state(self) -> dict[str, torch.Tensor]:
+        """Privileged content state from particles, in the wok frame (wok frame: rim centre, z up)."""
+        wok = self.left_agent.tool.pose
+        pos = self.particles.positions().to(self.device)
+        rot = wok.to_transformation_matrix()[:, :3, :3]
+        local = torch.einsum("bji,bnj->bni", rot, pos - wok.p[:, None, :])  # R^T (p - c)
+        r = self.content_params.radius
+        radial = local[..., :2].norm(dim=-1)
+        outside_rim = radial > WOK.rim_radius + WOK.lip_width + r
+        below_bowl = local[..., 2] < -(WOK.depth + WOK.wall + 2 * r)
+        spilled_now = (outside_rim & (local[..., 2] < 0.0)) | below_bowl
+        in_wok = ~(self.spilled | spilled_now)
+        count = in_wok.sum(-1).clamp_min(1)
+        centroid = (local * in_wok[..., None]).sum(1) / count[:, None]
+        delta = (centroid[:, :2].norm(dim=-1) / WOK.rim_radius).clamp(0, 1)
+        return dict(centroid=centroid, displacement=delta, spilled_now=spilled_now, local=local)
+
+    def _track(self, state):
+        """Advance per-env cycle bookkeeping once per control step (evaluate() may be called more often)."""
+        step = self.elapsed_steps.to(torch.int32).to(self.device) if torch.is_tensor(self.elapsed_steps) \
+            else torch.full((self.num_envs,), int(self.elapsed_steps), dtype=torch.int32, device=self.device)
+        fresh = step != self._tracked_step
+        if not fresh.any():
+            return
+        self._tracked_step = torch.where(fresh, step, self._tracked_step)
+        self.spilled |= state["spilled_now"] & fresh[:, None]
+        forward = self.left_agent.tool.pose.p[:, 0] - float(WOK_REST_POSITION[0])
+        starts = fresh & self.cycle_armed & (forward > self.cycle_start)
+        closing = starts & (self.cycle_index > 0)
+        idx = (self.cycle_index - 1).clamp(0, self.max_cycles - 1).long()
+        envs = torch.nonzero(closing).flatten()
+        self.cycle_history[envs, idx[envs]] = self.cycle_max[envs]
+        self.cycle_index += starts.to(torch.int32)
+        self.cycle_max = torch.where(starts, torch.zeros_like(self.cycle_max), self.cycle_max)
+        self.cycle_armed = (self.cycle_armed & ~starts) | (forward < self.cycle_rearm)
+        in_cycle = fresh & (self.cycle_index > 0)
+        self.cycle_max = torch.where(in_cycle, torch.maximum(self.cycle_max, state["displacement"]), self.cycle_max)
+
+    def completed_cycle_maxima(self) -> torch.Tensor:
+        """(num_envs, max_cycles) maximum delta of each completed cycle, 0 where none."""
+        return self.cycle_history
+
+    def evaluate(self):
+        state = self.content_state()
+        self._track(state)
+        completed = (self.cycle_index - 1).clamp_min(0)
+        k = self.success_cycles
+        cols = torch.arange(self.max_cycles, device=self.device)[None]
+        last_k = (cols < completed[:, None]) & (cols >= (completed[:, None] - k))
+        err = (self.cycle_history - self.target[:, None]).abs()
+        within = torch.where(last_k, err <= self.displacement_tolerance, torch.ones_like(last_k)).all(-1)
+        spill_count = self.spilled.sum(-1)
+        last_idx = (completed - 1).clamp_min(0).long()
+        last_max = self.cycle_history.gather(1, last_idx[:, None])[:, 0]
+        contact = self.scene.get_pairwise_contact_forces(self.right_agent.tool, self.left_agent.tool).norm(dim=-1)
+        tool_poses = self.tool_poses()
+        return dict(
+            success=(completed >= k) & within & (spill_count == 0),
+            displacement=state["displacement"],
+            centroid=state["centroid"],
+            spill_count=spill_count,
+            spill_fraction=spill_count.float() / self.num_particles,
+            spatula_wok_force=contact,
+            cycle=self.cycle_index.clone(),
+            cycle_max_displacement=self.cycle_max.clone(),
+            last_cycle_max_displacement=torch.where(completed > 0, last_max, torch.zeros_like(last_max)),
+            target_displacement=self.target.clone(),
+            tool_poses=tool_poses,
+        )
+
+    def tool_poses(self) -> torch.Tensor:
+        """(num_envs, 12) world [left | right] (x, y, z, roll, pitch, yaw) of the wok and spatula frames."""
+        return torch.cat([pose_to_xyzrpy(self.left_agent.tool.pose), pose_to_xyzrpy(self.right_agent.tool.pose)], -1)
+
+    def _get_obs_extra(self, info: dict):
+        return dict(
+            tool_poses=info["tool_poses"],
+            content_centroid=info["centroid"],
+            displacement=info["displacement"][:, None],
+            spill_count=info["spill_count"][:, None].float(),
+            cycle_max_displacement=info["cycle_max_displacement"][:, None],
+        )
+
+    def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        started = info["cycle"] > 1
+        err = (info["last_cycle_max_displacement"] - info["target_displacement"]).abs()
+        shaped = torch.where(started, 1 - torch.tanh(5 * err), torch.zeros_like(err))
+        return shaped * (1 - info["spill_fraction"]) + info["success"].float()
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return self.compute_dense_reward(obs, action, info) / 2

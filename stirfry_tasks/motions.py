@@ -1,0 +1,78 @@
+"""The scripted canonical stir-fry motion (static a, then cycles of push b, rotate/tilt c, pull back d).
+
+Connection points between phases are poses; each phase moves between its two connection points along a
+minimum-jerk profile, so position, velocity and acceleration are continuous at every boundary. The spatula
+follows the wok with a fixed offset, a lag and a reduced amplitude: a sanity motion for tests and the base
+that the demonstrator (stirfry_datasets.demonstrator) perturbs into a human-like one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .agents import SPATULA_REST_POSITION, WOK_REST_POSITION
+
+PHASES = ("a", "b", "c", "d")  # static, push forward, rotate/tilt, pull back
+
+
+@dataclass(frozen=True)
+class CycleShape:
+    push: float = 0.10          # forward travel of the wok in phase b [m]
+    lift: float = 0.015         # rise during the tilt [m]
+    tilt: float = 0.40          # pitch of the tilt, front edge up [rad]
+    durations: tuple[float, float, float] = (0.35, 0.25, 0.30)  # phases b, c, d [s]
+    static: float = 0.5         # phase a [s]
+
+    def scaled(self, speed: float) -> "CycleShape":
+        return CycleShape(self.push, self.lift, self.tilt, tuple(d / speed for d in self.durations), self.static)
+
+
+def min_jerk(s: np.ndarray) -> np.ndarray:
+    return s**3 * (10 - 15 * s + 6 * s**2)
+
+
+def rest_poses() -> tuple[np.ndarray, np.ndarray]:
+    zero = np.zeros(3)
+    return np.concatenate([WOK_REST_POSITION, zero]), np.concatenate([SPATULA_REST_POSITION, zero])
+
+
+def connection_points(shape: CycleShape) -> np.ndarray:
+    """(4, 6) wok poses at the start of b, c, d and the end of d (= start of the next cycle)."""
+    start, _ = rest_poses()
+    pushed = start + [shape.push, 0, 0, 0, 0, 0]
+    tilted = pushed + [0, 0, shape.lift, 0, -shape.tilt, 0]
+    return np.stack([start, pushed, tilted, start])
+
+
+def wok_trajectory(shape: CycleShape, n_cycles: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(left[T, 6], phase[T] as index into PHASES, cycle[T]) sampled every dt."""
+    points = connection_points(shape)
+    poses, phases, cycles = [], [], []
+    n_static = int(round(shape.static / dt))
+    poses.append(np.repeat(points[:1], n_static, axis=0))
+    phases.append(np.zeros(n_static, int))
+    cycles.append(np.zeros(n_static, int))
+    for k in range(n_cycles):
+        for p, duration in enumerate(shape.durations):
+            n = max(2, int(round(duration / dt)))
+            s = min_jerk(np.arange(1, n + 1) / n)[:, None]
+            poses.append(points[p] + s * (points[p + 1] - points[p]))
+            phases.append(np.full(n, p + 1))
+            cycles.append(np.full(n, k + 1))
+    return np.concatenate(poses), np.concatenate(phases), np.concatenate(cycles)
+
+
+def follow(left: np.ndarray, dt: float, lag: float = 0.06, gain: float = 0.8) -> np.ndarray:
+    """Spatula poses that copy the wok's motion (about its rest pose) with a lag and a gain."""
+    wok_rest, spatula_rest = rest_poses()
+    shift = int(round(lag / dt))
+    delayed = np.concatenate([np.repeat(left[:1], shift, axis=0), left[: len(left) - shift]])
+    return spatula_rest + gain * (delayed - wok_rest)
+
+
+def scripted_stir_fry(n_cycles: int = 3, dt: float = 0.02, speed: float = 1.0, shape: CycleShape = CycleShape()):
+    """12-D world-frame actions [left 6 | right 6] for the sanity motion, with phase and cycle labels."""
+    left, phase, cycle = wok_trajectory(shape.scaled(speed), n_cycles, dt)
+    return np.concatenate([left, follow(left, dt)], axis=1), phase, cycle
