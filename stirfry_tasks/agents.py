@@ -55,7 +55,8 @@ def _panda_arm_urdf_body() -> str:
     text = src.read_text()
     body = text[text.index("<robot"):text.index('<joint name="panda_hand_joint"')]
     body = body[body.index(">") + 1:]
-    return re.sub(r'filename="(franka_description/[^"]+)"', lambda m: f'filename="{src.parent / m.group(1)}"', body)
+    body = re.sub(r'filename="(franka_description/[^"]+)"', lambda m: f'filename="{src.parent / m.group(1)}"', body)
+    return re.sub(r"<dynamics [^>]*/>", "", body)  # real-robot friction terms SAPIEN does not read
 
 
 def _flange_pose(qpos: np.ndarray) -> sapien.Pose:
@@ -167,9 +168,17 @@ class _PandaTool(BaseAgent):
             ee_link=self.tool_link_name, urdf_path=self.urdf_path, use_delta=False, normalize_action=False)
         return deepcopy_dict(dict(pd_ee_pose=dict(arm=pd_ee_pose), pd_joint_pos=dict(arm=pd_joint_pos)))
 
+    tool_contact_offset = 0.002  # m: a speculative margin on the tool's shapes only, against tunnelling
+
     def _after_init(self):
         self.tool = sapien_utils.get_obj_by_name(self.robot.get_links(), self.tool_link_name)
         self.tcp = self.tool
+        # PhysX generates a contact once two shapes are closer than the sum of their contact offsets. The
+        # scene-wide offset is tiny (it dominates the particle cost); the tools get a larger one so that fast
+        # particles meet the wok wall a step before they could pass it.
+        for body in self.tool._bodies:
+            for shape in body.get_collision_shapes():
+                shape.set_contact_offset(self.tool_contact_offset)
 
 
 @register_agent()

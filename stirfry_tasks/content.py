@@ -9,7 +9,8 @@ Each content type samples its particle properties per (re)configuration from doc
 * viscosity: a damping force `-viscosity * m_pair / (K * dt) * (v_rel . n) n` on the relative normal velocity,
   scaled by the simulation step so that even a fully packed neighbourhood (K = 12) stays explicitly stable;
 
-and each particle gets linear drag. This makes the particles move as a sticky mass rather than as marbles.
+and each particle gets linear drag and angular damping (rolling resistance: spheres stand in for grains and
+dice, which do not roll like marbles). This makes the particles move as a sticky mass rather than as marbles.
 Forces are recomputed every physics substep: on CPU from a k-d tree over neighbours (O(N log N), scipy),
 on GPU as a dense masked pair computation across all parallel envs (torch).
 """
@@ -39,20 +40,21 @@ class ContentType:
     cohesion: tuple[float, float]
     viscosity: tuple[float, float]
     drag: tuple[float, float]
+    rolling: tuple[float, float]  # angular damping: spheres stand in for grains and dice, which do not roll freely
     colours: tuple[tuple[float, float, float], ...]
 
 
 CONTENT_TYPES: dict[str, ContentType] = {
     # Cooked rice: small, sticky grains clumping together.
     "rice": ContentType(radius=(0.0065, 0.008), density=(700, 900), friction=(0.15, 0.35), cohesion=(0.3, 0.8),
-                        viscosity=(0.05, 0.2), drag=(0.2, 0.6), colours=((0.96, 0.94, 0.82),)),
+                        viscosity=(0.05, 0.2), drag=(0.2, 0.6), rolling=(2.0, 5.0), colours=((0.96, 0.94, 0.82),)),
     # Diced vegetables in little sauce: bigger, loose, rolling pieces.
-    "vegetables": ContentType(radius=(0.009, 0.011), density=(500, 800), friction=(0.1, 0.3), cohesion=(0.0, 0.2),
-                              viscosity=(0.0, 0.1), drag=(0.0, 0.3),
+    "vegetables": ContentType(radius=(0.008, 0.0095), density=(500, 800), friction=(0.1, 0.3), cohesion=(0.0, 0.2),
+                              viscosity=(0.0, 0.1), drag=(0.0, 0.3), rolling=(3.0, 8.0),
                               colours=((0.95, 0.45, 0.05), (0.85, 0.10, 0.10), (0.98, 0.85, 0.15))),
     # Thick sauce: small, slippery, viscous drops that flow as one mass.
     "sauce": ContentType(radius=(0.006, 0.0075), density=(1000, 1200), friction=(0.02, 0.1), cohesion=(0.5, 1.2),
-                         viscosity=(0.2, 0.45), drag=(0.5, 1.5), colours=((0.70, 0.30, 0.08),)),
+                         viscosity=(0.2, 0.45), drag=(0.5, 1.5), rolling=(0.5, 2.0), colours=((0.70, 0.30, 0.08),)),
 }
 
 
@@ -65,6 +67,7 @@ class ContentParams:
     cohesion: float
     viscosity: float
     drag: float
+    rolling: float
 
     @property
     def mass(self) -> float:
@@ -80,7 +83,7 @@ class ContentParams:
             raise ValueError(f"unknown content type {kind!r}; choose one of {sorted(CONTENT_TYPES)} or 'random'")
         spec = CONTENT_TYPES[kind]
         draw = {f: float(rng.uniform(*getattr(spec, f))) for f in
-                ("radius", "density", "friction", "cohesion", "viscosity", "drag")}
+                ("radius", "density", "friction", "cohesion", "viscosity", "drag", "rolling")}
         return cls(kind=kind, **draw)
 
 
@@ -107,23 +110,41 @@ class Particles:
         self._bodies = self.view._bodies
         for body in self._bodies:
             body.set_linear_damping(params.drag)
-            body.set_angular_damping(0.5)
+            body.set_angular_damping(params.rolling)
             body.set_max_linear_velocity(3.0)  # caps tunnelling speed: 3 m/s * 4 ms = 12 mm < 20 mm wall
             body.set_max_depenetration_velocity(0.5)
+        self._packed_rows = None if scene.gpu_sim_enabled else self._locate_in_packed_state()
+
+    def _locate_in_packed_state(self) -> np.ndarray | None:
+        """Rows of our bodies in PhysX's packed CPU state (one 19 us call instead of 2N Python getters).
+
+        `PhysxCpuSystem.pack()` starts with 13 float32 per rigid dynamic body, in
+        `get_rigid_dynamic_components()` order: quaternion (wxyz), position, linear and angular velocity.
+        The layout is not documented, so it is checked here and the per-body API is used if it differs.
+        """
+        px = self.scene.px
+        comps = px.get_rigid_dynamic_components()
+        rows = np.array([comps.index(b) for b in self._bodies])
+        self._packed_len = 13 * len(comps)  # the scene adds no dynamic bodies after the content
+        state = np.frombuffer(px.pack(), dtype=np.float32)[: self._packed_len].reshape(-1, 13)[rows]
+        expected = np.array([b.entity_pose.p for b in self._bodies], dtype=np.float32)
+        return rows if np.allclose(state[:, 4:7], expected, atol=1e-6) else None
+
+    def _cpu_state(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._packed_rows is None:
+            return (np.array([b.entity_pose.p for b in self._bodies], dtype=np.float32),
+                    np.array([b.linear_velocity for b in self._bodies], dtype=np.float32))
+        packed = np.frombuffer(self.scene.px.pack(), dtype=np.float32)[: self._packed_len]
+        state = packed.reshape(-1, 13)[self._packed_rows]
+        return state[:, 4:7], state[:, 7:10]
 
     def positions(self) -> torch.Tensor:
         """(num_envs, N, 3) world positions."""
-        if self.scene.gpu_sim_enabled:
-            p = self.view.pose.p
-        else:
-            p = torch.from_numpy(np.array([b.pose.p for b in self._bodies], dtype=np.float32))
+        p = self.view.pose.p if self.scene.gpu_sim_enabled else torch.from_numpy(self._cpu_state()[0].copy())
         return p.reshape(self.count, self.num_envs, 3).transpose(0, 1)
 
     def velocities(self) -> torch.Tensor:
-        if self.scene.gpu_sim_enabled:
-            v = self.view.linear_velocity
-        else:
-            v = torch.from_numpy(np.array([b.linear_velocity for b in self._bodies], dtype=np.float32))
+        v = self.view.linear_velocity if self.scene.gpu_sim_enabled else torch.from_numpy(self._cpu_state()[1].copy())
         return v.reshape(self.count, self.num_envs, 3).transpose(0, 1)
 
     def set_positions(self, p: torch.Tensor) -> None:
@@ -152,8 +173,7 @@ class Particles:
             self._apply_dense(cohesion, viscosity, dt, reach, m_pair)
             return
         # CPU: one env (ManiSkill's CPU sim holds one sub-scene); sparse neighbour pairs from a k-d tree.
-        pos = np.array([b.pose.p for b in self._bodies], dtype=np.float64)
-        vel = np.array([b.linear_velocity for b in self._bodies], dtype=np.float64)
+        pos, vel = (x.astype(np.float64) for x in self._cpu_state())
         pairs = cKDTree(pos).query_pairs(reach, output_type="ndarray")
         if len(pairs) == 0:
             return

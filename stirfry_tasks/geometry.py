@@ -34,7 +34,7 @@ class WokGeometry:
     """Spherical-cap bowl. Wok frame: origin at the centre of the rim circle, z up, handle along +y."""
 
     rim_radius: float = 0.16
-    depth: float = 0.08
+    depth: float = 0.09
     wall: float = 0.02
     lip_width: float = 0.016
     handle_length: float = 0.14

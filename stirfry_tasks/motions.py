@@ -15,6 +15,7 @@ import numpy as np
 from .agents import SPATULA_REST_POSITION, WOK_REST_POSITION
 
 PHASES = ("a", "b", "c", "d")  # static, push forward, rotate/tilt, pull back
+DEMO_TEMPO_RANGE = (0.8, 1.25)  # speed factors the demonstrator draws from; 1.25 is the fastest demo
 
 
 @dataclass(frozen=True)
@@ -22,7 +23,7 @@ class CycleShape:
     push: float = 0.10          # forward travel of the wok in phase b [m]
     lift: float = 0.015         # rise during the tilt [m]
     tilt: float = 0.40          # pitch of the tilt, front edge up [rad]
-    durations: tuple[float, float, float] = (0.35, 0.25, 0.30)  # phases b, c, d [s]
+    durations: tuple[float, float, float] = (0.45, 0.25, 0.30)  # phases b, c, d [s]
     static: float = 0.5         # phase a [s]
 
     def scaled(self, speed: float) -> "CycleShape":

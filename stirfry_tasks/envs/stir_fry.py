@@ -20,7 +20,7 @@ from ..agents import LEFT_BASE, LEFT_REST_QPOS, RIGHT_BASE, RIGHT_REST_QPOS, WOK
 from ..content import CONTENT_TYPES, ContentParams, Particles
 from ..poses import pose_to_xyzrpy, world_to_root_action
 
-SIM_FREQ = 250      # Hz: 4 ms steps keep capped particle travel (12 mm) below the 20 mm wok wall
+SIM_FREQ = 100      # Hz: capped particle travel per step (15 mm) stays below the 20 mm wok wall; see README
 CONTROL_FREQ = 50   # Hz: the rate of demonstrations, datasets and policies
 TOP_CAMERA_EYE = (0.50, 0.0, 1.30)  # the paper's camera, looking straight down
 
@@ -79,6 +79,7 @@ class StirFryEnv(BaseEnv):
         self.settle_steps = settle_steps
         self.top_camera_size = top_camera_size
         kwargs.setdefault("control_mode", "pd_ee_pose")
+        kwargs.setdefault("enhanced_determinism", True)  # unseeded resets draw from the seeded episode RNG too
         if kwargs.get("num_envs", 1) == 1:
             kwargs.setdefault("reconfiguration_freq", 1)  # resample particle radius/friction every episode
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
@@ -90,7 +91,7 @@ class StirFryEnv(BaseEnv):
         return SimConfig(
             sim_freq=SIM_FREQ, control_freq=CONTROL_FREQ,
             # contact_offset dominates the particle cost (0.02 -> 0.002 is ~10x faster) at no loss here
-            scene_config=SceneConfig(contact_offset=0.002, solver_position_iterations=8,
+            scene_config=SceneConfig(contact_offset=0.002, solver_position_iterations=4,
                                      solver_velocity_iterations=1, bounce_threshold=0.5),
             gpu_memory_config=GPUMemoryConfig(found_lost_pairs_capacity=2**25, max_rigid_patch_count=2**19,
                                               max_rigid_contact_count=2**21),
@@ -150,6 +151,12 @@ class StirFryEnv(BaseEnv):
         return self.agent.agents[1]
 
     # ------------------------------------------------------------------ episode
+    def reset(self, seed=None, options=None):
+        # ManiSkill seeds its own RNGs; gymnasium's `np_random` (checked by its env checker) is seeded too.
+        if seed is not None:
+            gym.Env.reset(self, seed=int(np.atleast_1d(seed)[0]))
+        return super().reset(seed=seed, options=options)
+
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
@@ -288,7 +295,7 @@ class StirFryEnv(BaseEnv):
         spill_count = self.spilled.sum(-1)
         last_idx = (completed - 1).clamp_min(0).long()
         last_max = self.cycle_history.gather(1, last_idx[:, None])[:, 0]
-        contact = self.scene.get_pairwise_contact_forces(self.right_agent.tool, self.left_agent.tool).norm(dim=-1)
+        contact = self.spatula_wok_force().norm(dim=-1)
         tool_poses = self.tool_poses()
         return dict(
             success=(completed >= k) & within & (spill_count == 0),
@@ -303,6 +310,22 @@ class StirFryEnv(BaseEnv):
             target_displacement=self.target.clone(),
             tool_poses=tool_poses,
         )
+
+    def spatula_wok_force(self) -> torch.Tensor:
+        """(num_envs, 3) contact force of the wok on the spatula over the last physics step [N]."""
+        if self.gpu_sim_enabled:
+            return self.scene.get_pairwise_contact_forces(self.right_agent.tool, self.left_agent.tool)
+        # CPU: ManiSkill's helper walks every contact through several layers of Python (about 3 ms with 300
+        # particles); one direct pass over PhysX's contact list with identity tests (pybind11 hands back the
+        # registered wrapper of each component) does the same filter in under 1 ms.
+        wok, spatula = self.left_agent.tool._bodies[0], self.right_agent.tool._bodies[0]
+        impulse = np.zeros(3)
+        for contact in self.scene.px.get_contacts():
+            b0, b1 = contact.bodies
+            if (b0 is spatula and b1 is wok) or (b0 is wok and b1 is spatula):
+                total = sum(point.impulse for point in contact.points)
+                impulse += total if b0 is spatula else -total
+        return torch.as_tensor(impulse * self.sim_freq, dtype=torch.float32, device=self.device)[None]
 
     def tool_poses(self) -> torch.Tensor:
         """(num_envs, 12) world [left | right] (x, y, z, roll, pitch, yaw) of the wok and spatula frames."""

@@ -1,0 +1,169 @@
+"""StirFry-v1 behaviour: API conformance, determinism, and the physics the rest of the suite relies on."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+from stirfry_tasks.agents import WOK
+from stirfry_tasks.envs.stir_fry import CONTROL_FREQ
+from stirfry_tasks.motions import DEMO_TEMPO_RANGE, rest_poses, scripted_stir_fry
+
+from conftest import requires_cuda
+
+pytestmark = pytest.mark.sim
+
+
+def run_actions(env, actions):
+    infos = []
+    for a in actions:
+        *_, info = env.step(a)
+        infos.append({k: v.clone() if torch.is_tensor(v) else v for k, v in info.items()})
+    return infos
+
+
+def test_gymnasium_env_checker_passes_through_cpu_gym_wrapper(make_env):
+    env = CPUGymWrapper(make_env(num_particles=50))
+    check_env(env, skip_render_check=True, skip_close_check=True)  # ManiSkill's TimeLimit can't be re-made
+    obs, _ = env.reset(seed=0)
+    assert isinstance(obs, np.ndarray) and obs.shape == env.observation_space.shape
+    assert env.action_space.shape == (12,)
+
+
+def test_max_episode_steps_truncates(make_env):
+    env = make_env(num_particles=20, max_episode_steps=3)
+    env.reset(seed=0)
+    rest = np.concatenate(rest_poses())
+    truncated = [bool(env.step(rest)[3]) for _ in range(3)]
+    assert truncated == [False, False, True]
+    assert gym.spec("StirFry-v1").max_episode_steps == 500
+
+
+def test_same_seed_same_first_50_observations_and_different_seeds_differ(make_env):
+    actions, *_ = scripted_stir_fry(n_cycles=1)
+    runs = []
+    for seed in (7, 7, 8):
+        env = make_env(num_particles=60)
+        obs, _ = env.reset(seed=seed)
+        seq = [obs]
+        for a in actions[:49]:
+            seq.append(env.step(a)[0])
+        runs.append((torch.cat(seq).numpy(), env.unwrapped.content_params,
+                     float(env.unwrapped.cohesion[0])))
+    assert np.array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1]
+    assert runs[0][1] != runs[2][1] and runs[0][2] != runs[2][2]
+
+
+def test_nan_and_wrong_shape_actions_raise(make_env):
+    env = make_env(num_particles=10)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.full(12, np.nan))
+    with pytest.raises(ValueError, match="12-D"):
+        env.step(np.zeros(7))
+
+
+def test_still_wok_for_two_seconds_keeps_content_in_place(make_env):
+    env = make_env(content="vegetables")
+    env.reset(seed=1)
+    rest = np.concatenate(rest_poses())
+    start = env.unwrapped.evaluate()["displacement"].item()
+    infos = run_actions(env, [rest] * (2 * CONTROL_FREQ))
+    assert max(i["spill_count"].item() for i in infos) == 0
+    assert max(abs(i["displacement"].item() - start) for i in infos) <= 0.02
+
+
+@pytest.mark.parametrize("content", ["rice", "vegetables", "sauce"])
+def test_scripted_cycles_at_demo_speed_move_content_without_spill(make_env, content):
+    env = make_env(content=content)
+    env.reset(seed=2)
+    actions, *_ = scripted_stir_fry(n_cycles=3)
+    infos = run_actions(env, actions)
+    maxima = env.unwrapped.completed_cycle_maxima()[0]
+    assert infos[-1]["cycle"].item() == 3  # three pushes detected
+    assert maxima.max().item() >= 0.3
+    assert infos[-1]["spill_count"].item() == 0
+
+
+def test_no_tunnelling_at_one_and_a_half_times_the_fastest_demo(make_env):
+    env = make_env(content="sauce", num_particles=300)
+    env.reset(seed=3)
+    u = env.unwrapped
+    actions, *_ = scripted_stir_fry(n_cycles=3, speed=1.5 * DEMO_TEMPO_RANGE[1])
+    deepest, lowest = 0.0, 1.0
+    for a in actions:
+        env.step(a)
+        local = u.content_state()["local"][0]
+        from_centre = (local - torch.tensor([0, 0, WOK.sphere_centre_z])).norm(dim=-1)
+        in_bowl = (local[:, :2].norm(dim=-1) < WOK.rim_radius) & (local[:, 2] < -WOK.wall)  # not on the rim
+        deepest = max(deepest, from_centre[in_bowl].max().item())
+        lowest = min(lowest, local[:, 2].min().item())
+    assert deepest < WOK.sphere_radius  # no particle centre ever inside the wall (or beyond it)
+    assert lowest > -WOK.depth  # nothing below the bowl's inner bottom
+
+
+def test_success_needs_target_cycles_and_no_spill(make_env):
+    env = make_env(content="rice", success_cycles=2, displacement_tolerance=0.5)
+    env.reset(seed=4, options=dict(target_displacement=0.3))
+    actions, *_ = scripted_stir_fry(n_cycles=3)
+    infos = run_actions(env, actions)
+    success = [i["success"].item() for i in infos]
+    cycles = [i["cycle"].item() for i in infos]
+    first = success.index(True)
+    assert cycles[first] == 3  # two completed cycles are needed: success comes when the third one starts
+    env.reset(seed=4, options=dict(target_displacement=0.95))
+    infos = run_actions(env, actions)
+    assert not any(i["success"].item() for i in infos if i["cycle"].item() < 3)
+    assert infos[-1]["target_displacement"].item() == pytest.approx(0.95)
+
+
+def test_joint_position_control(make_env):
+    env = make_env(num_particles=20, control_mode="pd_joint_pos")
+    env.reset(seed=0)
+    assert env.action_space.shape == (14,)
+    q = torch.cat([a.robot.get_qpos()[0] for a in env.unwrapped.agent.agents]).numpy()
+    q_target = q.copy()
+    q_target[1] += 0.1
+    for _ in range(25):
+        env.step(q_target)
+    assert abs(env.unwrapped.left_agent.robot.get_qpos()[0, 1].item() - q_target[1]) < 0.01
+
+
+def test_pose_control_tracks_the_scripted_motion(make_env):
+    env = make_env(num_particles=50)
+    env.reset(seed=0)
+    actions, *_ = scripted_stir_fry(n_cycles=1)
+    infos = run_actions(env, actions)
+    achieved = np.stack([i["tool_poses"][0].numpy() for i in infos])
+    err = np.abs(achieved[1:] - actions[:-1])  # one control step of transport delay
+    assert err[:, [0, 1, 2, 6, 7, 8]].max() < 0.015  # m
+    assert err[:, [3, 4, 5, 9, 10, 11]].max() < 0.06  # rad
+
+
+def test_rgb_observation_shows_the_green_rim(make_env):
+    env = make_env(num_particles=50, obs_mode="rgb")
+    obs, _ = env.reset(seed=0)
+    image = obs["sensor_data"]["top"]["rgb"][0].numpy()
+    assert image.shape == (128, 128, 3) and image.dtype == np.uint8
+    r, g, b = (image[..., i].astype(int) for i in range(3))
+    green = (g > r + 40) & (g > b + 40)
+    assert green.sum() > 200
+    ys, xs = np.nonzero(green)
+    assert abs(xs.mean() - 64) < 8 and abs(ys.mean() - 64) < 8  # wok centred under the camera
+    assert "displacement" in obs["extra"] and obs["extra"]["tool_poses"].shape == (1, 12)
+
+
+@requires_cuda
+@pytest.mark.gpu
+def test_gpu_batched_construction():
+    env = gym.make("StirFry-v1", num_envs=4, sim_backend="physx_cuda", obs_mode="state", num_particles=100)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape[0] == 4
+    actions, *_ = scripted_stir_fry(n_cycles=1)
+    for a in actions[:30]:
+        obs, _, _, _, info = env.step(torch.as_tensor(a, device="cuda").repeat(4, 1))
+    assert info["displacement"].shape == (4,) and torch.isfinite(info["displacement"]).all()
+    env.close()
