@@ -20,7 +20,7 @@ DEMO_TEMPO_RANGE = (0.8, 1.25)  # speed factors the demonstrator draws from; 1.2
 
 @dataclass(frozen=True)
 class CycleShape:
-    push: float = 0.10          # forward travel of the wok in phase b [m]
+    push: float = 0.11          # forward travel of the wok in phase b [m]
     lift: float = 0.015         # rise during the tilt [m]
     tilt: float = 0.40          # pitch of the tilt, front edge up [rad]
     durations: tuple[float, float, float] = (0.45, 0.25, 0.30)  # phases b, c, d [s]
@@ -65,7 +65,7 @@ def wok_trajectory(shape: CycleShape, n_cycles: int, dt: float) -> tuple[np.ndar
     return np.concatenate(poses), np.concatenate(phases), np.concatenate(cycles)
 
 
-def follow(left: np.ndarray, dt: float, lag: float = 0.06, gain: float = 0.8) -> np.ndarray:
+def follow(left: np.ndarray, dt: float, lag: float = 0.03, gain: float = 0.9) -> np.ndarray:
     """Spatula poses that copy the wok's motion (about its rest pose) with a lag and a gain."""
     wok_rest, spatula_rest = rest_poses()
     shift = int(round(lag / dt))

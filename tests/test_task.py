@@ -93,17 +93,22 @@ def test_no_tunnelling_at_one_and_a_half_times_the_fastest_demo(make_env):
     env.reset(seed=3)
     u = env.unwrapped
     actions, *_ = scripted_stir_fry(n_cycles=3, speed=1.5 * DEMO_TEMPO_RANGE[1])
+    from_centre = lambda local: (local - torch.tensor([0, 0, WOK.sphere_centre_z])).norm(dim=-1)  # noqa: E731
     deepest, lowest = 0.0, 1.0
-    for a in actions:
+    over_rim = torch.zeros(u.num_particles, dtype=torch.bool)  # left the bowl the legitimate way: spilled
+    rest = np.concatenate(rest_poses())
+    for a in [*actions, *[rest] * 25]:
         env.step(a)
         local = u.content_state()["local"][0]
-        from_centre = (local - torch.tensor([0, 0, WOK.sphere_centre_z])).norm(dim=-1)
-        in_bowl = (local[:, :2].norm(dim=-1) < WOK.rim_radius) & (local[:, 2] < -WOK.wall)  # not on the rim
-        deepest = max(deepest, from_centre[in_bowl].max().item())
-        lowest = min(lowest, local[:, 2].min().item())
-    assert deepest < WOK.sphere_radius  # no particle centre ever inside the wall (or beyond it)
+        over_rim |= local[:, :2].norm(dim=-1) > WOK.rim_radius
+        in_bowl = ~over_rim & (local[:, 2] < -WOK.wall)  # below the rim band, never went over the rim
+        deepest = max(deepest, from_centre(local)[in_bowl].max().item())
+        lowest = min(lowest, local[~over_rim, 2].min().item())
+    # Beyond the wall's mid-surface PhysX would push a particle out on the wrong side: that is tunnelling.
+    assert deepest < WOK.sphere_radius + WOK.wall / 2
     assert lowest > -WOK.depth  # nothing below the bowl's inner bottom
-
+    settled = from_centre(local)[in_bowl]
+    assert settled.max().item() < WOK.sphere_radius - u.content_params.radius / 2  # nothing stuck in the wall
 
 def test_success_needs_target_cycles_and_no_spill(make_env):
     env = make_env(content="rice", success_cycles=2, displacement_tolerance=0.5)

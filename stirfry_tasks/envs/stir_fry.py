@@ -106,7 +106,7 @@ class StirFryEnv(BaseEnv):
 
     @property
     def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at([1.25, -0.7, 0.95], [0.45, 0.0, 0.15])
+        pose = sapien_utils.look_at([0.95, -0.5, 0.7], [0.45, 0.0, 0.15])
         return CameraConfig("render_camera", pose, 512, 512, 0.9, 0.01, 10)
 
     def _load_agent(self, options: dict):

@@ -1,0 +1,20 @@
+# The two user-facing commands are `make demo` and `make test`; both bootstrap on first use.
+VENV := .venv
+PY := $(VENV)/bin/python
+
+.PHONY: demo test test-fast install bench
+
+install:
+	@bash scripts/bootstrap.sh
+
+test: install
+	$(VENV)/bin/pytest
+
+test-fast: install
+	$(VENV)/bin/pytest -m "not sim and not slow"
+
+demo: install
+	$(PY) -m stirfry_eval.demo
+
+bench: install
+	$(PY) benchmarks/sim_speed.py
