@@ -52,7 +52,7 @@ class WokGeometry:
     def max_polar_angle(self) -> float:
         return math.acos(self.sphere_centre_z / self.sphere_radius)
 
-    def boxes(self, polar_step_deg: float = 9.0, facet_len: float = 0.04) -> list[Box]:
+    def boxes(self, polar_step_deg: float = 12.0, facet_len: float = 0.06) -> list[Box]:
         rs, cz, t = self.sphere_radius, self.sphere_centre_z, self.wall
         th_max = self.max_polar_angle
         n_rings = max(2, math.ceil(math.degrees(th_max) / polar_step_deg))

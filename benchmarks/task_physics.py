@@ -1,0 +1,68 @@
+"""StirFry-v1 physics figures: content-dependent displacement spread and pose tracking error.
+
+Runs the same scripted stir-fry motion (4 cycles, demo speed) for every content type over several seeds and
+reports the per-cycle maximum relative displacement (mean, min, max), spill, and the tracking error of the
+12-D pose controller (achieved vs commanded one control step earlier). Writes
+benchmarks/results/task_physics.json.   Usage: python benchmarks/task_physics.py [--seeds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import stirfry_tasks  # noqa: F401
+from stirfry_tasks.content import CONTENT_TYPES
+from stirfry_tasks.motions import scripted_stir_fry
+
+RESULTS = Path(__file__).parent / "results" / "task_physics.json"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=5)
+    args = parser.parse_args()
+    actions, *_ = scripted_stir_fry(n_cycles=4)
+    per_content, pos_err, rot_err = {}, [], []
+    for kind in tqdm(sorted(CONTENT_TYPES), desc="contents"):
+        maxima, spills = [], []
+        for seed in range(args.seeds):
+            env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content=kind)
+            env.reset(seed=seed)
+            achieved = []
+            for a in actions:
+                *_, info = env.step(a)
+                achieved.append(info["tool_poses"][0].numpy())
+            err = np.abs(np.stack(achieved)[1:] - actions[:-1])
+            pos_err.append(err[:, [0, 1, 2, 6, 7, 8]])
+            rot_err.append(err[:, [3, 4, 5, 9, 10, 11]])
+            done = int(info["cycle"].item()) - 1
+            maxima.append(env.unwrapped.completed_cycle_maxima()[0, 1:done].numpy())  # skip the first cycle
+            spills.append(int(info["spill_count"].item()))
+            env.close()
+        m = np.concatenate(maxima)
+        per_content[kind] = dict(cycle_max_delta_mean=round(float(m.mean()), 3), cycle_max_delta_min=round(float(m.min()), 3),
+                                 cycle_max_delta_max=round(float(m.max()), 3), spilled_particles_total=int(sum(spills)))
+    means = [v["cycle_max_delta_mean"] for v in per_content.values()]
+    pos, rot = np.concatenate(pos_err), np.concatenate(rot_err)
+    result = dict(
+        motion="scripted_stir_fry(n_cycles=4), cycles 2-4", seeds=args.seeds, per_content=per_content,
+        spread_of_means=round(max(means) - min(means), 3),
+        tracking=dict(position_mm_rms=round(float(np.sqrt((pos**2).mean()) * 1000), 2),
+                      position_mm_max=round(float(pos.max() * 1000), 2),
+                      rotation_deg_rms=round(float(np.degrees(np.sqrt((rot**2).mean()))), 2),
+                      rotation_deg_max=round(float(np.degrees(rot.max())), 2)),
+        commit=subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip())
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()

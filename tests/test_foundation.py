@@ -1,0 +1,39 @@
+"""The install itself: import names, the doctor, the idempotent bootstrap."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(*cmd, cwd=ROOT):
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=300)
+
+
+def test_datasets_resolves_to_hugging_face_even_from_the_repository_root():
+    out = run(sys.executable, "-c", "import datasets, stirfry_datasets; print(datasets.__file__); "
+              "print(stirfry_datasets.__file__); import datasets.arrow_dataset")
+    assert out.returncode == 0, out.stderr
+    hf, ours = out.stdout.split()
+    assert "site-packages" in hf and Path(ours).parent == ROOT / "datasets" / "stirfry_datasets"
+
+
+def test_every_directory_has_a_distinct_import_name():
+    out = run(sys.executable, "-c", "import stirfry_tasks, stirfry_datasets, stirfry_eval, lerobot_policy_stirfry")
+    assert out.returncode == 0, out.stderr
+
+
+def test_doctor_reports_a_vulkan_device_and_cuda_state():
+    out = run(str(Path(sys.executable).parent / "stirfry"), "doctor")
+    assert out.returncode == 0, out.stdout + out.stderr
+    vulkan = next(line for line in out.stdout.splitlines() if line.startswith("Vulkan"))
+    assert "llvmpipe" in vulkan or "GPU" in vulkan
+    assert any(line.startswith("CUDA") for line in out.stdout.splitlines())
+    assert "lerobot " in out.stdout and "mani-skill" in out.stdout
+
+
+def test_bootstrap_is_idempotent():
+    out = run("bash", "scripts/bootstrap.sh")
+    assert out.returncode == 0, out.stderr
+    assert "up to date" in out.stderr and "installing" not in out.stderr
