@@ -56,7 +56,12 @@ def _panda_arm_urdf_body() -> str:
     body = text[text.index("<robot"):text.index('<joint name="panda_hand_joint"')]
     body = body[body.index(">") + 1:]
     body = re.sub(r'filename="(franka_description/[^"]+)"', lambda m: f'filename="{src.parent / m.group(1)}"', body)
-    return re.sub(r"<dynamics [^>]*/>", "", body)  # real-robot friction terms SAPIEN does not read
+    return _strip_dynamics(body)
+
+
+def _strip_dynamics(urdf: str) -> str:
+    """Drop the real robot's joint friction terms, which neither SAPIEN nor pytorch_kinematics read."""
+    return re.sub(r"<dynamics [^>]*/>", "", urdf)
 
 
 def _flange_pose(qpos: np.ndarray) -> sapien.Pose:
@@ -64,8 +69,8 @@ def _flange_pose(qpos: np.ndarray) -> sapien.Pose:
     import pytorch_kinematics as pk
     import torch
 
-    urdf = (Path(PACKAGE_ASSET_DIR) / "robots" / "panda" / "panda_stick.urdf").read_bytes()
-    chain = pk.build_serial_chain_from_urdf(urdf, "panda_link8").to(dtype=torch.float64)
+    urdf = (Path(PACKAGE_ASSET_DIR) / "robots" / "panda" / "panda_stick.urdf").read_text()
+    chain = pk.build_serial_chain_from_urdf(_strip_dynamics(urdf).encode(), "panda_link8").to(dtype=torch.float64)
     m = chain.forward_kinematics(torch.tensor(qpos[None], dtype=torch.float64)).get_matrix()[0].numpy()
     return sapien.Pose(m)
 

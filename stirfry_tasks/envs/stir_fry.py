@@ -327,6 +327,10 @@ class StirFryEnv(BaseEnv):
                 impulse += total if b0 is spatula else -total
         return torch.as_tensor(impulse * self.sim_freq, dtype=torch.float32, device=self.device)[None]
 
+    def top_image(self) -> torch.Tensor:
+        """(num_envs, H, W, 3) uint8 top-camera image now, in any obs mode (render on demand, e.g. at 10 Hz)."""
+        return self._get_obs_sensor_data()["top"]["rgb"]
+
     def tool_poses(self) -> torch.Tensor:
         """(num_envs, 12) world [left | right] (x, y, z, roll, pitch, yaw) of the wok and spatula frames."""
         return torch.cat([pose_to_xyzrpy(self.left_agent.tool.pose), pose_to_xyzrpy(self.right_agent.tool.pose)], -1)

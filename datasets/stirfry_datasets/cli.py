@@ -1,0 +1,181 @@
+"""`stirfry-data`: stir-fry demonstrations -> LeRobot v3 datasets.
+
+  stirfry-data generate --root DIR            demonstrator demos x the paper's scales, executed in StirFry-v1
+  stirfry-data import hands FILE... --root DIR   two-hand IMU recordings (CSV / .npy)
+  stirfry-data import maniskill FILE.h5 --root DIR   ManiSkill RecordEpisode trajectories of StirFry-v1
+  stirfry-data augment --source DIR --root DIR   re-execute a dataset's episodes at the paper's scales
+  stirfry-data info DIR                          episodes, splits, frames, features
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from stirfry_tasks.content import CONTENT_TYPES
+
+from . import demonstrator
+from .record import EpisodeSpec, read_splits, write_dataset
+
+TRAIN_SCALES = tuple(round(0.5 + 0.1 * i, 2) for i in range(11))  # 0.5 .. 1.5 step 0.1
+VAL_SCALES = (0.65, 0.75)
+TEST_SCALES = (0.85,)
+PAPER_SPLITS = [("train", s) for s in TRAIN_SCALES] + [("val", s) for s in VAL_SCALES] + [("test", s) for s in TEST_SCALES]
+
+
+def scaled_specs(base: list[EpisodeSpec], splits, contents: list[str]) -> list[EpisodeSpec]:
+    """Every base episode at every (split, scale); env seeds and contents vary per episode."""
+    out = []
+    for b, spec in enumerate(base):
+        demo = demonstrator.Demo(spec.actions[:, :6], spec.actions[:, 6:], spec.phase, spec.cycle)
+        for k, (split, scale) in enumerate(splits):
+            scaled = demonstrator.scale_demo(demo, scale)
+            out.append(EpisodeSpec(scaled.actions, spec.phase, spec.cycle,
+                                   content=contents[(b * len(splits) + k) % len(contents)],
+                                   env_seed=spec.env_seed * 1000 + k, scale=scale, split=split,
+                                   source=spec.source, extra=spec.extra))
+    return out
+
+
+def contents_arg(value: str) -> list[str]:
+    kinds = sorted(CONTENT_TYPES) if value == "mixed" else value.split(",")
+    for k in kinds:
+        if k not in CONTENT_TYPES:
+            raise argparse.ArgumentTypeError(f"unknown content {k!r}; choose from {sorted(CONTENT_TYPES)} or 'mixed'")
+    return kinds
+
+
+def add_writer_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--root", type=Path, required=True, help="dataset folder to create")
+    p.add_argument("--repo-id", default="local/stirfry", help="LeRobot repo id stored in the dataset")
+    p.add_argument("--image-size", type=int, default=96, help="top camera resolution (square)")
+    p.add_argument("--image-hz", type=int, default=10, help="top camera rate (the paper: 10 Hz), held in between")
+    p.add_argument("--particles", type=int, default=200, help="content particles")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --root")
+
+
+def write(args, specs: list[EpisodeSpec], card: str) -> None:
+    root = write_dataset(args.root, args.repo_id, specs, n_episodes=len(specs), image_size=args.image_size,
+                         image_hz=args.image_hz, num_particles=args.particles, overwrite=args.overwrite, card=card)
+    print(f"wrote {len(specs)} episodes to {root}")
+
+
+def cmd_generate(args) -> None:
+    base = []
+    for i in range(args.demos):
+        demo = demonstrator.sample_demo(args.seed + i, n_cycles=args.cycles)
+        base.append(EpisodeSpec(demo.actions, demo.phase, demo.cycle, env_seed=args.seed + i,
+                                source="demonstrator", extra=dict(demo_seed=args.seed + i)))
+    splits = PAPER_SPLITS if args.splits == "paper" else [("train", 1.0)]
+    specs = scaled_specs(base, splits, args.content)
+    card = (f"`stirfry-data generate --demos {args.demos} --cycles {args.cycles} --seed {args.seed} "
+            f"--splits {args.splits}`: the stochastic demonstrator of `stirfry_datasets.demonstrator` (module "
+            "docstring: the wok and spatula models), each demo at every scale of its split.\n")
+    write(args, specs, card)
+
+
+def cmd_import(args) -> None:
+    from . import importers
+
+    if args.kind == "hands":
+        mapping = importers.HandMapping(scale=args.scale, rotation_rpy=tuple(args.rotation))
+        base = [importers.hands_to_episode(f, mapping, args.content[0], env_seed=args.seed + i)
+                for i, f in enumerate(args.files)]
+        card = f"Imported from two-hand recordings {[Path(f).name for f in args.files]} with {mapping}.\n"
+    else:
+        base = []
+        for f in args.files:
+            specs, kwargs = importers.maniskill_episodes(f)
+            base += specs
+            args.particles = kwargs.get("num_particles", args.particles)
+        card = f"Imported from ManiSkill RecordEpisode files {[Path(f).name for f in args.files]}, re-executed.\n"
+    specs = scaled_specs(base, PAPER_SPLITS, args.content) if args.splits == "paper" else base
+    write(args, specs, card)
+
+
+def cmd_augment(args) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    source = read_splits(args.source)
+    ds = LeRobotDataset(args.source_repo_id, root=args.source)
+    base = []
+    for rec in source["episodes"]:
+        if rec["scale"] != 1.0:
+            continue
+        frames = ds.hf_dataset.filter(lambda x, i=rec["episode_index"]: x["episode_index"] == i)
+        base.append(EpisodeSpec(np.asarray(frames["action"], dtype=np.float64), np.asarray(frames["phase"])[:, 0],
+                                np.asarray(frames["cycle"])[:, 0], content=rec["content"], env_seed=rec["env_seed"],
+                                source=rec["source"]))
+    if not base:
+        raise ValueError(f"{args.source}: no scale-1.0 episodes to augment")
+    write(args, scaled_specs(base, PAPER_SPLITS, args.content or [b.content for b in base]),
+          f"`stirfry-data augment` of {args.source} ({len(base)} base episodes) at the paper's scales.\n")
+
+
+def cmd_info(args) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(args.repo_id, root=args.root)
+    splits = read_splits(args.root)
+    print(f"{args.root}: {meta.total_episodes} episodes, {meta.total_frames} frames at {meta.fps} fps, "
+          f"robot {meta.robot_type}")
+    for name, eps in splits["splits"].items():
+        scales = sorted({splits["episodes"][e]["scale"] for e in eps})
+        print(f"  {name:<5} {len(eps):>3} episodes, scales {scales}")
+    for key, ft in meta.features.items():
+        print(f"  {key:<32} {ft['dtype']:<8} {tuple(ft['shape'])}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="stirfry-data", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    g = sub.add_parser("generate", help="demonstrator demos at the paper's scales, executed in StirFry-v1")
+    add_writer_args(g)
+    g.add_argument("--demos", type=int, default=1, help="base demonstrations (each is executed at every scale)")
+    g.add_argument("--cycles", type=int, default=4, help="stir-fry cycles per demonstration")
+    g.add_argument("--content", type=contents_arg, default=["rice"], help="rice | vegetables | sauce | a,b | mixed")
+    g.add_argument("--splits", choices=["paper", "none"], default="paper",
+                   help="paper: train 0.5-1.5 step 0.1, val 0.65/0.75, test 0.85; none: scale 1 only")
+    g.add_argument("--seed", type=int, default=0)
+    g.set_defaults(func=cmd_generate)
+
+    i = sub.add_parser("import", help="import recordings")
+    i.add_argument("kind", choices=["hands", "maniskill"])
+    i.add_argument("files", nargs="+", type=Path)
+    add_writer_args(i)
+    i.add_argument("--scale", type=float, default=None, help="hands: human->robot scale (default: fitted)")
+    i.add_argument("--rotation", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("ROLL", "PITCH", "YAW"),
+                   help="hands: recording frame -> world rotation")
+    i.add_argument("--content", type=contents_arg, default=["rice"])
+    i.add_argument("--splits", choices=["paper", "none"], default="none")
+    i.add_argument("--seed", type=int, default=0)
+    i.set_defaults(func=cmd_import)
+
+    a = sub.add_parser("augment", help="re-execute a dataset's scale-1 episodes at the paper's scales")
+    a.add_argument("--source", type=Path, required=True)
+    a.add_argument("--source-repo-id", default="local/stirfry")
+    add_writer_args(a)
+    a.add_argument("--content", type=contents_arg, default=None)
+    a.set_defaults(func=cmd_augment)
+
+    n = sub.add_parser("info", help="summarise a dataset")
+    n.add_argument("root", type=Path)
+    n.add_argument("--repo-id", default="local/stirfry")
+    n.set_defaults(func=cmd_info)
+
+    args = parser.parse_args(argv)
+    try:
+        args.func(args)
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
+        print(f"stirfry-data: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,154 @@
+"""A stochastic, human-like bimanual stir-fry demonstrator.
+
+**Wok (leader, left arm).** The canonical motion of `stirfry_tasks.motions` — static phase a, then K cycles of
+push forward b, rotate/tilt c, pull back d between connection points, minimum-jerk within each phase —
+with a human's variation drawn per demo: tempo (a speed factor in `DEMO_TEMPO_RANGE`), push / lift / tilt
+amplitudes (±15 %), the static phase (0.4-0.8 s), per-cycle phase durations (±8 %) and amplitudes (±6 %),
+and tremor: band-limited noise (1 mm, 0.3 deg RMS) from white noise through a 4 Hz low-pass.
+
+**Spatula (follower, right arm).** The spatula works *in the wok's frame* and its motion depends on the
+wok's history, nonlinearly and with lag, so it is not a function of the current wok pose:
+
+1. Memory: an exponentially filtered forward speed of the wok, e(t) (time constant 0.25 s), and the wok's
+   pitch rate.
+2. Agitation relative to the wok: the blade lags the wok's travel and strokes the content,
+   dx = -A_x tanh(e / v0), a sideways sweep that grows with |e|, and a blade pitch stroke
+   k_p tanh(pitch rate / w0).
+3. Contact and free motion alternate: while the wok translates (phases b, d) the blade scrapes the bowl
+   (held at `clearance` above the inner surface at its current spot); while the wok tilts (phase c) it lifts
+   off by up to `lift` to let the content flip, and comes back down smoothly.
+4. The resulting target (wok pose composed with the local blade pose) passes through a critically damped
+   second-order filter (natural frequency `omega`), a human arm's low-pass: the spatula lags the wok by
+   roughly 2/omega.
+5. Tremor as for the wok, drawn independently.
+
+The demonstrator's own randomness for the spatula (tremor and ±10 % jitter of the coupling gains) is drawn
+from its own generator, so two samples for the same wok motion give the *floor* of what any model can
+reproduce (`follower(left, rng)` with two seeds).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+from scipy.spatial.transform import Rotation
+
+from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK, WOK_REST_POSITION
+from stirfry_tasks.motions import DEMO_TEMPO_RANGE, PHASES, CycleShape, connection_points, min_jerk
+
+TILT = PHASES.index("c")
+
+
+@dataclass(frozen=True)
+class Coupling:
+    lag_speed: float = 0.025     # A_x [m]: how far the blade trails the wok's travel
+    sweep: float = 0.015         # sideways sweep amplitude [m]
+    v0: float = 0.25             # speed scale of the tanh [m/s]
+    pitch_stroke: float = 0.25   # blade pitch stroke [rad]
+    w0: float = 1.5              # pitch-rate scale [rad/s]
+    clearance: float = 0.035     # blade centre above the inner surface while scraping [m]
+    lift: float = 0.04           # extra height in the tilt phase [m]
+    omega: float = 18.0          # arm low-pass natural frequency [rad/s]
+    memory: float = 0.25         # time constant of e(t) [s]
+
+    def jittered(self, rng: np.random.Generator, rel: float = 0.10) -> "Coupling":
+        return Coupling(**{k: v * (1 + rng.uniform(-rel, rel)) for k, v in self.__dict__.items()})
+
+
+@dataclass
+class Demo:
+    left: np.ndarray    # (T, 6) world-frame wok poses
+    right: np.ndarray   # (T, 6) world-frame spatula poses
+    phase: np.ndarray   # (T,) 0..3 = a, b, c, d
+    cycle: np.ndarray   # (T,) 0 in phase a, then 1..K
+
+    @property
+    def actions(self) -> np.ndarray:
+        return np.concatenate([self.left, self.right], axis=1)
+
+
+def tremor(rng: np.random.Generator, n: int, dt: float, pos_rms: float = 0.001, rot_rms: float = np.radians(0.3)):
+    """(n, 6) band-limited noise: white noise through a 4 Hz zero-phase Butterworth low-pass."""
+    sos = butter(2, 4.0, fs=1.0 / dt, output="sos")
+    x = sosfiltfilt(sos, rng.standard_normal((n + 64, 6)), axis=0)[32:-32]
+    x /= x.std(axis=0, keepdims=True) + 1e-12
+    return x * np.array([pos_rms] * 3 + [rot_rms] * 3)
+
+
+def wok_motion(rng: np.random.Generator, n_cycles: int, dt: float, tempo: float | None = None) -> tuple:
+    """A human-like wok trajectory: (left[T, 6], phase[T], cycle[T])."""
+    tempo = rng.uniform(*DEMO_TEMPO_RANGE) if tempo is None else tempo
+    base = CycleShape()
+    shape = CycleShape(push=base.push * rng.uniform(0.85, 1.15), lift=base.lift * rng.uniform(0.85, 1.15),
+                       tilt=base.tilt * rng.uniform(0.85, 1.15), static=rng.uniform(0.4, 0.8)).scaled(tempo)
+    n_static = int(round(shape.static / dt))
+    rest = connection_points(shape)[0]
+    poses, phases, cycles = [np.repeat(rest[None], n_static, 0)], [np.zeros(n_static, int)], [np.zeros(n_static, int)]
+    for k in range(n_cycles):
+        wobble = CycleShape(push=shape.push * rng.uniform(0.94, 1.06), lift=shape.lift,
+                            tilt=shape.tilt * rng.uniform(0.94, 1.06))
+        points = connection_points(wobble)
+        for p, duration in enumerate(shape.durations):
+            n = max(2, int(round(duration * rng.uniform(0.92, 1.08) / dt)))
+            s = min_jerk(np.arange(1, n + 1) / n)[:, None]
+            poses.append(points[p] + s * (points[p + 1] - points[p]))
+            phases.append(np.full(n, p + 1))
+            cycles.append(np.full(n, k + 1))
+    left = np.concatenate(poses)
+    return left + tremor(rng, len(left), dt), np.concatenate(phases), np.concatenate(cycles)
+
+
+def _inner_surface_z(x: float, y: float) -> float:
+    """Height of the bowl's inner surface below the rim plane at (x, y) in the wok frame."""
+    r2 = min(x * x + y * y, WOK.rim_radius**2)
+    return WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - r2)
+
+
+def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Generator,
+             coupling: Coupling = Coupling()) -> np.ndarray:
+    """(T, 6) spatula poses for a wok trajectory; see the module docstring for the model."""
+    c = coupling.jittered(rng)
+    home = SPATULA_REST_POSITION - WOK_REST_POSITION  # blade position in the wok frame at rest
+    vel = np.gradient(left[:, 0], dt)
+    pitch_rate = np.gradient(left[:, 4], dt)
+    alpha = dt / (c.memory + dt)
+    e, height, targets = 0.0, 0.0, []
+    for t in range(len(left)):
+        e += alpha * (vel[t] - e)
+        drive = np.tanh(e / c.v0)
+        local = home + np.array([-c.lag_speed * drive, c.sweep * drive * abs(drive), 0.0])
+        # contact (b, d, a) vs free (c) motion, blended so the height is continuous
+        height += (dt / 0.08) * ((c.lift if phase[t] == TILT else 0.0) - height)
+        local[2] = _inner_surface_z(local[0], local[1]) + c.clearance + height
+        blade_rpy = np.array([0.0, c.pitch_stroke * np.tanh(pitch_rate[t] / c.w0), 0.0])
+        wok_rot = Rotation.from_euler("xyz", left[t, 3:6])
+        world_p = left[t, :3] + wok_rot.apply(local)
+        world_rpy = (wok_rot * Rotation.from_euler("xyz", blade_rpy)).as_euler("xyz")
+        targets.append(np.concatenate([world_p, world_rpy]))
+    targets = np.array(targets)
+    # critically damped second-order low-pass (semi-implicit Euler), starting at rest on the first target
+    y, v, out = targets[0].copy(), np.zeros(6), []
+    for target in targets:
+        v += dt * (c.omega**2 * (target - y) - 2 * c.omega * v)
+        y = y + dt * v
+        out.append(y.copy())
+    return np.array(out) + tremor(rng, len(targets), dt)
+
+
+def sample_demo(seed: int, n_cycles: int = 4, dt: float = 0.02) -> Demo:
+    """One demonstration; the wok and the spatula draw from independent streams of `seed`."""
+    wok_rng, spatula_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    left, phase, cycle = wok_motion(wok_rng, n_cycles, dt)
+    return Demo(left, follower(left, phase, dt, spatula_rng), phase, cycle)
+
+
+def scale_demo(demo: Demo, scale: float) -> Demo:
+    """Scaled augmentation (the paper's): every pose dimension of both arms is scaled about that arm's
+    time-averaged pose in this demo, p'(t) = mean + scale * (p(t) - mean); time, phases and cycles are kept."""
+    def about_mean(x):
+        mean = x.mean(axis=0, keepdims=True)
+        return mean + scale * (x - mean)
+
+    return Demo(about_mean(demo.left), about_mean(demo.right), demo.phase, demo.cycle)

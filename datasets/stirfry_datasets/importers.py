@@ -1,0 +1,205 @@
+"""Bring existing recordings in: two-hand IMU exports (CSV / .npy) and ManiSkill `RecordEpisode` files.
+
+**Hand recordings.** A CSV with a header, or a .npy array, one row per sample:
+
+* CSV columns: `t` (seconds), `{left,right}_{x,y,z}` (metres), and the orientation either as
+  `{left,right}_{qw,qx,qy,qz}` or as `{left,right}_{roll,pitch,yaw}` (radians, R = Rz Ry Rx). Xsens-style
+  prefixes `LeftHand_` / `RightHand_` are accepted for `left_` / `right_`.
+* .npy: shape (T, 13) = [t, left xyz rpy, right xyz rpy] or (T, 15) = [t, left xyz qwxyz, right xyz qwxyz].
+
+**Human -> robot mapping** (`HandMapping`), applied per hand h with its tool's rest pose (p_h0, R = I):
+p_robot(t) = p_h0 + R_map · s · (p(t) − mean_t p), R_robot(t) = R_map · R(t) · R(0)ᵀ · R_mapᵀ.
+R_map (given as roll/pitch/yaw) turns the recording frame into the world frame (x forward, z up); s is given,
+or fitted so that the left hand's forward excursion (5th–95th percentile) equals the canonical push amplitude;
+orientations are taken relative to the first sample, since an IMU's absolute heading is arbitrary. The result
+is resampled to the control rate (linear in position, slerp in rotation), validated (NaN, monotonic time,
+reachability, each error naming file and row), labelled with phases/cycles from the wok's motion, and then
+executed in StirFry-v1.
+
+**ManiSkill trajectories.** `RecordEpisode` .h5 + .json of StirFry-v1 with `pd_ee_pose` control: each
+episode's actions are re-executed from its recorded reset seed (physx_cpu is deterministic), so images and
+content state are regenerated exactly.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+import stirfry_tasks
+from stirfry_tasks.motions import CycleShape, rest_poses
+
+from .record import EpisodeSpec, validate_actions
+
+ORIENTATIONS = {"quat": ("qw", "qx", "qy", "qz"), "rpy": ("roll", "pitch", "yaw")}
+ALIASES = {"lefthand_": "left_", "righthand_": "right_"}
+
+
+@dataclass(frozen=True)
+class HandMapping:
+    scale: float | None = None                      # None: fitted to the canonical push amplitude
+    rotation_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def apply(self, hands: dict[str, tuple[np.ndarray, Rotation]]) -> dict[str, np.ndarray]:
+        r_map = Rotation.from_euler("xyz", self.rotation_rpy)
+        scale = self.scale
+        if scale is None:
+            forward = r_map.apply(hands["left"][0] - hands["left"][0].mean(0))[:, 0]
+            excursion = np.percentile(forward, 95) - np.percentile(forward, 5)
+            if excursion < 1e-6:
+                raise ValueError("cannot fit the scale: the left hand does not move; pass --scale")
+            scale = CycleShape().push / excursion
+        out = {}
+        for (name, (pos, rot)), rest in zip(hands.items(), rest_poses()):
+            p = rest[:3] + scale * r_map.apply(pos - pos.mean(0))
+            relative = r_map * rot * rot[0].inv() * r_map.inv()
+            out[name] = np.concatenate([p, relative.as_euler("xyz")], axis=1)
+        return out
+
+
+def _read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise ValueError(f"{path}: empty file") from None
+        cols = [h.strip().lower() for h in header]
+        for alias, canon in ALIASES.items():
+            cols = [c.replace(alias, canon) if c.startswith(alias) else c for c in cols]
+        rows = []
+        for i, row in enumerate(reader, start=2):
+            if len(row) != len(cols):
+                raise ValueError(f"{path}: line {i} has {len(row)} fields, the header has {len(cols)}")
+            try:
+                rows.append([float(x) for x in row])
+            except ValueError:
+                raise ValueError(f"{path}: line {i} has a non-numeric field") from None
+    data = np.array(rows, dtype=np.float64).reshape(-1, len(cols))
+    return data, {c: data[:, j] for j, c in enumerate(cols)}
+
+
+def read_hands(path: Path) -> tuple[np.ndarray, dict[str, tuple[np.ndarray, Rotation]]]:
+    """-> (timestamps[T], {"left": (positions[T, 3], rotations), "right": ...}); validated."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(path)
+    if path.suffix == ".npy":
+        arr = np.load(path)
+        if arr.ndim != 2 or arr.shape[1] not in (13, 15):
+            raise ValueError(f"{path}: expected shape (T, 13) [t, left xyz rpy, right xyz rpy] or (T, 15) with "
+                             f"quaternions, got {arr.shape}")
+        k = 6 if arr.shape[1] == 13 else 7
+        kind = "rpy" if k == 6 else "quat"
+        columns = {"t": arr[:, 0]}
+        for h, start in (("left", 1), ("right", 1 + k)):
+            for j, axis in enumerate(("x", "y", "z") + ORIENTATIONS[kind]):
+                columns[f"{h}_{axis}"] = arr[:, start + j]
+        data = arr
+    else:
+        data, columns = _read_csv(path)
+    missing = [c for c in ("t", "left_x", "left_y", "left_z", "right_x", "right_y", "right_z") if c not in columns]
+    kinds = [k for k, names in ORIENTATIONS.items() if all(f"{h}_{n}" in columns for h in ("left", "right") for n in names)]
+    if missing or not kinds:
+        need = missing + ([] if kinds else ["{left,right}_{qw,qx,qy,qz} or {left,right}_{roll,pitch,yaw}"])
+        raise ValueError(f"{path}: missing columns: {', '.join(need)}")
+    bad = np.nonzero(~np.isfinite(data).all(axis=1))[0]
+    if len(bad):
+        raise ValueError(f"{path}: data row {bad[0]} contains NaN/inf")
+    t = columns["t"]
+    if len(t) < 2:
+        raise ValueError(f"{path}: needs at least 2 samples")
+    back = np.nonzero(np.diff(t) <= 0)[0]
+    if len(back):
+        raise ValueError(f"{path}: timestamps not strictly increasing at data row {back[0] + 1} "
+                         f"({t[back[0]]} -> {t[back[0] + 1]})")
+    hands = {}
+    for h in ("left", "right"):
+        pos = np.stack([columns[f"{h}_{a}"] for a in "xyz"], 1)
+        if kinds[0] == "quat":
+            q = np.stack([columns[f"{h}_{n}"] for n in ORIENTATIONS["quat"]], 1)
+            norm = np.linalg.norm(q, axis=1)
+            zero = np.nonzero(norm < 1e-6)[0]
+            if len(zero):
+                raise ValueError(f"{path}: {h} quaternion is zero at data row {zero[0]}")
+            rot = Rotation.from_quat(q / norm[:, None], scalar_first=True)
+        else:
+            rot = Rotation.from_euler("xyz", np.stack([columns[f"{h}_{n}"] for n in ORIENTATIONS["rpy"]], 1))
+        hands[h] = (pos, rot)
+    return t, hands
+
+
+def resample(t: np.ndarray, poses: np.ndarray, fps: int) -> np.ndarray:
+    """(T, 6) xyz+rpy at arbitrary times -> uniform `fps` (linear position, slerp rotation)."""
+    grid = np.arange(t[0], t[-1] + 1e-9, 1.0 / fps)
+    pos = np.stack([np.interp(grid, t, poses[:, i]) for i in range(3)], 1)
+    rot = Slerp(t, Rotation.from_euler("xyz", poses[:, 3:6]))(grid).as_euler("xyz")
+    return np.concatenate([pos, rot], 1)
+
+
+def label_phases(left: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Phase/cycle labels from the wok's motion: a until it first moves forward; in each cycle b up to the
+    most forward point, c until the strongest tilt after it, d to the next cycle start (the env's rule)."""
+    forward = left[:, 0] - left[0, 0]
+    starts, armed = [], True
+    for i, f in enumerate(forward):
+        if armed and f > stirfry_tasks.StirFryEnv.cycle_start:
+            starts.append(i)
+            armed = False
+        elif f < stirfry_tasks.StirFryEnv.cycle_rearm:
+            armed = True
+    phase, cycle = np.zeros(len(left), int), np.zeros(len(left), int)
+    bounds = starts + [len(left)]
+    for k, (s, e) in enumerate(zip(bounds[:-1], bounds[1:]), start=1):
+        cycle[s:e] = k
+        peak = s + int(np.argmax(forward[s:e]))
+        tilt = peak + int(np.argmax(np.abs(left[peak:e, 4])))
+        phase[s:peak], phase[peak:tilt], phase[tilt:e] = 1, 2, 3
+    return phase, cycle
+
+
+def hands_to_episode(path: Path, mapping: HandMapping, content: str, env_seed: int) -> EpisodeSpec:
+    t, hands = read_hands(path)
+    mapped = mapping.apply(hands)
+    fps = stirfry_tasks.CONTROL_FREQ
+    left, right = (resample(t, mapped[h], fps) for h in ("left", "right"))
+    actions = np.concatenate([left, right], 1)
+    validate_actions(actions, str(path))
+    phase, cycle = label_phases(left, 1.0 / fps)
+    return EpisodeSpec(actions, phase, cycle, content=content, env_seed=env_seed, source=f"hands:{Path(path).name}")
+
+
+def maniskill_episodes(h5_path: Path) -> tuple[list[EpisodeSpec], dict]:
+    """(episodes, env kwargs) of a ManiSkill RecordEpisode file pair (.h5 + .json) of StirFry-v1 in pd_ee_pose."""
+    import h5py
+
+    h5_path = Path(h5_path)
+    meta_path = h5_path.with_suffix(".json")
+    if not meta_path.exists():
+        raise FileNotFoundError(f"{meta_path}: RecordEpisode writes a .json beside the .h5; both are needed")
+    meta = json.loads(meta_path.read_text())
+    env_info = meta.get("env_info", {})
+    if env_info.get("env_id") != "StirFry-v1":
+        raise ValueError(f"{meta_path}: env_id is {env_info.get('env_id')!r}, only StirFry-v1 trajectories import")
+    kwargs = env_info.get("env_kwargs", {})
+    if kwargs.get("control_mode", "pd_ee_pose") != "pd_ee_pose":
+        raise ValueError(f"{meta_path}: control_mode {kwargs['control_mode']!r}; record with pd_ee_pose")
+    specs = []
+    with h5py.File(h5_path, "r") as f:
+        for ep in meta["episodes"]:
+            key = f"traj_{ep['episode_id']}"
+            if key not in f:
+                raise ValueError(f"{h5_path}: {key} listed in the .json is missing")
+            actions = np.asarray(f[key]["actions"], dtype=np.float64).reshape(-1, 12)
+            validate_actions(actions, f"{h5_path}:{key}")
+            seed = ep.get("reset_kwargs", {}).get("seed", ep.get("episode_seed", 0))
+            seed = int(np.atleast_1d(seed)[0])
+            phase, cycle = label_phases(actions[:, :6], 1.0 / stirfry_tasks.CONTROL_FREQ)
+            specs.append(EpisodeSpec(actions, phase, cycle, content=kwargs.get("content", "rice"), env_seed=seed,
+                                     source=f"maniskill:{h5_path.name}:{key}"))
+    return specs, kwargs

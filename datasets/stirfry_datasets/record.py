@@ -1,0 +1,200 @@
+"""Execute bimanual trajectories in StirFry-v1 and write them as LeRobot v3 datasets (LeRobot's own API).
+
+One episode = one trajectory of commanded 12-D tool poses executed from a reset. Each frame t holds the
+observation before action t (achieved tool poses, joint state, top image, content state) and action t.
+The top camera is rendered at `image_hz` (the paper's camera runs at 10 Hz) and held in between, which is
+what a 10 Hz camera gives a 50 Hz controller.
+
+Writes are atomic: the dataset is built in a temporary folder beside `root` and renamed into place only when
+complete; an existing `root` is refused unless `overwrite=True`.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import stirfry_tasks
+from stirfry_tasks.motions import PHASES
+
+ROBOT_TYPE = "bimanual_panda_wok_spatula"
+POSE_NAMES = [f"{arm}_{d}" for arm in ("left", "right") for d in ("x", "y", "z", "roll", "pitch", "yaw")]
+ENV_STATE_NAMES = ["displacement", "centroid_x", "centroid_y", "centroid_z", "spill_fraction"]
+JOINT_NAMES = [f"{arm}_joint{i}" for arm in ("left", "right") for i in range(1, 8)]
+SPLITS_FILE = "meta/stirfry_episodes.json"
+
+
+def features(image_size: int) -> dict:
+    f32 = "float32"
+    return {
+        "observation.state": dict(dtype=f32, shape=(12,), names=POSE_NAMES),
+        "observation.images.top": dict(dtype="video", shape=(image_size, image_size, 3),
+                                       names=["height", "width", "channels"]),
+        "observation.environment_state": dict(dtype=f32, shape=(5,), names=ENV_STATE_NAMES),
+        "action": dict(dtype=f32, shape=(12,), names=POSE_NAMES),
+        "joints.position": dict(dtype=f32, shape=(14,), names=JOINT_NAMES),
+        "joints.velocity": dict(dtype=f32, shape=(14,), names=JOINT_NAMES),
+        "phase": dict(dtype="int64", shape=(1,), names=["phase"]),
+        "cycle": dict(dtype="int64", shape=(1,), names=["cycle"]),
+        "scale": dict(dtype=f32, shape=(1,), names=["scale"]),
+    }
+
+
+@dataclass
+class EpisodeSpec:
+    """What to execute, and the metadata a loader picks splits by."""
+
+    actions: np.ndarray          # (T, 12) commanded world-frame tool poses
+    phase: np.ndarray            # (T,) index into PHASES
+    cycle: np.ndarray            # (T,)
+    content: str = "rice"
+    env_seed: int = 0
+    scale: float = 1.0
+    split: str = "train"
+    source: str = "demonstrator"
+    extra: dict = field(default_factory=dict)
+
+    def meta(self) -> dict:
+        return dict(content=self.content, env_seed=self.env_seed, scale=self.scale, split=self.split,
+                    source=self.source, frames=len(self.actions), **self.extra)
+
+
+def validate_actions(actions: np.ndarray, where: str) -> None:
+    """One clear error for NaN, wrong shape or poses the arms cannot reach, naming the row."""
+    actions = np.asarray(actions)
+    if actions.ndim != 2 or actions.shape[1] != 12:
+        raise ValueError(f"{where}: expected (T, 12) poses [left xyz rpy | right xyz rpy], got shape {actions.shape}")
+    bad = np.nonzero(~np.isfinite(actions).all(axis=1))[0]
+    if len(bad):
+        raise ValueError(f"{where}: row {bad[0]} contains NaN/inf")
+    from stirfry_tasks.agents import LEFT_BASE, RIGHT_BASE
+
+    for arm, base, cols in (("left", LEFT_BASE, slice(0, 3)), ("right", RIGHT_BASE, slice(6, 9))):
+        reach = np.linalg.norm(actions[:, cols] - base.p, axis=1)
+        low = actions[:, cols][:, 2] < 0.02
+        out = np.nonzero((reach > 0.80) | low)[0]
+        if len(out):
+            r = out[0]
+            raise ValueError(f"{where}: row {r}: {arm} tool pose {np.round(actions[r, cols], 3).tolist()} is unreachable "
+                             f"({reach[r]:.2f} m from its arm base, limit 0.80 m; z must be >= 0.02 m above the table)")
+
+
+def execute(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: int) -> Iterator[dict]:
+    """Run one episode in StirFry-v1 and yield LeRobot frames."""
+    fps = stirfry_tasks.CONTROL_FREQ
+    hold = max(1, round(fps / image_hz))
+    env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content=spec.content,
+                   num_particles=num_particles, top_camera_size=image_size, max_episode_steps=len(spec.actions) + 1)
+    try:
+        env.reset(seed=spec.env_seed)
+        u = env.unwrapped
+        info = u.get_info()
+        image = None
+        for t, action in enumerate(spec.actions):
+            if t % hold == 0:
+                image = u.top_image()[0].cpu().numpy()
+            qpos = np.concatenate([a.robot.get_qpos()[0].cpu().numpy() for a in u.agent.agents])
+            qvel = np.concatenate([a.robot.get_qvel()[0].cpu().numpy() for a in u.agent.agents])
+            env_state = np.concatenate([[info["displacement"][0].item()], info["centroid"][0].cpu().numpy(),
+                                        [info["spill_fraction"][0].item()]])
+            yield {
+                "observation.state": info["tool_poses"][0].cpu().numpy().astype(np.float32),
+                "observation.images.top": image,
+                "observation.environment_state": env_state.astype(np.float32),
+                "action": np.asarray(action, dtype=np.float32),
+                "joints.position": qpos.astype(np.float32),
+                "joints.velocity": qvel.astype(np.float32),
+                "phase": np.array([spec.phase[t]], dtype=np.int64),
+                "cycle": np.array([spec.cycle[t]], dtype=np.int64),
+                "scale": np.array([spec.scale], dtype=np.float32),
+                "task": f"stir-fry {spec.content}",
+            }
+            *_, info = env.step(action)
+    finally:
+        env.close()
+
+
+def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *, n_episodes: int | None = None,
+                  image_size: int = 96, image_hz: int = 10, num_particles: int = 200, overwrite: bool = False,
+                  card: str = "") -> Path:
+    """Execute `episodes` and write them as one LeRobot dataset at `root`, atomically."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = Path(root).resolve()
+    if root.exists() and not overwrite:
+        raise FileExistsError(f"{root} exists; pass --overwrite to replace it")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
+    tmp_root = staging / "dataset"
+    try:
+        ds = LeRobotDataset.create(repo_id=repo_id, fps=stirfry_tasks.CONTROL_FREQ, features=features(image_size),
+                                   root=tmp_root, robot_type=ROBOT_TYPE, use_videos=True)
+        records = []
+        for index, spec in enumerate(tqdm(episodes, total=n_episodes, desc="episodes", unit="ep")):
+            for frame in execute(spec, image_size, image_hz, num_particles):
+                ds.add_frame(frame)
+            ds.save_episode()
+            records.append(dict(episode_index=index, **spec.meta()))
+        ds.finalize()
+        images = tmp_root / "images"  # LeRobot's frame staging folder, empty once videos are encoded
+        if images.exists() and not any(p.is_file() for p in images.rglob("*")):
+            shutil.rmtree(images)
+        if not records:
+            raise ValueError("no episodes to write")
+        splits = {s: [r["episode_index"] for r in records if r["split"] == s] for s in ("train", "val", "test")}
+        (tmp_root / SPLITS_FILE).write_text(json.dumps(dict(splits=splits, episodes=records), indent=2) + "\n")
+        (tmp_root / "README.md").write_text(dataset_card(repo_id, records, image_size, image_hz, num_particles, card))
+        if root.exists():
+            trash = staging / "replaced"
+            root.rename(trash)
+        tmp_root.rename(root)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return root
+
+
+def read_splits(root: Path) -> dict:
+    path = Path(root) / SPLITS_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"{path} missing: not a stirfry dataset (write it with stirfry-data)")
+    return json.loads(path.read_text())
+
+
+def dataset_card(repo_id: str, records: list[dict], image_size: int, image_hz: int, num_particles: int, extra: str) -> str:
+    frames = sum(r["frames"] for r in records)
+    rows = "\n".join(f"| {r['episode_index']} | {r['split']} | {r['scale']:.2f} | {r['content']} | {r['source']} | "
+                     f"{r['env_seed']} | {r['frames']} |" for r in records)
+    return f"""---
+tags: [LeRobot, robotics, stir-fry, bimanual, maniskill]
+---
+# {repo_id}
+
+Bimanual robot stir-fry demonstrations (Liu et al., RA-L 2022) executed in the ManiSkill task `StirFry-v1`
+(package `stirfry`): a Franka Panda holding a wok (left) and one holding a spatula (right), semi-fluid content
+of {num_particles} particles. LeRobot v3 format, {stirfry_tasks.CONTROL_FREQ} fps, robot type `{ROBOT_TYPE}`.
+
+## How it was made
+{extra}
+Every episode was executed from a seeded reset of `StirFry-v1` (sim {stirfry_tasks.SIM_FREQ} Hz, control
+{stirfry_tasks.CONTROL_FREQ} Hz). `action` is the commanded 12-D world-frame tool pose [left | right]
+(x, y, z, roll, pitch, yaw; R = Rz(yaw) Ry(pitch) Rx(roll)); `observation.state` the achieved one before the
+action. `observation.images.top`: the top-down camera at (0.5, 0, 1.3) m, {image_size}x{image_size},
+rendered at {image_hz} Hz and held in between. `observation.environment_state`: {", ".join(ENV_STATE_NAMES)}
+(privileged, from the simulator). `phase`: index into {list(PHASES)} (static, push, tilt, pull back);
+`cycle`: 0 in the static phase, then 1..K. `scale`: the augmentation scale (each pose dimension of both arms
+scaled about that arm's time-averaged pose, time kept, then re-executed). Splits and per-episode metadata:
+`{SPLITS_FILE}`.
+
+## Episodes ({len(records)}, {frames} frames)
+| episode | split | scale | content | source | env seed | frames |
+| --- | --- | --- | --- | --- | --- | --- |
+{rows}
+"""
