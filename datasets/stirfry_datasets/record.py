@@ -134,29 +134,32 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *, 
     root.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
     tmp_root = staging / "dataset"
+    ds = None
     try:
         ds = LeRobotDataset.create(repo_id=repo_id, fps=stirfry_tasks.CONTROL_FREQ, features=features(image_size),
                                    root=tmp_root, robot_type=ROBOT_TYPE, use_videos=True)
         records = []
         for index, spec in enumerate(tqdm(episodes, total=n_episodes, desc="episodes", unit="ep")):
+            validate_actions(spec.actions, f"episode {index} ({spec.source})")
             for frame in execute(spec, image_size, image_hz, num_particles):
                 ds.add_frame(frame)
             ds.save_episode()
             records.append(dict(episode_index=index, **spec.meta()))
+        if not records:
+            raise ValueError("no episodes to write")
         ds.finalize()
         images = tmp_root / "images"  # LeRobot's frame staging folder, empty once videos are encoded
         if images.exists() and not any(p.is_file() for p in images.rglob("*")):
             shutil.rmtree(images)
-        if not records:
-            raise ValueError("no episodes to write")
         splits = {s: [r["episode_index"] for r in records if r["split"] == s] for s in ("train", "val", "test")}
         (tmp_root / SPLITS_FILE).write_text(json.dumps(dict(splits=splits, episodes=records), indent=2) + "\n")
         (tmp_root / "README.md").write_text(dataset_card(repo_id, records, image_size, image_hz, num_particles, card))
         if root.exists():
-            trash = staging / "replaced"
-            root.rename(trash)
+            root.rename(staging / "replaced")
         tmp_root.rename(root)
     finally:
+        if ds is not None:
+            ds.finalize()  # idempotent; closes LeRobot's writers so nothing writes into staging after removal
         shutil.rmtree(staging, ignore_errors=True)
     return root
 

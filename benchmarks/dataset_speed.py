@@ -1,0 +1,70 @@
+"""Dataset throughput: frames/s of `generate` (sim + top camera + video encoding) and of a hand-recording
+import, against the bare simulation of the same actions in the same process; dataset MB per demo-minute.
+
+Writes benchmarks/results/dataset_speed.json.   Usage: python benchmarks/dataset_speed.py [--cycles 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import gymnasium as gym
+
+import stirfry_tasks
+from stirfry_datasets import demonstrator, importers
+from stirfry_datasets.record import EpisodeSpec, write_dataset
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from test_datasets import write_hands_csv  # noqa: E402  the same fake IMU export the tests use
+
+RESULTS = Path(__file__).parent / "results" / "dataset_speed.json"
+
+
+def folder_mb(path: Path) -> float:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file()) / 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cycles", type=int, default=4)
+    args = parser.parse_args()
+    demo = demonstrator.sample_demo(0, n_cycles=args.cycles)
+    frames = len(demo.actions)
+    env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu")
+    env.reset(seed=0)
+    start = time.perf_counter()
+    for a in demo.actions:
+        env.step(a)
+    bare = frames / (time.perf_counter() - start)
+    env.close()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        start = time.perf_counter()
+        root = write_dataset(tmp / "gen", "local/bench", [EpisodeSpec(demo.actions, demo.phase, demo.cycle)])
+        generate = frames / (time.perf_counter() - start)
+        size = folder_mb(root)
+        write_hands_csv(tmp / "hands.csv", demo)
+        start = time.perf_counter()
+        spec = importers.hands_to_episode(tmp / "hands.csv", importers.HandMapping(scale=1.0), "rice", 0)
+        write_dataset(tmp / "imp", "local/bench", [spec])
+        imported = len(spec.actions) / (time.perf_counter() - start)
+    minutes = frames / stirfry_tasks.CONTROL_FREQ / 60
+    result = dict(
+        frames=frames, image="96x96 top camera at 10 Hz, AV1 video", particles=200,
+        bare_sim_frames_per_s=round(bare, 1), generate_frames_per_s=round(generate, 1),
+        generate_vs_bare_sim=round(generate / bare, 3), import_hands_frames_per_s=round(imported, 1),
+        import_vs_bare_sim=round(imported / bare, 3), mb_per_demo_minute=round(size / minutes, 2),
+        commit=subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip())
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,246 @@
+"""Demonstrations -> LeRobot datasets: the demonstrator, splits, writer, importers, bad input."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from stirfry_datasets import demonstrator, importers
+from stirfry_datasets.cli import PAPER_SPLITS, TEST_SCALES, TRAIN_SCALES, VAL_SCALES, main
+from stirfry_datasets.record import EpisodeSpec, execute, read_splits, validate_actions, write_dataset
+from stirfry_tasks.motions import PHASES
+
+BIN = Path(sys.executable).parent
+
+
+# ---------------------------------------------------------------- fast: no simulator
+def test_paper_splits_are_disjoint_and_complete():
+    assert TRAIN_SCALES == (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4, 1.5)
+    assert VAL_SCALES == (0.65, 0.75) and TEST_SCALES == (0.85,)
+    by_split = {}
+    for split, scale in PAPER_SPLITS:
+        by_split.setdefault(split, set()).add(scale)
+    assert not (by_split["train"] & by_split["val"]) and not (by_split["train"] & by_split["test"])
+    assert not (by_split["val"] & by_split["test"])
+
+
+def test_scale_is_amplitude_about_the_mean_with_time_kept():
+    demo = demonstrator.sample_demo(0, n_cycles=2)
+    scaled = demonstrator.scale_demo(demo, 1.3)
+    assert scaled.left.shape == demo.left.shape and np.array_equal(scaled.phase, demo.phase)
+    np.testing.assert_allclose(scaled.left.mean(0), demo.left.mean(0), atol=1e-12)
+    np.testing.assert_allclose(scaled.right - scaled.right.mean(0), 1.3 * (demo.right - demo.right.mean(0)), atol=1e-12)
+
+
+def test_demonstrator_is_seeded_and_varies_like_a_human():
+    a, b, c = demonstrator.sample_demo(1), demonstrator.sample_demo(1), demonstrator.sample_demo(2)
+    assert np.array_equal(a.actions, b.actions)
+    assert len(a.left) != len(c.left) or not np.allclose(a.left, c.left)
+    assert set(np.unique(a.phase)) == {0, 1, 2, 3} and a.cycle.max() == 4
+
+
+def test_spatula_is_not_a_function_of_the_current_wok_pose():
+    """Equal wok poses at different times must map to different spatula poses (lag + memory + contact modes)."""
+    demo = demonstrator.sample_demo(3)
+    left, right = demo.left, demo.right
+    i, j = np.triu_indices(len(left), k=5)
+    close = np.linalg.norm(left[i, :3] - left[j, :3], axis=1) < 0.002
+    close &= np.abs(left[i, 4] - left[j, 4]) < 0.01
+    spread = np.linalg.norm(right[i[close], :3] - right[j[close], :3], axis=1)
+    assert close.sum() > 20 and np.percentile(spread, 90) > 0.01
+
+
+def test_follower_floor_differs_only_by_the_demonstrators_own_randomness():
+    wok_rng = np.random.default_rng(5)
+    left, phase, _ = demonstrator.wok_motion(wok_rng, 3, 0.02)
+    r1 = demonstrator.follower(left, phase, 0.02, np.random.default_rng(1))
+    r2 = demonstrator.follower(left, phase, 0.02, np.random.default_rng(2))
+    diff = np.abs(r1 - r2)[:, :3].max()
+    assert 0.0005 < diff < 0.03
+
+
+def test_validate_actions_names_the_row():
+    good = demonstrator.sample_demo(0, n_cycles=1).actions
+    with pytest.raises(ValueError, match="row 7 contains NaN"):
+        bad = good.copy()
+        bad[7, 3] = np.nan
+        validate_actions(bad, "x")
+    with pytest.raises(ValueError, match=r"expected \(T, 12\)"):
+        validate_actions(good[:, :11], "x")
+    with pytest.raises(ValueError, match="row 4: right tool pose .* unreachable"):
+        far = good.copy()
+        far[4, 6] = 1.5
+        validate_actions(far, "x")
+
+
+def write_hands_csv(path, demo, dt=0.01, quat=True, shift=(0.3, -0.2, 1.0)):
+    """A fake IMU export of a demo: offset positions, absolute orientations, 100 Hz."""
+    t = np.arange(len(demo.left)) * 0.02
+    grid = np.arange(0, t[-1], dt)
+    header, cols = ["t"], [grid]
+    for name, poses in (("LeftHand", demo.left), ("RightHand", demo.right)):
+        for k, axis in enumerate("xyz"):
+            header.append(f"{name}_{axis}")
+            cols.append(np.interp(grid, t, poses[:, k]) + shift[k])
+        rot = Rotation.from_euler("xyz", np.stack([np.interp(grid, t, poses[:, 3 + k]) for k in range(3)], 1))
+        offset = Rotation.from_euler("z", 0.7)  # arbitrary IMU heading
+        if quat:
+            q = (offset * rot * offset.inv()).as_quat(scalar_first=True)
+            header += [f"{name}_{n}" for n in ("qw", "qx", "qy", "qz")]
+            cols += list(q.T)
+        else:
+            header += [f"{name}_{n}" for n in ("roll", "pitch", "yaw")]
+            cols += list(rot.as_euler("xyz").T)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(np.stack(cols, 1).tolist())
+    return header
+
+
+def test_hand_import_maps_resamples_and_labels(tmp_path):
+    demo = demonstrator.sample_demo(4, n_cycles=3)
+    write_hands_csv(tmp_path / "hands.csv", demo, quat=False)
+    spec = importers.hands_to_episode(tmp_path / "hands.csv", importers.HandMapping(scale=1.0), "rice", 0)
+    n = min(len(spec.actions), len(demo.left))
+    centred = lambda x: x - x.mean(0)  # noqa: E731
+    np.testing.assert_allclose(centred(spec.actions[:n, :3]), centred(demo.left[:n, :3]), atol=2e-3)
+    assert spec.cycle.max() == 3 and set(np.unique(spec.phase)) == {0, 1, 2, 3}
+
+
+@pytest.mark.parametrize("defect, message", [
+    ("missing", "missing columns: left_z"),
+    ("nan", "data row 5 contains NaN"),
+    ("time", "timestamps not strictly increasing at data row 9"),
+    ("fields", "line 4 has"),
+])
+def test_hand_import_bad_input_names_file_and_row(tmp_path, defect, message):
+    demo = demonstrator.sample_demo(0, n_cycles=1)
+    path = tmp_path / "hands.csv"
+    write_hands_csv(path, demo)
+    rows = list(csv.reader(open(path)))
+    if defect == "missing":
+        col = rows[0].index("LeftHand_z")
+        rows = [r[:col] + r[col + 1:] for r in rows]
+    elif defect == "nan":
+        rows[6][2] = "nan"
+    elif defect == "time":
+        rows[10][0] = rows[9][0]
+    else:
+        rows[3] = rows[3][:-1]
+    with open(path, "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    with pytest.raises(ValueError, match=message) as err:
+        importers.hands_to_episode(path, importers.HandMapping(), "rice", 0)
+    assert str(path) in str(err.value)
+
+
+def test_npy_import_rejects_wrong_shape(tmp_path):
+    np.save(tmp_path / "h.npy", np.zeros((10, 7)))
+    with pytest.raises(ValueError, match=r"expected shape \(T, 13\)"):
+        importers.read_hands(tmp_path / "h.npy")
+
+
+# ---------------------------------------------------------------- simulator + LeRobot
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    """One demonstrator demo (2 cycles) at scales 1.0 and 0.85, with the frames that were written."""
+    root = tmp_path_factory.mktemp("ds") / "stirfry"
+    demo = demonstrator.sample_demo(0, n_cycles=2)
+    specs = [EpisodeSpec(demonstrator.scale_demo(demo, s).actions, demo.phase, demo.cycle, env_seed=i, scale=s,
+                         split=split, content=content)
+             for i, (s, split, content) in enumerate([(1.0, "train", "rice"), (0.85, "test", "sauce")])]
+    written = [list(execute(s, 64, 10, 80)) for s in specs]
+    write_dataset(root, "local/stirfry", specs, image_size=64, num_particles=80)
+    return root, specs, written
+
+
+@pytest.mark.sim
+def test_dataset_reads_back_with_stock_lerobot(small_dataset):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root, specs, written = small_dataset
+    ds = LeRobotDataset("local/stirfry", root=root)
+    assert ds.meta.total_episodes == 2 and len(ds) == sum(len(w) for w in written)
+    assert ds.meta.robot_type == "bimanual_panda_wok_spatula" and ds.meta.fps == 50
+    assert {"observation.state", "action", "observation.environment_state"} <= set(ds.meta.stats)
+    offset = 0
+    for ep, frames in enumerate(written):
+        for t in (0, len(frames) // 2, len(frames) - 1):
+            item = ds[offset + t]
+            for key in ("observation.state", "action", "observation.environment_state", "joints.position"):
+                np.testing.assert_array_equal(item[key].numpy(), frames[t][key])
+            assert item["phase"].item() == frames[t]["phase"][0] and item["task"] == frames[t]["task"]
+            image = item["observation.images.top"].permute(1, 2, 0).numpy() * 255
+            assert np.abs(image - frames[t]["observation.images.top"]).mean() < 6  # video compression
+        offset += len(frames)
+    meta = read_splits(root)
+    assert meta["splits"] == {"train": [0], "val": [], "test": [1]}
+    assert meta["episodes"][1]["scale"] == 0.85 and meta["episodes"][1]["content"] == "sauce"
+    assert "## How it was made" in (root / "README.md").read_text()
+    assert PHASES == ("a", "b", "c", "d")
+
+
+@pytest.mark.sim
+def test_lerobot_dataset_viz_saves_a_recording(small_dataset, tmp_path):
+    root, *_ = small_dataset
+    out = subprocess.run([BIN / "lerobot-dataset-viz", "--repo-id", "local/stirfry", "--root", root,
+                          "--episode-index", "0", "--save", "1", "--output-dir", tmp_path, "--num-workers", "0"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert (tmp_path / "local_stirfry_episode_0.rrd").stat().st_size > 10_000
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_stock_act_trains_a_few_steps(small_dataset, tmp_path):
+    root, *_ = small_dataset
+    out = subprocess.run([BIN / "lerobot-train", "--policy.type=act", "--dataset.repo_id=local/stirfry",
+                          f"--dataset.root={root}", "--steps=2", "--batch_size=2", f"--output_dir={tmp_path / 'act'}",
+                          "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
+                          "--wandb.enable=false", "--save_freq=2", "--num_workers=0"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (tmp_path / "act" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").exists()
+
+
+@pytest.mark.sim
+def test_existing_root_is_refused_and_a_failed_write_leaves_nothing(small_dataset, tmp_path):
+    root, specs, _ = small_dataset
+    before = sorted(p.name for p in root.parent.iterdir())
+    assert main(["generate", "--root", str(root), "--cycles", "1", "--splits", "none"]) == 2
+    bad = EpisodeSpec(specs[0].actions.copy(), specs[0].phase, specs[0].cycle)
+    bad.actions[3, 0] = np.nan
+    with pytest.raises(ValueError):
+        write_dataset(root, "local/stirfry", [specs[0], bad], overwrite=True, image_size=64, num_particles=40)
+    assert sorted(p.name for p in root.parent.iterdir()) == before  # no staging folder left, old one intact
+    assert read_splits(root)["splits"]["test"] == [1]
+
+
+@pytest.mark.sim
+def test_maniskill_record_episode_import_reexecutes_exactly(tmp_path):
+    import gymnasium as gym
+    from mani_skill.utils.wrappers.record import RecordEpisode
+
+    env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", num_particles=40, content="vegetables")
+    env = RecordEpisode(env, output_dir=str(tmp_path), save_video=False, trajectory_name="traj", save_on_reset=False)
+    env.reset(seed=11)
+    actions = demonstrator.sample_demo(2, n_cycles=1).actions[:40]
+    for a in actions:
+        env.step(a)
+    env.flush_trajectory()
+    env.close()
+    specs, kwargs = importers.maniskill_episodes(tmp_path / "traj.h5")
+    assert len(specs) == 1 and kwargs["num_particles"] == 40
+    np.testing.assert_allclose(specs[0].actions, actions, atol=1e-6)
+    assert specs[0].env_seed == 11 and specs[0].content == "vegetables"
+    meta = json.loads((tmp_path / "traj.json").read_text())
+    meta["env_info"]["env_id"] = "PickCube-v1"
+    (tmp_path / "traj.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="only StirFry-v1"):
+        importers.maniskill_episodes(tmp_path / "traj.h5")
