@@ -1,0 +1,183 @@
+"""The leader: three discrete Dynamic Movement Primitives per stir-fry cycle (phases b, c, d), per pose dim.
+
+    tau^2 y'' = alpha_y (beta_y (g - y) - tau y') + f(x),   tau x' = -alpha_x x,
+    f(x) = (sum_i psi_i(x) w_i / sum_i psi_i(x)) x (g - y0),   psi_i = exp(-h_i (x - c_i)^2)   (seed eq. 1)
+
+Written here rather than taken from `movement_primitives` (its forcing term omits the (g - y0) scaling of
+eq. 1) or `pydmps` (unmaintained since 2017, GPL). Where |g - y0| is tiny (a dimension that does not move in
+a phase) the scaling would amplify noise without bound, so such dimensions use a unit scale instead.
+
+The connection points (the poses at the phase boundaries) are the adjustable parameters: moving one moves the
+goal of one DMP and the start of the next. Rollouts chain the phases with position *and* velocity carried
+across each boundary, so the motion is continuous in both; `tau` scales time, not shape.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MOVING = 1e-4  # |g - y0| below this: unit forcing scale (pose units: m or rad)
+
+
+@dataclass
+class DMP:
+    """A discrete DMP over D dimensions, fitted to one demonstration segment."""
+
+    weights: np.ndarray       # (D, n_basis)
+    y0: np.ndarray            # (D,) demonstrated start
+    goal: np.ndarray          # (D,) demonstrated goal
+    duration: float           # demonstrated duration [s]
+    alpha_y: float = 60.0
+    alpha_x: float = 6.0
+
+    @property
+    def beta_y(self) -> float:
+        return self.alpha_y / 4.0  # critically damped
+
+    @staticmethod
+    def basis(n_basis: int, alpha_x: float) -> tuple[np.ndarray, np.ndarray]:
+        centres = np.exp(-alpha_x * np.linspace(0, 1, n_basis))
+        widths = n_basis**1.5 / centres / alpha_x
+        return centres, widths
+
+    @classmethod
+    def fit(cls, y: np.ndarray, dt: float, n_basis: int = 40, alpha_y: float = 60.0, alpha_x: float = 6.0) -> "DMP":
+        """Locally weighted regression of the forcing term on a (T, D) segment sampled every dt.
+
+        Phases are short (10-25 control steps), so the segment is first upsampled 10x with a cubic spline,
+        whose exact derivatives replace finite differences of coarse samples."""
+        from scipy.interpolate import CubicSpline
+
+        y = np.asarray(y, dtype=np.float64)
+        tau = (len(y) - 1) * dt
+        spline = CubicSpline(np.linspace(0, tau, len(y)), y, axis=0)
+        fine = np.linspace(0, tau, 10 * (len(y) - 1) + 1)
+        y, yd, ydd = spline(fine), spline(fine, 1), spline(fine, 2)
+        y0, g = y[0], y[-1]
+        x = np.exp(-alpha_x * np.linspace(0, 1, len(y)))
+        beta_y = alpha_y / 4.0
+        f_target = tau**2 * ydd - alpha_y * (beta_y * (g - y) - tau * yd)
+        centres, widths = cls.basis(n_basis, alpha_x)
+        psi = np.exp(-widths * (x[:, None] - centres) ** 2)
+        phi = psi / psi.sum(1, keepdims=True) * x[:, None]  # (T, n): f = phi @ w * scale
+        scale = _forcing_scale(y0, g)
+        # Global ridge least squares rather than per-basis LWR: several times more accurate on short phases.
+        gram = phi.T @ phi + 1e-8 * np.eye(n_basis)
+        weights = np.linalg.solve(gram, phi.T @ (f_target / scale)).T  # (D, n)
+        return cls(weights, y0, g, tau, alpha_y, alpha_x)
+
+    def rollout(self, y0: np.ndarray, goal: np.ndarray, v0: np.ndarray, tau: float, dt: float,
+                substeps: int = 100) -> tuple[np.ndarray, np.ndarray]:
+        """(positions[n, D], final velocity) over `tau` seconds sampled every dt (n = round(tau/dt))."""
+        centres, widths = self.basis(self.weights.shape[1], self.alpha_x)
+        scale = _forcing_scale(y0, goal)
+        n = max(1, int(round(tau / dt)))
+        h = tau / n / substeps
+        y, z, x = y0.astype(np.float64).copy(), tau * v0.astype(np.float64), 1.0  # z = tau * y'
+        out = np.empty((n, len(y0)))
+        for i in range(n):
+            for _ in range(substeps):  # semi-implicit Euler; 100 substeps: integration error ~0.2 % of range
+                psi = np.exp(-widths * (x - centres) ** 2)
+                f = (self.weights @ psi) / (psi.sum() + 1e-10) * x * scale
+                z += h / tau * (self.alpha_y * (self.beta_y * (goal - y) - z) + f)
+                y += h / tau * z
+                x += h / tau * (-self.alpha_x * x)
+            out[i] = y
+        return out, z / tau
+
+
+def _forcing_scale(y0: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    delta = goal - y0
+    return np.where(np.abs(delta) < MOVING, 1.0, delta)
+
+
+@dataclass
+class CycleAdjustment:
+    """The closed loop's knobs in task terms, applied to the connection points and tau."""
+
+    push: float = 0.0    # extra forward travel of the wok at the end of phase b [m]
+    tilt: float = 0.0    # extra pitch at the end of phase c [rad] (negative = front edge higher)
+    tempo: float = 1.0   # speed factor (> 1 faster)
+
+
+class StirFryLeader:
+    """Static phase + three DMPs per cycle for the 6-D wok pose, fitted from labelled demonstrations."""
+
+    PHASES = (1, 2, 3)  # b, c, d (0 = static a)
+
+    def __init__(self, dmps: list[DMP], points: np.ndarray, static: float, dt: float):
+        self.dmps, self.points, self.static, self.dt = dmps, points, static, dt  # points: (4, 6) b0, c0, d0, b0'
+
+    @classmethod
+    def fit(cls, trajectories: list[np.ndarray], phases: list[np.ndarray], dt: float, n_basis: int = 40) -> "StirFryLeader":
+        """trajectories: (T, 6) wok poses; phases: (T,) 0..3. Each phase's cycles are time-normalised to their
+        mean length and averaged, then one DMP is fitted per phase."""
+        segments = {p: [] for p in cls.PHASES}
+        statics = []
+        for traj, ph in zip(trajectories, phases):
+            statics.append((ph == 0).sum() * dt)
+            edges = np.flatnonzero(np.diff(ph) != 0) + 1
+            for s, e in zip(np.r_[0, edges], np.r_[edges, len(ph)]):
+                if ph[s] in segments and e - s >= 3:
+                    # include the next sample so a segment ends where the next phase begins
+                    segments[ph[s]].append(traj[s - 1 if s > 0 else s: min(e + 1, len(traj))])
+        if any(not segs for segs in segments.values()):
+            raise ValueError("demonstrations need labelled phases b, c and d (phase values 1, 2, 3)")
+        dmps, means = [], []
+        for p in cls.PHASES:
+            length = int(round(np.mean([len(s) for s in segments[p]])))
+            grid = np.linspace(0, 1, length)
+            resampled = [np.stack([np.interp(grid, np.linspace(0, 1, len(s)), s[:, d]) for d in range(s.shape[1])], 1)
+                         for s in segments[p]]
+            mean = np.mean(resampled, axis=0)
+            means.append(mean)
+            dmps.append(DMP.fit(mean, dt, n_basis))
+        points = np.stack([means[0][0], means[1][0], means[2][0], means[2][-1]])
+        return cls(dmps, points, float(np.mean(statics)), dt)
+
+    def connection_points(self, adjust: CycleAdjustment = CycleAdjustment()) -> np.ndarray:
+        """(4, 6) connection points after an adjustment (push moves b's goal and c's start and goal)."""
+        p = self.points.copy()
+        p[1:3, 0] += adjust.push
+        p[2, 4] += adjust.tilt
+        return p
+
+    def rollout(self, n_cycles: int, adjust: CycleAdjustment = CycleAdjustment(), start: np.ndarray | None = None,
+                with_static: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(poses[T, 6], phase[T], cycle[T]) at the control rate."""
+        points = self.connection_points(adjust)
+        if start is not None:
+            points = points + (np.asarray(start) - points[0])
+        poses, phase, cycle = [], [], []
+        if with_static:
+            n = int(round(self.static / self.dt))
+            poses.append(np.repeat(points[:1], n, 0))
+            phase.append(np.zeros(n, int))
+            cycle.append(np.zeros(n, int))
+        y, v = points[0].copy(), np.zeros(6)
+        for k in range(n_cycles):
+            for i, (dmp, p) in enumerate(zip(self.dmps, self.PHASES)):
+                seg, v = dmp.rollout(y, points[i + 1], v, dmp.duration / adjust.tempo, self.dt)
+                y = seg[-1]
+                poses.append(seg)
+                phase.append(np.full(len(seg), p))
+                cycle.append(np.full(len(seg), k + 1))
+        return np.concatenate(poses), np.concatenate(phase), np.concatenate(cycle)
+
+    # ---- (de)serialisation into flat arrays, so the policy can keep the leader in registered buffers
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return dict(weights=np.stack([d.weights for d in self.dmps]), y0=np.stack([d.y0 for d in self.dmps]),
+                    goal=np.stack([d.goal for d in self.dmps]),
+                    meta=np.array([*[d.duration for d in self.dmps], self.static, self.dt,
+                                   self.dmps[0].alpha_y, self.dmps[0].alpha_x]),
+                    points=self.points)
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, np.ndarray]) -> "StirFryLeader":
+        meta = np.asarray(a["meta"], dtype=np.float64)
+        dmps = [DMP(np.asarray(a["weights"][i], np.float64), np.asarray(a["y0"][i], np.float64),
+                    np.asarray(a["goal"][i], np.float64), float(meta[i]), float(meta[5]), float(meta[6]))
+                for i in range(3)]
+        return cls(dmps, np.asarray(a["points"], np.float64), float(meta[3]), float(meta[4]))

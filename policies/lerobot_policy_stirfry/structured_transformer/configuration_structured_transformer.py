@@ -1,0 +1,91 @@
+"""Configuration of the decoupled stir-fry policy; defaults are the paper's hyper-parameters (sec. V-B)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, NormalizationMode
+from lerobot.optim.optimizers import AdamConfig
+from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
+
+POSE_DIM = 6  # x, y, z, roll, pitch, yaw per arm
+
+
+@PreTrainedConfig.register_subclass("structured_transformer")
+@dataclass
+class StructuredTransformerConfig(PreTrainedConfig):
+    """Leader (wok, left arm): three DMPs per cycle fitted from the training episodes' commanded wok poses and
+    phase labels when the policy is built by lerobot-train (stored in buffers, restored by from_pretrained).
+    Follower (spatula, right arm): the Structured-Transformer, trained on windows of `context` commanded
+    poses with teacher forcing and a soft-DTW loss; at run time it is auto-regressive and incremental.
+
+    Inputs: `observation.state` (12-D achieved tool poses, world frame). Output: `action` (12-D commanded).
+    """
+
+    # Structured-Transformer (paper: h_en = h_em = h_de = 210, N = 3, 3 heads, dropout 0.1)
+    hidden_dim: int = 210
+    n_encoder_layers: int = 3
+    n_decoder_layers: int = 3
+    n_heads: int = 3
+    feedforward_dim: int = 840
+    dropout: float = 0.1
+    use_graph: bool = True          # False: a vanilla Transformer (encoder-decoder attention on the encoder)
+    context: int = 64               # window length in control steps (training chunk and inference context)
+    # loss
+    soft_dtw_gamma: float = 0.1
+    mse_weight: float = 0.0         # 0: pure DTW loss as in the paper
+    # leader
+    dmp_basis: int = 40
+    plan_cycles: int = 12           # cycles the leader plans after a reset
+    train_split_only: bool = True   # fit the leader on the dataset's train split (meta/stirfry_episodes.json)
+    # optimisation (paper: Adam, 5-epoch linear warm-up then decay; here in optimizer steps)
+    optimizer_lr: float = 3e-4
+    warmup_steps: int = 100
+    decay_steps: int = 3000
+
+    normalization_mapping: dict[str, NormalizationMode] = field(default_factory=lambda: {
+        "VISUAL": NormalizationMode.IDENTITY,
+        "STATE": NormalizationMode.MEAN_STD,
+        "ENV": NormalizationMode.IDENTITY,
+        "ACTION": NormalizationMode.MEAN_STD,
+    })
+    push_to_hub: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.hidden_dim % POSE_DIM or (self.hidden_dim // POSE_DIM) == 0:
+            raise ValueError(f"hidden_dim={self.hidden_dim} must be a multiple of {POSE_DIM} (one slot per pose feature)")
+        if self.hidden_dim % self.n_heads:
+            raise ValueError(f"hidden_dim={self.hidden_dim} must be divisible by n_heads={self.n_heads}")
+        if self.context < 2:
+            raise ValueError("context must be >= 2 control steps")
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(lr=self.optimizer_lr)
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(num_warmup_steps=self.warmup_steps, num_decay_steps=self.decay_steps,
+                                                    peak_lr=self.optimizer_lr, decay_lr=self.optimizer_lr * 0.05)
+
+    def validate_features(self) -> None:
+        state = self.input_features.get("observation.state")
+        action = self.output_features.get("action")
+        if state is None or state.type is not FeatureType.STATE or tuple(state.shape) != (2 * POSE_DIM,):
+            raise ValueError("structured_transformer needs `observation.state` of shape (12,): the two tool poses "
+                             f"[left | right] (x, y, z, roll, pitch, yaw); got {state}")
+        if action is None or tuple(action.shape) != (2 * POSE_DIM,):
+            raise ValueError(f"structured_transformer needs a 12-D `action` [left | right] tool poses; got {action}")
+
+    @property
+    def observation_delta_indices(self) -> None:
+        return None
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        # a window of commanded poses starting one step back: [a_{t-1}, a_t, ..., a_{t+context-1}]
+        return list(range(-1, self.context))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

@@ -1,0 +1,322 @@
+"""The decoupled stir-fry policy: a DMP leader for the wok and the Structured-Transformer for the spatula.
+
+Structured-Transformer (Liu et al., sec. IV-D), all causal so that inference is incremental:
+
+  left (T, 6) --per-feature embeddings (6 x 35) + positions--> encoder (N causal self-attention blocks)
+  right shifted right by one step (the pose before the window first) --embeddings--> decoder blocks:
+      masked self-attention over the right history
+      graph fusion: per time step a 12-node graph, nodes = the 6 per-feature slots of the encoder state
+                    (left) and of the decoder state (right), edges left_i -> right_j, one GCN layer, then a
+                    feed-forward network over all nodes gives the graph embedding
+      attention with Q = K = V = the graph embedding (causal), then a feed-forward block
+  -> linear head -> next right pose.                      (use_graph=False: vanilla encoder-decoder attention)
+
+Everything works on mean/std-normalised poses (LeRobot's processor normalises `observation.state` and
+`action` with the dataset stats; the policy keeps a copy of the action stats to normalise the leader's plan).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from lerobot.policies.pretrained import PreTrainedPolicy
+
+from ..dmp import StirFryLeader
+from ..soft_dtw import soft_dtw
+from .configuration_structured_transformer import POSE_DIM, StructuredTransformerConfig
+
+ACTION = "action"
+STATE = "observation.state"
+
+
+# ------------------------------------------------------------------------------------------ the network
+class FeatureEmbedding(nn.Module):
+    """One linear embedding per pose feature (x, y, z, roll, pitch, yaw), concatenated: (..., 6) -> (..., h)."""
+
+    def __init__(self, hidden: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.randn(POSE_DIM, hidden // POSE_DIM) * 0.5)
+        self.bias = nn.Parameter(torch.zeros(POSE_DIM, hidden // POSE_DIM))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return (x[..., None] * self.weight + self.bias).flatten(-2)
+
+
+def sinusoidal(positions: Tensor, dim: int) -> Tensor:
+    freq = torch.exp(torch.arange(0, dim, 2, device=positions.device) * (-math.log(10000.0) / dim))
+    angles = positions[:, None].float() * freq
+    return torch.stack([angles.sin(), angles.cos()], -1).flatten(-2)[:, :dim]
+
+
+class CausalAttention(nn.Module):
+    """Multi-head attention; `cache` (a dict) keeps past keys/values for incremental decoding."""
+
+    def __init__(self, hidden: int, heads: int, dropout: float):
+        super().__init__()
+        self.heads, self.dropout = heads, dropout
+        self.qkv = nn.Linear(hidden, 3 * hidden)
+        self.out = nn.Linear(hidden, hidden)
+
+    def forward(self, x: Tensor, cache: dict | None = None) -> Tensor:
+        b, t, h = x.shape
+        q, k, v = (z.view(b, t, self.heads, h // self.heads).transpose(1, 2) for z in self.qkv(x).split(h, -1))
+        if cache is not None:
+            if "k" in cache:
+                k, v = torch.cat([cache["k"], k], 2), torch.cat([cache["v"], v], 2)
+            cache["k"], cache["v"] = k, v
+        causal = cache is None or t > 1  # one new query attends to the whole cache: no mask needed
+        y = F.scaled_dot_product_attention(q, k, v, is_causal=causal and k.shape[2] == t,
+                                           dropout_p=self.dropout if self.training else 0.0)
+        return self.out(y.transpose(1, 2).reshape(b, t, h))
+
+
+class FeedForward(nn.Sequential):
+    def __init__(self, hidden: int, inner: int, dropout: float):
+        super().__init__(nn.Linear(hidden, inner), nn.GELU(), nn.Linear(inner, hidden), nn.Dropout(dropout))
+
+
+class EncoderBlock(nn.Module):
+    def __init__(self, cfg: StructuredTransformerConfig):
+        super().__init__()
+        h = cfg.hidden_dim
+        self.ln1, self.ln2 = nn.LayerNorm(h), nn.LayerNorm(h)
+        self.attn = CausalAttention(h, cfg.n_heads, cfg.dropout)
+        self.ffn = FeedForward(h, cfg.feedforward_dim, cfg.dropout)
+        self.drop = nn.Dropout(cfg.dropout)
+
+    def forward(self, x: Tensor, cache: dict | None = None) -> Tensor:
+        x = x + self.drop(self.attn(self.ln1(x), cache))
+        return x + self.ffn(self.ln2(x))
+
+
+class GraphFusion(nn.Module):
+    """One GCN layer over the 12-node left/right feature graph of each time step, then a graph embedding."""
+
+    def __init__(self, hidden: int, dropout: float):
+        super().__init__()
+        slot = hidden // POSE_DIM
+        adjacency = torch.eye(2 * POSE_DIM)
+        adjacency[:POSE_DIM, POSE_DIM:] = adjacency[POSE_DIM:, :POSE_DIM] = 1.0  # left_i <-> right_j, self-loops
+        degree = adjacency.sum(1).rsqrt()
+        self.register_buffer("norm_adjacency", degree[:, None] * adjacency * degree[None], persistent=False)
+        self.gcn = nn.Linear(slot, slot)
+        self.readout = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.GELU(), nn.Linear(hidden, hidden),
+                                     nn.Dropout(dropout))
+
+    def forward(self, left: Tensor, right: Tensor) -> Tensor:
+        nodes = torch.cat([left.unflatten(-1, (POSE_DIM, -1)), right.unflatten(-1, (POSE_DIM, -1))], -2)
+        nodes = F.gelu(self.norm_adjacency @ self.gcn(nodes))  # (..., 12, slot)
+        return self.readout(nodes.flatten(-2))
+
+
+class DecoderBlock(nn.Module):
+    def __init__(self, cfg: StructuredTransformerConfig):
+        super().__init__()
+        h = cfg.hidden_dim
+        self.ln1, self.ln2, self.ln3 = nn.LayerNorm(h), nn.LayerNorm(h), nn.LayerNorm(h)
+        self.self_attn = CausalAttention(h, cfg.n_heads, cfg.dropout)
+        self.graph = GraphFusion(h, cfg.dropout) if cfg.use_graph else None
+        self.cross = CausalAttention(h, cfg.n_heads, cfg.dropout) if cfg.use_graph else \
+            nn.MultiheadAttention(h, cfg.n_heads, dropout=cfg.dropout, batch_first=True)
+        self.ffn = FeedForward(h, cfg.feedforward_dim, cfg.dropout)
+        self.drop = nn.Dropout(cfg.dropout)
+
+    def forward(self, y: Tensor, memory: Tensor, cache: dict | None = None) -> Tensor:
+        y = y + self.drop(self.self_attn(self.ln1(y), None if cache is None else cache.setdefault("self", {})))
+        if self.graph is not None:
+            g = self.graph(memory[:, -y.shape[1]:], self.ln2(y))
+            y = y + self.drop(self.cross(g, None if cache is None else cache.setdefault("cross", {})))
+        else:  # vanilla: queries from the decoder, keys/values from the (causal) encoder states so far
+            t_mem, t = memory.shape[1], y.shape[1]
+            mask = torch.ones(t, t_mem, dtype=torch.bool, device=y.device).triu(t_mem - t + 1)
+            y = y + self.drop(self.cross(self.ln2(y), memory, memory, attn_mask=mask, need_weights=False)[0])
+        return y + self.ffn(self.ln3(y))
+
+
+class StructuredTransformer(nn.Module):
+    def __init__(self, cfg: StructuredTransformerConfig):
+        super().__init__()
+        self.cfg = cfg
+        h = cfg.hidden_dim
+        self.left_embed, self.right_embed = FeatureEmbedding(h), FeatureEmbedding(h)
+        self.encoder = nn.ModuleList(EncoderBlock(cfg) for _ in range(cfg.n_encoder_layers))
+        self.decoder = nn.ModuleList(DecoderBlock(cfg) for _ in range(cfg.n_decoder_layers))
+        self.ln_enc, self.ln_dec = nn.LayerNorm(h), nn.LayerNorm(h)
+        self.head = nn.Linear(h, POSE_DIM)
+
+    def forward(self, left: Tensor, right_in: Tensor, cache: dict | None = None, start: int = 0) -> Tensor:
+        """left, right_in: (B, T, 6) normalised; right_in[:, t] is the right pose before step t.
+        Returns the predicted right poses (B, T, 6). With `cache`, T new steps continue the cached ones."""
+        pos = sinusoidal(torch.arange(start, start + left.shape[1], device=left.device), self.cfg.hidden_dim)
+        x = self.left_embed(left) + pos
+        for i, block in enumerate(self.encoder):
+            x = block(x, None if cache is None else cache.setdefault(f"enc{i}", {}))
+        memory = self.ln_enc(x)
+        if cache is not None and not self.cfg.use_graph:  # vanilla cross-attention reads all encoder states
+            memory = cache["memory"] = torch.cat([cache["memory"], memory], 1) if "memory" in cache else memory
+        y = self.right_embed(right_in) + pos
+        for i, block in enumerate(self.decoder):
+            y = block(y, memory, None if cache is None else cache.setdefault(f"dec{i}", {}))
+        return self.head(self.ln_dec(y))
+
+    @torch.no_grad()
+    def rollout(self, left: Tensor, right_init: Tensor) -> Tensor:
+        """Fully auto-regressive generation: (B, T, 6) left, (B, 6) right before t=0 -> (B, T, 6) right."""
+        follower = IncrementalFollower(self)
+        follower.reset(right_init)
+        return torch.stack([follower.step(left[:, t]) for t in range(left.shape[1])], 1)
+
+
+class IncrementalFollower:
+    """Step-by-step generation with cached keys/values. The context is a sliding window of `cfg.context`
+    steps: when it is full, the cache is rebuilt from the last half window (one batched pass), so the model
+    always runs at the positions it was trained on and the cost per step stays bounded."""
+
+    def __init__(self, model: StructuredTransformer):
+        self.model, self.context = model, model.cfg.context
+
+    def reset(self, right_init: Tensor) -> None:
+        self.left_hist, self.right_hist = [], [right_init]  # right_hist[t] = right pose before step t
+        self.cache, self.start = {}, 0
+
+    def step(self, left_t: Tensor) -> Tensor:
+        self.left_hist.append(left_t)
+        n = len(self.left_hist) - self.start
+        if n > self.context:  # slide: re-prime on the last half window
+            self.start = len(self.left_hist) - self.context // 2
+            self.cache = {}
+            left = torch.stack(self.left_hist[self.start:], 1)
+            right_in = torch.stack(self.right_hist[self.start:len(self.left_hist)], 1)
+            out = self.model(left, right_in, self.cache)[:, -1]
+        else:
+            out = self.model(left_t[:, None], self.right_hist[-1][:, None], self.cache, start=n - 1)[:, 0]
+        self.right_hist.append(out)
+        return out
+
+
+def follower_loss(model: StructuredTransformer, left: Tensor, right: Tensor, right_before: Tensor,
+                  cfg: StructuredTransformerConfig) -> tuple[Tensor, dict]:
+    """Teacher forcing: the decoder reads the true right history shifted by one step."""
+    right_in = torch.cat([right_before[:, None], right[:, :-1]], 1)
+    pred = model(left, right_in)
+    dtw = soft_dtw(pred, right, cfg.soft_dtw_gamma).mean() / left.shape[1]
+    mse = F.mse_loss(pred, right)
+    loss = dtw + cfg.mse_weight * mse
+    return loss, {"soft_dtw": dtw.item(), "mse": mse.item()}
+
+
+# ------------------------------------------------------------------------------------------ the policy
+class StructuredTransformerPolicy(PreTrainedPolicy):
+    """`select_action` returns [left from the DMP plan | right from the follower] (normalised; LeRobot's
+    post-processor unnormalises). The leader is fitted from the training data when the policy is built with
+    `dataset_meta` (lerobot-train) and kept in buffers, so `from_pretrained` restores it exactly."""
+
+    config_class = StructuredTransformerConfig
+    name = "structured_transformer"
+
+    def __init__(self, config: StructuredTransformerConfig, dataset_stats: dict | None = None,
+                 dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.model = StructuredTransformer(config)
+        n = config.dmp_basis
+        for name, shape in dict(dmp_weights=(3, POSE_DIM, n), dmp_y0=(3, POSE_DIM), dmp_goal=(3, POSE_DIM),
+                                dmp_meta=(7,), dmp_points=(4, POSE_DIM), action_mean=(2 * POSE_DIM,),
+                                action_std=(2 * POSE_DIM,), state_mean=(2 * POSE_DIM,), state_std=(2 * POSE_DIM,),
+                                leader_fitted=(1,)).items():
+            self.register_buffer(name, torch.zeros(shape, dtype=torch.float64))
+        for key, prefix in ((ACTION, "action"), (STATE, "state")):
+            if dataset_stats is not None and key in dataset_stats:
+                for stat in ("mean", "std"):
+                    getattr(self, f"{prefix}_{stat}").copy_(torch.as_tensor(np.asarray(dataset_stats[key][stat]),
+                                                                            dtype=torch.float64))
+        if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
+            self.fit_leader(Path(dataset_meta.root), dataset_meta.fps)
+        self.reset()
+
+    # ---- leader
+    def fit_leader(self, root: Path, fps: int) -> None:
+        from .leader_data import load_wok_demonstrations
+
+        trajectories, phases = load_wok_demonstrations(root, self.config.train_split_only)
+        self.set_leader(StirFryLeader.fit(trajectories, phases, 1.0 / fps, self.config.dmp_basis))
+
+    def set_leader(self, leader: StirFryLeader) -> None:
+        arrays = leader.to_arrays()
+        for key in ("weights", "y0", "goal", "meta", "points"):
+            getattr(self, f"dmp_{key}").copy_(torch.as_tensor(arrays[key], dtype=torch.float64))
+        self.leader_fitted.fill_(1.0)
+        self._leader = None
+
+    @property
+    def leader(self) -> StirFryLeader:
+        if self.leader_fitted.item() != 1.0:
+            raise RuntimeError("this structured_transformer has no fitted leader: train it with lerobot-train on a "
+                               "stirfry dataset (with the `phase` feature), or call set_leader()")
+        if self._leader is None:
+            self._leader = StirFryLeader.from_arrays({k: getattr(self, f"dmp_{k}").cpu().numpy()
+                                                      for k in ("weights", "y0", "goal", "meta", "points")})
+        return self._leader
+
+    def normalise(self, poses: Tensor, arm: slice) -> Tensor:
+        return (poses - self.action_mean[arm]) / self.action_std[arm].clamp_min(1e-8)
+
+    def unnormalise(self, poses: Tensor, arm: slice) -> Tensor:
+        return poses * self.action_std[arm].clamp_min(1e-8) + self.action_mean[arm]
+
+    # ---- LeRobot API
+    def get_optim_params(self):
+        return self.model.parameters()
+
+    def reset(self):
+        self._plan, self._t, self._follower, self._leader = None, 0, None, getattr(self, "_leader", None)
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        actions = batch[ACTION]  # (B, context + 1, 12), normalised; index 0 is a_{t-1}
+        if actions.ndim != 3 or actions.shape[-1] != 2 * POSE_DIM:
+            raise ValueError(f"expected action windows (B, {self.config.context + 1}, 12), got {tuple(actions.shape)}")
+        left, right = actions[:, 1:, :POSE_DIM], actions[:, 1:, POSE_DIM:]
+        return follower_loss(self.model, left, right, actions[:, 0, POSE_DIM:], self.config)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
+        return self.select_action(batch)[:, None]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor]) -> Tensor:
+        self.eval()
+        state = batch[STATE]
+        left_arm, right_arm = slice(0, POSE_DIM), slice(POSE_DIM, 2 * POSE_DIM)
+        dtype = self.model.head.weight.dtype
+        if self._plan is None:
+            observed = self.unnormalise_state(state)
+            plans = [self.leader.rollout(self.config.plan_cycles, start=o[left_arm].cpu().numpy())[0] for o in observed]
+            self._plan = torch.as_tensor(np.stack(plans), device=state.device)
+            self._follower = IncrementalFollower(self.model)
+            self._follower.reset(self.normalise(observed[:, right_arm], right_arm).to(dtype))
+        t = min(self._t, self._plan.shape[1] - 1)
+        left = self.normalise(self._plan[:, t], left_arm).to(dtype)
+        right = self._follower.step(left)
+        self._t += 1
+        return torch.cat([left, right], -1).to(state.dtype)
+
+    def unnormalise_state(self, state: Tensor) -> Tensor:
+        """observation.state arrives mean/std-normalised by the pre-processor; back to world poses."""
+        return state.to(torch.float64) * self.state_std.clamp_min(1e-8) + self.state_mean
+
+    def rollout_follower(self, left_poses: np.ndarray, right_init: np.ndarray) -> np.ndarray:
+        """World-frame API: (T, 6) wok poses and the spatula pose before t=0 -> (T, 6) generated spatula poses."""
+        left_arm, right_arm = slice(0, POSE_DIM), slice(POSE_DIM, 2 * POSE_DIM)
+        left = torch.as_tensor(np.asarray(left_poses), dtype=torch.float64, device=self.action_mean.device)
+        r0 = torch.as_tensor(np.asarray(right_init), dtype=torch.float64, device=self.action_mean.device)
+        self.eval()
+        dtype = self.model.head.weight.dtype
+        out = self.model.rollout(self.normalise(left, left_arm)[None].to(dtype), self.normalise(r0, right_arm)[None].to(dtype))
+        return self.unnormalise(out[0].to(torch.float64), right_arm).cpu().numpy()
