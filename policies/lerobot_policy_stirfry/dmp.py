@@ -72,7 +72,8 @@ class DMP:
                 substeps: int = 100) -> tuple[np.ndarray, np.ndarray]:
         """(positions[n, D], final velocity) over `tau` seconds sampled every dt (n = round(tau/dt))."""
         centres, widths = self.basis(self.weights.shape[1], self.alpha_x)
-        scale = _forcing_scale(y0, goal)
+        # the mode (scaled or unit forcing) is the one the weights were fitted with
+        scale = np.where(np.abs(self.goal - self.y0) < MOVING, 1.0, goal - y0)
         n = max(1, int(round(tau / dt)))
         h = tau / n / substeps
         y, z, x = y0.astype(np.float64).copy(), tau * v0.astype(np.float64), 1.0  # z = tau * y'

@@ -1,0 +1,186 @@
+"""DMP leader, soft-DTW, nDTW and the Structured-Transformer network (no simulator)."""
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_policy_stirfry.dmp import DMP, CycleAdjustment, StirFryLeader
+from lerobot_policy_stirfry.metrics import aligned_rmse, ndtw
+from lerobot_policy_stirfry.soft_dtw import soft_dtw
+from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
+from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import (
+    IncrementalFollower, StructuredTransformer, StructuredTransformerPolicy)
+from stirfry_datasets.demonstrator import sample_demo
+from stirfry_tasks.motions import CycleShape, wok_trajectory
+
+DT = 0.02
+
+
+def tiny_config(**kw):
+    kw.setdefault("input_features", {"observation.state": PolicyFeature(FeatureType.STATE, (12,))})
+    kw.setdefault("output_features", {"action": PolicyFeature(FeatureType.ACTION, (12,))})
+    return StructuredTransformerConfig(hidden_dim=24, n_heads=2, feedforward_dim=48, n_encoder_layers=1,
+                                       n_decoder_layers=2, context=16, dropout=0.0, device="cpu", **kw)
+
+
+def first_segment(traj, phase, p):
+    idx = np.flatnonzero(phase == p)
+    idx = idx[: np.argmax(np.diff(idx) > 1) + 1]
+    return traj[idx[0] - 1: idx[-1] + 1]
+
+
+@pytest.mark.parametrize("p", [1, 2, 3])
+def test_dmp_reproduces_its_demonstration_within_one_percent_of_range(p):
+    left, phase, _ = wok_trajectory(CycleShape(), 2, DT)
+    seg = first_segment(left, phase, p)
+    dmp = DMP.fit(seg, DT)
+    out, _ = dmp.rollout(seg[0], seg[-1], np.zeros(6), dmp.duration, DT)
+    moving = np.ptp(left, 0) > 1e-6
+    err = np.abs(out - seg[1:]).max(0)[moving] / np.ptp(left, 0)[moving]
+    assert err.max() <= 0.01
+
+
+def test_leader_reaches_moved_connection_points_within_1mm_and_1deg():
+    demo = sample_demo(0)
+    leader = StirFryLeader.fit([demo.left], [demo.phase], DT)
+    adjust = CycleAdjustment(push=0.02, tilt=-0.06)
+    poses, phase, cycle = leader.rollout(3, adjust)
+    points = leader.connection_points(adjust)
+    for k in range(1, 4):
+        for p, target in ((1, points[1]), (2, points[2]), (3, points[3])):
+            end = np.flatnonzero((phase == p) & (cycle == k))[-1]
+            assert np.abs(poses[end, :3] - target[:3]).max() < 0.001
+            assert np.degrees(np.abs(poses[end, 3:] - target[3:]).max()) < 1.0
+
+
+def test_tempo_changes_duration_not_shape():
+    demo = sample_demo(1)
+    leader = StirFryLeader.fit([demo.left], [demo.phase], DT)
+    slow, _, _ = leader.rollout(2, CycleAdjustment(tempo=1.0), with_static=False)
+    fast, _, _ = leader.rollout(2, CycleAdjustment(tempo=1.5), with_static=False)
+    assert abs(len(slow) / len(fast) - 1.5) < 0.1
+    resampled = np.stack([np.interp(np.linspace(0, 1, len(slow)), np.linspace(0, 1, len(fast)), fast[:, d])
+                          for d in range(6)], 1)
+    assert np.abs(resampled - slow).max(0)[0] < 0.1 * np.ptp(slow[:, 0])
+
+
+def test_leader_is_continuous_with_bounded_jerk_at_boundaries():
+    demo = sample_demo(2)
+    leader = StirFryLeader.fit([demo.left], [demo.phase], DT)
+    poses, phase, _ = leader.rollout(3)
+    vel = np.diff(poses, axis=0) / DT
+    jerk = np.diff(poses, 3, axis=0) / DT**3
+    boundaries = np.flatnonzero(np.diff(phase) != 0)
+    assert np.abs(np.diff(vel, axis=0)).max(0)[0] / DT < 50  # no velocity jumps (acceleration stays finite)
+    inside = np.setdiff1d(np.arange(len(jerk)), np.r_[boundaries - 1, boundaries, boundaries + 1].clip(0))
+    assert np.abs(jerk[np.clip(boundaries, 0, len(jerk) - 1), 0]).max() <= 3 * np.abs(jerk[inside, 0]).max()
+
+
+def test_leader_round_trips_through_arrays():
+    demo = sample_demo(3)
+    leader = StirFryLeader.fit([demo.left], [demo.phase], DT)
+    again = StirFryLeader.from_arrays(leader.to_arrays())
+    np.testing.assert_array_equal(leader.rollout(1)[0], again.rollout(1)[0])
+
+
+def test_leader_needs_phase_labels():
+    with pytest.raises(ValueError, match="labelled phases"):
+        StirFryLeader.fit([np.zeros((50, 6))], [np.zeros(50, int)], DT)
+
+
+def dtw_reference(a, b):
+    """Independent plain dynamic programme: (cost, path length)."""
+    n, m = len(a), len(b)
+    c = ((a[:, None] - b[None]) ** 2).sum(-1)
+    r = np.full((n + 1, m + 1), np.inf)
+    r[0, 0] = 0
+    steps = np.zeros((n + 1, m + 1), int)
+    for i in range(1, n + 1):
+        for j in range(1, m + 1):
+            options = [(r[i - 1, j - 1], steps[i - 1, j - 1]), (r[i - 1, j], steps[i - 1, j]), (r[i, j - 1], steps[i, j - 1])]
+            best = min(options, key=lambda o: o[0])
+            r[i, j], steps[i, j] = c[i - 1, j - 1] + best[0], best[1] + 1
+    return r[n, m], steps[n, m]
+
+
+def test_ndtw_matches_an_independent_dtw():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(30, 6)), rng.normal(size=(25, 6))
+    lo, hi = np.minimum(a.min(0), b.min(0)), np.maximum(a.max(0), b.max(0))
+    cost, length = dtw_reference((a - lo) / (hi - lo), (b - lo) / (hi - lo))
+    assert ndtw(a, b, lo, hi) == pytest.approx(cost / length, rel=1e-9)
+    assert ndtw(a, a, lo, hi) == 0.0
+    pos, rot = aligned_rmse(a, a, lo, hi)
+    assert pos == 0.0 and rot == 0.0
+
+
+def test_soft_dtw_matches_reference_and_tends_to_dtw():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(12, 6)), rng.normal(size=(10, 6))
+    hard, _ = dtw_reference(a, b)
+    soft = soft_dtw(torch.tensor(a)[None], torch.tensor(b)[None], gamma=1e-3).item()
+    assert soft == pytest.approx(hard, rel=1e-3)
+    x = torch.tensor(a, requires_grad=True)
+    soft_dtw(x[None], torch.tensor(b)[None]).sum().backward()
+    assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("use_graph", [True, False])
+def test_incremental_inference_equals_the_full_pass(use_graph):
+    torch.manual_seed(0)
+    model = StructuredTransformer(tiny_config(use_graph=use_graph)).eval()
+    left, right_in = torch.randn(2, 16, 6), torch.randn(2, 16, 6)
+    full = model(left, right_in)
+    cache = {}
+    steps = [model(left[:, t:t + 1], right_in[:, t:t + 1], cache, start=t)[:, 0] for t in range(16)]
+    torch.testing.assert_close(torch.stack(steps, 1), full, atol=1e-5, rtol=1e-5)
+
+
+def test_rollout_beyond_the_context_is_finite_and_autoregressive():
+    model = StructuredTransformer(tiny_config()).eval()
+    out = model.rollout(torch.randn(1, 50, 6), torch.zeros(1, 6))
+    assert out.shape == (1, 50, 6) and torch.isfinite(out).all()
+    follower = IncrementalFollower(model)
+    follower.reset(torch.zeros(1, 6))
+    first = follower.step(torch.ones(1, 6))
+    assert torch.equal(follower.right_hist[-1], first)  # the next input is the model's own output
+
+
+def test_policy_rejects_wrong_feature_shapes():
+    with pytest.raises(ValueError, match=r"observation.state. of shape \(12,\)"):
+        StructuredTransformerPolicy(tiny_config(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (7,))}))
+    with pytest.raises(ValueError, match="12-D `action`"):
+        StructuredTransformerPolicy(tiny_config(output_features={"action": PolicyFeature(FeatureType.ACTION, (14,))}))
+
+
+def test_policy_without_a_fitted_leader_says_how_to_get_one():
+    policy = StructuredTransformerPolicy(tiny_config())
+    with pytest.raises(RuntimeError, match="train it with lerobot-train"):
+        policy.select_action({"observation.state": torch.zeros(1, 12)})
+
+
+def test_training_step_reduces_the_loss_and_rollout_follower_api():
+    torch.manual_seed(0)
+    demo = sample_demo(0)
+    cfg = tiny_config()
+    policy = StructuredTransformerPolicy(cfg, dataset_stats={
+        "action": {"mean": demo.actions.mean(0), "std": demo.actions.std(0)},
+        "observation.state": {"mean": demo.actions.mean(0), "std": demo.actions.std(0)}})
+    policy.set_leader(StirFryLeader.fit([demo.left], [demo.phase], DT))
+    norm = (demo.actions - demo.actions.mean(0)) / demo.actions.std(0)
+    starts = np.arange(0, len(norm) - cfg.context - 1, 4)
+    batch = torch.tensor(np.stack([norm[s:s + cfg.context + 1] for s in starts]), dtype=torch.float32)
+    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(40):
+        loss, _ = policy.forward({"action": batch})
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0]
+    right = policy.rollout_follower(demo.left, demo.right[0])
+    assert right.shape == demo.right.shape and np.isfinite(right).all()
+    action = policy.select_action({"observation.state": torch.zeros(1, 12)})
+    assert action.shape == (1, 12)

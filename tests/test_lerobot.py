@@ -1,0 +1,119 @@
+"""Stock lerobot-train / lerobot-eval with our policy and env (short versions of the user's chain)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from stirfry_datasets import demonstrator
+from stirfry_datasets.record import EpisodeSpec, write_dataset
+
+BIN = Path(sys.executable).parent
+TINY = ["--policy.hidden_dim=24", "--policy.n_heads=2", "--policy.feedforward_dim=48", "--policy.n_encoder_layers=1",
+        "--policy.n_decoder_layers=1", "--policy.context=16", "--policy.dmp_basis=20"]
+COMMON = ["--policy.device=cpu", "--wandb.enable=false", "--num_workers=0", "--batch_size=4"]
+
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+
+
+def run(cmd, timeout=900):
+    out = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, (out.stdout[-2000:], out.stderr[-4000:])
+    return out
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lerobot") / "stirfry"
+    demo = demonstrator.sample_demo(0, n_cycles=2)
+    specs = [EpisodeSpec(demonstrator.scale_demo(demo, s).actions, demo.phase, demo.cycle, env_seed=i, scale=s,
+                         split=split) for i, (s, split) in enumerate([(1.0, "train"), (0.9, "train"), (0.85, "test")])]
+    write_dataset(root, "local/stirfry", specs, image_size=64, num_particles=40)
+    return root
+
+
+@pytest.fixture(scope="module")
+def trained(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("train") / "st"
+    run([BIN / "lerobot-train", "--policy.type=structured_transformer", "--dataset.repo_id=local/stirfry",
+         f"--dataset.root={dataset}", "--steps=6", f"--output_dir={out}", "--save_freq=6", *TINY, *COMMON])
+    return out / "checkpoints" / "last" / "pretrained_model"
+
+
+def test_lerobot_train_saves_leader_and_follower_and_from_pretrained_restores_them(trained, dataset):
+    from lerobot_policy_stirfry.structured_transformer.leader_data import load_wok_demonstrations
+    from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
+    from lerobot_policy_stirfry.dmp import StirFryLeader
+
+    policy = StructuredTransformerPolicy.from_pretrained(trained)
+    assert policy.leader_fitted.item() == 1.0
+    trajectories, phases = load_wok_demonstrations(dataset)
+    assert len(trajectories) == 2  # the train split only
+    expected = StirFryLeader.fit(trajectories, phases, 1 / 50, n_basis=20)
+    np.testing.assert_allclose(policy.leader.rollout(1)[0], expected.rollout(1)[0], atol=1e-9)
+    from safetensors.torch import load_file
+
+    saved = load_file(trained / "model.safetensors")
+    for name, tensor in policy.state_dict().items():
+        torch.testing.assert_close(tensor, saved[name].to(tensor.dtype))
+
+
+def test_lerobot_eval_runs_the_policy_in_stirfry(trained, tmp_path):
+    run([BIN / "lerobot-eval", f"--policy.path={trained}", "--env.type=stirfry", "--env.episode_length=40",
+         "--env.num_particles=40", "--env.image_size=64", "--eval.n_episodes=2", "--eval.batch_size=2",
+         "--eval.use_async_envs=false", "--policy.device=cpu", f"--output_dir={tmp_path}"])
+    info = json.loads((tmp_path / "eval_info.json").read_text())
+    assert len(info["per_task"][0]["metrics"]["successes"]) == 2
+    assert "pc_success" in info["overall"] and info["overall"]["n_episodes"] == 2
+    assert list((tmp_path / "videos").rglob("*.mp4"))
+
+
+def test_act_baseline_trains_and_evaluates_on_stirfry(dataset, tmp_path):
+    run([BIN / "lerobot-train", "--policy.type=act", "--dataset.repo_id=local/stirfry", f"--dataset.root={dataset}",
+         "--steps=2", f"--output_dir={tmp_path / 'act'}", "--save_freq=2", "--policy.push_to_hub=false",
+         "--policy.pretrained_backbone_weights=null", "--policy.dim_model=64", "--policy.dim_feedforward=128",
+         "--policy.n_encoder_layers=1", "--policy.chunk_size=10", "--policy.n_action_steps=10", *COMMON])
+    run([BIN / "lerobot-eval", f"--policy.path={tmp_path / 'act/checkpoints/last/pretrained_model'}",
+         "--env.type=stirfry", "--env.episode_length=20", "--env.num_particles=40", "--env.image_size=64",
+         "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu", f"--output_dir={tmp_path / 'eval'}"])
+    assert json.loads((tmp_path / "eval" / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+
+
+def test_accelerate_launch_two_cpu_processes(dataset, tmp_path):
+    run([BIN / "accelerate", "launch", "--num_processes", "2", "--cpu", BIN / "lerobot-train",
+         "--policy.type=structured_transformer", "--dataset.repo_id=local/stirfry", f"--dataset.root={dataset}",
+         "--steps=3", f"--output_dir={tmp_path / 'acc'}", "--save_freq=3", *TINY, *COMMON])
+    assert (tmp_path / "acc" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").exists()
+
+
+def test_dataset_without_phase_is_refused_with_a_clear_error(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    pose = dict(dtype="float32", shape=(12,), names=None)
+    ds = LeRobotDataset.create("local/nophase", 50, {"observation.state": pose, "action": pose},
+                               root=tmp_path / "nophase", use_videos=False)
+    for _ in range(40):
+        ds.add_frame({"observation.state": np.zeros(12, np.float32), "action": np.zeros(12, np.float32), "task": "x"})
+    ds.save_episode()
+    ds.finalize()
+    out = subprocess.run([BIN / "lerobot-train", "--policy.type=structured_transformer", "--dataset.repo_id=local/nophase",
+                          f"--dataset.root={tmp_path / 'nophase'}", "--steps=1", f"--output_dir={tmp_path / 'o'}",
+                          *TINY, *COMMON], capture_output=True, text=True, timeout=300)
+    assert out.returncode != 0 and "no `phase` feature" in out.stderr
+
+
+def test_processor_requires_stats():
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
+    from lerobot_policy_stirfry.structured_transformer.processor_structured_transformer import (
+        make_structured_transformer_pre_post_processors)
+
+    cfg = StructuredTransformerConfig(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (12,))},
+                                      output_features={"action": PolicyFeature(FeatureType.ACTION, (12,))}, device="cpu")
+    with pytest.raises(ValueError, match="lack"):
+        make_structured_transformer_pre_post_processors(cfg, dataset_stats={"action": {}})
