@@ -1,15 +1,24 @@
 """`make demo`: the main job end to end on small defaults, everything written under outputs/demo/.
 
-Stages: (1) scripted stir-fry in StirFry-v1 for every content type (video, delta curves, metrics);
-later stages (demonstrations -> LeRobot dataset -> training -> closed-loop lerobot-eval) run when built,
-and the demo says which are still missing.
+  1. scripted stir-fry in StirFry-v1 for every content type: video, delta curves, metrics
+  2. demonstrations -> LeRobot dataset       stirfry-data generate (the paper's scale splits)
+  3. training                                 lerobot-train --policy.type=structured_transformer (train split)
+  4. coordination on the test split           fully generated spatula motion vs the demonstration (nDTW)
+  5. evaluation in simulation                 lerobot-eval --env.type=stirfry (videos, success)
+Stages 2, 3 and 5 run the stock command-line tools, exactly as a user would.
+Not yet built: the visual-feedback closed loop (the policy runs its DMP plan open loop).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from stirfry_tasks import CONTROL_FREQ
 from stirfry_tasks.content import CONTENT_TYPES
@@ -17,40 +26,130 @@ from stirfry_tasks.motions import scripted_stir_fry
 
 from .rollout import plot_displacement, run, save_json, save_video
 
-MISSING = [
-    ("demonstrations -> LeRobot dataset (stirfry-data generate)", "issue 4"),
-    ("DMP leader + Structured-Transformer training (lerobot-train)", "issue 5/6"),
-    ("closed-loop evaluation (lerobot-eval --env.type=stirfry)", "issue 6/7"),
-]
+BIN = Path(sys.executable).parent
+STAGES = 5
+
+
+def stage(i: int, text: str) -> None:
+    print(f"[demo] {i}/{STAGES} {text}", flush=True)
+
+
+def sh(*cmd) -> None:
+    print("  $ " + " ".join(str(c) for c in cmd), flush=True)
+    subprocess.run([str(c) for c in cmd], check=True)
 
 
 def scripted_stage(out: Path, cycles: int, seed: int) -> dict:
     actions, *_ = scripted_stir_fry(n_cycles=cycles)
-    rollouts = {}
-    for kind in sorted(CONTENT_TYPES):
-        rollouts[kind] = run(actions, seed=seed, render=kind == "rice", content=kind, progress=f"scripted {kind}")
+    rollouts = {kind: run(actions, seed=seed, render=kind == "rice", content=kind, progress=f"scripted {kind}")
+                for kind in sorted(CONTENT_TYPES)}
     save_video(rollouts["rice"].frames, out / "scripted_rice.mp4", fps=CONTROL_FREQ)
     plot_displacement(rollouts, out / "scripted_displacement.png", dt=1.0 / CONTROL_FREQ)
-    metrics = {kind: r.metrics() for kind, r in rollouts.items()}
-    save_json(metrics, out / "scripted_metrics.json")
-    return metrics
+    return {kind: r.metrics() for kind, r in rollouts.items()}
+
+
+def coordination_stage(dataset: Path, model: Path, out: Path) -> dict:
+    """The trained follower generates the spatula for the test episode's wok motion (fully auto-regressive)."""
+    import pandas as pd
+
+    from lerobot_policy_stirfry.metrics import aligned_rmse, ndtw
+    from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
+    from stirfry_datasets.record import read_splits
+
+    policy = StructuredTransformerPolicy.from_pretrained(model)
+    splits = read_splits(dataset)["splits"]
+    frames = pd.concat([pd.read_parquet(f) for f in sorted(dataset.glob("data/*/*.parquet"))])
+    actions = {e: np.stack(g.sort_values("frame_index")["action"].to_numpy()) for e, g in frames.groupby("episode_index")}
+    train = np.concatenate([actions[e] for e in splits["train"]])
+    lo, hi = train[:, 6:].min(0), train[:, 6:].max(0)
+    test = actions[splits["test"][0]]
+    generated = policy.rollout_follower(test[:, :6], test[0, 6:])
+    pos, rot = aligned_rmse(generated, test[:, 6:], lo, hi)
+    _plot_rollout(test[:, 6:], generated, out / "test_follower.png")
+    return dict(test_ndtw=round(ndtw(generated, test[:, 6:], lo, hi), 5), rmse_mm=round(pos, 1), rmse_deg=round(rot, 2))
+
+
+def _plot_rollout(truth: np.ndarray, generated: np.ndarray, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+    t = np.arange(len(truth)) / CONTROL_FREQ
+    for ax, (d, label) in zip(axes, ((0, "spatula x [m]"), (2, "spatula z [m]"), (4, "spatula pitch [rad]"))):
+        ax.plot(t, truth[:, d], "k", lw=2, label="demonstration")
+        ax.plot(t, generated[:, d], "r", label="Structured-Transformer (generated)")
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("time [s] (test split, scale 0.85)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"))
     parser.add_argument("--cycles", type=int, default=4)
+    parser.add_argument("--train-steps", type=int, default=600)
+    parser.add_argument("--eval-episodes", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    out = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
     start = time.time()
-    print(f"[demo] 1/{1 + len(MISSING)} scripted stir-fry in StirFry-v1 -> {args.out}")
-    metrics = scripted_stage(args.out, args.cycles, args.seed)
-    for kind, m in metrics.items():
-        print(f"  {kind:<11} cycle max delta {m['cycle_max_displacement']}  spill {m['spilled_particles']}"
-              f"  max spatula-wok force {m['max_spatula_wok_force_N']} N")
-    for i, (stage, issue) in enumerate(MISSING, start=2):
-        print(f"[demo] {i}/{1 + len(MISSING)} {stage}: not built yet ({issue})")
-    print(f"[demo] done in {time.time() - start:.0f} s; outputs in {args.out}/")
+    summary = {}
+
+    stage(1, "scripted stir-fry in StirFry-v1 (every content type)")
+    summary["scripted"] = scripted_stage(out, args.cycles, args.seed)
+
+    stage(2, "demonstrations -> LeRobot dataset (paper splits: train 0.5-1.5, val 0.65/0.75, test 0.85)")
+    dataset = out / "dataset"
+    sh(BIN / "stirfry-data", "generate", "--root", dataset, "--demos", "1", "--cycles", args.cycles,
+       "--seed", args.seed, "--overwrite")
+    from stirfry_datasets.record import read_splits
+
+    train_eps = read_splits(dataset)["splits"]["train"]
+
+    stage(3, f"lerobot-train --policy.type=structured_transformer ({args.train_steps} steps, train split)")
+    train_dir = out / "train"
+    if train_dir.exists():
+        import shutil
+
+        shutil.rmtree(train_dir)
+    sh(BIN / "lerobot-train", "--policy.type=structured_transformer", "--dataset.repo_id=local/stirfry",
+       f"--dataset.root={dataset}", f"--dataset.episodes={json.dumps(train_eps).replace(' ', '')}",
+       f"--steps={args.train_steps}", "--batch_size=8", f"--output_dir={train_dir}", "--policy.device=cpu",
+       "--wandb.enable=false", "--num_workers=0", f"--save_freq={args.train_steps}", "--log_freq=100",
+       f"--seed={args.seed}")
+    model = train_dir / "checkpoints" / "last" / "pretrained_model"
+
+    stage(4, "coordination on the test split (spatula fully generated from the wok motion)")
+    summary["coordination"] = coordination_stage(dataset, model, out)
+    print(f"  test nDTW {summary['coordination']['test_ndtw']} (paper 0.003)")
+
+    stage(5, f"lerobot-eval --env.type=stirfry ({args.eval_episodes} episodes, videos)")
+    eval_dir = out / "eval"
+    if eval_dir.exists():
+        import shutil
+
+        shutil.rmtree(eval_dir)
+    sh(BIN / "lerobot-eval", f"--policy.path={model}", "--env.type=stirfry", "--env.episode_length=250",
+       f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_episodes}", "--policy.device=cpu",
+       f"--output_dir={eval_dir}", f"--seed={args.seed}")
+    summary["lerobot_eval"] = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
+    summary["minutes"] = round((time.time() - start) / 60, 1)
+    save_json(summary, out / "metrics.json")
+
+    print("[demo] summary")
+    for kind, m in summary["scripted"].items():
+        print(f"  scripted {kind:<11} cycle max delta {m['cycle_max_displacement']}  spill {m['spilled_particles']}")
+    c, e = summary["coordination"], summary["lerobot_eval"]
+    print(f"  follower on test split: nDTW {c['test_ndtw']}, aligned RMSE {c['rmse_mm']} mm / {c['rmse_deg']} deg")
+    print(f"  lerobot-eval: {e['n_episodes']} episodes, success {e['pc_success']} %, videos in {eval_dir}/videos")
+    print("  not built yet: visual feedback closed loop (displacement target) and its evaluation")
+    print(f"[demo] done in {summary['minutes']} min; outputs in {out}/ (metrics.json, *.png, *.mp4)")
     return 0
 
 

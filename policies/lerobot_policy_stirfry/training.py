@@ -1,0 +1,133 @@
+"""Follower training as in the paper (sec. V-B): windows of the train split, teacher forcing, soft-DTW loss,
+Adam with a 5-epoch linear warm-up then cosine decay, and fully auto-regressive validation after every epoch
+(nDTW on the validation episodes); the best validation epoch's weights are kept.
+
+Works for any follower network with `forward(left, right_in)` (teacher forcing) and `rollout(left, right_init)`
+(auto-regressive): the Structured-Transformer, its no-graph variant and the LSTM baseline.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from .metrics import ndtw
+from .soft_dtw import soft_dtw
+
+
+@dataclass
+class Episode:
+    left: np.ndarray   # (T, 6) world frame
+    right: np.ndarray  # (T, 6)
+
+
+@dataclass
+class Normaliser:
+    mean: np.ndarray   # (12,)
+    std: np.ndarray
+    lo: np.ndarray     # (12,) min/max of the train split, for nDTW
+    hi: np.ndarray
+
+    @classmethod
+    def fit(cls, episodes: list[Episode]) -> "Normaliser":
+        both = np.concatenate([np.concatenate([e.left, e.right], 1) for e in episodes])
+        return cls(both.mean(0), both.std(0) + 1e-8, both.min(0), both.max(0))
+
+    def norm(self, x: np.ndarray, arm: slice) -> np.ndarray:
+        return (x - self.mean[arm]) / self.std[arm]
+
+    def denorm(self, x: np.ndarray, arm: slice) -> np.ndarray:
+        return x * self.std[arm] + self.mean[arm]
+
+
+LEFT, RIGHT = slice(0, 6), slice(6, 12)
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 30
+    context: int = 64
+    stride: int = 4
+    batch_size: int = 16
+    lr: float = 3e-4
+    warmup_epochs: int = 5
+    gamma: float = 0.1
+    mse_weight: float = 0.0
+    seed: int = 0
+
+
+@dataclass
+class History:
+    train_loss: list[float] = field(default_factory=list)
+    val_ndtw: list[float] = field(default_factory=list)
+    best_epoch: int = -1
+    seconds: float = 0.0
+
+
+def windows(episodes: list[Episode], norm: Normaliser, context: int, stride: int) -> torch.Tensor:
+    """(N, context + 1, 12) normalised windows [a_{t-1} .. a_{t+context-1}] (a_{-1} := a_0 at a start)."""
+    out = []
+    for e in episodes:
+        a = np.concatenate([norm.norm(e.left, LEFT), norm.norm(e.right, RIGHT)], 1)
+        a = np.concatenate([a[:1], a])
+        for s in range(0, len(a) - context - 1 + 1, stride):
+            out.append(a[s:s + context + 1])
+    return torch.tensor(np.stack(out), dtype=torch.float32)
+
+
+def generate(model: nn.Module, episode: Episode, norm: Normaliser) -> np.ndarray:
+    """Fully auto-regressive right trajectory (world frame) for an episode's left motion."""
+    model.eval()
+    left = torch.tensor(norm.norm(episode.left, LEFT), dtype=torch.float32)[None]
+    r0 = torch.tensor(norm.norm(episode.right[0], RIGHT), dtype=torch.float32)[None]
+    with torch.no_grad():
+        out = model.rollout(left, r0)[0].numpy()
+    return norm.denorm(out, RIGHT)
+
+
+def evaluate(model: nn.Module, episodes: list[Episode], norm: Normaliser) -> float:
+    return float(np.mean([ndtw(generate(model, e, norm), e.right, norm.lo[RIGHT], norm.hi[RIGHT]) for e in episodes]))
+
+
+def train_follower(model: nn.Module, train: list[Episode], val: list[Episode], norm: Normaliser,
+                   cfg: TrainConfig, desc: str = "train") -> History:
+    torch.manual_seed(cfg.seed)
+    data = windows(train, norm, cfg.context, cfg.stride)
+    steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
+    total, warmup = cfg.epochs * steps_per_epoch, cfg.warmup_epochs * steps_per_epoch
+    optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(optim, lambda s: (s + 1) / warmup if s < warmup else
+                                              0.5 * (1 + math.cos(math.pi * (s - warmup) / max(1, total - warmup))))
+    hist, best, start = History(), None, time.time()
+    gen = torch.Generator().manual_seed(cfg.seed)
+    bar = tqdm(range(cfg.epochs), desc=desc, unit="epoch")
+    for epoch in bar:
+        model.train()
+        losses = []
+        for idx in torch.randperm(len(data), generator=gen).split(cfg.batch_size):
+            batch = data[idx]
+            left, right, before = batch[:, 1:, LEFT], batch[:, 1:, 6:], batch[:, 0, 6:]
+            pred = model(left, torch.cat([before[:, None], right[:, :-1]], 1))
+            loss = soft_dtw(pred, right, cfg.gamma).mean() / cfg.context
+            loss = loss + cfg.mse_weight * torch.nn.functional.mse_loss(pred, right)
+            optim.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            optim.step()
+            sched.step()
+            losses.append(loss.item())
+        hist.train_loss.append(float(np.mean(losses)))
+        hist.val_ndtw.append(evaluate(model, val, norm))
+        if hist.best_epoch < 0 or hist.val_ndtw[-1] < hist.val_ndtw[hist.best_epoch]:
+            hist.best_epoch, best = epoch, copy.deepcopy(model.state_dict())
+        bar.set_postfix(loss=f"{hist.train_loss[-1]:.4f}", val_ndtw=f"{hist.val_ndtw[-1]:.5f}")
+    model.load_state_dict(best)
+    hist.seconds = time.time() - start
+    return hist
