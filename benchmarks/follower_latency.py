@@ -1,0 +1,58 @@
+"""Follower inference cost per control step: incremental (cached keys/values) vs. recomputing the whole
+context every step (the baseline), paper-size Structured-Transformer, batch 1, CPU.
+
+Writes benchmarks/results/follower_latency.json.   Usage: python benchmarks/follower_latency.py
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import torch
+
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
+from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import (
+    IncrementalFollower, StructuredTransformer)
+
+RESULTS = Path(__file__).parent / "results" / "follower_latency.json"
+
+
+def main() -> None:
+    cfg = StructuredTransformerConfig(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (12,))},
+                                      output_features={"action": PolicyFeature(FeatureType.ACTION, (12,))}, device="cpu")
+    model = StructuredTransformer(cfg).eval()
+    steps = 300
+    left = torch.randn(1, steps, 6)
+    rows = {}
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        with torch.inference_mode():
+            follower = IncrementalFollower(model)
+            follower.reset(torch.zeros(1, 6))
+            for t in range(20):
+                follower.step(left[:, t])
+            start = time.perf_counter()
+            for t in range(20, steps):
+                follower.step(left[:, t])
+            incremental = (time.perf_counter() - start) / (steps - 20) * 1e3
+            right = torch.zeros(1, cfg.context, 6)
+            start = time.perf_counter()
+            for _ in range(40):
+                model(left[:, : cfg.context], right)
+            full = (time.perf_counter() - start) / 40 * 1e3
+        rows[f"{threads} thread(s)"] = dict(incremental_ms_per_step=round(incremental, 2),
+                                            recompute_context_ms_per_step=round(full, 2),
+                                            speedup=round(full / incremental, 1))
+    result = dict(context=cfg.context, hidden=cfg.hidden_dim, layers=[cfg.n_encoder_layers, cfg.n_decoder_layers],
+                  rows=rows, goal_ms=1.0,
+                  commit=subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip())
+    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
