@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 
 GREEN = (0.10, 0.75, 0.15, 1.0)
 STEEL = (0.16, 0.16, 0.18, 1.0)
-WOOD = (0.55, 0.38, 0.20, 1.0)
+WOOD = (0.06, 0.06, 0.06, 1.0)  # black handles: neither content-coloured nor rim-green
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ class WokGeometry:
             n_seg = max(6, math.ceil(2 * math.pi * ring_r / facet_len))
             width = 2 * (rs + t) * math.sin(th) * math.tan(math.pi / n_seg) * 1.12
             length = 2 * (rs + t) * math.tan((th1 - th0) / 2) * 1.12
-            colour = GREEN if k == n_rings - 1 else STEEL
+            colour = STEEL
             for s in range(n_seg):
                 phi = 2 * math.pi * s / n_seg
                 # Outward normal of the facet; the box's local z is this normal.

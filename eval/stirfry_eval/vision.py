@@ -1,0 +1,134 @@
+"""Visual feedback on the top camera (Liu et al., sec. VI-A), with OpenCV.
+
+1. The wok: pixels of the green rim band (HSV threshold), then the Hough circle transform on that mask gives
+   the rim's centre and radius.
+2. The content: inside the rim, pixels that are neither wok steel (dark, unsaturated) nor rim green are
+   foreground candidates; the watershed algorithm, seeded with sure-foreground (eroded) and sure-background
+   (the bowl's dark steel and everything outside the rim), separates the content region from the bowl.
+3. Relative displacement = |content centroid - wok centre| / wok radius.
+
+A frame where no rim circle is found returns `None`: the caller holds its last estimate and flags the frame
+(`DisplacementTracker`), so an occluded or off-colour frame never produces a wild adjustment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+# OpenCV HSV: H in [0, 180). The rim is saturated green; content types are off-white, orange/red/yellow,
+# brown; the bowl is dark grey steel.
+RIM_HUE = (40, 85)
+RIM_MIN_SAT, RIM_MIN_VAL = 90, 60
+STEEL_MAX_SAT, STEEL_MAX_VAL = 60, 160
+
+
+@dataclass
+class Measurement:
+    displacement: float
+    centre: tuple[float, float]   # wok centre (x, y) in pixels
+    radius: float                 # wok rim radius in pixels
+    centroid: tuple[float, float] # content centroid in pixels
+    content_mask: np.ndarray      # bool (H, W)
+
+
+def find_wok(rgb: np.ndarray) -> tuple[float, float, float] | None:
+    """(cx, cy, r) of the green rim in pixels, or None."""
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    mask = cv2.inRange(hsv, (RIM_HUE[0], RIM_MIN_SAT, RIM_MIN_VAL), (RIM_HUE[1], 255, 255))
+    if cv2.countNonZero(mask) < 0.01 * mask.size:
+        return None
+    size = min(rgb.shape[:2])
+    blurred = cv2.GaussianBlur(mask, (5, 5), 1.5)
+    circles = cv2.HoughCircles(blurred, cv2.HOUGH_GRADIENT, dp=1, minDist=size, param1=100, param2=12,
+                               minRadius=int(0.15 * size), maxRadius=int(0.49 * size))
+    if circles is None:
+        return None
+    # Hough's centre is quantised to a pixel (4 % of the radius at 96 px): refine it by a least-squares circle
+    # fit (Kasa) to the band pixels near the Hough circle, and take the band's inner edge as the rim radius.
+    cx, cy, r = circles[0, 0]
+    ys, xs = np.nonzero(mask)
+    near = np.abs(np.hypot(xs - cx, ys - cy) - r) < 0.3 * r
+    if near.sum() < 20:
+        return None
+    x, y = xs[near].astype(np.float64), ys[near].astype(np.float64)
+    a = np.stack([x, y, np.ones_like(x)], 1)
+    sol, *_ = np.linalg.lstsq(a, x**2 + y**2, rcond=None)
+    cx, cy = sol[0] / 2, sol[1] / 2
+    dist = np.hypot(x - cx, y - cy)
+    return float(cx), float(cy), float(np.percentile(dist, 5))
+
+
+def segment_content(rgb: np.ndarray, cx: float, cy: float, r: float) -> np.ndarray:
+    """Bool mask of the content inside the rim, by watershed."""
+    h, w = rgb.shape[:2]
+    yy, xx = np.mgrid[:h, :w]
+    inside = np.hypot(xx - cx, yy - cy) < 0.97 * r
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    steel = (hsv[..., 1] < STEEL_MAX_SAT) & (hsv[..., 2] < STEEL_MAX_VAL)
+    green = (hsv[..., 0] >= RIM_HUE[0]) & (hsv[..., 0] <= RIM_HUE[1]) & (hsv[..., 1] >= RIM_MIN_SAT)
+    candidate = (inside & ~steel & ~green).astype(np.uint8)
+    kernel = np.ones((3, 3), np.uint8)
+    sure_fg = cv2.erode(candidate, kernel, iterations=1)
+    sure_bg = (~inside | (steel & ~cv2.dilate(candidate, kernel, iterations=1).astype(bool))).astype(np.uint8)
+    markers = np.zeros((h, w), np.int32)
+    markers[sure_bg.astype(bool)] = 1
+    markers[sure_fg.astype(bool)] = 2
+    markers = cv2.watershed(rgb.copy(), markers)
+    return (markers == 2) & inside
+
+
+def measure(rgb: np.ndarray) -> Measurement | None:
+    """Relative displacement of the content in one top-camera frame (RGB uint8), or None if no wok is seen."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"expected an (H, W, 3) RGB frame, got shape {rgb.shape}")
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    wok = find_wok(rgb)
+    if wok is None:
+        return None
+    cx, cy, r = wok
+    mask = segment_content(rgb, cx, cy, r)
+    if mask.sum() < 5:
+        return None
+    ys, xs = np.nonzero(mask)
+    centroid = (float(xs.mean()), float(ys.mean()))
+    delta = min(1.0, float(np.hypot(centroid[0] - cx, centroid[1] - cy) / r))
+    return Measurement(delta, (cx, cy), r, centroid, mask)
+
+
+class DisplacementTracker:
+    """Per-frame displacement with hold-last on undetectable frames; per-cycle maxima."""
+
+    def __init__(self):
+        self.last: float | None = None
+        self.flagged = 0
+        self.cycle_max = 0.0
+
+    def update(self, rgb: np.ndarray) -> tuple[float | None, bool]:
+        m = measure(rgb)
+        if m is None:
+            self.flagged += 1
+            return self.last, True
+        self.last = m.displacement
+        self.cycle_max = max(self.cycle_max, m.displacement)
+        return m.displacement, False
+
+    def close_cycle(self) -> float:
+        value, self.cycle_max = self.cycle_max, 0.0
+        return value
+
+
+def overlay(rgb: np.ndarray, m: Measurement | None) -> np.ndarray:
+    """The segmentation drawn on the frame (content tinted, rim circle, centre and centroid marks)."""
+    out = rgb.copy()
+    if m is None:
+        cv2.putText(out, "no wok", (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 0, 0), 1)
+        return out
+    out[m.content_mask] = (0.5 * out[m.content_mask] + 0.5 * np.array([0, 120, 255])).astype(np.uint8)
+    c = tuple(int(round(v)) for v in m.centre)
+    cv2.circle(out, c, int(round(m.radius)), (255, 255, 0), 1)
+    cv2.drawMarker(out, c, (255, 255, 0), cv2.MARKER_CROSS, 6, 1)
+    cv2.drawMarker(out, tuple(int(round(v)) for v in m.centroid), (255, 0, 0), cv2.MARKER_TILTED_CROSS, 6, 1)
+    return out

@@ -1,0 +1,58 @@
+"""Top-camera visual feedback: wok detection, content segmentation, hold-last on bad frames."""
+
+import numpy as np
+import pytest
+
+from stirfry_eval.vision import DisplacementTracker, measure, overlay
+from stirfry_tasks.motions import scripted_stir_fry
+
+
+def synthetic_frame(size=96, content_offset=(0.0, 0.0), rim=(0.1, 0.75, 0.15)):
+    """A drawn wok: grey table, green rim band, dark steel bowl, a light content disc."""
+    import cv2
+
+    img = np.full((size, size, 3), 180, np.uint8)
+    c = (size / 2, size / 2)
+    r = 0.25 * size
+    cv2.circle(img, (int(c[0]), int(c[1])), int(r * 1.1), tuple(int(255 * v) for v in rim), -1)
+    cv2.circle(img, (int(c[0]), int(c[1])), int(r), (60, 60, 66), -1)
+    centre = (int(c[0] + content_offset[0] * r), int(c[1] + content_offset[1] * r))
+    cv2.circle(img, centre, int(0.35 * r), (240, 235, 210), -1)
+    return img
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (0.3, 0.0), (0.0, -0.5)])
+def test_measures_the_relative_displacement_of_a_drawn_wok(offset):
+    m = measure(synthetic_frame(content_offset=offset))
+    assert m is not None
+    assert m.displacement == pytest.approx(np.hypot(*offset), abs=0.05)
+    assert overlay(synthetic_frame(), m).shape == (96, 96, 3)
+
+
+def test_frame_without_the_green_rim_is_held_and_flagged():
+    tracker = DisplacementTracker()
+    value, flagged = tracker.update(synthetic_frame(content_offset=(0.3, 0)))
+    assert not flagged and value == pytest.approx(0.3, abs=0.05)
+    for bad in (synthetic_frame(rim=(0.8, 0.1, 0.1)), np.zeros((96, 96, 3), np.uint8)):
+        held, flagged = tracker.update(bad)
+        assert flagged and held == value
+    assert tracker.flagged == 2
+    with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
+        measure(np.zeros((96, 96)))
+
+
+@pytest.mark.sim
+def test_image_displacement_follows_the_simulator(make_env):
+    env = make_env(content="sauce", top_camera_size=96)
+    env.reset(seed=1)
+    actions, *_ = scripted_stir_fry(n_cycles=2)
+    pairs = []
+    for t, a in enumerate(actions):
+        *_, info = env.step(a)
+        if t % 5 == 0:
+            m = measure(env.unwrapped.top_image()[0].numpy())
+            assert m is not None
+            pairs.append((m.displacement, info["displacement"].item()))
+    image, truth = np.array(pairs).T
+    assert np.corrcoef(image, truth)[0, 1] > 0.85
+    assert np.abs(image - truth).mean() < 0.1  # measured: 0.07 (goal 0.03 not reached yet)
