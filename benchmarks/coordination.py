@@ -16,12 +16,11 @@ outputs/coordination/.   Usage: python benchmarks/coordination.py [--demos 3 --e
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import torch
+from bench_common import save_result
 
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot_policy_stirfry.baselines import LSTMSeq2Seq
@@ -134,15 +133,12 @@ def main() -> None:
         demos=args.demos, cycles=args.cycles, seed=args.seed, epochs=args.epochs, window=cfg.context,
         stride=cfg.stride, splits={k: len(v) for k, v in split.items()}, paper_ndtw=PAPER_NDTW, goal_ndtw=0.001,
         floor_ndtw=round(floor(args.demos, args.cycles, args.seed, norm), 6), models=results,
-        commit=subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
         command=f"python benchmarks/coordination.py --demos {args.demos} --epochs {args.epochs} --seed {args.seed}")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "coordination.json").write_text(json.dumps(result, indent=2) + "\n")
+    save_result(RESULTS / "coordination.json", result)
     np.savez_compressed(RESULTS / "coordination_test_rollouts.npz",
                         left=np.stack([e.left for e in split["test"]]), right_truth=np.stack([e.right for e in split["test"]]),
                         **{f"right_{k}": np.stack(v) for k, v in rollouts.items()}, lo=norm.lo, hi=norm.hi)
     plot(histories, rollouts, split["test"])
-    print(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

@@ -7,8 +7,6 @@ Writes benchmarks/results/dataset_speed.json.   Usage: python benchmarks/dataset
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -16,6 +14,7 @@ from pathlib import Path
 
 import gymnasium as gym
 
+from bench_common import save_result
 import stirfry_tasks
 from stirfry_datasets import demonstrator, importers
 from stirfry_datasets.record import EpisodeSpec, write_dataset
@@ -59,11 +58,8 @@ def main() -> None:
         frames=frames, image="96x96 top camera at 10 Hz, AV1 video", particles=200,
         bare_sim_frames_per_s=round(bare, 1), generate_frames_per_s=round(generate, 1),
         generate_vs_bare_sim=round(generate / bare, 3), import_hands_frames_per_s=round(imported, 1),
-        import_vs_bare_sim=round(imported / bare, 3), mb_per_demo_minute=round(size / minutes, 2),
-        commit=subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip())
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps(result, indent=2))
+        import_vs_bare_sim=round(imported / bare, 3), mb_per_demo_minute=round(size / minutes, 2))
+    save_result(RESULTS, result)
 
 
 if __name__ == "__main__":

@@ -6,12 +6,11 @@ Writes benchmarks/results/follower_latency.json.   Usage: python benchmarks/foll
 
 from __future__ import annotations
 
-import json
-import subprocess
 import time
 from pathlib import Path
 
 import torch
+from bench_common import save_result
 
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
@@ -48,10 +47,8 @@ def main() -> None:
                                             recompute_context_ms_per_step=round(full, 2),
                                             speedup=round(full / incremental, 1))
     result = dict(context=cfg.context, hidden=cfg.hidden_dim, layers=[cfg.n_encoder_layers, cfg.n_decoder_layers],
-                  rows=rows, goal_ms=1.0,
-                  commit=subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip())
-    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps(result, indent=2))
+                  rows=rows, goal_ms=1.0)
+    save_result(RESULTS, result)
 
 
 if __name__ == "__main__":

@@ -12,9 +12,7 @@ benchmarks/results/sim_speed.json.   Usage: python benchmarks/sim_speed.py [--st
 from __future__ import annotations
 
 import argparse
-import json
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -22,11 +20,12 @@ import gymnasium as gym
 import numpy as np
 import sapien
 import torch
+from bench_common import save_result
 
 import mani_skill.envs  # noqa: F401  registers TwoRobotPickCube-v1
 import stirfry_tasks
 from stirfry_tasks.agents import WOK, WOK_REST_POSITION
-from stirfry_tasks.content import CONTENT_TYPES, ContentParams
+from stirfry_tasks.content import ContentParams
 from stirfry_tasks.motions import scripted_stir_fry
 from stirfry_tasks.poses import rpy_to_matrix
 
@@ -115,16 +114,13 @@ def main() -> None:
     table = {name: dict(steps_per_s=round(rate, 1),
                         sim_s_per_wall_s=round(rate / control_freq, 2),
                         ratio_to_bare_physics=round(rate / floor, 3)) for name, rate in rows.items()}
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = dict(control_freq_hz=control_freq, sim_freq_hz=stirfry_tasks.SIM_FREQ, steps_per_row=args.steps,
                   machine=f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads",
-                  commit=commit, rows=table)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
+                  rows=table)
     print(f"{'row':<55}{'steps/s':>9}{'sim s/wall s':>14}{'vs bare':>9}")
     for name, row in table.items():
         print(f"{name:<55}{row['steps_per_s']:>9}{row['sim_s_per_wall_s']:>14}{row['ratio_to_bare_physics']:>9}")
-    print(f"wrote {RESULTS}")
+    save_result(RESULTS, result)
 
 
 if __name__ == "__main__":

@@ -9,14 +9,13 @@ benchmarks/results/task_physics.json.   Usage: python benchmarks/task_physics.py
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from bench_common import save_result
 import stirfry_tasks  # noqa: F401
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.motions import scripted_stir_fry
@@ -57,11 +56,8 @@ def main() -> None:
         tracking=dict(position_mm_rms=round(float(np.sqrt((pos**2).mean()) * 1000), 2),
                       position_mm_max=round(float(pos.max() * 1000), 2),
                       rotation_deg_rms=round(float(np.degrees(np.sqrt((rot**2).mean()))), 2),
-                      rotation_deg_max=round(float(np.degrees(rot.max())), 2)),
-        commit=subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip())
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps(result, indent=2))
+                      rotation_deg_max=round(float(np.degrees(rot.max())), 2)))
+    save_result(RESULTS, result)
 
 
 if __name__ == "__main__":

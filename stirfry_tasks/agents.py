@@ -15,7 +15,6 @@ import hashlib
 import os
 import re
 import tempfile
-from copy import deepcopy
 from pathlib import Path
 
 import numpy as np
