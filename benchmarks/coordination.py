@@ -135,9 +135,12 @@ def main() -> None:
         floor_ndtw=round(floor(args.demos, args.cycles, args.seed, norm), 6), models=results,
         command=f"python benchmarks/coordination.py --demos {args.demos} --epochs {args.epochs} --seed {args.seed}")
     save_result(RESULTS / "coordination.json", result)
-    np.savez_compressed(RESULTS / "coordination_test_rollouts.npz",
-                        left=np.stack([e.left for e in split["test"]]), right_truth=np.stack([e.right for e in split["test"]]),
-                        **{f"right_{k}": np.stack(v) for k, v in rollouts.items()}, lo=norm.lo, hi=norm.hi)
+    arrays = dict(lo=norm.lo, hi=norm.hi)  # episodes differ in length: one array per episode and model
+    for i, e in enumerate(split["test"]):
+        arrays[f"left_{i}"], arrays[f"right_truth_{i}"] = e.left, e.right
+        for k, v in rollouts.items():
+            arrays[f"right_{k}_{i}"] = v[i]
+    np.savez_compressed(RESULTS / "coordination_test_rollouts.npz", **arrays)
     plot(histories, rollouts, split["test"])
 
 
