@@ -244,3 +244,22 @@ def test_maniskill_record_episode_import_reexecutes_exactly(tmp_path):
     (tmp_path / "traj.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="only StirFry-v1"):
         importers.maniskill_episodes(tmp_path / "traj.h5")
+
+
+@pytest.mark.sim
+def test_augment_reexecutes_scaled_copies_of_the_scale_one_episodes(small_dataset, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root, specs, _ = small_dataset
+    out = tmp_path / "aug"
+    assert main(["augment", "--source", str(root), "--root", str(out), "--scales", "train:1.2,val:0.65",
+                 "--image-size", "64", "--particles", "40"]) == 0
+    meta = read_splits(out)
+    assert meta["splits"] == {"train": [0], "val": [1], "test": []}
+    assert [e["scale"] for e in meta["episodes"]] == [1.2, 0.65]
+    ds = LeRobotDataset("local/stirfry", root=out)
+    first = np.stack([ds[i]["action"].numpy() for i in range(meta["episodes"][0]["frames"])])
+    base = specs[0].actions
+    np.testing.assert_allclose(first - first.mean(0), 1.2 * (base - base.mean(0)), atol=1e-5)
+    with pytest.raises(SystemExit):  # argparse: "unknown split(s) ['dev']"
+        main(["augment", "--source", str(root), "--root", str(tmp_path / "x"), "--scales", "dev:1"])

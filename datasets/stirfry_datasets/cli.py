@@ -18,7 +18,7 @@ import numpy as np
 from stirfry_tasks.content import CONTENT_TYPES
 
 from . import demonstrator
-from .record import EpisodeSpec, read_splits, write_dataset
+from .record import EpisodeSpec, read_episodes, read_splits, write_dataset
 
 TRAIN_SCALES = tuple(round(0.5 + 0.1 * i, 2) for i in range(11))  # 0.5 .. 1.5 step 0.1
 VAL_SCALES = (0.65, 0.75)
@@ -38,6 +38,20 @@ def scaled_specs(base: list[EpisodeSpec], splits, contents: list[str]) -> list[E
                                    env_seed=spec.env_seed * 1000 + k, scale=scale, split=split,
                                    source=spec.source, extra=spec.extra))
     return out
+
+
+def scales_arg(value: str) -> list[tuple[str, float]]:
+    """'paper' or comma-separated split:scale pairs, e.g. 'train:0.9,train:1.1,test:0.85'."""
+    if value == "paper":
+        return PAPER_SPLITS
+    try:
+        pairs = [(split, float(scale)) for split, scale in (item.split(":") for item in value.split(","))]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r}: expected 'paper' or split:scale pairs like train:0.9,test:0.85") from None
+    bad = [split for split, _ in pairs if split not in ("train", "val", "test")]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown split(s) {bad}; use train, val or test")
+    return pairs
 
 
 def contents_arg(value: str) -> list[str]:
@@ -97,22 +111,16 @@ def cmd_import(args) -> None:
 
 
 def cmd_augment(args) -> None:
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
     source = read_splits(args.source)
-    ds = LeRobotDataset(args.source_repo_id, root=args.source)
-    base = []
-    for rec in source["episodes"]:
-        if rec["scale"] != 1.0:
-            continue
-        frames = ds.hf_dataset.filter(lambda x, i=rec["episode_index"]: x["episode_index"] == i)
-        base.append(EpisodeSpec(np.asarray(frames["action"], dtype=np.float64), np.asarray(frames["phase"])[:, 0],
-                                np.asarray(frames["cycle"])[:, 0], content=rec["content"], env_seed=rec["env_seed"],
-                                source=rec["source"]))
+    columns = read_episodes(args.source)
+    base = [EpisodeSpec(columns[r["episode_index"]]["action"].astype(np.float64), columns[r["episode_index"]]["phase"][:, 0],
+                        columns[r["episode_index"]]["cycle"][:, 0], content=r["content"], env_seed=r["env_seed"],
+                        source=r["source"])
+            for r in source["episodes"] if r["scale"] == 1.0]
     if not base:
         raise ValueError(f"{args.source}: no scale-1.0 episodes to augment")
-    write(args, scaled_specs(base, PAPER_SPLITS, args.content or [b.content for b in base]),
-          f"`stirfry-data augment` of {args.source} ({len(base)} base episodes) at the paper's scales.\n")
+    write(args, scaled_specs(base, args.scales, args.content or [b.content for b in base]),
+          f"`stirfry-data augment` of {args.source} ({len(base)} base episodes) at scales {args.scales}.\n")
 
 
 def cmd_info(args) -> None:
@@ -156,11 +164,12 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("--seed", type=int, default=0)
     i.set_defaults(func=cmd_import)
 
-    a = sub.add_parser("augment", help="re-execute a dataset's scale-1 episodes at the paper's scales")
+    a = sub.add_parser("augment", help="re-execute a dataset's scale-1 episodes at other scales")
     a.add_argument("--source", type=Path, required=True)
-    a.add_argument("--source-repo-id", default="local/stirfry")
     add_writer_args(a)
     a.add_argument("--content", type=contents_arg, default=None)
+    a.add_argument("--scales", type=scales_arg, default=PAPER_SPLITS,
+                   help="'paper' (default: train 0.5-1.5 step 0.1, val 0.65/0.75, test 0.85) or split:scale pairs")
     a.set_defaults(func=cmd_augment)
 
     n = sub.add_parser("info", help="summarise a dataset")

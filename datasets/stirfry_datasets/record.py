@@ -164,6 +164,24 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *, 
     return root
 
 
+def read_episodes(root: Path, columns: tuple[str, ...] = ("action", "phase", "cycle")) -> dict[int, dict[str, np.ndarray]]:
+    """{episode_index: {column: (T, ...) array in frame order}} straight from the dataset's parquet files."""
+    import pandas as pd
+
+    files = sorted(Path(root).glob("data/*/*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"{root}: no data/*/*.parquet files; is this a LeRobot v3 dataset?")
+    frames = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+    missing = [c for c in columns if c not in frames.columns]
+    if missing:
+        raise ValueError(f"{root}: the dataset has no {', '.join(f'`{c}`' for c in missing)} feature")
+    out = {}
+    for episode, group in frames.groupby("episode_index"):
+        group = group.sort_values("frame_index")
+        out[int(episode)] = {c: np.stack(group[c].to_numpy()).reshape(len(group), -1) for c in columns}
+    return out
+
+
 def read_splits(root: Path) -> dict:
     path = Path(root) / SPLITS_FILE
     if not path.exists():

@@ -50,16 +50,13 @@ def scripted_stage(out: Path, cycles: int, seed: int) -> dict:
 
 def coordination_stage(dataset: Path, model: Path, out: Path) -> dict:
     """The trained follower generates the spatula for the test episode's wok motion (fully auto-regressive)."""
-    import pandas as pd
-
     from lerobot_policy_stirfry.metrics import aligned_rmse, ndtw
     from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
-    from stirfry_datasets.record import read_splits
+    from stirfry_datasets.record import read_episodes, read_splits
 
     policy = StructuredTransformerPolicy.from_pretrained(model)
     splits = read_splits(dataset)["splits"]
-    frames = pd.concat([pd.read_parquet(f) for f in sorted(dataset.glob("data/*/*.parquet"))])
-    actions = {e: np.stack(g.sort_values("frame_index")["action"].to_numpy()) for e, g in frames.groupby("episode_index")}
+    actions = {e: cols["action"].astype(np.float64) for e, cols in read_episodes(dataset, ("action",)).items()}
     train = np.concatenate([actions[e] for e in splits["train"]])
     lo, hi = train[:, 6:].min(0), train[:, 6:].max(0)
     test = actions[splits["test"][0]]

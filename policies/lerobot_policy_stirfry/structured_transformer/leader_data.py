@@ -6,26 +6,21 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
+
+from stirfry_datasets.record import read_episodes
 
 
 def load_wok_demonstrations(root: Path, train_split_only: bool = True) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """([(T, 6) commanded wok poses], [(T,) phases]) per episode, from the dataset's parquet files."""
-    files = sorted(Path(root).glob("data/*/*.parquet"))
-    if not files:
-        raise FileNotFoundError(f"{root}: no data/*/*.parquet files; is this a LeRobot v3 dataset?")
-    frames = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
-    if "phase" not in frames.columns:
-        raise ValueError(f"{root}: the dataset has no `phase` feature; structured_transformer fits its DMP leader "
-                         "from phase-labelled demonstrations (make them with stirfry-data)")
-    episodes = sorted(frames["episode_index"].unique())
+    """([(T, 6) commanded wok poses], [(T,) phases]) per episode (the train split's, when the dataset has one)."""
+    try:
+        episodes = read_episodes(root, ("action", "phase"))
+    except ValueError as exc:
+        raise ValueError(f"{exc}; structured_transformer fits its DMP leader from phase-labelled demonstrations "
+                         "(make them with stirfry-data)") from None
     splits_file = Path(root) / "meta" / "stirfry_episodes.json"
+    chosen = sorted(episodes)
     if train_split_only and splits_file.exists():
         train = set(json.loads(splits_file.read_text())["splits"]["train"])
-        episodes = [e for e in episodes if e in train] or episodes
-    trajectories, phases = [], []
-    for e in episodes:
-        ep = frames[frames["episode_index"] == e].sort_values("frame_index")
-        trajectories.append(np.stack(ep["action"].to_numpy())[:, :6].astype(np.float64))
-        phases.append(np.array([np.atleast_1d(p)[0] for p in ep["phase"]], dtype=int))
-    return trajectories, phases
+        chosen = [e for e in chosen if e in train] or chosen
+    return ([episodes[e]["action"][:, :6].astype(np.float64) for e in chosen],
+            [episodes[e]["phase"][:, 0].astype(int) for e in chosen])
