@@ -19,7 +19,7 @@ from torch import nn
 from tqdm import tqdm
 
 from .metrics import ndtw
-from .soft_dtw import soft_dtw
+from .structured_transformer.modeling_structured_transformer import follower_loss
 
 
 @dataclass
@@ -60,6 +60,7 @@ class TrainConfig:
     warmup_epochs: int = 5
     gamma: float = 0.1
     mse_weight: float = 0.0
+    teacher_noise: float = 0.3  # see StructuredTransformerConfig.teacher_noise
     seed: int = 0
 
 
@@ -113,10 +114,8 @@ def train_follower(model: nn.Module, train: list[Episode], val: list[Episode], n
         losses = []
         for idx in torch.randperm(len(data), generator=gen).split(cfg.batch_size):
             batch = data[idx]
-            left, right, before = batch[:, 1:, LEFT], batch[:, 1:, 6:], batch[:, 0, 6:]
-            pred = model(left, torch.cat([before[:, None], right[:, :-1]], 1))
-            loss = soft_dtw(pred, right, cfg.gamma).mean() / cfg.context
-            loss = loss + cfg.mse_weight * torch.nn.functional.mse_loss(pred, right)
+            loss, _ = follower_loss(model, batch[:, 1:, LEFT], batch[:, 1:, 6:], batch[:, 0, 6:], cfg.gamma,
+                                    cfg.mse_weight, cfg.teacher_noise)
             optim.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), 10.0)

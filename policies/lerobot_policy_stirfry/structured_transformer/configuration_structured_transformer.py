@@ -35,6 +35,10 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # loss
     soft_dtw_gamma: float = 0.1
     mse_weight: float = 0.0         # 0: pure DTW loss as in the paper
+    # Gaussian noise (normalised units) on the teacher-forced decoder inputs. At 50 Hz consecutive spatula
+    # poses are nearly equal, so a clean teacher-forced decoder learns to copy its last input and drifts when
+    # auto-regressive; corrupted inputs make it read the wok stream instead. 0 = the paper's plain forcing.
+    teacher_noise: float = 0.3
     # leader
     dmp_basis: int = 40
     plan_cycles: int = 12           # cycles the leader plans after a reset

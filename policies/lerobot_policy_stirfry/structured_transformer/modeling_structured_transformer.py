@@ -200,15 +200,16 @@ class IncrementalFollower:
         return out
 
 
-def follower_loss(model: StructuredTransformer, left: Tensor, right: Tensor, right_before: Tensor,
-                  cfg: StructuredTransformerConfig) -> tuple[Tensor, dict]:
-    """Teacher forcing: the decoder reads the true right history shifted by one step."""
+def follower_loss(model: nn.Module, left: Tensor, right: Tensor, right_before: Tensor, gamma: float,
+                  mse_weight: float = 0.0, teacher_noise: float = 0.0) -> tuple[Tensor, dict]:
+    """Teacher forcing: the decoder reads the true right history shifted by one step (noised, see config)."""
     right_in = torch.cat([right_before[:, None], right[:, :-1]], 1)
+    if teacher_noise > 0 and model.training:
+        right_in = right_in + teacher_noise * torch.randn_like(right_in)
     pred = model(left, right_in)
-    dtw = soft_dtw(pred, right, cfg.soft_dtw_gamma).mean() / left.shape[1]
+    dtw = soft_dtw(pred, right, gamma).mean() / left.shape[1]
     mse = F.mse_loss(pred, right)
-    loss = dtw + cfg.mse_weight * mse
-    return loss, {"soft_dtw": dtw.item(), "mse": mse.item()}
+    return dtw + mse_weight * mse, {"soft_dtw": dtw.item(), "mse": mse.item()}
 
 
 # ------------------------------------------------------------------------------------------ the policy
@@ -283,7 +284,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         if actions.ndim != 3 or actions.shape[-1] != 2 * POSE_DIM:
             raise ValueError(f"expected action windows (B, {self.config.context + 1}, 12), got {tuple(actions.shape)}")
         left, right = actions[:, 1:, :POSE_DIM], actions[:, 1:, POSE_DIM:]
-        return follower_loss(self.model, left, right, actions[:, 0, POSE_DIM:], self.config)
+        cfg = self.config
+        return follower_loss(self.model, left, right, actions[:, 0, POSE_DIM:], cfg.soft_dtw_gamma, cfg.mse_weight,
+                             cfg.teacher_noise)
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
