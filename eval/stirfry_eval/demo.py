@@ -39,6 +39,14 @@ def sh(*cmd) -> None:
     subprocess.run([str(c) for c in cmd], check=True)
 
 
+def fresh(path: Path) -> Path:
+    """An empty output folder (stock LeRobot tools refuse to write into an existing one)."""
+    import shutil
+
+    shutil.rmtree(path, ignore_errors=True)
+    return path
+
+
 def scripted_stage(out: Path, cycles: int, seed: int) -> dict:
     actions, *_ = scripted_stir_fry(n_cycles=cycles)
     rollouts = {kind: run(actions, seed=seed, render=kind == "rice", content=kind, progress=f"scripted {kind}")
@@ -110,11 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     train_eps = read_splits(dataset)["splits"]["train"]
 
     stage(3, f"lerobot-train --policy.type=structured_transformer ({args.train_steps} steps, train split)")
-    train_dir = out / "train"
-    if train_dir.exists():
-        import shutil
-
-        shutil.rmtree(train_dir)
+    train_dir = fresh(out / "train")
     sh(BIN / "lerobot-train", "--policy.type=structured_transformer", "--dataset.repo_id=local/stirfry",
        f"--dataset.root={dataset}", f"--dataset.episodes={json.dumps(train_eps).replace(' ', '')}",
        f"--steps={args.train_steps}", "--batch_size=8", f"--output_dir={train_dir}", "--policy.device=cpu",
@@ -127,11 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  test nDTW {summary['coordination']['test_ndtw']} (paper 0.003)")
 
     stage(5, f"lerobot-eval --env.type=stirfry ({args.eval_episodes} episodes, videos)")
-    eval_dir = out / "eval"
-    if eval_dir.exists():
-        import shutil
-
-        shutil.rmtree(eval_dir)
+    eval_dir = fresh(out / "eval")
     sh(BIN / "lerobot-eval", f"--policy.path={model}", "--env.type=stirfry", "--env.episode_length=250",
        f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_episodes}", "--policy.device=cpu",
        f"--output_dir={eval_dir}", f"--seed={args.seed}")

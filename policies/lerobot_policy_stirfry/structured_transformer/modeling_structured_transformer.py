@@ -227,6 +227,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         self.model = StructuredTransformer(config)
+        self._leader: StirFryLeader | None = None  # built from the buffers on first use
         n = config.dmp_basis
         for name, shape in dict(dmp_weights=(3, POSE_DIM, n), dmp_y0=(3, POSE_DIM), dmp_goal=(3, POSE_DIM),
                                 dmp_meta=(7,), dmp_points=(4, POSE_DIM), action_mean=(2 * POSE_DIM,),
@@ -277,7 +278,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         return self.model.parameters()
 
     def reset(self):
-        self._plan, self._t, self._follower, self._leader = None, 0, None, getattr(self, "_leader", None)
+        self._plan, self._t, self._follower = None, 0, None
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         actions = batch[ACTION]  # (B, context + 1, 12), normalised; index 0 is a_{t-1}
