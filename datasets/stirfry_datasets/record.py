@@ -27,7 +27,7 @@ from stirfry_tasks.motions import PHASES
 
 ROBOT_TYPE = "bimanual_panda_wok_spatula"
 POSE_NAMES = [f"{arm}_{d}" for arm in ("left", "right") for d in ("x", "y", "z", "roll", "pitch", "yaw")]
-ENV_STATE_NAMES = ["displacement", "centroid_x", "centroid_y", "centroid_z", "spill_fraction"]
+ENV_STATE_NAMES = list(stirfry_tasks.StirFryEnv.ENV_STATE_NAMES)
 JOINT_NAMES = [f"{arm}_joint{i}" for arm in ("left", "right") for i in range(1, 8)]
 SPLITS_FILE = "meta/stirfry_episodes.json"
 
@@ -103,8 +103,7 @@ def execute(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: in
                 image = u.top_image()[0].cpu().numpy()
             qpos = np.concatenate([a.robot.get_qpos()[0].cpu().numpy() for a in u.agent.agents])
             qvel = np.concatenate([a.robot.get_qvel()[0].cpu().numpy() for a in u.agent.agents])
-            env_state = np.concatenate([[info["displacement"][0].item()], info["centroid"][0].cpu().numpy(),
-                                        [info["spill_fraction"][0].item()]])
+            env_state = u.environment_state(info)[0].cpu().numpy()
             yield {
                 "observation.state": info["tool_poses"][0].cpu().numpy().astype(np.float32),
                 "observation.images.top": image,

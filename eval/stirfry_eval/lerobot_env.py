@@ -49,8 +49,7 @@ class StirFryLeRobotEnv(gym.Env):
         u = self._env.unwrapped
         if self._t % self.hold == 0:
             self._image = u.top_image()[0].cpu().numpy()
-        env_state = np.concatenate([[info["displacement"][0].item()], info["centroid"][0].cpu().numpy(),
-                                    [info["spill_fraction"][0].item()]]).astype(np.float32)
+        env_state = u.environment_state(info)[0].cpu().numpy().astype(np.float32)
         return {"pixels": {"top": self._image}, "agent_pos": info["tool_poses"][0].cpu().numpy().astype(np.float32),
                 "environment_state": env_state}
 

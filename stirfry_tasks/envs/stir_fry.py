@@ -326,6 +326,13 @@ class StirFryEnv(BaseEnv):
                 impulse += total if b0 is spatula else -total
         return torch.as_tensor(impulse * self.sim_freq, dtype=torch.float32, device=self.device)[None]
 
+    ENV_STATE_NAMES = ("displacement", "centroid_x", "centroid_y", "centroid_z", "spill_fraction")
+
+    @staticmethod
+    def environment_state(info: dict) -> torch.Tensor:
+        """(num_envs, 5) the privileged content state as datasets and LeRobot store it (ENV_STATE_NAMES)."""
+        return torch.cat([info["displacement"][:, None], info["centroid"], info["spill_fraction"][:, None]], -1)
+
     def top_image(self) -> torch.Tensor:
         """(num_envs, H, W, 3) uint8 top-camera image now, in any obs mode (render on demand, e.g. at 10 Hz)."""
         return self._get_obs_sensor_data()["top"]["rgb"]
