@@ -7,7 +7,6 @@ Writes benchmarks/results/dataset_speed.json.   Usage: python benchmarks/dataset
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -18,9 +17,6 @@ from bench_common import save_result
 import stirfry_tasks
 from stirfry_datasets import demonstrator, importers
 from stirfry_datasets.record import EpisodeSpec, write_dataset
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_datasets import write_hands_csv  # noqa: E402  the same fake IMU export the tests use
 
 RESULTS = Path(__file__).parent / "results" / "dataset_speed.json"
 
@@ -48,7 +44,7 @@ def main() -> None:
         root = write_dataset(tmp / "gen", "local/bench", [EpisodeSpec(demo.actions, demo.phase, demo.cycle)])
         generate = frames / (time.perf_counter() - start)
         size = folder_mb(root)
-        write_hands_csv(tmp / "hands.csv", demo)
+        importers.export_hands_csv(tmp / "hands.csv", demo.left, demo.right)
         start = time.perf_counter()
         spec = importers.hands_to_episode(tmp / "hands.csv", importers.HandMapping(scale=1.0), "rice", 0)
         write_dataset(tmp / "imp", "local/bench", [spec])

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from stirfry_datasets import demonstrator, importers
 from stirfry_datasets.cli import PAPER_SPLITS, TEST_SCALES, TRAIN_SCALES, VAL_SCALES, main
@@ -78,34 +77,9 @@ def test_validate_actions_names_the_row():
         validate_actions(far, "x")
 
 
-def write_hands_csv(path, demo, dt=0.01, quat=True, shift=(0.3, -0.2, 1.0)):
-    """A fake IMU export of a demo: offset positions, absolute orientations, 100 Hz."""
-    t = np.arange(len(demo.left)) * 0.02
-    grid = np.arange(0, t[-1], dt)
-    header, cols = ["t"], [grid]
-    for name, poses in (("LeftHand", demo.left), ("RightHand", demo.right)):
-        for k, axis in enumerate("xyz"):
-            header.append(f"{name}_{axis}")
-            cols.append(np.interp(grid, t, poses[:, k]) + shift[k])
-        rot = Rotation.from_euler("xyz", np.stack([np.interp(grid, t, poses[:, 3 + k]) for k in range(3)], 1))
-        offset = Rotation.from_euler("z", 0.7)  # arbitrary IMU heading
-        if quat:
-            q = (offset * rot * offset.inv()).as_quat(scalar_first=True)
-            header += [f"{name}_{n}" for n in ("qw", "qx", "qy", "qz")]
-            cols += list(q.T)
-        else:
-            header += [f"{name}_{n}" for n in ("roll", "pitch", "yaw")]
-            cols += list(rot.as_euler("xyz").T)
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        w.writerows(np.stack(cols, 1).tolist())
-    return header
-
-
 def test_hand_import_maps_resamples_and_labels(tmp_path):
     demo = demonstrator.sample_demo(4, n_cycles=3)
-    write_hands_csv(tmp_path / "hands.csv", demo, quat=False)
+    importers.export_hands_csv(tmp_path / "hands.csv", demo.left, demo.right, quaternions=False)
     spec = importers.hands_to_episode(tmp_path / "hands.csv", importers.HandMapping(scale=1.0), "rice", 0)
     n = min(len(spec.actions), len(demo.left))
     centred = lambda x: x - x.mean(0)  # noqa: E731
@@ -122,7 +96,7 @@ def test_hand_import_maps_resamples_and_labels(tmp_path):
 def test_hand_import_bad_input_names_file_and_row(tmp_path, defect, message):
     demo = demonstrator.sample_demo(0, n_cycles=1)
     path = tmp_path / "hands.csv"
-    write_hands_csv(path, demo)
+    importers.export_hands_csv(path, demo.left, demo.right)
     rows = list(csv.reader(open(path)))
     if defect == "missing":
         col = rows[0].index("LeftHand_z")

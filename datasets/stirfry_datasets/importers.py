@@ -134,6 +134,32 @@ def read_hands(path: Path) -> tuple[np.ndarray, dict[str, tuple[np.ndarray, Rota
     return t, hands
 
 
+def export_hands_csv(path: Path, left: np.ndarray, right: np.ndarray, dt: float = 0.02, rate_hz: float = 100.0,
+                     quaternions: bool = True, offset=(0.3, -0.2, 1.0), heading: float = 0.7) -> None:
+    """Write two (T, 6) pose trajectories in the hand-recording CSV format above, as an IMU would export them:
+    resampled to `rate_hz`, positions offset, orientations seen through an arbitrary IMU heading. A template
+    for real recordings, and what the importer's round-trip test and benchmark read."""
+    t = np.arange(len(left)) * dt
+    grid = np.arange(0, t[-1], 1.0 / rate_hz)
+    imu = Rotation.from_euler("z", heading)
+    header, cols = ["t"], [grid]
+    for name, poses in (("LeftHand", left), ("RightHand", right)):
+        for k, axis in enumerate("xyz"):
+            header.append(f"{name}_{axis}")
+            cols.append(np.interp(grid, t, poses[:, k]) + offset[k])
+        rot = Rotation.from_euler("xyz", np.stack([np.interp(grid, t, poses[:, 3 + k]) for k in range(3)], 1))
+        if quaternions:
+            header += [f"{name}_{n}" for n in ORIENTATIONS["quat"]]
+            cols += list((imu * rot * imu.inv()).as_quat(scalar_first=True).T)
+        else:
+            header += [f"{name}_{n}" for n in ORIENTATIONS["rpy"]]
+            cols += list(rot.as_euler("xyz").T)
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(np.stack(cols, 1).tolist())
+
+
 def resample(t: np.ndarray, poses: np.ndarray, fps: int) -> np.ndarray:
     """(T, 6) xyz+rpy at arbitrary times -> uniform `fps` (linear position, slerp rotation)."""
     grid = np.arange(t[0], t[-1] + 1e-9, 1.0 / fps)

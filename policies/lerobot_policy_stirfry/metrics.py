@@ -11,13 +11,11 @@ world units.
 from __future__ import annotations
 
 import numpy as np
-from dtaidistance import dtw_ndim
+from dtaidistance import dtw, dtw_ndim
 
 
 def _path(a: np.ndarray, b: np.ndarray) -> tuple[float, list[tuple[int, int]]]:
     distance, paths = dtw_ndim.warping_paths(a, b, use_c=True)
-    from dtaidistance import dtw
-
     return float(distance) ** 2, dtw.best_path(paths)  # dtaidistance returns sqrt of the summed squared cost
 
 
