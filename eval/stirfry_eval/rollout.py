@@ -8,7 +8,6 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch
 from tqdm import tqdm
 
 import stirfry_tasks  # noqa: F401  registers StirFry-v1
@@ -91,7 +90,3 @@ def plot_displacement(curves: dict[str, Rollout], path: Path, dt: float, target:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)
-
-
-def as_numpy(x) -> np.ndarray:
-    return x.cpu().numpy() if torch.is_tensor(x) else np.asarray(x)

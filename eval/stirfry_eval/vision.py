@@ -99,12 +99,11 @@ def measure(rgb: np.ndarray) -> Measurement | None:
 
 
 class DisplacementTracker:
-    """Per-frame displacement with hold-last on undetectable frames; per-cycle maxima."""
+    """Per-frame displacement with hold-last on undetectable frames."""
 
     def __init__(self):
         self.last: float | None = None
         self.flagged = 0
-        self.cycle_max = 0.0
 
     def update(self, rgb: np.ndarray) -> tuple[float | None, bool]:
         m = measure(rgb)
@@ -112,12 +111,7 @@ class DisplacementTracker:
             self.flagged += 1
             return self.last, True
         self.last = m.displacement
-        self.cycle_max = max(self.cycle_max, m.displacement)
         return m.displacement, False
-
-    def close_cycle(self) -> float:
-        value, self.cycle_max = self.cycle_max, 0.0
-        return value
 
 
 def overlay(rgb: np.ndarray, m: Measurement | None) -> np.ndarray:
