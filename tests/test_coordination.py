@@ -182,5 +182,6 @@ def test_training_step_reduces_the_loss_and_rollout_follower_api():
     assert losses[-1] < 0.5 * losses[0]
     right = policy.rollout_follower(demo.left, demo.right[0])
     assert right.shape == demo.right.shape and np.isfinite(right).all()
+    policy.config.feedback = False  # open loop: no camera here (the closed loop has tests/test_closed_loop.py)
     action = policy.select_action({"observation.state": torch.zeros(1, 12)})
     assert action.shape == (1, 12)

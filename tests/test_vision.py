@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stirfry_eval.vision import DisplacementTracker, measure, overlay
+from lerobot_policy_stirfry.vision import DisplacementTracker, measure, overlay
 from stirfry_tasks.motions import scripted_stir_fry
 
 

@@ -75,18 +75,28 @@ class DMP:
         # the mode (scaled or unit forcing) is the one the weights were fitted with
         scale = np.where(np.abs(self.goal - self.y0) < MOVING, 1.0, goal - y0)
         n = max(1, int(round(tau / dt)))
-        h = tau / n / substeps
-        y, z, x = y0.astype(np.float64).copy(), tau * v0.astype(np.float64), 1.0  # z = tau * y'
+        k = 1.0 / (n * substeps)  # h / tau, with the substep h = tau / (n * substeps)
+        # Semi-implicit Euler with 100 substeps per sample (integration error ~0.2 % of range). The canonical
+        # system does not depend on y, so x and the forcing term are computed for all substeps at once, and the
+        # (y, z = tau y') recursion is linear: s' = A s + b u with u = k (alpha beta g + f). It is applied a
+        # sample at a time as s <- A^S s + sum_j A^(S-1-j) b u_j, the same arithmetic as the substep loop.
+        x = (1 - k * self.alpha_x) ** np.arange(n * substeps)
+        psi = np.exp(-widths * (x[:, None] - centres) ** 2)
+        f = (psi @ self.weights.T) / (psi.sum(1, keepdims=True) + 1e-10) * x[:, None] * scale
+        ab = self.alpha_y * self.beta_y
+        u = (k * (ab * goal + f)).reshape(n, substeps, -1)
+        a = np.array([[1 - k * k * ab, k * (1 - k * self.alpha_y)], [-k * ab, 1 - k * self.alpha_y]])
+        powers = [np.eye(2)]
+        for _ in range(substeps - 1):
+            powers.append(a @ powers[-1])
+        gain = np.stack(powers[::-1]) @ np.array([k, 1.0])  # (S, 2): A^(S-1-j) b
+        a_step = a @ powers[-1]  # A^S
+        state = np.stack([y0.astype(np.float64), tau * v0.astype(np.float64)])  # rows: y, z
         out = np.empty((n, len(y0)))
         for i in range(n):
-            for _ in range(substeps):  # semi-implicit Euler; 100 substeps: integration error ~0.2 % of range
-                psi = np.exp(-widths * (x - centres) ** 2)
-                f = (self.weights @ psi) / (psi.sum() + 1e-10) * x * scale
-                z += h / tau * (self.alpha_y * (self.beta_y * (goal - y) - z) + f)
-                y += h / tau * z
-                x += h / tau * (-self.alpha_x * x)
-            out[i] = y
-        return out, z / tau
+            state = a_step @ state + gain.T @ u[i]
+            out[i] = state[0]
+        return out, state[1] / tau
 
 
 def _forcing_scale(y0: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -145,22 +155,26 @@ class StirFryLeader:
         p[2, 4] += adjust.tilt
         return p
 
-    def rollout(self, n_cycles: int, adjust: CycleAdjustment = CycleAdjustment(), start: np.ndarray | None = None,
-                with_static: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(poses[T, 6], phase[T], cycle[T]) at the control rate."""
-        points = self.connection_points(adjust)
-        if start is not None:
-            points = points + (np.asarray(start) - points[0])
+    def rollout(self, n_cycles: int, adjust: CycleAdjustment | list[CycleAdjustment] = CycleAdjustment(),
+                start: np.ndarray | None = None, with_static: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(poses[T, 6], phase[T], cycle[T]) at the control rate. `adjust`: one for every cycle, or a list with
+        one per cycle (the closed loop's schedule: a replanned tail is continuous with the executed head)."""
+        schedule = list(adjust) if isinstance(adjust, (list, tuple)) else [adjust] * n_cycles
+        if len(schedule) != n_cycles:
+            raise ValueError(f"{len(schedule)} adjustments for {n_cycles} cycles")
+        shift = 0.0 if start is None else np.asarray(start) - self.points[0]
+        rest = self.points[0] + shift  # adjustments never move the rest pose (the cycle's start and end)
         poses, phase, cycle = [], [], []
         if with_static:
             n = int(round(self.static / self.dt))
-            poses.append(np.repeat(points[:1], n, 0))
+            poses.append(np.repeat(rest[None], n, 0))
             phase.append(np.zeros(n, int))
             cycle.append(np.zeros(n, int))
-        y, v = points[0].copy(), np.zeros(6)
-        for k in range(n_cycles):
+        y, v = rest.copy(), np.zeros(6)
+        for k, adj in enumerate(schedule):
+            points = self.connection_points(adj) + shift
             for i, (dmp, p) in enumerate(zip(self.dmps, self.PHASES)):
-                seg, v = dmp.rollout(y, points[i + 1], v, dmp.duration / adjust.tempo, self.dt)
+                seg, v = dmp.rollout(y, points[i + 1], v, dmp.duration / adj.tempo, self.dt)
                 y = seg[-1]
                 poses.append(seg)
                 phase.append(np.full(len(seg), p))

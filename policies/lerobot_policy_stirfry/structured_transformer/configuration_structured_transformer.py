@@ -20,7 +20,12 @@ class StructuredTransformerConfig(PreTrainedConfig):
     Follower (spatula, right arm): the Structured-Transformer, trained on windows of `context` commanded
     poses with teacher forcing and a soft-DTW loss; at run time it is auto-regressive and incremental.
 
-    Inputs: `observation.state` (12-D achieved tool poses, world frame). Output: `action` (12-D commanded).
+    Closed loop (`feedback`): the top camera (`observation.images.top`) is measured at `feedback_hz`; after each
+    cycle its maximum displacement is compared with the target learned from the demonstrations' video and the
+    leader's push is adjusted; the remaining cycles are replanned and the follower generates the spatula for them.
+
+    Inputs: `observation.state` (12-D achieved tool poses, world frame), `observation.images.top` (feedback).
+    Output: `action` (12-D commanded).
     """
 
     # Structured-Transformer (paper: h_en = h_em = h_de = 210, N = 3, 3 heads, dropout 0.1)
@@ -43,6 +48,13 @@ class StructuredTransformerConfig(PreTrainedConfig):
     dmp_basis: int = 40
     plan_cycles: int = 12           # cycles the leader plans after a reset
     train_split_only: bool = True   # fit the leader on the dataset's train split (meta/stirfry_episodes.json)
+    # closed loop (paper sec. VI-B; rule in lerobot_policy_stirfry/feedback.py): the top camera's per-cycle
+    # maximum displacement is driven to the demonstrations' by adjusting the leader's push; False = open loop
+    feedback: bool = True
+    feedback_hz: int = 10           # camera frames measured per second (the paper's 10 Hz)
+    push_sensitivity: float = 2.7   # prior d(delta)/d(push) [1/m], measured in StirFry-v1
+    feedback_deadband: float = 0.02
+    max_push_step: float = 0.04     # [m] per feedback round
     # optimisation (paper: Adam, 5-epoch linear warm-up then decay; here in optimizer steps)
     optimizer_lr: float = 3e-4
     warmup_steps: int = 100

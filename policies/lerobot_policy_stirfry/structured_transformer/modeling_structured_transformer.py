@@ -27,12 +27,15 @@ from torch import Tensor, nn
 
 from lerobot.policies.pretrained import PreTrainedPolicy
 
-from ..dmp import StirFryLeader
+from ..dmp import CycleAdjustment, StirFryLeader
+from ..feedback import PushController, cycle_windows
 from ..soft_dtw import soft_dtw
+from ..vision import DisplacementTracker
 from .configuration_structured_transformer import POSE_DIM, StructuredTransformerConfig
 
 ACTION = "action"
 STATE = "observation.state"
+IMAGE = "observation.images.top"
 
 
 # ------------------------------------------------------------------------------------------ the network
@@ -215,8 +218,10 @@ def follower_loss(model: nn.Module, left: Tensor, right: Tensor, right_before: T
 # ------------------------------------------------------------------------------------------ the policy
 class StructuredTransformerPolicy(PreTrainedPolicy):
     """`select_action` returns [left from the DMP plan | right from the follower] (normalised; LeRobot's
-    post-processor unnormalises). The leader is fitted from the training data when the policy is built with
-    `dataset_meta` (lerobot-train) and kept in buffers, so `from_pretrained` restores it exactly."""
+    post-processor unnormalises). The leader and the closed loop's displacement target are learned from the
+    training data when the policy is built with `dataset_meta` (lerobot-train) and kept in buffers, so
+    `from_pretrained` restores them exactly. `feedback_log` holds, per env of the batch, one record per
+    feedback round of the current episode."""
 
     config_class = StructuredTransformerConfig
     name = "structured_transformer"
@@ -232,7 +237,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         for name, shape in dict(dmp_weights=(3, POSE_DIM, n), dmp_y0=(3, POSE_DIM), dmp_goal=(3, POSE_DIM),
                                 dmp_meta=(7,), dmp_points=(4, POSE_DIM), action_mean=(2 * POSE_DIM,),
                                 action_std=(2 * POSE_DIM,), state_mean=(2 * POSE_DIM,), state_std=(2 * POSE_DIM,),
-                                leader_fitted=(1,)).items():
+                                leader_fitted=(1,), displacement_target=(2,)).items():
             self.register_buffer(name, torch.zeros(shape, dtype=torch.float64))
         for key, prefix in ((ACTION, "action"), (STATE, "state")):
             if dataset_stats is not None and key in dataset_stats:
@@ -241,14 +246,25 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
                                                                             dtype=torch.float64))
         if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
             self.fit_leader(Path(dataset_meta.root), dataset_meta.fps)
+            if config.feedback:
+                self.fit_target(Path(dataset_meta.root), dataset_meta.repo_id)
         self.reset()
 
-    # ---- leader
+    # ---- leader and target
     def fit_leader(self, root: Path, fps: int) -> None:
         from .leader_data import load_wok_demonstrations
 
         trajectories, phases = load_wok_demonstrations(root, self.config.train_split_only)
         self.set_leader(StirFryLeader.fit(trajectories, phases, 1.0 / fps, self.config.dmp_basis))
+
+    def fit_target(self, root: Path, repo_id: str) -> None:
+        from .leader_data import demonstration_targets
+
+        self.set_target(*demonstration_targets(root, repo_id, self.config.train_split_only))
+
+    def set_target(self, vision: float, simulator: float) -> None:
+        """The closed loop's target (vision measure) and the same demonstrations' privileged delta."""
+        self.displacement_target.copy_(torch.tensor([vision, simulator], dtype=torch.float64))
 
     def set_leader(self, leader: StirFryLeader) -> None:
         arrays = leader.to_arrays()
@@ -278,7 +294,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         return self.model.parameters()
 
     def reset(self):
-        self._plan, self._t, self._follower = None, 0, None
+        self._loops, self._t, self._follower = None, 0, None
+        self.feedback_log: list[list[dict]] = []
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         actions = batch[ACTION]  # (B, context + 1, 12), normalised; index 0 is a_{t-1}
@@ -299,14 +316,21 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         state = batch[STATE]
         left_arm, right_arm = slice(0, POSE_DIM), slice(POSE_DIM, 2 * POSE_DIM)
         dtype = self.model.head.weight.dtype
-        if self._plan is None:
+        if self._loops is None:
             observed = self.unnormalise_state(state)
-            plans = [self.leader.rollout(self.config.plan_cycles, start=o[left_arm].cpu().numpy())[0] for o in observed]
-            self._plan = torch.as_tensor(np.stack(plans), device=state.device)
+            self._loops = [LeaderLoop(self, o[left_arm].cpu().numpy()) for o in observed]
+            self.feedback_log = [loop.log for loop in self._loops]
             self._follower = IncrementalFollower(self.model)
             self._follower.reset(self.normalise(observed[:, right_arm], right_arm).to(dtype))
-        t = min(self._t, self._plan.shape[1] - 1)
-        left = self.normalise(self._plan[:, t], left_arm).to(dtype)
+        if self.config.feedback:
+            if IMAGE not in batch:
+                raise ValueError(f"the closed loop measures `{IMAGE}`, which this batch lacks; give the env's top "
+                                 "camera, or run open loop with --policy.feedback=false")
+            frames = (batch[IMAGE].permute(0, 2, 3, 1) * 255).round().clamp(0, 255).to(torch.uint8).cpu().numpy()
+            for loop, frame in zip(self._loops, frames):
+                loop.observe(self._t, frame)
+        left = torch.as_tensor(np.stack([loop.pose(self._t) for loop in self._loops]), device=state.device)
+        left = self.normalise(left, left_arm).to(dtype)
         right = self._follower.step(left)
         self._t += 1
         return torch.cat([left, right], -1).to(state.dtype)
@@ -324,3 +348,59 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         dtype = self.model.head.weight.dtype
         out = self.model.rollout(self.normalise(left, left_arm)[None].to(dtype), self.normalise(r0, right_arm)[None].to(dtype))
         return self.unnormalise(out[0].to(torch.float64), right_arm).cpu().numpy()
+
+
+class LeaderLoop:
+    """One env's leader during an episode: the DMP plan and, with feedback, its closed loop.
+
+    Cycle k is scored over its window (feedback.cycle_windows), which ends 0.4 cycle into cycle k + 1; the
+    earliest boundary after that is the start of cycle k + 2, where the remaining cycles are replanned with the
+    new push. The next round scores the first cycle run with it, so a round takes two cycles."""
+
+    def __init__(self, policy: StructuredTransformerPolicy, start: np.ndarray):
+        cfg = policy.config
+        self.leader, self.start, self.cycles = policy.leader, start, cfg.plan_cycles
+        self.schedule = [CycleAdjustment()] * self.cycles
+        self.plan, _, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=start)
+        self.windows = cycle_windows(self.cycle)
+        self.frame_every = max(1, round(1.0 / (self.leader.dt * cfg.feedback_hz)))
+        self.seen = np.full(len(self.plan), np.nan)
+        self.tracker = DisplacementTracker()
+        self.log: list[dict] = []
+        self.params_since = 1  # first cycle run with the current push
+        if cfg.feedback:
+            target = float(policy.displacement_target[0])
+            if target <= 0:
+                raise RuntimeError("this structured_transformer has no displacement target: train it with lerobot-train "
+                                   "on a stirfry dataset with top-camera video, call set_target(), or set "
+                                   "--policy.feedback=false")
+            self.controller = PushController(target, cfg.push_sensitivity, cfg.feedback_deadband, cfg.max_push_step)
+
+    def pose(self, t: int) -> np.ndarray:
+        return self.plan[min(t, len(self.plan) - 1)]
+
+    def observe(self, t: int, frame: np.ndarray) -> None:
+        """Measure the frame (every `frame_every` steps) and, at a cycle boundary, run a feedback round."""
+        if t >= len(self.plan):
+            return
+        if t % self.frame_every == 0:
+            value, flagged = self.tracker.update(frame)
+            self.seen[t] = np.nan if flagged else value  # a frame without the wok is not scored
+        boundary = t > 0 and self.cycle[t] != self.cycle[t - 1]
+        scored = int(self.cycle[t]) - 2
+        if not boundary or scored < self.params_since or scored not in self.windows:
+            return
+        window = self.seen[self.windows[scored]]
+        if not np.isfinite(window).any():  # no usable frame in the whole cycle: hold the push, flag it
+            self.log.append(dict(step=t, cycle=scored, measured=None, push=self.controller.push, changed=False,
+                                 flagged_frames=self.tracker.flagged))
+            return
+        measured, before = float(np.nanmax(window)), self.controller.push
+        push = self.controller.update(measured)
+        self.log.append(dict(step=t, cycle=scored, measured=round(measured, 4), target=round(self.controller.target, 4),
+                             push=round(push, 4), changed=push != before, flagged_frames=self.tracker.flagged))
+        if push != before:
+            first = int(self.cycle[t])  # the cycle starting now
+            self.schedule = self.schedule[:first - 1] + [CycleAdjustment(push=push)] * (self.cycles - first + 1)
+            self.plan, _, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=self.start)
+            self.params_since = first

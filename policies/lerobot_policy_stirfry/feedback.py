@@ -1,0 +1,70 @@
+"""The closed loop's measurement and update rule (Liu et al., sec. VI-B), shared by the policy and the target.
+
+Per-cycle measure. The content's displacement peaks just after the wok stops at the end of the pull back,
+about 0.2 of a cycle into the next one (measured in StirFry-v1; README, "Closed loop"). So cycle k is scored
+over the window [start_k + lag, start_{k+1} + lag) with lag = `PEAK_LAG` of a cycle, and its maximum is the
+cycle's displacement. The target is the mean of these maxima over the demonstrations, measured the same way.
+
+Update rule (`PushController`). The push amplitude is the knob: in StirFry-v1 the per-cycle maximum grows
+almost linearly with it (d delta / d push ~ 2.7 per metre for every content type), while tilt moves it
+little. Each round: error e = target - measured; inside the dead band nothing changes; otherwise
+push += clip(e / slope, +-max_step), kept within `push_range`. The slope starts at the prior and, once two
+rounds with different pushes exist, becomes their secant (clipped to [0.5, 2] x prior), so a content that
+reacts more or less than the prior still converges in two or three rounds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+PEAK_LAG = 0.4  # fraction of a cycle by which the scoring window trails the cycle
+
+
+def cycle_windows(cycle: np.ndarray, lag: float = PEAK_LAG) -> dict[int, slice]:
+    """{cycle k: steps of its scoring window} for every cycle k >= 1 whose window fits in `cycle` (T,)."""
+    starts = {int(k): int(np.argmax(cycle == k)) for k in np.unique(cycle) if k >= 1}
+    windows = {}
+    for k, s in starts.items():
+        if k + 1 in starts:
+            shift = int(round(lag * (starts[k + 1] - s)))
+            if starts[k + 1] + shift <= len(cycle):
+                windows[k] = slice(s + shift, starts[k + 1] + shift)
+    return windows
+
+
+def cycle_maxima(displacement: np.ndarray, cycle: np.ndarray, lag: float = PEAK_LAG) -> dict[int, float]:
+    """Per-cycle maximum of a (T,) displacement series (NaN = no measurement at that step)."""
+    out = {}
+    for k, w in cycle_windows(cycle, lag).items():
+        seen = displacement[w][np.isfinite(displacement[w])]
+        if len(seen):
+            out[k] = float(seen.max())
+    return out
+
+
+@dataclass
+class PushController:
+    target: float
+    sensitivity: float = 2.7        # prior d(delta)/d(push) [1/m]
+    deadband: float = 0.02
+    max_step: float = 0.04          # [m] per round
+    push_range: tuple[float, float] = (-0.06, 0.05)  # [m] relative to the leader's demonstrated push
+    push: float = 0.0
+    history: list[tuple[float, float]] = field(default_factory=list)  # (push, measured) per round
+
+    def update(self, measured: float) -> float:
+        """One feedback round: the new push given the cycle's measured maximum displacement."""
+        self.history.append((self.push, measured))
+        error = self.target - measured
+        if abs(error) <= self.deadband:
+            return self.push
+        slope = self.sensitivity
+        for p, m in reversed(self.history[:-1]):  # the secant through the latest round with another push
+            if abs(self.push - p) > 0.005:
+                slope = float(np.clip((measured - m) / (self.push - p), 0.5 * self.sensitivity, 2 * self.sensitivity))
+                break
+        step = float(np.clip(error / slope, -self.max_step, self.max_step))
+        self.push = float(np.clip(self.push + step, *self.push_range))
+        return self.push

@@ -1,0 +1,100 @@
+"""The closed loop inside the policy: per-cycle measurement, the push update rule, replanning, bad frames."""
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_policy_stirfry.dmp import CycleAdjustment, StirFryLeader
+from lerobot_policy_stirfry.feedback import PushController, cycle_maxima, cycle_windows
+from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
+from stirfry_datasets.demonstrator import sample_demo
+from test_coordination import DT, tiny_config
+from test_vision import synthetic_frame
+
+
+def test_cycle_windows_trail_each_cycle_by_the_peak_lag():
+    cycle = np.repeat([0, 1, 2, 3], [10, 50, 50, 50])
+    windows = cycle_windows(cycle, lag=0.4)
+    assert windows == {1: slice(30, 80), 2: slice(80, 130)}  # cycle 3's window would run past the end
+    delta = np.zeros(160)
+    delta[75], delta[100] = 0.3, np.nan
+    assert cycle_maxima(delta, cycle, lag=0.4) == {1: 0.3, 2: 0.0}
+
+
+@pytest.mark.parametrize("slope", [1.5, 2.7, 5.0])
+def test_push_controller_reaches_the_target_of_a_linear_content_within_three_rounds(slope):
+    controller = PushController(target=0.35)
+    content = lambda push: 0.35 + slope * (push - 0.03)  # noqa: E731  reacts `slope` per metre; needs +0.03 m
+    changes = 0
+    for _ in range(6):
+        before = controller.push
+        changes += controller.update(content(before)) != before
+    assert changes <= 3
+    assert abs(content(controller.push) - 0.35) <= controller.deadband  # settled inside the dead band
+
+
+def test_push_controller_steps_are_bounded():
+    controller = PushController(target=0.9, max_step=0.04, push_range=(-0.06, 0.05))
+    pushes = [controller.update(0.1) for _ in range(4)]
+    assert pushes[0] == pytest.approx(0.04) and max(pushes) == pytest.approx(0.05)
+
+
+def closed_loop_policy(target=0.4):
+    demo = sample_demo(0)
+    stats = {"mean": demo.actions.mean(0), "std": demo.actions.std(0)}
+    policy = StructuredTransformerPolicy(tiny_config(plan_cycles=9), dataset_stats={"action": stats, "observation.state": stats})
+    policy.set_leader(StirFryLeader.fit([demo.left], [demo.phase], DT))
+    policy.set_target(target, target)
+    return policy, demo
+
+
+def run_episode(policy, demo, content, steps):
+    """A stand-in plant: the frame shows the content displaced by content(push of the cycle being scored)."""
+    policy.reset()
+    state = torch.tensor((demo.actions[0] - policy.state_mean.numpy()) / policy.state_std.numpy(), dtype=torch.float32)[None]
+    lefts = []
+    for t in range(steps):
+        loop = policy._loops[0] if policy._loops else None
+        scored = next((k for k, w in loop.windows.items() if w.start <= t < w.stop), None) if loop else None
+        push = loop.schedule[scored - 1].push if scored else 0.0
+        frame = content(t, push)
+        image = torch.tensor(frame, dtype=torch.float32).permute(2, 0, 1)[None] / 255
+        action = policy.select_action({"observation.state": state, "observation.images.top": image})
+        lefts.append(policy.unnormalise(action[0, :6].double(), slice(0, 6)).numpy())
+    return np.stack(lefts)
+
+
+def test_closed_loop_adjusts_the_push_until_the_camera_sees_the_target():
+    policy, demo = closed_loop_policy(target=0.4)
+    linear = lambda t, push: synthetic_frame(content_offset=(0.25 + 3.5 * push, 0.0))  # noqa: E731  needs +0.043 m
+    lefts = run_episode(policy, demo, linear, steps=len(policy.leader.rollout(9)[0]))
+    log = policy.feedback_log[0]
+    changes = [r for r in log if r["changed"]]
+    assert 1 <= len(changes) <= 3, log
+    assert abs(log[-1]["measured"] - 0.4) <= 0.03, log
+    assert log[-1]["push"] == pytest.approx(0.043, abs=0.01)
+    # the executed wok motion stays continuous across every replanning: no step larger than those of a plan
+    # run with the final push from the start; and the forward travel grew by the adjustment
+    nominal = policy.leader.rollout(9, start=demo.actions[0, :6])[0][:, 0]
+    final = policy.leader.rollout(9, CycleAdjustment(push=log[-1]["push"]), start=demo.actions[0, :6])[0][:, 0]
+    assert np.abs(np.diff(lefts[:, 0])).max() <= 1.05 * np.abs(np.diff(final)).max()
+    assert lefts[:, 0].max() - nominal.max() == pytest.approx(log[-1]["push"], abs=0.005)
+
+
+def test_frames_without_the_wok_hold_the_push_and_are_flagged():
+    policy, demo = closed_loop_policy(target=0.4)
+    blind = lambda t, push: np.zeros((96, 96, 3), np.uint8)  # noqa: E731  lens covered all episode
+    lefts = run_episode(policy, demo, blind, steps=len(policy.leader.rollout(9)[0]))
+    log = policy.feedback_log[0]
+    assert log and all(r["measured"] is None and not r["changed"] for r in log)
+    assert log[-1]["flagged_frames"] > 0
+    np.testing.assert_allclose(lefts, policy.leader.rollout(9, start=demo.actions[0, :6])[0], atol=1e-6)  # float32 actions
+
+
+def test_closed_loop_without_a_camera_says_how_to_run_open_loop():
+    policy, demo = closed_loop_policy()
+    with pytest.raises(ValueError, match="feedback=false"):
+        policy.select_action({"observation.state": torch.zeros(1, 12)})
+    policy.config.feedback = False
+    policy.reset()
+    assert policy.select_action({"observation.state": torch.zeros(1, 12)}).shape == (1, 12)
