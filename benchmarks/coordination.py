@@ -1,5 +1,5 @@
-"""Coordination learning benchmark: Structured-Transformer vs. a vanilla Transformer (no graph) and an LSTM
-seq2seq, same splits, same budget (epochs, windows, optimiser, loss), plus the demonstrator's floor.
+"""Coordination learning benchmark: Structured-Transformer vs. a vanilla Transformer (no graph), an LSTM
+seq2seq (same splits, same budget: epochs, windows, optimiser, loss) and LeRobot's ACT, plus the floor.
 
 Data: `--demos` demonstrator demos, each at the paper's scales (train 0.5-1.5 step 0.1, val 0.65/0.75,
 test 0.85): the commanded trajectories a `stirfry-data generate` dataset holds in its `action` column (no
@@ -9,13 +9,22 @@ split is generated fully auto-regressively from the given left motion. Metric: n
 RMSE. Floor: nDTW between two demonstrator samples for the same left motion that differ only in the
 demonstrator's own randomness (tremor, coupling jitter).
 
+ACT is trained with stock lerobot-train on a `stirfry-data generate` dataset of the same demos (same seeds,
+so its splits hold the same commanded trajectories; checked), on the train split. It maps observations to
+both arms, so "left given, right generated" means: in StirFry-v1, the wok executes the test episode's left
+motion, the spatula executes ACT's right output, ACT observes the result (camera, tool poses) and its left
+output is discarded.
+
 Writes benchmarks/results/coordination.json, benchmarks/results/coordination_test_rollouts.npz and plots in
-outputs/coordination/.   Usage: python benchmarks/coordination.py [--demos 3 --epochs 20 --seed 0]
+outputs/coordination/. `--models` retrains only the listed models and keeps the others' results from the
+previous run.   Usage: python benchmarks/coordination.py [--demos 3 --epochs 20 --seed 0]
+                              [--act CKPT --act-dataset DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +66,36 @@ def floor(demos: int, cycles: int, seed: int, norm: Normaliser) -> float:
         sb = demonstrator.scale_demo(demonstrator.Demo(left, b, phase, cycle), 0.85)
         scores.append(ndtw(sa.right, sb.right, norm.lo[RIGHT], norm.hi[RIGHT]))
     return float(np.mean(scores))
+
+
+def act_rollouts(checkpoint: Path, dataset: Path, test: list[Episode]) -> tuple[list[np.ndarray], int]:
+    """ACT's generated right poses for each test episode (the wok follows the given left motion in the simulator)."""
+    from stirfry_datasets.record import read_episodes, read_splits
+    from stirfry_eval.evaluate import load_policy, policy_action
+    from stirfry_eval.lerobot_env import StirFryLeRobotEnv
+
+    policy, pre, post = load_policy(str(checkpoint), None)
+    meta = read_splits(dataset)
+    records = {r["episode_index"]: r for r in meta["episodes"]}
+    actions = read_episodes(dataset, ("action",))
+    out = []
+    for e, episode in zip(meta["splits"]["test"], test):
+        given = np.concatenate([episode.left, episode.right], 1)
+        if actions[e]["action"].shape != given.shape or not np.allclose(actions[e]["action"], given, atol=1e-4):
+            raise ValueError(f"{dataset}: test episode {e} is not this benchmark's test demo; generate it with "
+                             "`stirfry-data generate` with the same --demos/--cycles/--seed")
+        env = StirFryLeRobotEnv(content=records[e]["content"], episode_length=len(given),
+                                image_size=policy.config.input_features["observation.images.top"].shape[-1])
+        obs, _ = env.reset(seed=records[e]["env_seed"])
+        policy.reset()
+        right = []
+        for t in range(len(given)):
+            action = policy_action(policy, pre, post, obs, env.task_description)
+            right.append(action[6:])
+            obs, *_ = env.step(np.concatenate([episode.left[t], action[6:]]))
+        env.close()
+        out.append(np.stack(right))
+    return out, sum(p.numel() for p in policy.parameters())
 
 
 def models(seed: int):
@@ -108,32 +147,55 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=20)
     parser.add_argument("--stride", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--models", default="structured_transformer,vanilla_transformer,lstm_seq2seq,act")
+    parser.add_argument("--act", type=Path, help="ACT checkpoint: stock lerobot-train on --act-dataset's train split")
+    parser.add_argument("--act-dataset", type=Path, help="stirfry-data generate --demos D --cycles C --seed S")
     args = parser.parse_args()
     torch.set_num_threads(2)
+    wanted = set(args.models.split(","))
     split = episodes_by_split(args.demos, args.cycles, args.seed)
     norm = Normaliser.fit(split["train"])
     cfg = TrainConfig(epochs=args.epochs, stride=args.stride, seed=args.seed)
+    previous = json.loads((RESULTS / "coordination.json").read_text()) if (RESULTS / "coordination.json").exists() else {}
+    kept = {k: v for k, v in previous.get("models", {}).items() if k not in wanted}
+    old_arrays = dict(np.load(RESULTS / "coordination_test_rollouts.npz")) if kept else {}
     results, histories, rollouts = {}, {}, {}
-    for name, model in models(args.seed):
-        hist = train_follower(model, split["train"], split["val"], norm, cfg, desc=name)
-        histories[name] = hist
-        row = dict(params=sum(p.numel() for p in model.parameters()), train_seconds=round(hist.seconds, 1),
-                   best_epoch=hist.best_epoch)
-        for s in ("val", "test"):
-            gen = [generate(model, e, norm) for e in split[s]]
-            if s == "test":
-                rollouts[name] = gen
+
+    def score(name: str, row: dict, generated: dict[str, list[np.ndarray]]) -> None:
+        for s, gen in generated.items():
             nd = [ndtw(g, e.right, norm.lo[RIGHT], norm.hi[RIGHT]) for g, e in zip(gen, split[s])]
             rm = [aligned_rmse(g, e.right, norm.lo[RIGHT], norm.hi[RIGHT]) for g, e in zip(gen, split[s])]
             row[s] = dict(ndtw=round(float(np.mean(nd)), 6), rmse_mm=round(float(np.mean([r[0] for r in rm])), 2),
                           rmse_deg=round(float(np.mean([r[1] for r in rm])), 3))
+        rollouts[name] = generated["test"]
         results[name] = row
         print(name, row)
+
+    for name, model in models(args.seed):
+        if name not in wanted:
+            continue
+        hist = train_follower(model, split["train"], split["val"], norm, cfg, desc=name)
+        histories[name] = hist
+        score(name, dict(params=sum(p.numel() for p in model.parameters()), train_seconds=round(hist.seconds, 1),
+                         best_epoch=hist.best_epoch),
+              {s: [generate(model, e, norm) for e in split[s]] for s in ("val", "test")})
+    if "act" in wanted and args.act is not None:
+        generated, params = act_rollouts(args.act, args.act_dataset, split["test"])
+        train_cfg = json.loads((args.act / "train_config.json").read_text())
+        score("act", dict(params=params, checkpoint=str(args.act), train_steps=train_cfg["steps"],
+                          batch_size=train_cfg["batch_size"], protocol="in StirFry-v1, wok on the given left motion"),
+              {"test": generated})
+    elif "act" in wanted:
+        print("no --act checkpoint: ACT left out")
+    for name, row in kept.items():  # not retrained this run: results and rollouts of the previous run
+        results[name] = {**row, "kept_from_commit": row.get("kept_from_commit", previous.get("commit"))}
+        rollouts[name] = [old_arrays[f"right_{name}_{i}"] for i in range(len(split["test"]))]
     result = dict(
         demos=args.demos, cycles=args.cycles, seed=args.seed, epochs=args.epochs, window=cfg.context,
         stride=cfg.stride, splits={k: len(v) for k, v in split.items()}, paper_ndtw=PAPER_NDTW, goal_ndtw=0.001,
         floor_ndtw=round(floor(args.demos, args.cycles, args.seed, norm), 6), models=results,
-        command=f"python benchmarks/coordination.py --demos {args.demos} --epochs {args.epochs} --seed {args.seed}")
+        command=f"python benchmarks/coordination.py --demos {args.demos} --epochs {args.epochs} --seed {args.seed}"
+                + (f" --act {args.act} --act-dataset {args.act_dataset}" if args.act else ""))
     save_result(RESULTS / "coordination.json", result)
     arrays = dict(lo=norm.lo, hi=norm.hi)  # episodes differ in length: one array per episode and model
     for i, e in enumerate(split["test"]):

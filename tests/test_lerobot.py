@@ -72,6 +72,30 @@ def test_lerobot_eval_runs_the_policy_in_stirfry(trained, tmp_path):
     assert list((tmp_path / "videos").rglob("*.mp4"))
 
 
+def test_lerobot_train_learns_the_displacement_target_from_the_demonstration_video(trained, dataset):
+    from lerobot_policy_stirfry.structured_transformer.leader_data import demonstration_targets
+    from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
+
+    camera, simulator = StructuredTransformerPolicy.from_pretrained(trained).displacement_target.tolist()
+    assert (camera, simulator) == pytest.approx(demonstration_targets(dataset, "local/stirfry"))
+    assert 0.05 < simulator < 0.9 and abs(camera - simulator) < 0.1  # the camera sees what the simulator does
+
+
+def test_stirfry_eval_scores_every_method_and_writes_its_table(trained, dataset, tmp_path):
+    run([BIN / "stirfry-eval", f"--policy={trained}", f"--dataset={dataset}", "--contents=2", "--episode-length=80",
+         "--particles", "40", "40", "--videos=1", f"--out={tmp_path}", "--methods=closed_loop,open_loop,replay"])
+    table = json.loads((tmp_path / "results.json").read_text())
+    assert list(table["methods"]) == ["closed_loop", "open_loop", "replay"]
+    for method, rows in table["episodes"].items():
+        assert [r["content"] for r in rows] == ["rice", "vegetables"]
+        for r in rows:
+            assert 0 <= r["coordination_ndtw"] < 1 and r["max_spatula_wok_force_N"] >= 0
+            assert r["vision_mae"] is not None and r["vision_mae"] < 0.15
+    assert table["episodes"]["open_loop"][0]["feedback_rounds"] == []
+    assert (tmp_path / "feedback_overlays.png").exists() and (tmp_path / "cycle_maxima.png").exists()
+    assert len(list(tmp_path.glob("*.mp4"))) == 2  # closed and open loop, first content
+
+
 def test_act_baseline_trains_and_evaluates_on_stirfry(dataset, tmp_path):
     run([BIN / "lerobot-train", "--policy.type=act", "--dataset.repo_id=local/stirfry", f"--dataset.root={dataset}",
          "--steps=2", f"--output_dir={tmp_path / 'act'}", "--save_freq=2", "--policy.push_to_hub=false",

@@ -5,8 +5,8 @@
   3. training                                 lerobot-train --policy.type=structured_transformer (train split)
   4. coordination on the test split           fully generated spatula motion vs the demonstration (nDTW)
   5. evaluation in simulation                 lerobot-eval --env.type=stirfry (videos, success)
+  6. displacement-success evaluation          stirfry-eval: closed loop vs open loop vs demo replay
 Stages 2, 3 and 5 run the stock command-line tools, exactly as a user would.
-Not yet built: the visual-feedback closed loop (the policy runs its DMP plan open loop).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from stirfry_tasks.motions import scripted_stir_fry
 from .rollout import plot_displacement, run, save_json, save_video
 
 BIN = Path(sys.executable).parent
-STAGES = 5
+STAGES = 6
 
 
 def stage(i: int, text: str) -> None:
@@ -100,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cycles", type=int, default=4)
     parser.add_argument("--train-steps", type=int, default=600)
     parser.add_argument("--eval-episodes", type=int, default=2)
+    parser.add_argument("--contents", type=int, default=3, help="randomised contents for stirfry-eval")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     out = args.out.resolve()
@@ -137,6 +138,12 @@ def main(argv: list[str] | None = None) -> int:
        f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_episodes}", "--policy.device=cpu",
        f"--output_dir={eval_dir}", f"--seed={args.seed}")
     summary["lerobot_eval"] = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
+
+    stage(6, f"stirfry-eval: closed loop vs open loop vs demo replay on {args.contents} randomised contents")
+    loop_dir = fresh(out / "closed_loop")
+    sh(BIN / "stirfry-eval", f"--policy={model}", f"--dataset={dataset}", f"--contents={args.contents}",
+       "--methods=closed_loop,open_loop,replay", f"--seed={args.seed}", f"--out={loop_dir}", "--videos=1")
+    summary["closed_loop"] = json.loads((loop_dir / "results.json").read_text())["methods"]
     summary["minutes"] = round((time.time() - start) / 60, 1)
     save_json(summary, out / "metrics.json")
 
@@ -146,7 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     c, e = summary["coordination"], summary["lerobot_eval"]
     print(f"  follower on test split: nDTW {c['test_ndtw']}, aligned RMSE {c['rmse_mm']} mm / {c['rmse_deg']} deg")
     print(f"  lerobot-eval: {e['n_episodes']} episodes, success {e['pc_success']} %, videos in {eval_dir}/videos")
-    print("  not built yet: visual feedback closed loop (displacement target) and its evaluation")
+    for method, m in summary["closed_loop"].items():
+        print(f"  stirfry-eval {method:<11} success {m['success_pc']} % (within 3 rounds {m['success_within_3_rounds_pc']} %), "
+              f"|delta - target| {m['final_abs_error']}, spill episodes {m['spill_episodes']}, nDTW {m['coordination_ndtw']}")
     print(f"[demo] done in {summary['minutes']} min; outputs in {out}/ (metrics.json, *.png, *.mp4)")
     return 0
 

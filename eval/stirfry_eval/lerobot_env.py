@@ -26,7 +26,7 @@ class StirFryLeRobotEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_FREQ}
 
     def __init__(self, content: str = "rice", num_particles: int = 200, image_size: int = 96,
-                 episode_length: int = 400, target_displacement: float = 0.35, render_size: int = 256,
+                 episode_length: int = 650, target_displacement: float = 0.35, render_size: int = 256,
                  image_hz: int = 10):
         self.kwargs = dict(content=content, num_particles=num_particles, top_camera_size=image_size,
                            max_episode_steps=episode_length, render_backend="cpu", obs_mode="state",
@@ -92,7 +92,7 @@ class StirFryEnvConfig(EnvConfig):
 
     task: str | None = "StirFry-v1"
     fps: int = CONTROL_FREQ
-    episode_length: int = 400
+    episode_length: int = 650             # static + 12 cycles: room for several feedback rounds
     content: str = "rice"
     num_particles: int = 200
     image_size: int = 96
