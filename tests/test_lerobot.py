@@ -83,7 +83,7 @@ def test_lerobot_train_learns_the_displacement_target_from_the_demonstration_vid
 
 def test_stirfry_eval_scores_every_method_and_writes_its_table(trained, dataset, tmp_path):
     run([BIN / "stirfry-eval", f"--policy={trained}", f"--dataset={dataset}", "--contents=2", "--episode-length=80",
-         "--particles", "40", "40", "--videos=1", f"--out={tmp_path}", "--methods=closed_loop,open_loop,replay"])
+         "--portion", "40", "40", "--videos=1", f"--out={tmp_path}", "--methods=closed_loop,open_loop,replay"])
     table = json.loads((tmp_path / "results.json").read_text())
     assert list(table["methods"]) == ["closed_loop", "open_loop", "replay"]
     for method, rows in table["episodes"].items():

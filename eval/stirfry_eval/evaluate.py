@@ -1,7 +1,7 @@
 """`stirfry-eval`: the displacement-success evaluation of Liu et al. sec. VI over randomised contents.
 
-Every method runs the same N contents (content type in turn rice / vegetables / sauce, particle count drawn
-in --particles, the type's physical properties drawn by the env from its seed) for one long episode each:
+Every method runs the same N contents (content type in turn rice / vegetables / sauce, portion drawn in
+--portion, the type's physical properties drawn by the env from its seed) for one long episode each:
 
   closed_loop   the structured_transformer policy with visual feedback (adjusts its push every round)
   open_loop     the same checkpoint with --policy.feedback=false (the demonstrated motion, unadjusted)
@@ -22,6 +22,7 @@ segmentation overlays and a few rollout videos to --out.
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import time
@@ -51,10 +52,19 @@ class Content:
     seed: int
 
 
-def contents(n: int, seed: int, particles: tuple[int, int]) -> list[Content]:
+def contents(n: int, seed: int, portion: tuple[int, int]) -> list[Content]:
+    """N contents: the type in turn, the portion drawn as a volume (in rice grains' worth, so a portion of
+    bigger vegetable pieces has fewer of them: the same fill of the wok), properties drawn by the env."""
+    from stirfry_tasks.content import CONTENT_TYPES
+
+    size = {k: np.mean(CONTENT_TYPES[k].radius) ** 3 for k in KINDS}
     rng = np.random.default_rng(seed)
-    return [Content(i, KINDS[i % len(KINDS)], int(rng.integers(particles[0], particles[1] + 1)), seed * 1000 + i)
-            for i in range(n)]
+    out = []
+    for i in range(n):
+        kind = KINDS[i % len(KINDS)]
+        grains = rng.uniform(portion[0], portion[1])
+        out.append(Content(i, kind, max(1, int(round(grains * size["rice"] / size[kind]))), seed * 1000 + i))
+    return out
 
 
 @lru_cache(maxsize=4)
@@ -210,6 +220,14 @@ def _job(job):
     return run_episode(method, content, args, record)
 
 
+def _one_thread() -> None:
+    """Worker start-up: one torch thread each. Two 2-thread torch processes on 2 cores spin against each other
+    and run several times slower than one after the other (measured)."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def plot_cycles(episodes: dict[str, list[dict]], target: float, tol: float, path: Path) -> None:
     import matplotlib
 
@@ -270,7 +288,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--act", type=Path, default=None, help="ACT checkpoint trained on the same dataset")
     p.add_argument("--methods", default=",".join(METHODS))
     p.add_argument("--contents", type=int, default=20)
-    p.add_argument("--particles", type=int, nargs=2, default=(150, 300))
+    p.add_argument("--portion", type=int, nargs=2, default=(150, 250),
+                   help="portion range, in rice grains' volume (default: 150-250, the datasets' 200 in the middle)")
     p.add_argument("--episode-length", type=int, default=650, help="control steps (650: static + 12 cycles)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1)
@@ -294,13 +313,13 @@ def main(argv: list[str] | None = None) -> int:
     right_range = right_arm_range(args.dataset)
     shared = dict(policy=str(args.policy), act=str(args.act), dataset=str(args.dataset), length=args.episode_length,
                   target=target, image_size=policy.config.input_features["observation.images.top"].shape[-1])
-    cases = contents(args.contents, args.seed, tuple(args.particles))
+    cases = contents(args.contents, args.seed, tuple(args.portion))
     jobs = [(m, c, shared, c.index < args.videos and m in ("closed_loop", "open_loop")) for m in methods for c in cases]
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     episodes = {m: [] for m in methods}
-    pool = ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver")) if args.workers > 1 else None
+    pool = ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"), initializer=_one_thread) if args.workers > 1 else None
     results = pool.map(_job, jobs) if pool else map(_job, jobs)
     for ep in tqdm(results, total=len(jobs), desc="episodes", unit="ep"):
         episodes[ep["method"]].append(ep)
@@ -314,16 +333,30 @@ def main(argv: list[str] | None = None) -> int:
     rows = {m: [score(ep, target, tol, right_range) for ep in eps] for m, eps in episodes.items()}
     plot_cycles(episodes, target, tol, out / "cycle_maxima.png")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    table = dict(command="stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:]),
-                 commit=commit, seed=args.seed, contents=args.contents, episode_length=args.episode_length,
-                 target_displacement=round(target, 4), target_displacement_camera=round(target_vision, 4),
-                 tolerance=tol, paper_coordination_ndtw=PAPER_NDTW, minutes=round((time.time() - start) / 60, 1),
+    setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
+                 target_displacement=round(target, 4), target_displacement_camera=round(target_vision, 4), tolerance=tol)
+    kept = previous_rows(args.results, setup, methods)
+    rows = {m: kept.get(m) or rows[m] for m in METHODS if m in kept or m in rows}
+    table = dict(command="stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:]), commit=commit, **setup,
+                 paper_coordination_ndtw=PAPER_NDTW, minutes=round((time.time() - start) / 60, 1),
                  methods={m: summarise(r) for m, r in rows.items()})
     save_json(dict(table, episodes=rows), out / "results.json")
     if args.results:
         save_json(dict(table, episodes=rows), args.results)
     print_table(table)
     return 0
+
+
+def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> dict[str, list[dict]]:
+    """Rows of the methods this run did not evaluate, from an earlier --results file with the same setup (so
+    `--methods act` adds ACT to a table without rerunning the others)."""
+    if path is None or not path.exists():
+        return {}
+    old = json.loads(path.read_text())
+    if any(old.get(k) != v for k, v in setup.items()):
+        return {}
+    return {m: [{**r, "from_commit": r.get("from_commit", old["commit"])} for r in rows]
+            for m, rows in old["episodes"].items() if m not in methods}
 
 
 def print_table(table: dict) -> None:
