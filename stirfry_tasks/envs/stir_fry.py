@@ -38,7 +38,7 @@ class StirFryEnv(BaseEnv):
 
     Actions (default `pd_ee_pose`): 12-D absolute tool poses in the world frame, [left | right] each
     (x, y, z, roll, pitch, yaw), R = Rz(yaw) Ry(pitch) Rx(roll), tracked through ManiSkill's IK + joint PD.
-    `pd_joint_pos`: 14-D joint targets [left 7 | right 7]. Sim 250 Hz, control 50 Hz.
+    `pd_joint_pos`: 14-D joint targets [left 7 | right 7]. Sim 100 Hz, control 50 Hz.
 
     **Randomizations:**
     - content type (`content=` "rice" | "vegetables" | "sauce" | "random"), and per content type the particle
@@ -46,6 +46,7 @@ class StirFryEnv(BaseEnv):
       within the ranges of `stirfry_tasks.content.CONTENT_TYPES`
     - initial particle placement: a jittered pack in the bottom of the wok
     - small joint noise on the initial arm postures (`robot_init_qpos_noise`)
+    - optionally the lights' intensity and colour (`lighting_randomization`), for the camera
 
     **Success Conditions:**
     - the last `success_cycles` completed cycles each had a maximum delta within `displacement_tolerance` of
@@ -64,7 +65,7 @@ class StirFryEnv(BaseEnv):
     def __init__(self, *args, robot_uids=("panda_wok", "panda_spatula"), content: str = "rice",
                  num_particles: int = 200, target_displacement: float = 0.35, displacement_tolerance: float = 0.08,
                  success_cycles: int = 2, robot_init_qpos_noise: float = 0.0, settle_steps: int = 60,
-                 top_camera_size: int = 128, **kwargs):
+                 top_camera_size: int = 128, lighting_randomization: float = 0.0, **kwargs):
         if content != "random" and content not in CONTENT_TYPES:
             raise ValueError(f"content={content!r}: choose one of {sorted(CONTENT_TYPES)} or 'random'")
         if not 1 <= num_particles <= 5000:
@@ -77,6 +78,9 @@ class StirFryEnv(BaseEnv):
         self.robot_init_qpos_noise = robot_init_qpos_noise
         self.settle_steps = settle_steps
         self.top_camera_size = top_camera_size
+        if not 0.0 <= lighting_randomization < 1.0:
+            raise ValueError(f"lighting_randomization={lighting_randomization} must be in [0, 1)")
+        self.lighting_randomization = lighting_randomization
         kwargs.setdefault("control_mode", "pd_ee_pose")
         kwargs.setdefault("enhanced_determinism", True)  # unseeded resets draw from the seeded episode RNG too
         if kwargs.get("num_envs", 1) == 1:
@@ -123,6 +127,22 @@ class StirFryEnv(BaseEnv):
         kind = self.content_choice if self.content_choice != "random" else str(rng.choice(sorted(CONTENT_TYPES)))
         self.content_params = ContentParams.sample(kind, rng)
         self.particles = Particles(self.scene, self.content_params, self.num_particles, rng)
+
+    def _load_lighting(self, options: dict):
+        """ManiSkill's default lights; with `lighting_randomization` r, each light's intensity is scaled by
+        U(1 - r, 1 + r) and tinted per channel by U(1 - r/2, 1 + r/2), drawn at each (re)configuration."""
+        r = self.lighting_randomization
+        rng = np.random.default_rng(int(self._batched_episode_rng[0].randint(2**31))) if r else None
+
+        def colour(base: float) -> list[float]:
+            if rng is None:
+                return [base] * 3
+            return (base * rng.uniform(1 - r, 1 + r) * rng.uniform(1 - r / 2, 1 + r / 2, 3)).tolist()
+
+        self.scene.set_ambient_light(colour(0.3))
+        self.scene.add_directional_light([1, 1, -1], colour(1.0), shadow=self.enable_shadow, shadow_scale=5,
+                                         shadow_map_size=2048)
+        self.scene.add_directional_light([0, 0, -1], colour(1.0))
 
     def _set_flat_action_space(self):
         dim = 12 if self.control_mode_name == "pd_ee_pose" else 14

@@ -1,0 +1,63 @@
+"""The top-camera displacement against the simulator's privileged delta, across content types and lighting.
+
+The scripted a/b/c/d motion (3 cycles) for every content type, with the default lights and with
+`lighting_randomization=0.4` (intensity x U(0.6, 1.4), per-channel tint x U(0.8, 1.2)), several seeds; the
+vision pipeline (lerobot_policy_stirfry.vision) on each 10 Hz frame of the 96 px top camera. Reports the mean
+absolute error, the mean signed error (bias), the correlation, and the frames where no wok was found.
+Writes benchmarks/results/vision_accuracy.json.   Usage: python benchmarks/vision_accuracy.py [--seeds 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+from bench_common import save_result
+import stirfry_tasks  # noqa: F401
+from lerobot_policy_stirfry.vision import measure
+from stirfry_tasks.content import CONTENT_TYPES
+from stirfry_tasks.motions import scripted_stir_fry
+
+RESULTS = Path(__file__).parent / "results" / "vision_accuracy.json"
+LIGHTING = (0.0, 0.4)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=2)
+    args = parser.parse_args()
+    actions, *_ = scripted_stir_fry(n_cycles=3)
+    rows, pairs_all = {}, []
+    runs = [(k, light, seed) for k in sorted(CONTENT_TYPES) for light in LIGHTING for seed in range(args.seeds)]
+    pairs = {}
+    for kind, light, seed in tqdm(runs, desc="episodes"):
+        env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content=kind, top_camera_size=96,
+                       lighting_randomization=light)
+        env.reset(seed=seed)
+        info = env.unwrapped.get_info()
+        for t, a in enumerate(actions):
+            if t % 5 == 0:
+                m = measure(env.unwrapped.top_image()[0].numpy())
+                pairs.setdefault((kind, light), []).append((np.nan if m is None else m.displacement, info["displacement"].item()))
+            *_, info = env.step(a)
+        env.close()
+    for (kind, light), p in pairs.items():
+        image, truth = np.array(p).T
+        seen = np.isfinite(image)
+        err = image[seen] - truth[seen]
+        pairs_all.append(err)
+        rows[f"{kind}, lighting {light}"] = dict(frames=len(p), missed=int((~seen).sum()), mae=round(float(np.abs(err).mean()), 4),
+                                                 bias=round(float(err.mean()), 4),
+                                                 r=round(float(np.corrcoef(image[seen], truth[seen])[0, 1]), 3))
+    everything = np.concatenate(pairs_all)
+    save_result(RESULTS, dict(motion="scripted_stir_fry(n_cycles=3)", seeds=args.seeds, camera="96 px top, 10 Hz",
+                              overall=dict(mae=round(float(np.abs(everything).mean()), 4),
+                                           bias=round(float(everything.mean()), 4)), per_case=rows))
+
+
+if __name__ == "__main__":
+    main()
