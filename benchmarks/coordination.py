@@ -15,8 +15,9 @@ both arms, so "left given, right generated" means: in StirFry-v1, the wok execut
 motion, the spatula executes ACT's right output, ACT observes the result (camera, tool poses) and its left
 output is discarded.
 
-Writes benchmarks/results/coordination.json, benchmarks/results/coordination_test_rollouts.npz and plots in
-outputs/coordination/. `--models` retrains only the listed models and keeps the others' results from the
+Writes benchmarks/results/coordination.json, benchmarks/results/coordination_test_rollouts.npz, the test
+rollout plot benchmarks/results/coordination_test_rollout.png and the loss curves in outputs/coordination/.
+`--models` retrains only the listed models and keeps the others' results from the
 previous run.   Usage: python benchmarks/coordination.py [--demos 3 --epochs 20 --seed 0]
                               [--act CKPT --act-dataset DIR]
 """
@@ -116,16 +117,17 @@ def plot(histories: dict, rollouts: dict, test: list[Episode]) -> None:
     import matplotlib.pyplot as plt
 
     PLOTS.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
-    for name, h in histories.items():
-        axes[0].plot(h.train_loss, label=name)
-        axes[1].plot(h.val_ndtw, label=name)
-    axes[0].set(xlabel="epoch", ylabel="train soft-DTW / step", yscale="log")
-    axes[1].set(xlabel="epoch", ylabel="validation nDTW (auto-regressive)", yscale="log")
-    axes[1].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(PLOTS / "loss_curves.png", dpi=120)
-    plt.close(fig)
+    if histories:  # (a run that retrains nothing keeps the previous loss curves)
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+        for name, h in histories.items():
+            axes[0].plot(h.train_loss, label=name)
+            axes[1].plot(h.val_ndtw, label=name)
+        axes[0].set(xlabel="epoch", ylabel="train soft-DTW / step", yscale="log")
+        axes[1].set(xlabel="epoch", ylabel="validation nDTW (auto-regressive)", yscale="log")
+        axes[1].legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(PLOTS / "loss_curves.png", dpi=120)
+        plt.close(fig)
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     t = np.arange(len(test[0].right)) * 0.02
     for ax, (d, label) in zip(axes, ((0, "right x [m]"), (2, "right z [m]"), (4, "right pitch [rad]"))):
@@ -136,7 +138,7 @@ def plot(histories: dict, rollouts: dict, test: list[Episode]) -> None:
     axes[0].legend(fontsize=7, ncol=4)
     axes[-1].set_xlabel("time [s] (test split, scale 0.85, fully generated)")
     fig.tight_layout()
-    fig.savefig(PLOTS / "test_rollout.png", dpi=120)
+    fig.savefig(RESULTS / "coordination_test_rollout.png", dpi=100)  # committed: the README shows it
     plt.close(fig)
 
 
@@ -190,6 +192,8 @@ def main() -> None:
     for name, row in kept.items():  # not retrained this run: results and rollouts of the previous run
         results[name] = {**row, "kept_from_commit": row.get("kept_from_commit", previous.get("commit"))}
         rollouts[name] = [old_arrays[f"right_{name}_{i}"] for i in range(len(split["test"]))]
+    order = ["structured_transformer", "vanilla_transformer", "lstm_seq2seq", "act"]
+    results = {k: results[k] for k in order if k in results}
     result = dict(
         demos=args.demos, cycles=args.cycles, seed=args.seed, epochs=args.epochs, window=cfg.context,
         stride=cfg.stride, splits={k: len(v) for k, v in split.items()}, paper_ndtw=PAPER_NDTW, goal_ndtw=0.001,

@@ -42,8 +42,9 @@ def test_frame_without_the_green_rim_is_held_and_flagged():
 
 
 @pytest.mark.sim
-def test_image_displacement_follows_the_simulator(make_env):
-    env = make_env(content="sauce", top_camera_size=96)
+@pytest.mark.parametrize("lighting", [0.0, 0.4])
+def test_image_displacement_follows_the_simulator(make_env, lighting):
+    env = make_env(content="sauce", top_camera_size=96, lighting_randomization=lighting)
     env.reset(seed=1)
     actions, *_ = scripted_stir_fry(n_cycles=2)
     pairs = []
@@ -55,4 +56,4 @@ def test_image_displacement_follows_the_simulator(make_env):
             pairs.append((m.displacement, info["displacement"].item()))
     image, truth = np.array(pairs).T
     assert np.corrcoef(image, truth)[0, 1] > 0.85
-    assert np.abs(image - truth).mean() < 0.1  # measured: 0.07 (goal 0.03 not reached yet)
+    assert np.abs(image - truth).mean() < 0.1  # benchmarks/vision_accuracy.py: 0.067 (goal 0.03 not reached)

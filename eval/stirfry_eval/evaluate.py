@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -228,26 +229,26 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def plot_cycles(episodes: dict[str, list[dict]], target: float, tol: float, path: Path) -> None:
+def plot_cycles(rows: dict[str, list[dict]], target: float, tol: float, path: Path) -> None:
+    """Per-cycle maximum displacement of every episode, one panel per method, coloured by content type."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(episodes), figsize=(4 * len(episodes), 3.2), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(1, len(rows), figsize=(4 * len(rows), 3.2), sharey=True, squeeze=False)
     colours = dict(rice="tab:olive", vegetables="tab:orange", sauce="tab:brown")
-    for ax, (method, eps) in zip(axes[0], episodes.items()):
+    for ax, (method, episodes) in zip(axes[0], rows.items()):
         ax.axhspan(target - tol, target + tol, color="g", alpha=0.15, label="target ± tolerance")
-        for ep in eps:
-            ax.plot(np.arange(1, len(ep["cycle_maxima"]) + 1), ep["cycle_maxima"], color=colours[ep["content"]["kind"]],
-                    alpha=0.6, lw=1)
+        for r in episodes:
+            ax.plot(np.arange(1, len(r["cycle_maxima"]) + 1), r["cycle_maxima"], color=colours[r["content"]], alpha=0.6, lw=1)
         ax.set(title=method, xlabel="cycle")
     axes[0, 0].set_ylabel("per-cycle max $\\delta$")
     for kind, c in colours.items():
         axes[0, -1].plot([], [], color=c, label=kind)
     axes[0, -1].legend(fontsize=7, loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
@@ -331,18 +332,23 @@ def main(argv: list[str] | None = None) -> int:
     if pool:
         pool.shutdown()
     rows = {m: [score(ep, target, tol, right_range) for ep in eps] for m, eps in episodes.items()}
-    plot_cycles(episodes, target, tol, out / "cycle_maxima.png")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
                  target_displacement=round(target, 4), target_displacement_camera=round(target_vision, 4), tolerance=tol)
     kept = previous_rows(args.results, setup, methods)
     rows = {m: kept.get(m) or rows[m] for m in METHODS if m in kept or m in rows}
-    table = dict(command="stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:]), commit=commit, **setup,
+    command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
+    commands = (json.loads(args.results.read_text()).get("commands", []) if kept else []) + [command]
+    table = dict(commands=commands, commit=commit, **setup,
                  paper_coordination_ndtw=PAPER_NDTW, minutes=round((time.time() - start) / 60, 1),
                  methods={m: summarise(r) for m, r in rows.items()})
     save_json(dict(table, episodes=rows), out / "results.json")
-    if args.results:
+    plot_cycles(rows, target, tol, out / "cycle_maxima.png")
+    if args.results:  # the committed table, and its two figures beside it (the README shows them)
         save_json(dict(table, episodes=rows), args.results)
+        plot_cycles(rows, target, tol, args.results.with_name(args.results.stem + "_cycle_maxima.png"))
+        if (out / "feedback_overlays.png").exists():
+            shutil.copy(out / "feedback_overlays.png", args.results.with_name(args.results.stem + "_feedback.png"))
     print_table(table)
     return 0
 
