@@ -319,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()  # the code that runs
     episodes = {m: [] for m in methods}
     pool = ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"), initializer=_one_thread) if args.workers > 1 else None
     results = pool.map(_job, jobs) if pool else map(_job, jobs)
@@ -332,7 +333,6 @@ def main(argv: list[str] | None = None) -> int:
     if pool:
         pool.shutdown()
     rows = {m: [score(ep, target, tol, right_range) for ep in eps] for m, eps in episodes.items()}
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
                  target_displacement=round(target, 4), target_displacement_camera=round(target_vision, 4), tolerance=tol)
     kept = previous_rows(args.results, setup, methods)
