@@ -24,6 +24,7 @@ from stirfry_tasks import CONTROL_FREQ
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.motions import scripted_stir_fry
 
+from .evaluate import right_arm_range
 from .rollout import plot_displacement, run, save_json, save_video
 
 BIN = Path(sys.executable).parent
@@ -59,15 +60,13 @@ def scripted_stage(out: Path, cycles: int, seed: int) -> dict:
 def coordination_stage(dataset: Path, model: Path, out: Path) -> dict:
     """The trained follower generates the spatula for the test episode's wok motion (fully auto-regressive)."""
     from lerobot_policy_stirfry.metrics import aligned_rmse, ndtw
-    from lerobot_policy_stirfry.training import RIGHT, Episode, Normaliser
     from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
     from stirfry_datasets.record import read_episodes, read_splits
 
     policy = StructuredTransformerPolicy.from_pretrained(model)
     splits = read_splits(dataset)["splits"]
     actions = {e: cols["action"].astype(np.float64) for e, cols in read_episodes(dataset, ("action",)).items()}
-    norm = Normaliser.fit([Episode(actions[e][:, :6], actions[e][:, 6:]) for e in splits["train"]])
-    lo, hi = norm.lo[RIGHT], norm.hi[RIGHT]  # the train split's range, as nDTW defines it
+    lo, hi = right_arm_range(dataset)
     test = actions[splits["test"][0]]
     generated = policy.rollout_follower(test[:, :6], test[0, 6:])
     pos, rot = aligned_rmse(generated, test[:, 6:], lo, hi)
