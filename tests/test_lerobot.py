@@ -93,7 +93,8 @@ def test_stirfry_eval_scores_every_method_and_writes_its_table(trained, dataset,
             assert r["vision_mae"] is not None and r["vision_mae"] < 0.15
     assert table["episodes"]["open_loop"][0]["feedback_rounds"] == []
     assert (tmp_path / "feedback_overlays.png").exists() and (tmp_path / "cycle_maxima.png").exists()
-    assert len(list(tmp_path.glob("*.mp4"))) == 2  # closed and open loop, first content
+    assert len(list(tmp_path.glob("*.mp4"))) == 4  # closed and open loop, first content: rollout and segmentation
+    assert len(list(tmp_path.glob("*_segmentation.mp4"))) == 2
 
 
 def test_act_baseline_trains_and_evaluates_on_stirfry(dataset, tmp_path):

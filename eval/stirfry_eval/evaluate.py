@@ -14,8 +14,8 @@ success counts the closed loop's push changes before the first step the env repo
 nDTW (lerobot_policy_stirfry.metrics) of the commanded vs the achieved spatula poses, with the train split's
 range (paper: 0.0049).
 
-Writes the table to --results (benchmarks/results/closed_loop.json), per-episode records, plots, the
-segmentation overlays and a few rollout videos to --out.
+Writes the table to --results (benchmarks/results/closed_loop.json), per-episode records, plots, and for
+the first --videos contents rollout videos and per-frame segmentation-overlay videos to --out.
   Usage: stirfry-eval --policy CKPT --dataset DIR [--act CKPT] [--contents 20 --seed 0 --workers 2]
 """
 
@@ -328,8 +328,11 @@ def main(argv: list[str] | None = None) -> int:
         c = ep["content"]
         if ep["frames"]:
             save_video(ep["frames"], out / f"{ep['method']}_{c['index']:02d}_{c['kind']}.mp4", fps=CONTROL_FREQ // VIDEO_EVERY)
-        if ep["overlays"] and ep["method"] == "closed_loop" and c["index"] == 0:
-            plot_feedback(ep, target_vision, out / "feedback_overlays.png")
+        if ep["overlays"]:  # every measured frame with its segmentation, 3x nearest-neighbour, at the camera's 10 Hz
+            big = [np.repeat(np.repeat(f, 3, 0), 3, 1) for f in ep["overlays"]]
+            save_video(big, out / f"{ep['method']}_{c['index']:02d}_{c['kind']}_segmentation.mp4", fps=10)
+            if ep["method"] == "closed_loop" and c["index"] == 0:
+                plot_feedback(ep, target_vision, out / "feedback_overlays.png")
     if pool:
         pool.shutdown()
     rows = {m: [score(ep, target, tol, right_range) for ep in eps] for m, eps in episodes.items()}
