@@ -12,38 +12,23 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-from bench_common import save_result
-import stirfry_tasks  # noqa: F401
+from bench_common import camera_run, save_result
 from lerobot_policy_stirfry.feedback import cycle_maxima
-from lerobot_policy_stirfry.vision import measure
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.motions import CycleShape, scripted_stir_fry
 
 RESULTS = Path(__file__).parent / "results" / "push_sensitivity.json"
 PUSHES = (0.07, 0.09, 0.11, 0.13, 0.15)
 TILTS = (0.25, 0.40, 0.55)
-FRAME_EVERY = 5  # 10 Hz
 
 
 def run(kind: str, shape: CycleShape, seed: int) -> dict:
     actions, _, cycle = scripted_stir_fry(n_cycles=4, shape=shape)
-    env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content=kind, top_camera_size=96)
-    env.reset(seed=seed)
-    sim, cam = np.full(len(actions), np.nan), np.full(len(actions), np.nan)
-    try:
-        for t, a in enumerate(actions):
-            if t % FRAME_EVERY == 0:
-                m = measure(env.unwrapped.top_image()[0].numpy())
-                cam[t] = np.nan if m is None else m.displacement
-            *_, info = env.step(a)
-            sim[t] = info["displacement"].item()
-        spill = int(info["spill_count"].item())
-    finally:
-        env.close()
+    r = camera_run(actions, kind, seed)
+    sim, cam, spill = r["after"], r["camera"], r["spill"]
     starts = [int(np.argmax(cycle == k)) for k in range(1, 5)]
     peak = [int(np.argmax(sim[s:s + 70])) / np.diff(starts).mean() for s in starts[1:]]  # into the next cycle
     return dict(sim=float(np.mean(list(cycle_maxima(sim, cycle).values()))),

@@ -12,13 +12,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-from bench_common import save_result
-import stirfry_tasks  # noqa: F401
-from lerobot_policy_stirfry.vision import measure
+from bench_common import camera_run, save_result
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.motions import scripted_stir_fry
 
@@ -35,16 +32,9 @@ def main() -> None:
     runs = [(k, light, seed) for k in sorted(CONTENT_TYPES) for light in LIGHTING for seed in range(args.seeds)]
     pairs = {}
     for kind, light, seed in tqdm(runs, desc="episodes"):
-        env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content=kind, top_camera_size=96,
-                       lighting_randomization=light)
-        env.reset(seed=seed)
-        info = env.unwrapped.get_info()
-        for t, a in enumerate(actions):
-            if t % 5 == 0:
-                m = measure(env.unwrapped.top_image()[0].numpy())
-                pairs.setdefault((kind, light), []).append((np.nan if m is None else m.displacement, info["displacement"].item()))
-            *_, info = env.step(a)
-        env.close()
+        r = camera_run(actions, kind, seed, lighting=light)
+        frames = np.arange(0, len(actions), 5)
+        pairs.setdefault((kind, light), []).extend(zip(r["camera"][frames], r["before"][frames]))
     for (kind, light), p in pairs.items():
         image, truth = np.array(p).T
         seen = np.isfinite(image)
