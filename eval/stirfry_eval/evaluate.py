@@ -99,6 +99,7 @@ def policy_action(policy, pre, post, obs: dict, task: str) -> np.ndarray:
         return post(policy.select_action(pre(batch)))[0].numpy().astype(np.float64)
 
 
+@lru_cache(maxsize=2)  # the same demonstration for every content of a run
 def replay_actions(dataset: Path, length: int) -> np.ndarray:
     """The first scale-1 train demonstration's commanded actions, its cycles repeated up to `length` steps."""
     from stirfry_datasets.record import read_episodes, read_splits
@@ -174,7 +175,7 @@ def run_episode(method: str, content: Content, args: dict, record: bool) -> dict
                 series=series, frames=frames, overlays=overlays)
 
 
-def score(ep: dict, target: float, tol: float, right_range) -> dict:
+def score(ep: dict, target: float, right_range) -> dict:
     from lerobot_policy_stirfry.metrics import ndtw
 
     s = ep["series"]
@@ -335,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
                 plot_feedback(ep, target_vision, out / "feedback_overlays.png")
     if pool:
         pool.shutdown()
-    rows = {m: [score(ep, target, tol, right_range) for ep in eps] for m, eps in episodes.items()}
+    rows = {m: [score(ep, target, right_range) for ep in eps] for m, eps in episodes.items()}
     setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
                  target_displacement=round(target, 4), target_displacement_camera=round(target_vision, 4), tolerance=tol)
     kept = previous_rows(args.results, setup, methods)
