@@ -1,13 +1,13 @@
 """The closed loop's measurement and update rule (Liu et al., sec. VI-B), shared by the policy and the target.
 
-Per-cycle measure. The content's displacement peaks just after the wok stops at the end of the pull back,
-about 0.2 of a cycle into the next one (measured in StirFry-v1; README, "Closed loop"). So cycle k is scored
+Per-cycle measure. The content's displacement peaks after the wok stops at the end of the pull back,
+0.3-0.65 of a cycle into the next one (benchmarks/push_sensitivity.py). So cycle k is scored
 over the window [start_k + lag, start_{k+1} + lag) with lag = `PEAK_LAG` of a cycle, and its maximum is the
 cycle's displacement. The target is the mean of these maxima over the demonstrations, measured the same way.
 
 Update rule (`PushController`). The push amplitude is the knob: in StirFry-v1 the per-cycle maximum grows
-almost linearly with it (d delta / d push ~ 2.7 per metre for every content type), while tilt moves it
-little. Each round: error e = target - measured; inside the dead band nothing changes; otherwise
+almost linearly with it (d delta / d push 2.65-3.05 per metre across the content types), while tilt
+moves it little. Each round: error e = target - measured; inside the dead band nothing changes; otherwise
 push += clip(e / slope, +-max_step), kept within `push_range`. The slope starts at the prior and, once two
 rounds with different pushes exist, becomes their secant (clipped to [0.5, 2] x prior), so a content that
 reacts more or less than the prior still converges in two or three rounds.
