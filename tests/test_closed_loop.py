@@ -81,6 +81,20 @@ def test_closed_loop_adjusts_the_push_until_the_camera_sees_the_target():
     assert lefts[:, 0].max() - nominal.max() == pytest.approx(log[-1]["push"], abs=0.005)
 
 
+def test_rounds_average_the_cycles_run_with_the_same_push_instead_of_chasing_noise():
+    policy, demo = closed_loop_policy(target=0.4)
+    cycle = policy.leader.rollout(9)[2]
+    windows = cycle_windows(cycle)
+    # +-0.03 from one cycle to the next (beyond the 0.02 dead band) around a content that needs +0.043 m
+    noisy = lambda t, push: synthetic_frame(content_offset=(  # noqa: E731
+        0.25 + 3.5 * push + 0.03 * (-1) ** next((k for k, w in windows.items() if w.start <= t < w.stop), 0), 0.0))
+    run_episode(policy, demo, noisy, steps=len(cycle))
+    log = policy.feedback_log[0]
+    assert sum(r["changed"] for r in log) <= 3, log
+    assert not log[-1]["changed"] and log[-1]["cycles_averaged"] >= 2, log
+    assert log[-1]["push"] == pytest.approx(0.043, abs=0.012)
+
+
 def test_frames_without_the_wok_hold_the_push_and_are_flagged():
     policy, demo = closed_loop_policy(target=0.4)
     blind = lambda t, push: np.zeros((96, 96, 3), np.uint8)  # noqa: E731  lens covered all episode
@@ -88,7 +102,8 @@ def test_frames_without_the_wok_hold_the_push_and_are_flagged():
     log = policy.feedback_log[0]
     assert log and all(r["measured"] is None and not r["changed"] for r in log)
     assert log[-1]["flagged_frames"] > 0
-    np.testing.assert_allclose(lefts, policy.leader.rollout(9, start=demo.actions[0, :6])[0], atol=1e-6)  # float32 actions
+    held = policy.leader.rollout(9, CycleAdjustment(push=policy.config.initial_push), start=demo.actions[0, :6])[0]
+    np.testing.assert_allclose(lefts, held, atol=1e-6)  # float32 actions
 
 
 def test_closed_loop_without_a_camera_says_how_to_run_open_loop():

@@ -29,6 +29,19 @@ def test_measures_the_relative_displacement_of_a_drawn_wok(offset):
     assert overlay(synthetic_frame(), m).shape == (96, 96, 3)
 
 
+def test_the_content_hidden_by_the_spatula_blade_is_filled():
+    import cv2
+
+    img = synthetic_frame(content_offset=(0.3, 0.0))
+    c, r = 48, 24
+    cv2.rectangle(img, (c + 6, c - 5), (c + 10, c + 5), (60, 60, 66), -1)  # a bowl-coloured blade in the pile
+    m = measure(img)
+    seen_centroid_x = np.nonzero(m.visible_mask)[1].mean()
+    assert m.visible_mask.sum() < m.content_mask.sum() and not (m.visible_mask & ~m.content_mask).any()
+    assert abs((seen_centroid_x - c) / r - 0.3) > 0.05  # the notch biases the visible part alone
+    assert m.displacement == pytest.approx(0.3, abs=0.02)
+
+
 def test_frame_without_the_green_rim_is_held_and_flagged():
     tracker = DisplacementTracker()
     value, flagged = tracker.update(synthetic_frame(content_offset=(0.3, 0)))
@@ -56,4 +69,4 @@ def test_image_displacement_follows_the_simulator(make_env, lighting):
             pairs.append((m.displacement, info["displacement"].item()))
     image, truth = np.array(pairs).T
     assert np.corrcoef(image, truth)[0, 1] > 0.85
-    assert np.abs(image - truth).mean() < 0.1  # benchmarks/vision_accuracy.py: 0.067 (goal 0.03 not reached)
+    assert np.abs(image - truth).mean() < 0.06  # benchmarks/vision_accuracy.py: 0.040 for sauce (goal 0.03)

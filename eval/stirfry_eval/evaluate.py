@@ -139,7 +139,7 @@ def run_episode(method: str, content: Content, args: dict, record: bool) -> dict
     else:
         actions = replay_actions(Path(args["dataset"]), args["length"])
     series = {k: [] for k in ("displacement", "vision", "frame_displacement", "commanded_right", "achieved_right",
-                              "force", "success")}
+                              "force", "success", "spill", "cycle")}
     frames, overlays = [], []
     try:
         obs, info = env.reset(seed=content.seed)
@@ -163,6 +163,8 @@ def run_episode(method: str, content: Content, args: dict, record: bool) -> dict
             series["achieved_right"].append(obs["agent_pos"][6:].astype(np.float64))
             series["force"].append(info["spatula_wok_force"])
             series["success"].append(info["is_success"])
+            series["spill"].append(info["spill_count"])
+            series["cycle"].append(info["cycle"])
             if record and t % VIDEO_EVERY == 0:
                 frames.append(env.render())
         done = max(info["cycle"] - 1, 0)  # the cycle in progress has no maximum yet
@@ -189,11 +191,13 @@ def score(ep: dict, target: float, right_range) -> dict:
     commanded, achieved = np.stack(s["commanded_right"])[:-1], np.stack(s["achieved_right"])[1:]
     vision, privileged = np.asarray(s["vision"]), np.asarray(s["frame_displacement"])
     seen = np.isfinite(vision)
+    spilled = np.flatnonzero(np.asarray(s["spill"]) > 0)
     return dict(
         content=ep["content"]["kind"], particles=ep["content"]["particles"], seed=ep["content"]["seed"],
         success=success, rounds_to_success=rounds, success_within_3_rounds=success and rounds is not None and rounds <= 3,
         final_abs_error=round(float(np.abs(last - target).mean()), 4) if len(last) else None,
         cycle_maxima=[round(x, 3) for x in ep["cycle_maxima"]], spilled_particles=int(ep["spill"]),
+        first_spill_cycle=int(s["cycle"][spilled[0]]) if len(spilled) else None,
         max_spatula_wok_force_N=round(float(max(s["force"])), 2),
         coordination_ndtw=round(ndtw(commanded, achieved, *right_range), 5),
         vision_mae=round(float(np.abs(vision[seen] - privileged[seen]).mean()), 4) if seen.any() else None,

@@ -7,10 +7,14 @@ cycle's displacement. The target is the mean of these maxima over the demonstrat
 
 Update rule (`PushController`). The push amplitude is the knob: in StirFry-v1 the per-cycle maximum grows
 almost linearly with it (d delta / d push 2.65-3.05 per metre across the content types), while tilt
-moves it little. Each round: error e = target - measured; inside the dead band nothing changes; otherwise
+moves it little. Each round measures the mean of the maxima of the cycles run with the current push (one
+cycle after a change, more while the push holds: the cycle-to-cycle noise is +-0.03, beyond the dead band).
+Error e = target - measured; inside the dead band nothing changes; otherwise
 push += clip(e / slope, +-max_step), kept within `push_range`. The slope starts at the prior and, once two
 rounds with different pushes exist, becomes their secant (clipped to [0.5, 2] x prior), so a content that
-reacts more or less than the prior still converges in two or three rounds.
+reacts more or less than the prior still converges in two or three rounds. The first push is below the
+demonstrated one (`initial_push` in the policy config): the target is approached from below, because an
+overshooting stroke can spill content and an undershooting one cannot.
 """
 
 from __future__ import annotations
@@ -55,7 +59,7 @@ class PushController:
     history: list[tuple[float, float]] = field(default_factory=list)  # (push, measured) per round
 
     def update(self, measured: float) -> float:
-        """One feedback round: the new push given the cycle's measured maximum displacement."""
+        """One feedback round: the new push given the measured maximum displacement of the current push."""
         self.history.append((self.push, measured))
         error = self.target - measured
         if abs(error) <= self.deadband:

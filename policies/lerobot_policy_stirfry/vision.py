@@ -5,7 +5,10 @@
 2. The content: inside the rim, pixels that are neither wok steel (dark, unsaturated) nor rim green are
    foreground candidates; the watershed algorithm, seeded with sure-foreground (eroded) and sure-background
    (the bowl's dark steel and everything outside the rim), separates the content region from the bowl.
-3. Relative displacement = |content centroid - wok centre| / wok radius.
+3. The spatula blade rests on the pile and is the bowl's colour, so it hides part of the content: the
+   content region is the convex hull of the watershed region (inside the rim), which fills the blade's notch.
+   This halves the camera's error against the simulator's delta (benchmarks/vision_accuracy.py).
+4. Relative displacement = |content centroid - wok centre| / wok radius.
 
 A frame where no rim circle is found returns `None`: the caller holds its last estimate and flags the frame
 (`DisplacementTracker`), so an occluded or off-colour frame never produces a wild adjustment.
@@ -31,7 +34,8 @@ class Measurement:
     centre: tuple[float, float]   # wok centre (x, y) in pixels
     radius: float                 # wok rim radius in pixels
     centroid: tuple[float, float] # content centroid in pixels
-    content_mask: np.ndarray      # bool (H, W)
+    content_mask: np.ndarray      # bool (H, W): the content region (visible and filled)
+    visible_mask: np.ndarray      # bool (H, W): the part the watershed saw
 
 
 def find_wok(rgb: np.ndarray) -> tuple[float, float, float] | None:
@@ -61,11 +65,15 @@ def find_wok(rgb: np.ndarray) -> tuple[float, float, float] | None:
     return float(cx), float(cy), float(np.percentile(dist, 5))
 
 
+def rim_interior(shape: tuple[int, ...], cx: float, cy: float, r: float) -> np.ndarray:
+    yy, xx = np.mgrid[:shape[0], :shape[1]]
+    return np.hypot(xx - cx, yy - cy) < 0.97 * r
+
+
 def segment_content(rgb: np.ndarray, cx: float, cy: float, r: float) -> np.ndarray:
-    """Bool mask of the content inside the rim, by watershed."""
+    """Bool mask of the visible content inside the rim, by watershed."""
     h, w = rgb.shape[:2]
-    yy, xx = np.mgrid[:h, :w]
-    inside = np.hypot(xx - cx, yy - cy) < 0.97 * r
+    inside = rim_interior(rgb.shape, cx, cy, r)
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
     steel = (hsv[..., 1] < STEEL_MAX_SAT) & (hsv[..., 2] < STEEL_MAX_VAL)
     green = (hsv[..., 0] >= RIM_HUE[0]) & (hsv[..., 0] <= RIM_HUE[1]) & (hsv[..., 1] >= RIM_MIN_SAT)
@@ -89,13 +97,16 @@ def measure(rgb: np.ndarray) -> Measurement | None:
     if wok is None:
         return None
     cx, cy, r = wok
-    mask = segment_content(rgb, cx, cy, r)
-    if mask.sum() < 5:
+    visible = segment_content(rgb, cx, cy, r)
+    if visible.sum() < 5:
         return None
-    ys, xs = np.nonzero(mask)
+    hull = np.zeros(visible.shape, np.uint8)
+    cv2.fillConvexPoly(hull, cv2.convexHull(cv2.findNonZero(visible.astype(np.uint8))), 1)
+    content = visible | (hull.astype(bool) & rim_interior(rgb.shape, cx, cy, r))
+    ys, xs = np.nonzero(content)
     centroid = (float(xs.mean()), float(ys.mean()))
     delta = min(1.0, float(np.hypot(centroid[0] - cx, centroid[1] - cy) / r))
-    return Measurement(delta, (cx, cy), r, centroid, mask)
+    return Measurement(delta, (cx, cy), r, centroid, content, visible)
 
 
 class DisplacementTracker:
@@ -115,12 +126,14 @@ class DisplacementTracker:
 
 
 def overlay(rgb: np.ndarray, m: Measurement | None) -> np.ndarray:
-    """The segmentation drawn on the frame (content tinted, rim circle, centre and centroid marks)."""
+    """The segmentation drawn on the frame (seen content blue, filled content light blue, rim circle, centre
+    and centroid marks)."""
     out = rgb.copy()
     if m is None:
         cv2.putText(out, "no wok", (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 0, 0), 1)
         return out
-    out[m.content_mask] = (0.5 * out[m.content_mask] + 0.5 * np.array([0, 120, 255])).astype(np.uint8)
+    for mask, tint in ((m.content_mask, (120, 200, 255)), (m.visible_mask, (0, 120, 255))):  # filled, then seen
+        out[mask] = (0.5 * rgb[mask] + 0.5 * np.array(tint)).astype(np.uint8)
     c = tuple(int(round(v)) for v in m.centre)
     cv2.circle(out, c, int(round(m.radius)), (255, 255, 0), 1)
     cv2.drawMarker(out, c, (255, 255, 0), cv2.MARKER_CROSS, 6, 1)

@@ -55,6 +55,9 @@ class StructuredTransformerConfig(PreTrainedConfig):
     push_sensitivity: float = 2.7   # prior d(delta)/d(push) [1/m], measured in StirFry-v1
     feedback_deadband: float = 0.02
     max_push_step: float = 0.04     # [m] per feedback round
+    # [m] the closed loop's first push: approaching the target from below, because an overshooting first
+    # stroke can spill and an undershooting one cannot; the loop raises it from the first round on
+    initial_push: float = -0.015
     # optimisation (paper: Adam, 5-epoch linear warm-up then decay; here in optimizer steps)
     optimizer_lr: float = 3e-4
     warmup_steps: int = 100

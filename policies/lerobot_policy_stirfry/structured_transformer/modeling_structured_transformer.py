@@ -355,12 +355,13 @@ class LeaderLoop:
 
     Cycle k is scored over its window (feedback.cycle_windows), which ends 0.4 cycle into cycle k + 1; the
     earliest boundary after that is the start of cycle k + 2, where the remaining cycles are replanned with the
-    new push. The next round scores the first cycle run with it, so a round takes two cycles."""
+    new push. The next round scores the first cycle run with it, so a round takes two cycles; while the push
+    holds, each round averages every cycle run with it."""
 
     def __init__(self, policy: StructuredTransformerPolicy, start: np.ndarray):
         cfg = policy.config
         self.leader, self.start, self.cycles = policy.leader, start, cfg.plan_cycles
-        self.schedule = [CycleAdjustment()] * self.cycles
+        self.schedule = [CycleAdjustment(push=cfg.initial_push if cfg.feedback else 0.0)] * self.cycles
         self.plan, _, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=start)
         self.windows = cycle_windows(self.cycle)
         self.frame_every = max(1, round(1.0 / (self.leader.dt * cfg.feedback_hz)))
@@ -374,7 +375,8 @@ class LeaderLoop:
                 raise RuntimeError("this structured_transformer has no displacement target: train it with lerobot-train "
                                    "on a stirfry dataset with top-camera video, call set_target(), or set "
                                    "--policy.feedback=false")
-            self.controller = PushController(target, cfg.push_sensitivity, cfg.feedback_deadband, cfg.max_push_step)
+            self.controller = PushController(target, cfg.push_sensitivity, cfg.feedback_deadband, cfg.max_push_step,
+                                             push=cfg.initial_push)
 
     def pose(self, t: int) -> np.ndarray:
         return self.plan[min(t, len(self.plan) - 1)]
@@ -390,15 +392,19 @@ class LeaderLoop:
         scored = int(self.cycle[t]) - 2
         if not boundary or scored < self.params_since or scored not in self.windows:
             return
-        window = self.seen[self.windows[scored]]
-        if not np.isfinite(window).any():  # no usable frame in the whole cycle: hold the push, flag it
+        # the measure: the mean of the maxima of every cycle run with the current push, so the rounds after the
+        # first one with a push average out the +-0.03 cycle-to-cycle noise instead of chasing it
+        maxima = [np.nanmax(w) for w in (self.seen[self.windows[k]] for k in range(self.params_since, scored + 1))
+                  if np.isfinite(w).any()]
+        if not maxima:  # no usable frame since the push changed: hold the push, flag it
             self.log.append(dict(step=t, cycle=scored, measured=None, push=self.controller.push, changed=False,
                                  flagged_frames=self.tracker.flagged))
             return
-        measured, before = float(np.nanmax(window)), self.controller.push
+        measured, before = float(np.mean(maxima)), self.controller.push
         push = self.controller.update(measured)
-        self.log.append(dict(step=t, cycle=scored, measured=round(measured, 4), target=round(self.controller.target, 4),
-                             push=round(push, 4), changed=push != before, flagged_frames=self.tracker.flagged))
+        self.log.append(dict(step=t, cycle=scored, cycles_averaged=len(maxima), measured=round(measured, 4),
+                             target=round(self.controller.target, 4), push=round(push, 4), changed=push != before,
+                             flagged_frames=self.tracker.flagged))
         if push != before:
             first = int(self.cycle[t])  # the cycle starting now
             self.schedule = self.schedule[:first - 1] + [CycleAdjustment(push=push)] * (self.cycles - first + 1)
