@@ -42,22 +42,24 @@ def test_push_controller_steps_are_bounded():
 def closed_loop_policy(target=0.4):
     demo = sample_demo(0)
     stats = {"mean": demo.actions.mean(0), "std": demo.actions.std(0)}
-    policy = StructuredTransformerPolicy(tiny_config(plan_cycles=9), dataset_stats={"action": stats, "observation.state": stats})
+    policy = StructuredTransformerPolicy(tiny_config(plan_cycles=12), dataset_stats={"action": stats, "observation.state": stats})
     policy.set_leader(StirFryLeader.fit([demo.left], [demo.phase], DT))
     policy.set_target(target, target)
     return policy, demo
 
 
 def run_episode(policy, demo, content, steps):
-    """A stand-in plant: the frame shows the content displaced by content(push of the cycle being scored)."""
+    """A stand-in plant: the frame shows the content displaced by content(t, push of the cycle being scored,
+    push of the cycle before it)."""
     policy.reset()
     state = torch.tensor((demo.actions[0] - policy.state_mean.numpy()) / policy.state_std.numpy(), dtype=torch.float32)[None]
     lefts = []
     for t in range(steps):
         loop = policy._loops[0] if policy._loops else None
         scored = next((k for k, w in loop.windows.items() if w.start <= t < w.stop), None) if loop else None
-        push = loop.schedule[scored - 1].push if scored else 0.0
-        frame = content(t, push)
+        push = loop.schedule[scored - 1].push if scored else policy.config.initial_push
+        previous = loop.schedule[scored - 2].push if scored and scored > 1 else policy.config.initial_push
+        frame = content(t, push, previous)
         image = torch.tensor(frame, dtype=torch.float32).permute(2, 0, 1)[None] / 255
         action = policy.select_action({"observation.state": state, "observation.images.top": image})
         lefts.append(policy.unnormalise(action[0, :6].double(), slice(0, 6)).numpy())
@@ -66,8 +68,8 @@ def run_episode(policy, demo, content, steps):
 
 def test_closed_loop_adjusts_the_push_until_the_camera_sees_the_target():
     policy, demo = closed_loop_policy(target=0.4)
-    linear = lambda t, push: synthetic_frame(content_offset=(0.25 + 3.5 * push, 0.0))  # noqa: E731  needs +0.043 m
-    lefts = run_episode(policy, demo, linear, steps=len(policy.leader.rollout(9)[0]))
+    linear = lambda t, push, _: synthetic_frame(content_offset=(0.25 + 3.5 * push, 0.0))  # noqa: E731  needs +0.043 m
+    lefts = run_episode(policy, demo, linear, steps=len(policy.leader.rollout(12)[0]))
     log = policy.feedback_log[0]
     changes = [r for r in log if r["changed"]]
     assert 1 <= len(changes) <= 3, log
@@ -75,18 +77,29 @@ def test_closed_loop_adjusts_the_push_until_the_camera_sees_the_target():
     assert log[-1]["push"] == pytest.approx(0.043, abs=0.01)
     # the executed wok motion stays continuous across every replanning: no step larger than those of a plan
     # run with the final push from the start; and the forward travel grew by the adjustment
-    nominal = policy.leader.rollout(9, start=demo.actions[0, :6])[0][:, 0]
-    final = policy.leader.rollout(9, CycleAdjustment(push=log[-1]["push"]), start=demo.actions[0, :6])[0][:, 0]
+    nominal = policy.leader.rollout(12, start=demo.actions[0, :6])[0][:, 0]
+    final = policy.leader.rollout(12, CycleAdjustment(push=log[-1]["push"]), start=demo.actions[0, :6])[0][:, 0]
     assert np.abs(np.diff(lefts[:, 0])).max() <= 1.05 * np.abs(np.diff(final)).max()
     assert lefts[:, 0].max() - nominal.max() == pytest.approx(log[-1]["push"], abs=0.005)
 
 
+def test_a_content_that_settles_a_cycle_late_is_not_overcorrected():
+    policy, demo = closed_loop_policy(target=0.4)
+    # the first cycle with a new push still shows the old one (a content that settles a cycle late)
+    lagging = lambda t, push, previous: synthetic_frame(  # noqa: E731  needs +0.02 m
+        content_offset=(0.4 + 3.5 * (previous - 0.02), 0.0))
+    run_episode(policy, demo, lagging, steps=len(policy.leader.rollout(12)[0]))
+    pushes = [r["push"] for r in policy.feedback_log[0]]
+    assert max(pushes) <= 0.02 + 0.01, policy.feedback_log[0]  # no overshoot past what the content needs
+    assert pushes[-1] == pytest.approx(0.02, abs=0.01)
+
+
 def test_rounds_average_the_cycles_run_with_the_same_push_instead_of_chasing_noise():
     policy, demo = closed_loop_policy(target=0.4)
-    cycle = policy.leader.rollout(9)[2]
+    cycle = policy.leader.rollout(12)[2]
     windows = cycle_windows(cycle)
     # +-0.03 from one cycle to the next (beyond the 0.02 dead band) around a content that needs +0.043 m
-    noisy = lambda t, push: synthetic_frame(content_offset=(  # noqa: E731
+    noisy = lambda t, push, _: synthetic_frame(content_offset=(  # noqa: E731
         0.25 + 3.5 * push + 0.03 * (-1) ** next((k for k, w in windows.items() if w.start <= t < w.stop), 0), 0.0))
     run_episode(policy, demo, noisy, steps=len(cycle))
     log = policy.feedback_log[0]
@@ -97,12 +110,12 @@ def test_rounds_average_the_cycles_run_with_the_same_push_instead_of_chasing_noi
 
 def test_frames_without_the_wok_hold_the_push_and_are_flagged():
     policy, demo = closed_loop_policy(target=0.4)
-    blind = lambda t, push: np.zeros((96, 96, 3), np.uint8)  # noqa: E731  lens covered all episode
-    lefts = run_episode(policy, demo, blind, steps=len(policy.leader.rollout(9)[0]))
+    blind = lambda t, push, _: np.zeros((96, 96, 3), np.uint8)  # noqa: E731  lens covered all episode
+    lefts = run_episode(policy, demo, blind, steps=len(policy.leader.rollout(12)[0]))
     log = policy.feedback_log[0]
     assert log and all(r["measured"] is None and not r["changed"] for r in log)
     assert log[-1]["flagged_frames"] > 0
-    held = policy.leader.rollout(9, CycleAdjustment(push=policy.config.initial_push), start=demo.actions[0, :6])[0]
+    held = policy.leader.rollout(12, CycleAdjustment(push=policy.config.initial_push), start=demo.actions[0, :6])[0]
     np.testing.assert_allclose(lefts, held, atol=1e-6)  # float32 actions
 
 

@@ -5,14 +5,17 @@ Per-cycle measure. The content's displacement peaks after the wok stops at the e
 over the window [start_k + lag, start_{k+1} + lag) with lag = `PEAK_LAG` of a cycle, and its maximum is the
 cycle's displacement. The target is the mean of these maxima over the demonstrations, measured the same way.
 
+The content takes about a cycle to settle, from rest and after each push change (a changed push shows
+fully in the second cycle run with it), so the first cycle run with a push is not scored.
+
 Update rule (`PushController`). The push amplitude is the knob: in StirFry-v1 the per-cycle maximum grows
 almost linearly with it (d delta / d push 2.65-3.05 per metre across the content types), while tilt
-moves it little. Each round measures the mean of the maxima of the cycles run with the current push (one
-cycle after a change, more while the push holds: the cycle-to-cycle noise is +-0.03, beyond the dead band).
+moves it little. Each round measures the mean of the maxima of the cycles scored with the current push (one
+right after a change, more while the push holds: the cycle-to-cycle noise is +-0.03, beyond the dead band).
 Error e = target - measured; inside the dead band nothing changes; otherwise
 push += clip(e / slope, +-max_step), kept within `push_range`. The slope starts at the prior and, once two
-rounds with different pushes exist, becomes their secant (clipped to [0.5, 2] x prior), so a content that
-reacts more or less than the prior still converges in two or three rounds. The first push is below the
+rounds with different pushes exist, becomes their secant, clipped to [0.75, 1.5] x prior: a content that
+reacts up to twice more or less than the prior still converges, and a noisy secant cannot triple a step. The first push is below the
 demonstrated one (`initial_push` in the policy config): the target is approached from below, because an
 overshooting stroke can spill content and an undershooting one cannot.
 """
@@ -67,7 +70,7 @@ class PushController:
         slope = self.sensitivity
         for p, m in reversed(self.history[:-1]):  # the secant through the latest round with another push
             if abs(self.push - p) > 0.005:
-                slope = float(np.clip((measured - m) / (self.push - p), 0.5 * self.sensitivity, 2 * self.sensitivity))
+                slope = float(np.clip((measured - m) / (self.push - p), 0.75 * self.sensitivity, 1.5 * self.sensitivity))
                 break
         step = float(np.clip(error / slope, -self.max_step, self.max_step))
         self.push = float(np.clip(self.push + step, *self.push_range))

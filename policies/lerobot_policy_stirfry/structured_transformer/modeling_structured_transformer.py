@@ -355,8 +355,9 @@ class LeaderLoop:
 
     Cycle k is scored over its window (feedback.cycle_windows), which ends 0.4 cycle into cycle k + 1; the
     earliest boundary after that is the start of cycle k + 2, where the remaining cycles are replanned with the
-    new push. The next round scores the first cycle run with it, so a round takes two cycles; while the push
-    holds, each round averages every cycle run with it."""
+    new push. The first cycle run with a push settles and is not scored, so a round takes three cycles (the
+    first scores cycle 2, at the start of cycle 4); while the push holds, each cycle boundary runs a round that
+    averages every cycle scored with it."""
 
     def __init__(self, policy: StructuredTransformerPolicy, start: np.ndarray):
         cfg = policy.config
@@ -368,7 +369,7 @@ class LeaderLoop:
         self.seen = np.full(len(self.plan), np.nan)
         self.tracker = DisplacementTracker()
         self.log: list[dict] = []
-        self.params_since = 1  # first cycle run with the current push
+        self.scored_from = 2  # first cycle scored with the current push (cycle 1 starts from rest)
         if cfg.feedback:
             target = float(policy.displacement_target[0])
             if target <= 0:
@@ -390,11 +391,11 @@ class LeaderLoop:
             self.seen[t] = np.nan if flagged else value  # a frame without the wok is not scored
         boundary = t > 0 and self.cycle[t] != self.cycle[t - 1]
         scored = int(self.cycle[t]) - 2
-        if not boundary or scored < self.params_since or scored not in self.windows:
+        if not boundary or scored < self.scored_from or scored not in self.windows:
             return
-        # the measure: the mean of the maxima of every cycle run with the current push, so the rounds after the
-        # first one with a push average out the +-0.03 cycle-to-cycle noise instead of chasing it
-        maxima = [np.nanmax(w) for w in (self.seen[self.windows[k]] for k in range(self.params_since, scored + 1))
+        # the measure: the mean of the maxima of every cycle scored with the current push, so the rounds after
+        # the first one average out the +-0.03 cycle-to-cycle noise instead of chasing it
+        maxima = [np.nanmax(w) for w in (self.seen[self.windows[k]] for k in range(self.scored_from, scored + 1))
                   if np.isfinite(w).any()]
         if not maxima:  # no usable frame since the push changed: hold the push, flag it
             self.log.append(dict(step=t, cycle=scored, measured=None, push=self.controller.push, changed=False,
@@ -409,4 +410,4 @@ class LeaderLoop:
             first = int(self.cycle[t])  # the cycle starting now
             self.schedule = self.schedule[:first - 1] + [CycleAdjustment(push=push)] * (self.cycles - first + 1)
             self.plan, _, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=self.start)
-            self.params_since = first
+            self.scored_from = first + 1
