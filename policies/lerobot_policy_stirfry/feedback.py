@@ -15,9 +15,9 @@ right after a change, more while the push holds: the cycle-to-cycle noise is +-0
 Error e = target - measured; inside the dead band nothing changes; otherwise
 push += clip(e / slope, +-max_step), kept within `push_range`. The slope starts at the prior and, once two
 rounds with different pushes exist, becomes their secant, clipped to [0.75, 1.5] x prior: a content that
-reacts up to twice more or less than the prior still converges, and a noisy secant cannot triple a step. The first push is below the
-demonstrated one (`initial_push` in the policy config): the target is approached from below, because an
-overshooting stroke can spill content and an undershooting one cannot.
+reacts up to twice more or less than the prior still converges, and a noisy secant cannot triple a step.
+The first push is below the demonstrated one (`initial_push` in the policy config): the target is
+approached from below, because an overshooting stroke can spill content and an undershooting one cannot.
 """
 
 from __future__ import annotations

@@ -70,10 +70,9 @@ def rim_interior(shape: tuple[int, ...], cx: float, cy: float, r: float) -> np.n
     return np.hypot(xx - cx, yy - cy) < 0.97 * r
 
 
-def segment_content(rgb: np.ndarray, cx: float, cy: float, r: float) -> np.ndarray:
-    """Bool mask of the visible content inside the rim, by watershed."""
+def segment_content(rgb: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """Bool mask of the visible content within `inside` (the rim interior), by watershed."""
     h, w = rgb.shape[:2]
-    inside = rim_interior(rgb.shape, cx, cy, r)
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
     steel = (hsv[..., 1] < STEEL_MAX_SAT) & (hsv[..., 2] < STEEL_MAX_VAL)
     green = (hsv[..., 0] >= RIM_HUE[0]) & (hsv[..., 0] <= RIM_HUE[1]) & (hsv[..., 1] >= RIM_MIN_SAT)
@@ -97,12 +96,13 @@ def measure(rgb: np.ndarray) -> Measurement | None:
     if wok is None:
         return None
     cx, cy, r = wok
-    visible = segment_content(rgb, cx, cy, r)
+    inside = rim_interior(rgb.shape, cx, cy, r)
+    visible = segment_content(rgb, inside)
     if visible.sum() < 5:
         return None
     hull = np.zeros(visible.shape, np.uint8)
     cv2.fillConvexPoly(hull, cv2.convexHull(cv2.findNonZero(visible.astype(np.uint8))), 1)
-    content = visible | (hull.astype(bool) & rim_interior(rgb.shape, cx, cy, r))
+    content = visible | (hull.astype(bool) & inside)
     ys, xs = np.nonzero(content)
     centroid = (float(xs.mean()), float(ys.mean()))
     delta = min(1.0, float(np.hypot(centroid[0] - cx, centroid[1] - cy) / r))
