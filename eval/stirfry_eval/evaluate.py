@@ -209,8 +209,13 @@ def summarise(rows: list[dict]) -> dict:
         vals = [r[key] for r in rows if r[key] is not None]
         return round(float(np.mean(vals)), 4) if vals else None
 
+    from scipy.stats import binomtest
+
     rounds = [r["rounds_to_success"] for r in rows if r["success"] and r["rounds_to_success"] is not None]
-    return dict(episodes=len(rows), success_pc=round(100 * np.mean([r["success"] for r in rows]), 1),
+    successes = sum(r["success"] for r in rows)
+    ci = binomtest(successes, len(rows)).proportion_ci(0.95, method="wilson")  # 20 contents: +-15 points or so
+    return dict(episodes=len(rows), success_pc=round(100 * successes / len(rows), 1),
+                success_pc_ci95=[round(100 * ci.low, 1), round(100 * ci.high, 1)],
                 success_within_3_rounds_pc=round(100 * np.mean([r["success_within_3_rounds"] for r in rows]), 1),
                 mean_rounds_to_success=round(float(np.mean(rounds)), 2) if rounds else None,
                 final_abs_error=mean("final_abs_error"), spill_episodes=sum(r["spilled_particles"] > 0 for r in rows),
@@ -376,9 +381,11 @@ def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> dict[st
 def print_table(table: dict) -> None:
     print(f"[stirfry-eval] {table['contents']} contents, target delta {table['target_displacement']} "
           f"+- {table['tolerance']} (camera {table['target_displacement_camera']}), {table['minutes']} min")
-    print(f"  {'method':<12} {'success':>8} {'<=3 rnds':>8} {'rounds':>6} {'|d-t|':>6} {'spill':>5} {'force N':>7} {'nDTW':>7}")
+    print(f"  {'method':<12} {'success':>8} {'95% CI':>11} {'<=3 rnds':>8} {'rounds':>6} {'|d-t|':>6} {'spill':>5} "
+          f"{'force N':>7} {'nDTW':>7}")
     for m, s in table["methods"].items():
-        print(f"  {m:<12} {s['success_pc']:>7}% {s['success_within_3_rounds_pc']:>7}% {str(s['mean_rounds_to_success']):>6} "
+        ci = "{:.0f}-{:.0f}%".format(*s["success_pc_ci95"])
+        print(f"  {m:<12} {s['success_pc']:>7}% {ci:>11} {s['success_within_3_rounds_pc']:>7}% {str(s['mean_rounds_to_success']):>6} "
               f"{str(s['final_abs_error']):>6} {s['spill_episodes']:>5} {str(s['max_spatula_wok_force_N']):>7} "
               f"{str(s['coordination_ndtw']):>7}")
 
