@@ -5,12 +5,9 @@
 2. The content: inside the rim, pixels that are neither wok steel (dark, unsaturated) nor rim green are
    foreground candidates; the watershed algorithm, seeded with sure-foreground (eroded) and sure-background
    (the bowl's dark steel and everything outside the rim), separates the content region from the bowl.
-3. The spatula blade rests on the pile and is the bowl's colour, so it hides part of the content. Its black
-   handle is not: a line fitted to the handle's pixels inside the rim locates the blade, a square of known
-   size at the handle's inner end. The blade pixels next to visible content count as content, and the
-   content region is the convex hull of both (inside the rim). This cuts the camera's error against the
-   simulator's delta from 0.067 to 0.022 (benchmarks/vision_accuracy.py); with no handle in view, the hull
-   of the visible part alone still halves it.
+3. The spatula blade rests on the pile and is the bowl's colour, so it hides part of the content: the
+   content region is the convex hull of the watershed region (inside the rim), which fills the blade's notch.
+   This halves the camera's error against the simulator's delta (benchmarks/vision_accuracy.py).
 4. Relative displacement = |content centroid - wok centre| / wok radius.
 
 A frame where no rim circle is found returns `None`: the caller holds its last estimate and flags the frame
@@ -29,10 +26,6 @@ import numpy as np
 RIM_HUE = (40, 85)
 RIM_MIN_SAT, RIM_MIN_VAL = 90, 60
 STEEL_MAX_SAT, STEEL_MAX_VAL = 60, 160
-HANDLE_MAX_VAL = 0.65  # the spatula's black handle: darker than this fraction of the bowl's median value
-# the blade's side over the rim radius: 9 cm over 16 cm (stirfry_tasks/geometry.py), seen 4 % smaller
-# because it sits below the rim
-BLADE_SIDE = 0.54
 
 
 @dataclass
@@ -43,7 +36,6 @@ class Measurement:
     centroid: tuple[float, float] # content centroid in pixels
     content_mask: np.ndarray      # bool (H, W): the content region (visible and filled)
     visible_mask: np.ndarray      # bool (H, W): the part the watershed saw
-    blade_mask: np.ndarray | None # bool (H, W): where the spatula blade hides the bowl (None: no handle seen)
 
 
 def find_wok(rgb: np.ndarray) -> tuple[float, float, float] | None:
@@ -95,29 +87,6 @@ def segment_content(rgb: np.ndarray, inside: np.ndarray) -> np.ndarray:
     return (markers == 2) & inside
 
 
-def find_blade(rgb: np.ndarray, centre: tuple[float, float], r: float, bowl: np.ndarray) -> np.ndarray | None:
-    """Bool mask of the spatula blade: a BLADE_SIDE x r square beyond the inner end of the handle, whose dark
-    pixels over the bowl (`bowl`: rim interior without content) give its line. None if no handle is seen."""
-    value = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)[..., 2].astype(np.float64)
-    if not bowl.any():
-        return None
-    ys, xs = np.nonzero(bowl & (value < HANDLE_MAX_VAL * np.median(value[bowl])))
-    if len(xs) < 4:
-        return None
-    points = np.stack([xs, ys], 1).astype(np.float32)
-    vx, vy, x0, y0 = cv2.fitLine(points, cv2.DIST_L2, 0, 0.01, 0.01).ravel()
-    along = (points - (x0, y0)) @ (vx, vy)
-    ends = points[along.argmin()], points[along.argmax()]
-    entry, inner = sorted(ends, key=lambda e: -np.hypot(e[0] - centre[0], e[1] - centre[1]))  # entry at the rim
-    axis = (inner - entry) / max(float(np.linalg.norm(inner - entry)), 1e-6)
-    side, normal = BLADE_SIDE * r, np.array([-axis[1], axis[0]])
-    corners = [inner + normal * side / 2, inner - normal * side / 2, inner - normal * side / 2 + axis * side,
-               inner + normal * side / 2 + axis * side]
-    mask = np.zeros(rgb.shape[:2], np.uint8)
-    cv2.fillConvexPoly(mask, np.round(corners).astype(np.int32), 1)
-    return mask.astype(bool)
-
-
 def measure(rgb: np.ndarray) -> Measurement | None:
     """Relative displacement of the content in one top-camera frame (RGB uint8), or None if no wok is seen."""
     if rgb.ndim != 3 or rgb.shape[2] != 3:
@@ -131,18 +100,13 @@ def measure(rgb: np.ndarray) -> Measurement | None:
     visible = segment_content(rgb, inside)
     if visible.sum() < 5:
         return None
-    blade = find_blade(rgb, (cx, cy), r, inside & ~visible)
-    hidden = np.zeros_like(visible)  # blade pixels beside visible content: the pile goes on under the blade
-    if blade is not None:
-        hidden = blade & inside & cv2.dilate(visible.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    seen_or_hidden = visible | hidden
     hull = np.zeros(visible.shape, np.uint8)
-    cv2.fillConvexPoly(hull, cv2.convexHull(cv2.findNonZero(seen_or_hidden.astype(np.uint8))), 1)
-    content = seen_or_hidden | (hull.astype(bool) & inside)
+    cv2.fillConvexPoly(hull, cv2.convexHull(cv2.findNonZero(visible.astype(np.uint8))), 1)
+    content = visible | (hull.astype(bool) & inside)
     ys, xs = np.nonzero(content)
     centroid = (float(xs.mean()), float(ys.mean()))
     delta = min(1.0, float(np.hypot(centroid[0] - cx, centroid[1] - cy) / r))
-    return Measurement(delta, (cx, cy), r, centroid, content, visible, blade)
+    return Measurement(delta, (cx, cy), r, centroid, content, visible)
 
 
 class DisplacementTracker:
@@ -162,17 +126,14 @@ class DisplacementTracker:
 
 
 def overlay(rgb: np.ndarray, m: Measurement | None) -> np.ndarray:
-    """The segmentation drawn on the frame (seen content blue, filled content light blue, the blade's outline
-    red, rim circle, centre and centroid marks)."""
+    """The segmentation drawn on the frame (seen content blue, filled content light blue, rim circle, centre
+    and centroid marks)."""
     out = rgb.copy()
     if m is None:
         cv2.putText(out, "no wok", (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 0, 0), 1)
         return out
     for mask, tint in ((m.content_mask, (120, 200, 255)), (m.visible_mask, (0, 120, 255))):  # filled, then seen
         out[mask] = (0.5 * rgb[mask] + 0.5 * np.array(tint)).astype(np.uint8)
-    if m.blade_mask is not None:  # the blade's outline
-        edge = m.blade_mask & ~cv2.erode(m.blade_mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        out[edge] = (255, 60, 60)
     c = tuple(int(round(v)) for v in m.centre)
     cv2.circle(out, c, int(round(m.radius)), (255, 255, 0), 1)
     cv2.drawMarker(out, c, (255, 255, 0), cv2.MARKER_CROSS, 6, 1)
