@@ -21,6 +21,7 @@ from stirfry_tasks.motions import scripted_stir_fry
 
 RESULTS = Path(__file__).parent / "results" / "vision_accuracy.json"
 LIGHTING = (0.0, 0.4)
+FRAME_EVERY = 5  # 10 Hz
 
 
 def main() -> None:
@@ -30,10 +31,10 @@ def main() -> None:
     actions, *_ = scripted_stir_fry(n_cycles=3)
     rows, pairs_all = {}, []
     runs = [(k, light, seed) for k in sorted(CONTENT_TYPES) for light in LIGHTING for seed in range(args.seeds)]
+    frames = np.arange(0, len(actions), FRAME_EVERY)
     pairs = {}
     for kind, light, seed in tqdm(runs, desc="episodes"):
-        r = camera_run(actions, kind, seed, lighting=light)
-        frames = np.arange(0, len(actions), 5)
+        r = camera_run(actions, kind, seed, lighting=light, every=FRAME_EVERY)
         pairs.setdefault((kind, light), []).extend(zip(r["camera"][frames], r["before"][frames]))
     for (kind, light), p in pairs.items():
         image, truth = np.array(p).T

@@ -348,34 +348,34 @@ def main(argv: list[str] | None = None) -> int:
     rows = {m: [score(ep, target, right_range) for ep in eps] for m, eps in episodes.items()}
     setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
                  target_displacement=round(target, 4), target_displacement_camera=round(target_vision, 4), tolerance=tol)
-    kept = previous_rows(args.results, setup, methods)
+    kept, kept_commands = previous_rows(args.results, setup, methods)
     rows = {m: kept.get(m) or rows[m] for m in METHODS if m in kept or m in rows}
     command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
-    commands = (json.loads(args.results.read_text()).get("commands", []) if kept else []) + [command]
-    table = dict(commands=commands, commit=commit, **setup,
+    table = dict(commands=kept_commands + [command], commit=commit, **setup,
                  paper_coordination_ndtw=PAPER_NDTW, minutes=round((time.time() - start) / 60, 1),
                  methods={m: summarise(r) for m, r in rows.items()})
     save_json(dict(table, episodes=rows), out / "results.json")
     plot_cycles(rows, target, tol, out / "cycle_maxima.png")
     if args.results:  # the committed table, and its two figures beside it (the README shows them)
         save_json(dict(table, episodes=rows), args.results)
-        plot_cycles(rows, target, tol, args.results.with_name(args.results.stem + "_cycle_maxima.png"))
+        shutil.copy(out / "cycle_maxima.png", args.results.with_name(args.results.stem + "_cycle_maxima.png"))
         if (out / "feedback_overlays.png").exists():
             shutil.copy(out / "feedback_overlays.png", args.results.with_name(args.results.stem + "_feedback.png"))
     print_table(table)
     return 0
 
 
-def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> dict[str, list[dict]]:
-    """Rows of the methods this run did not evaluate, from an earlier --results file with the same setup (so
-    `--methods act` adds ACT to a table without rerunning the others)."""
+def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> tuple[dict[str, list[dict]], list[str]]:
+    """Rows of the methods this run did not evaluate, and the commands that made them, from an earlier
+    --results file with the same setup (so `--methods act` adds ACT to a table without rerunning the others)."""
     if path is None or not path.exists():
-        return {}
+        return {}, []
     old = json.loads(path.read_text())
     if any(old.get(k) != v for k, v in setup.items()):
-        return {}
-    return {m: [{**r, "from_commit": r.get("from_commit", old["commit"])} for r in rows]
+        return {}, []
+    kept = {m: [{**r, "from_commit": r.get("from_commit", old["commit"])} for r in rows]
             for m, rows in old["episodes"].items() if m not in methods}
+    return kept, old.get("commands", []) if kept else []
 
 
 def print_table(table: dict) -> None:
