@@ -137,6 +137,25 @@ def test_incremental_inference_equals_the_full_pass(use_graph):
     torch.testing.assert_close(torch.stack(steps, 1), full, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("use_graph", [True, False])
+def test_follower_reading_the_leaders_plan_ahead_equals_the_step_by_step_one(use_graph):
+    torch.manual_seed(0)
+    model = StructuredTransformer(tiny_config(use_graph=use_graph)).eval()  # context 16: the window slides twice
+    old_plan, new_plan = torch.randn(2, 30, 6), torch.randn(2, 30, 6)
+    new_plan[:, :13] = old_plan[:, :13]  # replanned at step 13, mid-window: the executed head is kept
+    plan = old_plan
+    ahead = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end])
+    stepwise = IncrementalFollower(model)
+    ahead.reset(torch.zeros(2, 6))
+    stepwise.reset(torch.zeros(2, 6))
+    with torch.no_grad():
+        for t in range(30):
+            if t == 13:
+                plan = new_plan
+                ahead.replanned()
+            torch.testing.assert_close(ahead.step(plan[:, t]), stepwise.step(plan[:, t]), atol=1e-5, rtol=1e-5)
+
+
 def test_rollout_beyond_the_context_is_finite_and_autoregressive():
     model = StructuredTransformer(tiny_config()).eval()
     out = model.rollout(torch.randn(1, 50, 6), torch.zeros(1, 6))

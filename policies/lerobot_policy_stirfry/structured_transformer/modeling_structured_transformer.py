@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -68,7 +69,8 @@ class CausalAttention(nn.Module):
 
     def forward(self, x: Tensor, cache: dict | None = None) -> Tensor:
         b, t, h = x.shape
-        q, k, v = (z.view(b, t, self.heads, h // self.heads).transpose(1, 2) for z in self.qkv(x).split(h, -1))
+        qkv = F.linear(x, self.qkv.weight, self.qkv.bias)  # functional: see FeedForward
+        q, k, v = qkv.view(b, t, 3, self.heads, h // self.heads).permute(2, 0, 3, 1, 4)
         if cache is not None:
             if "k" in cache:
                 k, v = torch.cat([cache["k"], k], 2), torch.cat([cache["v"], v], 2)
@@ -76,12 +78,20 @@ class CausalAttention(nn.Module):
         causal = cache is None or t > 1  # one new query attends to the whole cache: no mask needed
         y = F.scaled_dot_product_attention(q, k, v, is_causal=causal and k.shape[2] == t,
                                            dropout_p=self.dropout if self.training else 0.0)
-        return self.out(y.transpose(1, 2).reshape(b, t, h))
+        return F.linear(y.transpose(1, 2).reshape(b, t, h), self.out.weight, self.out.bias)
 
 
 class FeedForward(nn.Sequential):
-    def __init__(self, hidden: int, inner: int, dropout: float):
-        super().__init__(nn.Linear(hidden, inner), nn.GELU(), nn.Linear(inner, hidden), nn.Dropout(dropout))
+    """Linear, GELU, Linear, Dropout. Applied functionally: a follower step is some hundred tiny ops at batch
+    1, so the per-module call overhead is a sizeable share of it (benchmarks/follower_latency.py)."""
+
+    def __init__(self, hidden: int, inner: int, dropout: float, out: int | None = None):
+        super().__init__(nn.Linear(hidden, inner), nn.GELU(), nn.Linear(inner, out or hidden), nn.Dropout(dropout))
+
+    def forward(self, x: Tensor) -> Tensor:
+        first, _, second, drop = self
+        x = F.linear(F.gelu(F.linear(x, first.weight, first.bias)), second.weight, second.bias)
+        return F.dropout(x, drop.p, training=True) if self.training else x
 
 
 class EncoderBlock(nn.Module):
@@ -109,8 +119,7 @@ class GraphFusion(nn.Module):
         degree = adjacency.sum(1).rsqrt()
         self.register_buffer("norm_adjacency", degree[:, None] * adjacency * degree[None], persistent=False)
         self.gcn = nn.Linear(slot, slot)
-        self.readout = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.GELU(), nn.Linear(hidden, hidden),
-                                     nn.Dropout(dropout))
+        self.readout = FeedForward(2 * hidden, hidden, dropout, out=hidden)
 
     def forward(self, left: Tensor, right: Tensor) -> Tensor:
         nodes = torch.cat([left.unflatten(-1, (POSE_DIM, -1)), right.unflatten(-1, (POSE_DIM, -1))], -2)
@@ -152,26 +161,41 @@ class StructuredTransformer(nn.Module):
         self.decoder = nn.ModuleList(DecoderBlock(cfg) for _ in range(cfg.n_decoder_layers))
         self.ln_enc, self.ln_dec = nn.LayerNorm(h), nn.LayerNorm(h)
         self.head = nn.Linear(h, POSE_DIM)
+        # one row per window position: looked up per step instead of recomputed
+        self.register_buffer("position_table", sinusoidal(torch.arange(cfg.context), h), persistent=False)
 
-    def forward(self, left: Tensor, right_in: Tensor, cache: dict | None = None, start: int = 0) -> Tensor:
-        """left, right_in: (B, T, 6) normalised; right_in[:, t] is the right pose before step t.
-        Returns the predicted right poses (B, T, 6). With `cache`, T new steps continue the cached ones."""
-        pos = sinusoidal(torch.arange(start, start + left.shape[1], device=left.device), self.cfg.hidden_dim)
-        x = self.left_embed(left) + pos
+    def positions(self, start: int, length: int) -> Tensor:
+        if start + length <= len(self.position_table):
+            return self.position_table[start:start + length]
+        return sinusoidal(torch.arange(start, start + length, device=self.position_table.device), self.cfg.hidden_dim)
+
+    def encode(self, left: Tensor, cache: dict | None = None, start: int = 0) -> Tensor:
+        """(B, T, 6) normalised left poses -> (B, T, h) encoder states (causal: state t sees left <= t)."""
+        x = self.left_embed(left) + self.positions(start, left.shape[1])
         for i, block in enumerate(self.encoder):
             x = block(x, None if cache is None else cache.setdefault(f"enc{i}", {}))
-        memory = self.ln_enc(x)
-        if cache is not None and not self.cfg.use_graph:  # vanilla cross-attention reads all encoder states
-            memory = cache["memory"] = torch.cat([cache["memory"], memory], 1) if "memory" in cache else memory
-        y = self.right_embed(right_in) + pos
+        return self.ln_enc(x)
+
+    def decode(self, right_in: Tensor, memory: Tensor, cache: dict | None = None, start: int = 0) -> Tensor:
+        """right_in (B, T, 6), right_in[:, t] the right pose before step t; memory: the encoder states of the
+        window up to the last of these T steps (B, >= T, h) -> the predicted right poses (B, T, 6)."""
+        y = self.right_embed(right_in) + self.positions(start, right_in.shape[1])
         for i, block in enumerate(self.decoder):
             y = block(y, memory, None if cache is None else cache.setdefault(f"dec{i}", {}))
         return self.head(self.ln_dec(y))
 
+    def forward(self, left: Tensor, right_in: Tensor, cache: dict | None = None, start: int = 0) -> Tensor:
+        """left, right_in: (B, T, 6) normalised; right_in[:, t] is the right pose before step t.
+        Returns the predicted right poses (B, T, 6). With `cache`, T new steps continue the cached ones."""
+        memory = self.encode(left, cache, start)
+        if cache is not None and not self.cfg.use_graph:  # vanilla cross-attention reads all encoder states
+            memory = cache["memory"] = torch.cat([cache["memory"], memory], 1) if "memory" in cache else memory
+        return self.decode(right_in, memory, cache, start)
+
     @torch.no_grad()
     def rollout(self, left: Tensor, right_init: Tensor) -> Tensor:
         """Fully auto-regressive generation: (B, T, 6) left, (B, 6) right before t=0 -> (B, T, 6) right."""
-        follower = IncrementalFollower(self)
+        follower = IncrementalFollower(self, plan=lambda first, end: left[:, first:end])
         follower.reset(right_init)
         return torch.stack([follower.step(left[:, t]) for t in range(left.shape[1])], 1)
 
@@ -179,26 +203,45 @@ class StructuredTransformer(nn.Module):
 class IncrementalFollower:
     """Step-by-step generation with cached keys/values. The context is a sliding window of `cfg.context`
     steps: when it is full, the cache is rebuilt from the last half window (one batched pass), so the model
-    always runs at the positions it was trained on and the cost per step stays bounded."""
+    always runs at the positions it was trained on and the cost per step stays bounded.
 
-    def __init__(self, model: StructuredTransformer):
-        self.model, self.context = model, model.cfg.context
+    `plan(first, end) -> (B, <= end - first, 6)`: the leader's planned (normalised) poses of those steps, when
+    they are known ahead (the DMP leader's are). The encoder then runs once per window over the plan, in one
+    batched pass, instead of once per step: the encoder is causal, so its states are the same, and a step
+    costs the decoder alone. Call `replanned()` when the plan changes from the current step on; `step`'s
+    left pose must be the plan's."""
+
+    def __init__(self, model: StructuredTransformer, plan: Callable[[int, int], Tensor] | None = None):
+        self.model, self.context, self.plan = model, model.cfg.context, plan
 
     def reset(self, right_init: Tensor) -> None:
         self.left_hist, self.right_hist = [], [right_init]  # right_hist[t] = right pose before step t
-        self.cache, self.start = {}, 0
+        self.cache, self.start, self.memory = {}, 0, None
+
+    def replanned(self) -> None:
+        self.memory = None  # the window's encoder states are recomputed from the new plan at the next step
+
+    def window_memory(self, steps: int) -> Tensor:
+        """The encoder states of the window's first `steps` steps, from the plan."""
+        if self.memory is None:
+            self.memory = self.model.encode(self.plan(self.start, self.start + self.context))
+        return self.memory[:, :steps]
 
     def step(self, left_t: Tensor) -> Tensor:
         self.left_hist.append(left_t)
         n = len(self.left_hist) - self.start
         if n > self.context:  # slide: re-prime on the last half window
             self.start = len(self.left_hist) - self.context // 2
-            self.cache = {}
-            left = torch.stack(self.left_hist[self.start:], 1)
+            self.cache, self.memory = {}, None
             right_in = torch.stack(self.right_hist[self.start:len(self.left_hist)], 1)
-            out = self.model(left, right_in, self.cache)[:, -1]
-        else:
+            if self.plan is None:
+                out = self.model(torch.stack(self.left_hist[self.start:], 1), right_in, self.cache)[:, -1]
+            else:
+                out = self.model.decode(right_in, self.window_memory(right_in.shape[1]), self.cache)[:, -1]
+        elif self.plan is None:
             out = self.model(left_t[:, None], self.right_hist[-1][:, None], self.cache, start=n - 1)[:, 0]
+        else:
+            out = self.model.decode(self.right_hist[-1][:, None], self.window_memory(n), self.cache, start=n - 1)[:, 0]
         self.right_hist.append(out)
         return out
 
@@ -320,20 +363,28 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
             observed = self.unnormalise_state(state)
             self._loops = [LeaderLoop(self, o[left_arm].cpu().numpy()) for o in observed]
             self.feedback_log = [loop.log for loop in self._loops]
-            self._follower = IncrementalFollower(self.model)
+            self._follower = IncrementalFollower(self.model, plan=self.planned_left)
             self._follower.reset(self.normalise(observed[:, right_arm], right_arm).to(dtype))
         if self.config.feedback:
             if IMAGE not in batch:
                 raise ValueError(f"the closed loop measures `{IMAGE}`, which this batch lacks; give the env's top "
                                  "camera, or run open loop with --policy.feedback=false")
             frames = (batch[IMAGE].permute(0, 2, 3, 1) * 255).round().clamp(0, 255).to(torch.uint8).cpu().numpy()
+            plans = [loop.plan for loop in self._loops]
             for loop, frame in zip(self._loops, frames):
                 loop.observe(self._t, frame)
-        left = torch.as_tensor(np.stack([loop.pose(self._t) for loop in self._loops]), device=state.device)
-        left = self.normalise(left, left_arm).to(dtype)
+            if any(loop.plan is not plan for loop, plan in zip(self._loops, plans)):
+                self._follower.replanned()
+        left = self.planned_left(self._t, self._t + 1)[:, 0]
         right = self._follower.step(left)
         self._t += 1
         return torch.cat([left, right], -1).to(state.dtype)
+
+    def planned_left(self, first: int, end: int) -> Tensor:
+        """(B, end - first, 6) the leaders' planned wok poses of those steps, normalised as the follower reads them."""
+        poses = np.stack([[loop.pose(t) for t in range(first, end)] for loop in self._loops])
+        left = self.normalise(torch.as_tensor(poses, device=self.action_mean.device), slice(0, POSE_DIM))
+        return left.to(self.model.head.weight.dtype)
 
     def unnormalise_state(self, state: Tensor) -> Tensor:
         """observation.state arrives mean/std-normalised by the pre-processor; back to world poses."""

@@ -1,0 +1,90 @@
+"""How often content spills, against how far it moves: the hazard behind the closed loop's spills.
+
+The scripted a/b/c/d motion for 12 cycles (an evaluation episode's length) on the same N randomised contents
+as `stirfry-eval` draws them (type in turn, portion 150-250 grains' volume, properties from the env seed),
+for several push amplitudes and pull-back durations. The pull back drives the displacement: the wok brakes at
+its end and throws the content against the back wall, where a particle sometimes climbs over the rim. A
+slower pull back brakes more gently, so it is run with a longer push too, to compare at equal displacement.
+Reports per variant the mean per-cycle maximum delta (simulator, cycles 3-12), the episodes that spilled
+(with a Wilson 95 % interval) and the spilled particles, the commanded peak braking of the pull back.
+Writes benchmarks/results/spill_hazard.json.   Usage: python benchmarks/spill_hazard.py [--contents 20 --workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from bench_common import save_result
+
+RESULTS = Path(__file__).parent / "results" / "spill_hazard.json"
+SEED = 7  # not stirfry-eval's seed 0: these contents are not the ones its table reports
+CYCLES = 12
+# (push [m], pull-back duration [s]); the scripted default is (0.11, 0.30)
+VARIANTS = ((0.10, 0.30), (0.12, 0.30), (0.14, 0.30), (0.14, 0.45), (0.18, 0.45))
+
+
+def shape(push: float, pull_back: float):
+    from stirfry_tasks.motions import CycleShape
+
+    default = CycleShape()
+    return CycleShape(push=push, durations=(*default.durations[:2], pull_back))
+
+
+def episode(job) -> dict:
+    (push, pull_back), content = job
+    from stirfry_eval.rollout import run
+    from stirfry_tasks.motions import scripted_stir_fry
+
+    actions, *_ = scripted_stir_fry(n_cycles=CYCLES, shape=shape(push, pull_back))
+    r = run(actions, seed=content.seed, content=content.kind, num_particles=content.particles)
+    return dict(variant=(push, pull_back), kind=content.kind, spilled=r.spill[-1],
+                delta=float(np.mean(r.cycle_maxima[2:])))
+
+
+def peak_braking(push: float, pull_back: float) -> float:
+    """The commanded wok's largest forward acceleration in the pull back (the braking at its end) [m/s^2]."""
+    from stirfry_tasks.motions import scripted_stir_fry
+
+    actions, phase, _ = scripted_stir_fry(n_cycles=2, shape=shape(push, pull_back))
+    dt = 0.02
+    accel = np.gradient(np.gradient(actions[:, 0], dt), dt)
+    return float(accel[phase == 3].max())
+
+
+def main() -> None:
+    from scipy.stats import binomtest
+
+    from stirfry_eval.evaluate import _one_thread, contents
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--contents", type=int, default=20)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    cases = contents(args.contents, SEED, (150, 250))
+    jobs = [(v, c) for c in cases for v in VARIANTS]
+    with ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"), initializer=_one_thread) as pool:
+        rows = list(tqdm(pool.map(episode, jobs), total=len(jobs), desc="episodes", unit="ep"))
+    table = []
+    for push, pull_back in VARIANTS:
+        mine = [r for r in rows if r["variant"] == (push, pull_back)]
+        spilled = sum(r["spilled"] > 0 for r in mine)
+        ci = binomtest(spilled, len(mine)).proportion_ci(0.95, method="wilson")
+        table.append(dict(push_m=push, pull_back_s=pull_back, peak_braking_m_s2=round(peak_braking(push, pull_back), 1),
+                          mean_cycle_max_delta=round(float(np.mean([r["delta"] for r in mine])), 3),
+                          spill_episodes=spilled, episodes=len(mine),
+                          spill_episodes_pc_ci95=[round(100 * ci.low, 1), round(100 * ci.high, 1)],
+                          spilled_particles=int(sum(r["spilled"] for r in mine)),
+                          spill_episodes_by_content={k: sum(r["spilled"] > 0 for r in mine if r["kind"] == k)
+                                                     for k in sorted({r["kind"] for r in mine})}))
+    save_result(RESULTS, dict(motion=f"scripted_stir_fry(n_cycles={CYCLES}), push and pull-back duration varied",
+                              contents=args.contents, seed=SEED, variants=table))
+
+
+if __name__ == "__main__":
+    main()
