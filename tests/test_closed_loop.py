@@ -39,6 +39,14 @@ def test_push_controller_steps_are_bounded():
     assert pushes[0] == pytest.approx(0.04) and max(pushes) == pytest.approx(0.05)
 
 
+def test_a_wrong_signed_secant_keeps_the_prior_slope():
+    controller = PushController(target=0.40, sensitivity=2.7, deadband=0.02, push=0.011)
+    controller.update(0.33)                   # below: push up
+    controller.push = 0.004                   # a round later, a smaller push...
+    push = controller.update(0.435)           # ...measured higher than the bigger one (noise, lag)
+    assert push == pytest.approx(0.004 + (0.40 - 0.435) / 2.7)  # the prior's step, not the clipped secant's
+
+
 def closed_loop_policy(target=0.4):
     demo = sample_demo(0)
     stats = {"mean": demo.actions.mean(0), "std": demo.actions.std(0)}

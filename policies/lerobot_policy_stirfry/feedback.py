@@ -15,7 +15,11 @@ right after a change, more while the push holds: the cycle-to-cycle noise is +-0
 Error e = target - measured; inside the dead band nothing changes; otherwise
 push += clip(e / slope, +-max_step), kept within `push_range`. The slope starts at the prior and, once two
 rounds with different pushes exist, becomes their secant, clipped to [0.75, 1.5] x prior: a content that
-reacts up to twice more or less than the prior still converges, and a noisy secant cannot triple a step.
+reacts up to twice more or less than the prior still converges, and a noisy secant cannot triple a step. A
+secant of the wrong sign (less push, more displacement: cycle noise or a lagging content) carries no slope,
+and the prior is kept.
+The loop can aim `target_margin` below the target (policy config): the spill hazard rises steeply with the
+displacement (benchmarks/spill_hazard.py), while success allows the tolerance on either side.
 The first push is below the demonstrated one (`initial_push` in the policy config): the target is
 approached from below, because an overshooting stroke can spill content and an undershooting one cannot.
 """
@@ -70,7 +74,9 @@ class PushController:
         slope = self.sensitivity
         for p, m in reversed(self.history[:-1]):  # the secant through the latest round with another push
             if abs(self.push - p) > 0.005:
-                slope = float(np.clip((measured - m) / (self.push - p), 0.75 * self.sensitivity, 1.5 * self.sensitivity))
+                secant = (measured - m) / (self.push - p)
+                if secant > 0:  # a wrong-signed secant is noise or lag, not a response: keep the prior
+                    slope = float(np.clip(secant, 0.75 * self.sensitivity, 1.5 * self.sensitivity))
                 break
         step = float(np.clip(error / slope, -self.max_step, self.max_step))
         self.push = float(np.clip(self.push + step, *self.push_range))

@@ -58,6 +58,9 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # [m] the closed loop's first push: approaching the target from below, because an overshooting first
     # stroke can spill and an undershooting one cannot; the loop raises it from the first round on
     initial_push: float = -0.015
+    # the loop aims this far below the demonstrations' displacement (camera units): the spill hazard rises
+    # steeply with the displacement (benchmarks/spill_hazard.py), success allows +-0.08; 0 = the paper's rule
+    target_margin: float = 0.03
     # optimisation (paper: Adam, 5-epoch linear warm-up then decay; here in optimizer steps)
     optimizer_lr: float = 3e-4
     warmup_steps: int = 100

@@ -427,7 +427,7 @@ class LeaderLoop:
                 raise RuntimeError("this structured_transformer has no displacement target: train it with lerobot-train "
                                    "on a stirfry dataset with top-camera video, call set_target(), or set "
                                    "--policy.feedback=false")
-            self.controller = PushController(target, cfg.push_sensitivity, cfg.feedback_deadband, cfg.max_push_step,
+            self.controller = PushController(target - cfg.target_margin, cfg.push_sensitivity, cfg.feedback_deadband, cfg.max_push_step,
                                              push=cfg.initial_push)
 
     def pose(self, t: int) -> np.ndarray:
