@@ -47,10 +47,12 @@ def test_a_wrong_signed_secant_keeps_the_prior_slope():
     assert push == pytest.approx(0.004 + (0.40 - 0.435) / 2.7)  # the prior's step, not the clipped secant's
 
 
-def closed_loop_policy(target=0.4):
+def closed_loop_policy(target=0.4, margin=0.0):
+    """The loop aims at `target - margin` (margin 0: at the target, the update rule alone under test)."""
     demo = sample_demo(0)
     stats = {"mean": demo.actions.mean(0), "std": demo.actions.std(0)}
-    policy = StructuredTransformerPolicy(tiny_config(plan_cycles=12), dataset_stats={"action": stats, "observation.state": stats})
+    policy = StructuredTransformerPolicy(tiny_config(plan_cycles=12, target_margin=margin),
+                                         dataset_stats={"action": stats, "observation.state": stats})
     policy.set_leader(StirFryLeader.fit([demo.left], [demo.phase], DT))
     policy.set_target(target, target)
     return policy, demo
@@ -74,15 +76,17 @@ def run_episode(policy, demo, content, steps):
     return np.stack(lefts)
 
 
-def test_closed_loop_adjusts_the_push_until_the_camera_sees_the_target():
-    policy, demo = closed_loop_policy(target=0.4)
-    linear = lambda t, push, _: synthetic_frame(content_offset=(0.25 + 3.5 * push, 0.0))  # noqa: E731  needs +0.043 m
+@pytest.mark.parametrize("margin", [0.0, 0.05])
+def test_closed_loop_adjusts_the_push_until_the_camera_sees_the_target(margin):
+    policy, demo = closed_loop_policy(target=0.4, margin=margin)
+    aim = 0.4 - margin
+    linear = lambda t, push, _: synthetic_frame(content_offset=(0.25 + 3.5 * push, 0.0))  # noqa: E731
     lefts = run_episode(policy, demo, linear, steps=len(policy.leader.rollout(12)[0]))
     log = policy.feedback_log[0]
     changes = [r for r in log if r["changed"]]
     assert 1 <= len(changes) <= 3, log
-    assert abs(log[-1]["measured"] - 0.4) <= 0.03, log
-    assert log[-1]["push"] == pytest.approx(0.043, abs=0.01)
+    assert abs(log[-1]["measured"] - aim) <= 0.03, log
+    assert log[-1]["push"] == pytest.approx((aim - 0.25) / 3.5, abs=0.01)  # +0.043 m for the target itself
     # the executed wok motion stays continuous across every replanning: no step larger than those of a plan
     # run with the final push from the start; and the forward travel grew by the adjustment
     nominal = policy.leader.rollout(12, start=demo.actions[0, :6])[0][:, 0]
