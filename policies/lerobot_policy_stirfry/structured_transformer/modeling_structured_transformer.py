@@ -234,16 +234,18 @@ class IncrementalFollower:
             self.start = len(self.left_hist) - self.context // 2
             self.cache, self.memory = {}, None
             right_in = torch.stack(self.right_hist[self.start:len(self.left_hist)], 1)
-            if self.plan is None:
-                out = self.model(torch.stack(self.left_hist[self.start:], 1), right_in, self.cache)[:, -1]
-            else:
-                out = self.model.decode(right_in, self.window_memory(right_in.shape[1]), self.cache)[:, -1]
-        elif self.plan is None:
-            out = self.model(left_t[:, None], self.right_hist[-1][:, None], self.cache, start=n - 1)[:, 0]
+            out = self.run(torch.stack(self.left_hist[self.start:], 1), right_in, 0)[:, -1]
         else:
-            out = self.model.decode(self.right_hist[-1][:, None], self.window_memory(n), self.cache, start=n - 1)[:, 0]
+            out = self.run(left_t[:, None], self.right_hist[-1][:, None], n - 1)[:, 0]
         self.right_hist.append(out)
         return out
+
+    def run(self, left: Tensor, right_in: Tensor, position: int) -> Tensor:
+        """The model on T new steps from window position `position`, continuing the cache."""
+        if self.plan is None:
+            return self.model(left, right_in, self.cache, start=position)
+        memory = self.window_memory(position + right_in.shape[1])
+        return self.model.decode(right_in, memory, self.cache, start=position)
 
 
 def follower_loss(model: nn.Module, left: Tensor, right: Tensor, right_before: Tensor, gamma: float,
@@ -370,10 +372,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
                 raise ValueError(f"the closed loop measures `{IMAGE}`, which this batch lacks; give the env's top "
                                  "camera, or run open loop with --policy.feedback=false")
             frames = (batch[IMAGE].permute(0, 2, 3, 1) * 255).round().clamp(0, 255).to(torch.uint8).cpu().numpy()
-            plans = [loop.plan for loop in self._loops]
-            for loop, frame in zip(self._loops, frames):
-                loop.observe(self._t, frame)
-            if any(loop.plan is not plan for loop, plan in zip(self._loops, plans)):
+            if any([loop.observe(self._t, frame) for loop, frame in zip(self._loops, frames)]):  # every loop observes
                 self._follower.replanned()
         left = self.planned_left(self._t, self._t + 1)[:, 0]
         right = self._follower.step(left)
@@ -433,17 +432,18 @@ class LeaderLoop:
     def pose(self, t: int) -> np.ndarray:
         return self.plan[min(t, len(self.plan) - 1)]
 
-    def observe(self, t: int, frame: np.ndarray) -> None:
-        """Measure the frame (every `frame_every` steps) and, at a cycle boundary, run a feedback round."""
+    def observe(self, t: int, frame: np.ndarray) -> bool:
+        """Measure the frame (every `frame_every` steps) and, at a cycle boundary, run a feedback round.
+        True when the round changed the push and the plan from step t on."""
         if t >= len(self.plan):
-            return
+            return False
         if t % self.frame_every == 0:
             value, flagged = self.tracker.update(frame)
             self.seen[t] = np.nan if flagged else value  # a frame without the wok is not scored
         boundary = t > 0 and self.cycle[t] != self.cycle[t - 1]
         scored = int(self.cycle[t]) - 2
         if not boundary or scored < self.scored_from or scored not in self.windows:
-            return
+            return False
         # the measure: the mean of the maxima of every cycle scored with the current push, so the rounds after
         # the first one average out the +-0.03 cycle-to-cycle noise instead of chasing it
         maxima = [np.nanmax(w) for w in (self.seen[self.windows[k]] for k in range(self.scored_from, scored + 1))
@@ -451,14 +451,16 @@ class LeaderLoop:
         if not maxima:  # no usable frame since the push changed: hold the push, flag it
             self.log.append(dict(step=t, cycle=scored, measured=None, push=self.controller.push, changed=False,
                                  flagged_frames=self.tracker.flagged))
-            return
+            return False
         measured, before = float(np.mean(maxima)), self.controller.push
         push = self.controller.update(measured)
         self.log.append(dict(step=t, cycle=scored, cycles_averaged=len(maxima), measured=round(measured, 4),
                              target=round(self.controller.target, 4), push=round(push, 4), changed=push != before,
                              flagged_frames=self.tracker.flagged))
-        if push != before:
-            first = int(self.cycle[t])  # the cycle starting now
-            self.schedule = self.schedule[:first - 1] + [CycleAdjustment(push=push)] * (self.cycles - first + 1)
-            self.plan, _, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=self.start)
-            self.scored_from = first + 1
+        if push == before:
+            return False
+        first = int(self.cycle[t])  # the cycle starting now
+        self.schedule = self.schedule[:first - 1] + [CycleAdjustment(push=push)] * (self.cycles - first + 1)
+        self.plan, _, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=self.start)
+        self.scored_from = first + 1
+        return True
