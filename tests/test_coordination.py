@@ -10,7 +10,7 @@ from lerobot_policy_stirfry.metrics import aligned_rmse, ndtw
 from lerobot_policy_stirfry.soft_dtw import soft_dtw
 from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
 from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import (
-    IncrementalFollower, StructuredTransformer, StructuredTransformerPolicy)
+    IncrementalFollower, StructuredTransformer, StructuredTransformerPolicy, append_to_cache)
 from stirfry_datasets.demonstrator import sample_demo
 from stirfry_tasks.motions import CycleShape, wok_trajectory
 
@@ -135,6 +135,15 @@ def test_incremental_inference_equals_the_full_pass(use_graph):
     cache = {}
     steps = [model(left[:, t:t + 1], right_in[:, t:t + 1], cache, start=t)[:, 0] for t in range(16)]
     torch.testing.assert_close(torch.stack(steps, 1), full, atol=1e-5, rtol=1e-5)
+
+
+def test_the_key_value_cache_grows_past_its_first_size_and_keeps_every_step():
+    chunks = [torch.randn(2, 3, t, 4) for t in (1, 2, 5, 1)]
+    cache = {}
+    for i, chunk in enumerate(chunks):
+        k, v = append_to_cache(cache, chunk, -chunk, initial=2)
+        expected = torch.cat(chunks[:i + 1], 2)
+        assert torch.equal(k, expected) and torch.equal(v, -expected)
 
 
 @pytest.mark.parametrize("use_graph", [True, False])

@@ -72,13 +72,28 @@ class CausalAttention(nn.Module):
         qkv = F.linear(x, self.qkv.weight, self.qkv.bias)  # functional: see FeedForward
         q, k, v = qkv.view(b, t, 3, self.heads, h // self.heads).permute(2, 0, 3, 1, 4)
         if cache is not None:
-            if "k" in cache:
-                k, v = torch.cat([cache["k"], k], 2), torch.cat([cache["v"], v], 2)
-            cache["k"], cache["v"] = k, v
+            k, v = append_to_cache(cache, k, v)
         causal = cache is None or t > 1  # one new query attends to the whole cache: no mask needed
         y = F.scaled_dot_product_attention(q, k, v, is_causal=causal and k.shape[2] == t,
                                            dropout_p=self.dropout if self.training else 0.0)
         return F.linear(y.transpose(1, 2).reshape(b, t, h), self.out.weight, self.out.bias)
+
+
+def append_to_cache(cache: dict, k: Tensor, v: Tensor, initial: int = 64) -> tuple[Tensor, Tensor]:
+    """Keys/values (B, heads, steps, d) of every step so far, in buffers that grow by doubling from `initial`
+    steps (the default context): a step writes its own in place instead of concatenating the whole cache again
+    (6-12 concatenations a step cost 0.1 ms of the follower's 1.6)."""
+    n, t = cache.get("n", 0), k.shape[2]
+    if "k" not in cache or n + t > cache["k"].shape[2]:
+        size = max(initial, 2 * (n + t))
+        for key, new in (("k", k), ("v", v)):
+            grown = new.new_empty(*new.shape[:2], size, new.shape[3])
+            if n:
+                grown[:, :, :n] = cache[key][:, :, :n]
+            cache[key] = grown
+    cache["k"][:, :, n:n + t], cache["v"][:, :, n:n + t] = k, v
+    cache["n"] = n + t
+    return cache["k"][:, :, :n + t], cache["v"][:, :, :n + t]
 
 
 class FeedForward(nn.Sequential):
