@@ -51,8 +51,8 @@ def peak_braking(push: float, pull_back: float) -> float:
     """The commanded wok's largest forward acceleration in the pull back (the braking at its end) [m/s^2]."""
     from stirfry_tasks.motions import scripted_stir_fry
 
-    actions, phase, _ = scripted_stir_fry(n_cycles=2, shape=shape(push, pull_back))
     dt = 0.02
+    actions, phase, _ = scripted_stir_fry(n_cycles=2, dt=dt, shape=shape(push, pull_back))
     accel = np.gradient(np.gradient(actions[:, 0], dt), dt)
     return float(accel[phase == 3].max())
 
