@@ -26,7 +26,7 @@ def test_measures_the_relative_displacement_of_a_drawn_wok(offset):
     m = measure(synthetic_frame(content_offset=offset))
     assert m is not None
     assert m.displacement == pytest.approx(np.hypot(*offset), abs=0.05)
-    assert overlay(synthetic_frame(), m).shape == (96, 96, 3)
+    assert m.scale == 3 and overlay(synthetic_frame(), m).shape == (288, 288, 3)  # analysed at 3 x 96 px
 
 
 def test_the_content_hidden_by_the_spatula_blade_is_filled():
@@ -69,4 +69,5 @@ def test_image_displacement_follows_the_simulator(make_env, lighting):
             pairs.append((m.displacement, info["displacement"].item()))
     image, truth = np.array(pairs).T
     assert np.corrcoef(image, truth)[0, 1] > 0.85
-    assert np.abs(image - truth).mean() < 0.06  # benchmarks/vision_accuracy.py: 0.040 for sauce (goal 0.03)
+    mae = np.abs(image - truth).mean()
+    assert mae < 0.03, mae  # the goal; benchmarks/vision_accuracy.py: 0.024 for sauce

@@ -10,6 +10,12 @@
    This halves the camera's error against the simulator's delta (benchmarks/vision_accuracy.py).
 4. Relative displacement = |content centroid - wok centre| / wok radius.
 
+All of it runs on the frame bilinearly upsampled to at least `ANALYSIS_SIZE` pixels. At the cameras' 96 px the
+rim radius is 24 px: the erosion, the watershed's one-pixel boundary and the rim mask cut a whole pixel off
+the content's mixed-colour fringe, and beside the blade that shifts the centroid away from the spatula by
+1-2 px (+0.03 in delta at rest). On the upsampled frame the fringe is split at sub-pixel precision: the
+scripted benchmark's mean absolute error drops from 0.036 to 0.021 (benchmarks/vision_accuracy.py).
+
 A frame where no rim circle is found returns `None`: the caller holds its last estimate and flags the frame
 (`DisplacementTracker`), so an occluded or off-colour frame never produces a wild adjustment.
 """
@@ -26,16 +32,18 @@ import numpy as np
 RIM_HUE = (40, 85)
 RIM_MIN_SAT, RIM_MIN_VAL = 90, 60
 STEEL_MAX_SAT, STEEL_MAX_VAL = 60, 160
+ANALYSIS_SIZE = 288  # px: frames are measured at >= this size (x3 for the 96 px camera; x2 gave 0.023)
 
 
 @dataclass
 class Measurement:
     displacement: float
-    centre: tuple[float, float]   # wok centre (x, y) in pixels
-    radius: float                 # wok rim radius in pixels
-    centroid: tuple[float, float] # content centroid in pixels
-    content_mask: np.ndarray      # bool (H, W): the content region (visible and filled)
-    visible_mask: np.ndarray      # bool (H, W): the part the watershed saw
+    centre: tuple[float, float]   # wok centre (x, y) in pixels of the analysed (upsampled) frame
+    radius: float                 # wok rim radius in those pixels
+    centroid: tuple[float, float] # content centroid in those pixels
+    content_mask: np.ndarray      # bool (sH, sW): the content region (visible and filled)
+    visible_mask: np.ndarray      # bool (sH, sW): the part the watershed saw
+    scale: int                    # s: the analysed frame is the input upsampled s times
 
 
 def find_wok(rgb: np.ndarray) -> tuple[float, float, float] | None:
@@ -91,7 +99,8 @@ def measure(rgb: np.ndarray) -> Measurement | None:
     """Relative displacement of the content in one top-camera frame (RGB uint8), or None if no wok is seen."""
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"expected an (H, W, 3) RGB frame, got shape {rgb.shape}")
-    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    scale = analysis_scale(rgb.shape)
+    rgb = upsampled(np.ascontiguousarray(rgb, dtype=np.uint8))
     wok = find_wok(rgb)
     if wok is None:
         return None
@@ -106,7 +115,17 @@ def measure(rgb: np.ndarray) -> Measurement | None:
     ys, xs = np.nonzero(content)
     centroid = (float(xs.mean()), float(ys.mean()))
     delta = min(1.0, float(np.hypot(centroid[0] - cx, centroid[1] - cy) / r))
-    return Measurement(delta, (cx, cy), r, centroid, content, visible)
+    return Measurement(delta, (cx, cy), r, centroid, content, visible, scale)
+
+
+def analysis_scale(shape: tuple[int, ...]) -> int:
+    return max(1, -(-ANALYSIS_SIZE // min(shape[:2])))
+
+
+def upsampled(rgb: np.ndarray) -> np.ndarray:
+    """The frame as it is analysed: bilinearly upsampled by `analysis_scale`."""
+    s = analysis_scale(rgb.shape)
+    return rgb if s == 1 else cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_LINEAR)
 
 
 class DisplacementTracker:
@@ -126,16 +145,18 @@ class DisplacementTracker:
 
 
 def overlay(rgb: np.ndarray, m: Measurement | None) -> np.ndarray:
-    """The segmentation drawn on the frame (seen content blue, filled content light blue, rim circle, centre
-    and centroid marks)."""
+    """The segmentation drawn on the analysed (upsampled) frame: seen content blue, filled content light blue,
+    rim circle, centre and centroid marks."""
+    rgb = upsampled(np.ascontiguousarray(rgb, dtype=np.uint8))
     out = rgb.copy()
     if m is None:
-        cv2.putText(out, "no wok", (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 0, 0), 1)
+        cv2.putText(out, "no wok", (4, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 0, 0), 2)
         return out
     for mask, tint in ((m.content_mask, (120, 200, 255)), (m.visible_mask, (0, 120, 255))):  # filled, then seen
         out[mask] = (0.5 * rgb[mask] + 0.5 * np.array(tint)).astype(np.uint8)
     c = tuple(int(round(v)) for v in m.centre)
-    cv2.circle(out, c, int(round(m.radius)), (255, 255, 0), 1)
-    cv2.drawMarker(out, c, (255, 255, 0), cv2.MARKER_CROSS, 6, 1)
-    cv2.drawMarker(out, tuple(int(round(v)) for v in m.centroid), (255, 0, 0), cv2.MARKER_TILTED_CROSS, 6, 1)
+    mark = 6 * m.scale
+    cv2.circle(out, c, int(round(m.radius)), (255, 255, 0), m.scale)
+    cv2.drawMarker(out, c, (255, 255, 0), cv2.MARKER_CROSS, mark, m.scale)
+    cv2.drawMarker(out, tuple(int(round(v)) for v in m.centroid), (255, 0, 0), cv2.MARKER_TILTED_CROSS, mark, m.scale)
     return out
