@@ -344,9 +344,8 @@ def main(argv: list[str] | None = None) -> int:
         c = ep["content"]
         if ep["frames"]:
             save_video(ep["frames"], out / f"{ep['method']}_{c['index']:02d}_{c['kind']}.mp4", fps=CONTROL_FREQ // VIDEO_EVERY)
-        if ep["overlays"]:  # every measured frame with its segmentation, 3x nearest-neighbour, at the camera's 10 Hz
-            big = [np.repeat(np.repeat(f, 3, 0), 3, 1) for f in ep["overlays"]]
-            save_video(big, out / f"{ep['method']}_{c['index']:02d}_{c['kind']}_segmentation.mp4", fps=10)
+        if ep["overlays"]:  # every measured frame with its segmentation (at the analysed size), at the camera's 10 Hz
+            save_video(ep["overlays"], out / f"{ep['method']}_{c['index']:02d}_{c['kind']}_segmentation.mp4", fps=10)
             if ep["method"] == "closed_loop" and c["index"] == 0:
                 plot_feedback(ep, target_vision, out / "feedback_overlays.png")
     if pool:

@@ -30,7 +30,7 @@ import numpy as np
 # OpenCV HSV: H in [0, 180). The rim is saturated green; content types are off-white, orange/red/yellow,
 # brown; the bowl is dark grey steel.
 RIM_HUE = (40, 85)
-RIM_MIN_SAT, RIM_MIN_VAL = 90, 60
+RIM_MIN_SAT, RIM_MIN_VAL = 60, 60  # 60, not more: AV1-decoded video (the datasets) desaturates the thin rim
 STEEL_MAX_SAT, STEEL_MAX_VAL = 60, 160
 ANALYSIS_SIZE = 288  # px: frames are measured at >= this size (x3 for the 96 px camera; x2 gave 0.023)
 
