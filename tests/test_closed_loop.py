@@ -108,16 +108,19 @@ def test_a_content_that_settles_a_cycle_late_is_not_overcorrected():
 
 def test_rounds_average_the_cycles_run_with_the_same_push_instead_of_chasing_noise():
     policy, demo = closed_loop_policy(target=0.4)
-    cycle = policy.leader.rollout(12)[2]
-    windows = cycle_windows(cycle)
-    # +-0.03 from one cycle to the next (beyond the 0.02 dead band) around a content that needs +0.043 m
-    noisy = lambda t, push, _: synthetic_frame(content_offset=(  # noqa: E731
-        0.25 + 3.5 * push + 0.03 * (-1) ** next((k for k, w in windows.items() if w.start <= t < w.stop), 0), 0.0))
-    run_episode(policy, demo, noisy, steps=len(cycle))
+    windows = cycle_windows(policy.leader.rollout(12)[2])
+    noisy_cycle, outlier = 9, 0.035  # one cycle beyond the 0.02 dead band, after the push has settled
+    scored = lambda t: next((k for k, w in windows.items() if w.start <= t < w.stop), None)  # noqa: E731
+    content = lambda t, push, _: synthetic_frame(content_offset=(  # noqa: E731  needs +0.043 m
+        0.25 + 3.5 * push + outlier * (scored(t) == noisy_cycle), 0.0))
+    run_episode(policy, demo, content, steps=len(policy.leader.rollout(12)[0]))
     log = policy.feedback_log[0]
-    assert sum(r["changed"] for r in log) <= 3, log
-    assert not log[-1]["changed"] and log[-1]["cycles_averaged"] >= 2, log
-    assert log[-1]["push"] == pytest.approx(0.043, abs=0.012)
+    noisy_round = next(r for r in log if r["cycle"] == noisy_cycle)
+    settled = log[log.index(noisy_round) - 1]
+    assert not settled["changed"] and noisy_round["cycles_averaged"] >= 2, log
+    assert noisy_round["measured"] == pytest.approx(settled["measured"] + outlier / noisy_round["cycles_averaged"], abs=0.005)
+    assert not any(r["changed"] for r in log[log.index(noisy_round):]), log  # the outlier alone would have moved it
+    assert log[-1]["push"] == pytest.approx(0.043, abs=0.005)
 
 
 def test_frames_without_the_wok_hold_the_push_and_are_flagged():

@@ -12,12 +12,17 @@ def synthetic_frame(size=96, content_offset=(0.0, 0.0), rim=(0.1, 0.75, 0.15)):
     import cv2
 
     img = np.full((size, size, 3), 180, np.uint8)
-    c = (size / 2, size / 2)
     r = 0.25 * size
-    cv2.circle(img, (int(c[0]), int(c[1])), int(r * 1.1), tuple(int(255 * v) for v in rim), -1)
-    cv2.circle(img, (int(c[0]), int(c[1])), int(r), (60, 60, 66), -1)
-    centre = (int(c[0] + content_offset[0] * r), int(c[1] + content_offset[1] * r))
-    cv2.circle(img, centre, int(0.35 * r), (240, 235, 210), -1)
+    centre = np.array([size / 2, size / 2])
+    content = centre + np.array(content_offset) * r
+
+    def disc(c, radius, colour):  # antialiased, at 1/16 px: the content moves continuously, not by whole pixels
+        point = tuple(int(round(v)) for v in (np.asarray(c) - 0.5) * 16)  # OpenCV pixel centres are integers
+        cv2.circle(img, point, int(round(radius * 16)), colour, -1, cv2.LINE_AA, shift=4)
+
+    disc(centre, r * 1.1, tuple(int(255 * v) for v in rim))
+    disc(centre, r, (60, 60, 66))
+    disc(content, 0.35 * r, (240, 235, 210))
     return img
 
 
