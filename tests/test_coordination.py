@@ -10,7 +10,7 @@ from lerobot_policy_stirfry.metrics import aligned_rmse, ndtw
 from lerobot_policy_stirfry.soft_dtw import soft_dtw
 from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
 from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import (
-    IncrementalFollower, StructuredTransformer, StructuredTransformerPolicy, append_to_cache)
+    IncrementalFollower, StructuredTransformer, StructuredTransformerPolicy, write_window)
 from stirfry_datasets.demonstrator import sample_demo
 from stirfry_tasks.motions import CycleShape, wok_trajectory
 
@@ -137,13 +137,15 @@ def test_incremental_inference_equals_the_full_pass(use_graph):
     torch.testing.assert_close(torch.stack(steps, 1), full, atol=1e-5, rtol=1e-5)
 
 
-def test_the_key_value_cache_grows_past_its_first_size_and_keeps_every_step():
+def test_the_window_buffer_keeps_every_step_written_at_its_position():
     chunks = [torch.randn(2, 3, t, 4) for t in (1, 2, 5, 1)]
-    cache = {}
-    for i, chunk in enumerate(chunks):
-        k, v = append_to_cache(cache, chunk, -chunk, initial=2)
-        expected = torch.cat(chunks[:i + 1], 2)
-        assert torch.equal(k, expected) and torch.equal(v, -expected)
+    cache, start = {}, 0
+    for chunk in chunks:
+        at = torch.arange(start, start + chunk.shape[2])
+        k = write_window(cache, "k", chunk, at, window=12, dim=2)
+        start += chunk.shape[2]
+        assert k.shape == (2, 3, 12, 4)
+        assert torch.equal(k[:, :, :start], torch.cat(chunks, 2)[:, :, :start]) and not k[:, :, start:].any()
 
 
 @pytest.mark.parametrize("use_graph", [True, False])

@@ -59,41 +59,38 @@ def sinusoidal(positions: Tensor, dim: int) -> Tensor:
 
 
 class CausalAttention(nn.Module):
-    """Multi-head attention; `cache` (a dict) keeps past keys/values for incremental decoding."""
+    """Multi-head causal attention. Incremental decoding passes `cache` (a dict) and `at`, the window positions
+    of the new steps: their keys/values join the window's in the cache (`write_window`)."""
 
-    def __init__(self, hidden: int, heads: int, dropout: float):
+    def __init__(self, hidden: int, heads: int, dropout: float, window: int):
         super().__init__()
-        self.heads, self.dropout = heads, dropout
+        self.heads, self.dropout, self.window = heads, dropout, window
         self.qkv = nn.Linear(hidden, 3 * hidden)
         self.out = nn.Linear(hidden, hidden)
 
-    def forward(self, x: Tensor, cache: dict | None = None) -> Tensor:
+    def forward(self, x: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
         b, t, h = x.shape
         qkv = F.linear(x, self.qkv.weight, self.qkv.bias)  # functional: see FeedForward
         q, k, v = qkv.view(b, t, 3, self.heads, h // self.heads).permute(2, 0, 3, 1, 4)
-        if cache is not None:
-            k, v = append_to_cache(cache, k, v)
-        causal = cache is None or t > 1  # one new query attends to the whole cache: no mask needed
-        y = F.scaled_dot_product_attention(q, k, v, is_causal=causal and k.shape[2] == t,
-                                           dropout_p=self.dropout if self.training else 0.0)
+        dropout = self.dropout if self.training else 0.0
+        if cache is None:
+            y = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=dropout)
+        else:
+            k, v = write_window(cache, "k", k, at, self.window, 2), write_window(cache, "v", v, at, self.window, 2)
+            seen = torch.arange(self.window, device=at.device) <= at[:, None]  # (t, window): itself and earlier
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=seen, dropout_p=dropout)
         return F.linear(y.transpose(1, 2).reshape(b, t, h), self.out.weight, self.out.bias)
 
 
-def append_to_cache(cache: dict, k: Tensor, v: Tensor, initial: int = 64) -> tuple[Tensor, Tensor]:
-    """Keys/values (B, heads, steps, d) of every step so far, in buffers that grow by doubling from `initial`
-    steps (the default context): a step writes its own in place instead of concatenating the whole cache again
-    (6-12 concatenations a step cost 0.1 ms of the follower's 1.6)."""
-    n, t = cache.get("n", 0), k.shape[2]
-    if "k" not in cache or n + t > cache["k"].shape[2]:
-        size = max(initial, 2 * (n + t))
-        for key, new in (("k", k), ("v", v)):
-            grown = new.new_empty(*new.shape[:2], size, new.shape[3])
-            if n:
-                grown[:, :, :n] = cache[key][:, :, :n]
-            cache[key] = grown
-    cache["k"][:, :, n:n + t], cache["v"][:, :, n:n + t] = k, v
-    cache["n"] = n + t
-    return cache["k"][:, :, :n + t], cache["v"][:, :, :n + t]
+def write_window(cache: dict, key: str, new: Tensor, at: Tensor, window: int, dim: int) -> Tensor:
+    """The window's buffer `cache[key]` (`window` steps along `dim`) with the new steps written in place at
+    positions `at`. A buffer of fixed size, read under a mask, gives every step the same shapes: no per-step
+    concatenation, and a step compiles once (IncrementalFollower(compile=True)). Unwritten slots are masked."""
+    if key not in cache:
+        shape = list(new.shape)
+        shape[dim] = window
+        cache[key] = new.new_zeros(shape)
+    return cache[key].index_copy_(dim, at, new)
 
 
 class FeedForward(nn.Sequential):
@@ -114,12 +111,12 @@ class EncoderBlock(nn.Module):
         super().__init__()
         h = cfg.hidden_dim
         self.ln1, self.ln2 = nn.LayerNorm(h), nn.LayerNorm(h)
-        self.attn = CausalAttention(h, cfg.n_heads, cfg.dropout)
+        self.attn = CausalAttention(h, cfg.n_heads, cfg.dropout, cfg.context)
         self.ffn = FeedForward(h, cfg.feedforward_dim, cfg.dropout)
         self.drop = nn.Dropout(cfg.dropout)
 
-    def forward(self, x: Tensor, cache: dict | None = None) -> Tensor:
-        x = x + self.drop(self.attn(self.ln1(x), cache))
+    def forward(self, x: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
+        x = x + self.drop(self.attn(self.ln1(x), cache, at))
         return x + self.ffn(self.ln2(x))
 
 
@@ -147,22 +144,24 @@ class DecoderBlock(nn.Module):
         super().__init__()
         h = cfg.hidden_dim
         self.ln1, self.ln2, self.ln3 = nn.LayerNorm(h), nn.LayerNorm(h), nn.LayerNorm(h)
-        self.self_attn = CausalAttention(h, cfg.n_heads, cfg.dropout)
+        self.self_attn = CausalAttention(h, cfg.n_heads, cfg.dropout, cfg.context)
         self.graph = GraphFusion(h, cfg.dropout) if cfg.use_graph else None
-        self.cross = CausalAttention(h, cfg.n_heads, cfg.dropout) if cfg.use_graph else \
+        self.cross = CausalAttention(h, cfg.n_heads, cfg.dropout, cfg.context) if cfg.use_graph else \
             nn.MultiheadAttention(h, cfg.n_heads, dropout=cfg.dropout, batch_first=True)
         self.ffn = FeedForward(h, cfg.feedforward_dim, cfg.dropout)
         self.drop = nn.Dropout(cfg.dropout)
 
-    def forward(self, y: Tensor, memory: Tensor, cache: dict | None = None) -> Tensor:
-        y = y + self.drop(self.self_attn(self.ln1(y), None if cache is None else cache.setdefault("self", {})))
+    def forward(self, y: Tensor, memory: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
+        """memory: the encoder states aligned with y's steps (cache None) or of the whole window (with cache:
+        y's steps are at window positions `at`)."""
+        y = y + self.drop(self.self_attn(self.ln1(y), None if cache is None else cache.setdefault("self", {}), at))
         if self.graph is not None:
-            g = self.graph(memory[:, -y.shape[1]:], self.ln2(y))
-            y = y + self.drop(self.cross(g, None if cache is None else cache.setdefault("cross", {})))
+            g = self.graph(memory if cache is None else memory.index_select(1, at), self.ln2(y))
+            y = y + self.drop(self.cross(g, None if cache is None else cache.setdefault("cross", {}), at))
         else:  # vanilla: queries from the decoder, keys/values from the (causal) encoder states so far
-            t_mem, t = memory.shape[1], y.shape[1]
-            mask = torch.ones(t, t_mem, dtype=torch.bool, device=y.device).triu(t_mem - t + 1)
-            y = y + self.drop(self.cross(self.ln2(y), memory, memory, attn_mask=mask, need_weights=False)[0])
+            steps = torch.arange(y.shape[1], device=y.device) if at is None else at
+            hidden = torch.arange(memory.shape[1], device=y.device) > steps[:, None]  # later encoder states
+            y = y + self.drop(self.cross(self.ln2(y), memory, memory, attn_mask=hidden, need_weights=False)[0])
         return y + self.ffn(self.ln3(y))
 
 
@@ -179,33 +178,39 @@ class StructuredTransformer(nn.Module):
         # one row per window position: looked up per step instead of recomputed
         self.register_buffer("position_table", sinusoidal(torch.arange(cfg.context), h), persistent=False)
 
-    def positions(self, start: int, length: int) -> Tensor:
-        if start + length <= len(self.position_table):
-            return self.position_table[start:start + length]
-        return sinusoidal(torch.arange(start, start + length, device=self.position_table.device), self.cfg.hidden_dim)
+    def positions(self, length: int, at: Tensor | None) -> Tensor:
+        """Position encodings of window positions `at` (cached steps) or 0..length-1."""
+        if at is not None:
+            return self.position_table[at]
+        if length <= len(self.position_table):
+            return self.position_table[:length]
+        return sinusoidal(torch.arange(length, device=self.position_table.device), self.cfg.hidden_dim)
 
-    def encode(self, left: Tensor, cache: dict | None = None, start: int = 0) -> Tensor:
-        """(B, T, 6) normalised left poses -> (B, T, h) encoder states (causal: state t sees left <= t)."""
-        x = self.left_embed(left) + self.positions(start, left.shape[1])
+    def encode(self, left: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
+        """(B, T, 6) normalised left poses -> (B, T, h) encoder states (causal: state t sees left <= t).
+        With `cache`, the T steps are at window positions `at` and continue the cached ones."""
+        x = self.left_embed(left) + self.positions(left.shape[1], at)
         for i, block in enumerate(self.encoder):
-            x = block(x, None if cache is None else cache.setdefault(f"enc{i}", {}))
+            x = block(x, None if cache is None else cache.setdefault(f"enc{i}", {}), at)
         return self.ln_enc(x)
 
-    def decode(self, right_in: Tensor, memory: Tensor, cache: dict | None = None, start: int = 0) -> Tensor:
-        """right_in (B, T, 6), right_in[:, t] the right pose before step t; memory: the encoder states of the
-        window up to the last of these T steps (B, >= T, h) -> the predicted right poses (B, T, 6)."""
-        y = self.right_embed(right_in) + self.positions(start, right_in.shape[1])
+    def decode(self, right_in: Tensor, memory: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
+        """right_in (B, T, 6), right_in[:, t] the right pose before step t -> the predicted right poses (B, T, 6).
+        memory: the encoder states of the same T steps, or with `cache` of the window (B, >= at[-1] + 1, h)."""
+        y = self.right_embed(right_in) + self.positions(right_in.shape[1], at)
         for i, block in enumerate(self.decoder):
-            y = block(y, memory, None if cache is None else cache.setdefault(f"dec{i}", {}))
+            y = block(y, memory, None if cache is None else cache.setdefault(f"dec{i}", {}), at)
         return self.head(self.ln_dec(y))
 
     def forward(self, left: Tensor, right_in: Tensor, cache: dict | None = None, start: int = 0) -> Tensor:
         """left, right_in: (B, T, 6) normalised; right_in[:, t] is the right pose before step t.
-        Returns the predicted right poses (B, T, 6). With `cache`, T new steps continue the cached ones."""
-        memory = self.encode(left, cache, start)
-        if cache is not None and not self.cfg.use_graph:  # vanilla cross-attention reads all encoder states
-            memory = cache["memory"] = torch.cat([cache["memory"], memory], 1) if "memory" in cache else memory
-        return self.decode(right_in, memory, cache, start)
+        Returns the predicted right poses (B, T, 6). With `cache`, T new steps continue the cached ones from
+        window position `start`."""
+        if cache is None:
+            return self.decode(right_in, self.encode(left), None)
+        at = torch.arange(start, start + left.shape[1], device=left.device)
+        memory = write_window(cache, "memory", self.encode(left, cache, at), at, self.cfg.context, 1)
+        return self.decode(right_in, memory, cache, at)
 
     @torch.no_grad()
     def rollout(self, left: Tensor, right_init: Tensor) -> Tensor:
@@ -224,10 +229,17 @@ class IncrementalFollower:
     they are known ahead (the DMP leader's are). The encoder then runs once per window over the plan, in one
     batched pass, instead of once per step: the encoder is causal, so its states are the same, and a step
     costs the decoder alone. Call `replanned()` when the plan changes from the current step on; `step`'s
-    left pose must be the plan's."""
+    left pose must be the plan's.
 
-    def __init__(self, model: StructuredTransformer, plan: Callable[[int, int], Tensor] | None = None):
+    `compile=True` runs the plan-ahead decoder step through `torch.compile` (the first steps take some seconds
+    to compile; then a step is some hundred fused ops fewer: benchmarks/follower_latency.py)."""
+
+    def __init__(self, model: StructuredTransformer, plan: Callable[[int, int], Tensor] | None = None,
+                 compile: bool = False):
         self.model, self.context, self.plan = model, model.cfg.context, plan
+        if compile and plan is None:
+            raise ValueError("compile=True needs the leader's plan: it compiles the decoder step of plan-ahead mode")
+        self.decode = torch.compile(model.decode, dynamic=False) if compile else model.decode
 
     def reset(self, right_init: Tensor) -> None:
         self.left_hist, self.right_hist = [], [right_init]  # right_hist[t] = right pose before step t
@@ -236,11 +248,11 @@ class IncrementalFollower:
     def replanned(self) -> None:
         self.memory = None  # the window's encoder states are recomputed from the new plan at the next step
 
-    def window_memory(self, steps: int) -> Tensor:
-        """The encoder states of the window's first `steps` steps, from the plan."""
+    def window_memory(self) -> Tensor:
+        """The encoder states of the window, from the plan."""
         if self.memory is None:
             self.memory = self.model.encode(self.plan(self.start, self.start + self.context))
-        return self.memory[:, :steps]
+        return self.memory
 
     def step(self, left_t: Tensor) -> Tensor:
         self.left_hist.append(left_t)
@@ -259,8 +271,8 @@ class IncrementalFollower:
         """The model on T new steps from window position `position`, continuing the cache."""
         if self.plan is None:
             return self.model(left, right_in, self.cache, start=position)
-        memory = self.window_memory(position + right_in.shape[1])
-        return self.model.decode(right_in, memory, self.cache, start=position)
+        at = torch.arange(position, position + right_in.shape[1], device=right_in.device)
+        return self.decode(right_in, self.window_memory(), self.cache, at)
 
 
 def follower_loss(model: nn.Module, left: Tensor, right: Tensor, right_before: Tensor, gamma: float,
