@@ -392,7 +392,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
             observed = self.unnormalise_state(state)
             self._loops = [LeaderLoop(self, o[left_arm].cpu().numpy()) for o in observed]
             self.feedback_log = [loop.log for loop in self._loops]
-            self._follower = IncrementalFollower(self.model, plan=self.planned_left)
+            self._follower = IncrementalFollower(self.model, plan=self.planned_left, compile=self.config.compile_follower)
             self._follower.reset(self.normalise(observed[:, right_arm], right_arm).to(dtype))
         if self.config.feedback:
             if IMAGE not in batch:
