@@ -2,8 +2,6 @@
 
   plan_ahead    what the policy runs: cached keys/values, and the encoder over the leader's known plan once
                 per window (one batched pass), so a step runs the decoder alone (IncrementalFollower(plan=...))
-  compiled      the same through torch.compile (IncrementalFollower(plan=..., compile=True); compile time
-                reported apart, and the largest difference from plan_ahead's outputs)
   incremental   cached keys/values, the encoder one step at a time (IncrementalFollower() without a plan)
   recompute     the baseline: the whole context window through the model every step
 
@@ -16,7 +14,6 @@ import time
 from pathlib import Path
 
 import torch
-from torch import Tensor
 from bench_common import save_result
 
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -35,36 +32,28 @@ def main() -> None:
     left = torch.randn(1, steps, 6)
     rows = {}
 
-    def per_step_ms(follower: IncrementalFollower) -> tuple[float, Tensor]:
-        """Mean time of a step over `steps` steps (two window slides), after a first pass over them that
-        warms up (and compiles); and the outputs."""
-        for _ in range(2):
-            follower.reset(torch.zeros(1, 6))
-            start = time.perf_counter()
-            out = torch.stack([follower.step(left[:, t]) for t in range(steps)], 1)
-        return (time.perf_counter() - start) / steps * 1e3, out
+    def per_step_ms(follower: IncrementalFollower) -> float:
+        follower.reset(torch.zeros(1, 6))
+        for t in range(20):
+            follower.step(left[:, t])
+        start = time.perf_counter()
+        for t in range(20, steps):
+            follower.step(left[:, t])
+        return (time.perf_counter() - start) / (steps - 20) * 1e3
 
     for threads in (1, 2):
         torch.set_num_threads(threads)
         with torch.inference_mode():
-            plan = lambda first, end: left[:, first:end]  # noqa: E731
-            plan_ahead, reference = per_step_ms(IncrementalFollower(model, plan=plan))
-            start = time.perf_counter()
-            compiled, out = per_step_ms(IncrementalFollower(model, plan=plan, compile=True))
-            warm_up_s = time.perf_counter() - start - compiled * steps / 1e3
-            incremental, _ = per_step_ms(IncrementalFollower(model))
+            plan_ahead = per_step_ms(IncrementalFollower(model, plan=lambda first, end: left[:, first:end]))
+            incremental = per_step_ms(IncrementalFollower(model))
             right = torch.zeros(1, cfg.context, 6)
             start = time.perf_counter()
             for _ in range(40):
                 model(left[:, : cfg.context], right)
             full = (time.perf_counter() - start) / 40 * 1e3
-        rows[f"{threads} thread(s)"] = dict(compiled_ms_per_step=round(compiled, 2),
-                                            compile_and_first_pass_s=round(warm_up_s, 1),
-                                            compiled_max_abs_diff=float(f"{(out - reference).abs().max():.1e}"),
-                                            plan_ahead_ms_per_step=round(plan_ahead, 2),
+        rows[f"{threads} thread(s)"] = dict(plan_ahead_ms_per_step=round(plan_ahead, 2),
                                             incremental_ms_per_step=round(incremental, 2),
                                             recompute_context_ms_per_step=round(full, 2),
-                                            speedup_compiled=round(full / compiled, 1),
                                             speedup_plan_ahead=round(full / plan_ahead, 1),
                                             speedup_incremental=round(full / incremental, 1))
     result = dict(context=cfg.context, hidden=cfg.hidden_dim, layers=[cfg.n_encoder_layers, cfg.n_decoder_layers],

@@ -1,7 +1,5 @@
 """DMP leader, soft-DTW, nDTW and the Structured-Transformer network (no simulator)."""
 
-import shutil
-
 import numpy as np
 import pytest
 import torch
@@ -167,23 +165,6 @@ def test_follower_reading_the_leaders_plan_ahead_equals_the_step_by_step_one(use
                 plan = new_plan
                 ahead.replanned()
             torch.testing.assert_close(ahead.step(plan[:, t]), stepwise.step(plan[:, t]), atol=1e-5, rtol=1e-5)
-
-
-@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
-                    reason="torch.compile's CPU backend needs a C compiler")
-def test_compiled_follower_equals_the_eager_one():
-    torch.manual_seed(0)
-    model = StructuredTransformer(tiny_config()).eval()
-    plan = torch.randn(1, 40, 6)  # context 16: the window slides, and the last window is shorter
-    eager = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end])
-    compiled = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end], compile=True)
-    for follower in (eager, compiled):
-        follower.reset(torch.zeros(1, 6))
-    with torch.no_grad():
-        for t in range(40):
-            torch.testing.assert_close(compiled.step(plan[:, t]), eager.step(plan[:, t]), atol=1e-5, rtol=1e-5)
-    with pytest.raises(ValueError, match="needs the leader's plan"):
-        IncrementalFollower(model, compile=True)
 
 
 def test_rollout_beyond_the_context_is_finite_and_autoregressive():

@@ -37,9 +37,6 @@ class StructuredTransformerConfig(PreTrainedConfig):
     dropout: float = 0.1
     use_graph: bool = True          # False: a vanilla Transformer (encoder-decoder attention on the encoder)
     context: int = 64               # window length in control steps (training chunk and inference context)
-    # compile the follower's decoder step with torch.compile (needs a C compiler; the first episode spends
-    # some 20-60 s compiling, then a step is faster: benchmarks/follower_latency.py)
-    compile_follower: bool = False
     # loss
     soft_dtw_gamma: float = 0.1
     mse_weight: float = 0.0         # 0: pure DTW loss as in the paper

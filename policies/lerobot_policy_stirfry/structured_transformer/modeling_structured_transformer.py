@@ -84,8 +84,8 @@ class CausalAttention(nn.Module):
 
 def write_window(cache: dict, key: str, new: Tensor, at: Tensor, window: int, dim: int) -> Tensor:
     """The window's buffer `cache[key]` (`window` steps along `dim`) with the new steps written in place at
-    positions `at`. A buffer of fixed size, read under a mask, gives every step the same shapes: no per-step
-    concatenation, and a step compiles once (IncrementalFollower(compile=True)). Unwritten slots are masked."""
+    positions `at`: no per-step concatenation, no growth (the follower's window never exceeds `window` steps),
+    and the same shapes every step. Slots not written yet are masked by the caller."""
     if key not in cache:
         shape = list(new.shape)
         shape[dim] = window
@@ -229,17 +229,10 @@ class IncrementalFollower:
     they are known ahead (the DMP leader's are). The encoder then runs once per window over the plan, in one
     batched pass, instead of once per step: the encoder is causal, so its states are the same, and a step
     costs the decoder alone. Call `replanned()` when the plan changes from the current step on; `step`'s
-    left pose must be the plan's.
+    left pose must be the plan's."""
 
-    `compile=True` runs the plan-ahead decoder step through `torch.compile` (the first steps take some seconds
-    to compile; then a step is some hundred fused ops fewer: benchmarks/follower_latency.py)."""
-
-    def __init__(self, model: StructuredTransformer, plan: Callable[[int, int], Tensor] | None = None,
-                 compile: bool = False):
+    def __init__(self, model: StructuredTransformer, plan: Callable[[int, int], Tensor] | None = None):
         self.model, self.context, self.plan = model, model.cfg.context, plan
-        if compile and plan is None:
-            raise ValueError("compile=True needs the leader's plan: it compiles the decoder step of plan-ahead mode")
-        self.decode = torch.compile(model.decode, dynamic=False) if compile else model.decode
 
     def reset(self, right_init: Tensor) -> None:
         self.left_hist, self.right_hist = [], [right_init]  # right_hist[t] = right pose before step t
@@ -272,7 +265,7 @@ class IncrementalFollower:
         if self.plan is None:
             return self.model(left, right_in, self.cache, start=position)
         at = torch.arange(position, position + right_in.shape[1], device=right_in.device)
-        return self.decode(right_in, self.window_memory(), self.cache, at)
+        return self.model.decode(right_in, self.window_memory(), self.cache, at)
 
 
 def follower_loss(model: nn.Module, left: Tensor, right: Tensor, right_before: Tensor, gamma: float,
@@ -392,7 +385,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
             observed = self.unnormalise_state(state)
             self._loops = [LeaderLoop(self, o[left_arm].cpu().numpy()) for o in observed]
             self.feedback_log = [loop.log for loop in self._loops]
-            self._follower = IncrementalFollower(self.model, plan=self.planned_left, compile=self.config.compile_follower)
+            self._follower = IncrementalFollower(self.model, plan=self.planned_left)
             self._follower.reset(self.normalise(observed[:, right_arm], right_arm).to(dtype))
         if self.config.feedback:
             if IMAGE not in batch:
