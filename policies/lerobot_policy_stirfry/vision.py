@@ -14,7 +14,7 @@ All of it runs on the frame bilinearly upsampled to at least `ANALYSIS_SIZE` pix
 rim radius is 24 px: the erosion, the watershed's one-pixel boundary and the rim mask cut a whole pixel off
 the content's mixed-colour fringe, and beside the blade that shifts the centroid away from the spatula by
 1-2 px (+0.03 in delta at rest). On the upsampled frame the fringe is split at sub-pixel precision: the
-scripted benchmark's mean absolute error drops from 0.036 to 0.021 (benchmarks/vision_accuracy.py).
+scripted benchmark's mean absolute error drops from 0.036 to 0.022 (benchmarks/vision_accuracy.py).
 
 A frame where no rim circle is found returns `None`: the caller holds its last estimate and flags the frame
 (`DisplacementTracker`), so an occluded or off-colour frame never produces a wild adjustment.
