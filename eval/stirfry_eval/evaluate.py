@@ -285,6 +285,8 @@ def plot_feedback(ep: dict, target_vision: float, path: Path) -> None:
     ax.plot(t, s["displacement"], lw=1, label="simulator $\\delta$")
     ax.plot(np.arange(len(s["vision"])) / 10, s["vision"], ".", ms=3, label="camera $\\delta$ (10 Hz)")
     ax.axhline(target_vision, color="k", ls="--", lw=1, label="target (camera, from the demonstrations)")
+    if ep["log"]:  # the controller's aim: the target less the policy's target_margin
+        ax.axhline(ep["log"][0]["target"], color="k", ls=":", lw=1, label="aim of the closed loop")
     for r in ep["log"]:
         if r["changed"]:
             ax.axvline(r["step"] / CONTROL_FREQ, color="r", lw=0.8, alpha=0.6)
