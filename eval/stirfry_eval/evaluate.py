@@ -69,9 +69,9 @@ def contents(n: int, seed: int, portion: tuple[int, int]) -> list[Content]:
 
 
 @lru_cache(maxsize=4)
-def load_policy(path: str, feedback: bool | None, target_margin: float | None = None):
+def load_policy(path: str, feedback: bool | None, overrides: tuple[tuple[str, float], ...] = ()):
     """(policy, preprocessor, postprocessor) from a lerobot-train checkpoint, as lerobot-eval builds them;
-    `feedback` and `target_margin` override the checkpoint's config when given."""
+    `feedback` (when given) and `overrides`, (config field, value) pairs, override the checkpoint's config."""
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
@@ -82,8 +82,8 @@ def load_policy(path: str, feedback: bool | None, target_margin: float | None = 
     policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
     if feedback is not None:
         policy.config.feedback = feedback
-    if target_margin is not None:
-        policy.config.target_margin = target_margin
+    for name, value in overrides:
+        setattr(policy.config, name, value)
     policy.eval()
     pre, post = make_pre_post_processors(cfg, pretrained_path=path,
                                          preprocessor_overrides={"device_processor": {"device": "cpu"}})
@@ -136,7 +136,7 @@ def run_episode(method: str, content: Content, args: dict, record: bool) -> dict
                             target_displacement=args["target"], image_size=args["image_size"])
     policy = None
     if method in ("closed_loop", "open_loop"):
-        policy, pre, post = load_policy(args["policy"], method == "closed_loop", args["target_margin"])
+        policy, pre, post = load_policy(args["policy"], method == "closed_loop", args["overrides"])
     elif method == "act":
         policy, pre, post = load_policy(args["act"], None)
     else:
@@ -304,6 +304,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--act", type=Path, default=None, help="ACT checkpoint trained on the same dataset")
     p.add_argument("--target-margin", type=float, default=None,
                    help="how far below the target the closed loop aims (default: the checkpoint's; 0 = the paper's rule)")
+    p.add_argument("--initial-push", type=float, default=None,
+                   help="the closed loop's first push [m] relative to the demonstrated one (default: the checkpoint's)")
     p.add_argument("--methods", default=",".join(METHODS))
     p.add_argument("--contents", type=int, default=20)
     p.add_argument("--portion", type=int, nargs=2, default=(150, 250),
@@ -323,14 +325,16 @@ def main(argv: list[str] | None = None) -> int:
     if "act" in methods and args.act is None:
         print("[stirfry-eval] no --act checkpoint: ACT is left out")
         methods.remove("act")
-    policy, _, _ = load_policy(str(args.policy), True, args.target_margin)
+    overrides = tuple((name, value) for name, value in (("target_margin", args.target_margin),
+                                                        ("initial_push", args.initial_push)) if value is not None)
+    policy, _, _ = load_policy(str(args.policy), True, overrides)
     target_vision, target = (float(x) for x in policy.displacement_target)
     if target <= 0:
         p.error(f"{args.policy} has no learned displacement target (train it with lerobot-train on a stirfry dataset)")
     tol = 0.08  # StirFry-v1's displacement_tolerance default
     right_range = right_arm_range(args.dataset)
     shared = dict(policy=str(args.policy), act=str(args.act), dataset=str(args.dataset), length=args.episode_length,
-                  target_margin=args.target_margin,
+                  overrides=overrides,
                   target=target, image_size=policy.config.input_features["observation.images.top"].shape[-1])
     cases = contents(args.contents, args.seed, tuple(args.portion))
     jobs = [(m, c, shared, c.index < args.videos and m in ("closed_loop", "open_loop")) for m in methods for c in cases]
