@@ -28,6 +28,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache
 from multiprocessing import get_context
@@ -304,8 +305,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--act", type=Path, default=None, help="ACT checkpoint trained on the same dataset")
     p.add_argument("--target-margin", type=float, default=None,
                    help="how far below the target the closed loop aims (default: the checkpoint's; 0 = the paper's rule)")
-    p.add_argument("--initial-push", type=float, default=None,
-                   help="the closed loop's first push [m] relative to the demonstrated one (default: the checkpoint's)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a numeric field of the checkpoint's config, e.g. --set initial_push=-0.03 (repeatable)")
     p.add_argument("--methods", default=",".join(METHODS))
     p.add_argument("--contents", type=int, default=20)
     p.add_argument("--portion", type=int, nargs=2, default=(150, 250),
@@ -325,8 +326,8 @@ def main(argv: list[str] | None = None) -> int:
     if "act" in methods and args.act is None:
         print("[stirfry-eval] no --act checkpoint: ACT is left out")
         methods.remove("act")
-    overrides = tuple((name, value) for name, value in (("target_margin", args.target_margin),
-                                                        ("initial_push", args.initial_push)) if value is not None)
+    overrides = parse_overrides(p, args.overrides) + ((("target_margin", args.target_margin),)
+                                                      if args.target_margin is not None else ())
     policy, _, _ = load_policy(str(args.policy), True, overrides)
     target_vision, target = (float(x) for x in policy.displacement_target)
     if target <= 0:
@@ -374,6 +375,23 @@ def main(argv: list[str] | None = None) -> int:
             shutil.copy(out / "feedback_overlays.png", args.results.with_name(args.results.stem + "_feedback.png"))
     print_table(table)
     return 0
+
+
+def parse_overrides(parser: argparse.ArgumentParser, items: list[str]) -> tuple[tuple[str, float], ...]:
+    """`FIELD=VALUE` strings -> ((field, float), ...); an unknown field or a non-number is a parser error."""
+    from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
+
+    fields = {f.name for f in dataclasses.fields(StructuredTransformerConfig)}
+    out = []
+    for item in items:
+        name, _, value = item.partition("=")
+        if name not in fields:
+            parser.error(f"--set {item}: {name!r} is not a structured_transformer config field")
+        try:
+            out.append((name, float(value)))
+        except ValueError:
+            parser.error(f"--set {item}: {value!r} is not a number")
+    return tuple(out)
 
 
 def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> tuple[dict[str, list[dict]], list[str]]:

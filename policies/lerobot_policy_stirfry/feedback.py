@@ -63,6 +63,7 @@ class PushController:
     max_step: float = 0.04          # [m] per round
     push_range: tuple[float, float] = (-0.06, 0.05)  # [m] relative to the leader's demonstrated push
     push: float = 0.0
+    raise_gain: float = 1.0         # scales the steps that raise the displacement (< 1: approach from below)
     history: list[tuple[float, float]] = field(default_factory=list)  # (push, measured) per round
 
     def update(self, measured: float) -> float:
@@ -78,6 +79,6 @@ class PushController:
                 if secant > 0:  # a wrong-signed secant is noise or lag, not a response: keep the prior
                     slope = float(np.clip(secant, 0.75 * self.sensitivity, 1.5 * self.sensitivity))
                 break
-        step = float(np.clip(error / slope, -self.max_step, self.max_step))
+        step = float(np.clip(error / slope * (self.raise_gain if error > 0 else 1.0), -self.max_step, self.max_step))
         self.push = float(np.clip(self.push + step, *self.push_range))
         return self.push

@@ -55,9 +55,13 @@ class StructuredTransformerConfig(PreTrainedConfig):
     push_sensitivity: float = 2.7   # prior d(delta)/d(push) [1/m], measured in StirFry-v1
     feedback_deadband: float = 0.02
     max_push_step: float = 0.04     # [m] per feedback round
-    # [m] the closed loop's first push: approaching the target from below, because an overshooting first
-    # stroke can spill and an undershooting one cannot; the loop raises it from the first round on
-    initial_push: float = -0.015
+    # [m] the closed loop's first push: approaching the target from below, because an overshooting stroke can
+    # spill and an undershooting one cannot; three cycles run with it before the first round can act, so it
+    # is low enough that the most flowing contents stay below the spill zone (~0.42) meanwhile
+    initial_push: float = -0.03
+    # steps that raise the displacement are scaled by this (< 1: the target is approached from below, so a
+    # slope larger than the prior or a lagging content cannot overshoot it); steps down are taken in full
+    raise_gain: float = 0.6
     # the loop aims this far below the demonstrations' displacement (camera units): the spill hazard rises
     # steeply with the displacement (benchmarks/spill_hazard.py), success allows +-0.08; 0 = the paper's rule
     target_margin: float = 0.03

@@ -447,7 +447,7 @@ class LeaderLoop:
                                    "on a stirfry dataset with top-camera video, call set_target(), or set "
                                    "--policy.feedback=false")
             self.controller = PushController(target - cfg.target_margin, cfg.push_sensitivity, cfg.feedback_deadband, cfg.max_push_step,
-                                             push=cfg.initial_push)
+                                             push=cfg.initial_push, raise_gain=cfg.raise_gain)
 
     def pose(self, t: int) -> np.ndarray:
         return self.plan[min(t, len(self.plan) - 1)]
