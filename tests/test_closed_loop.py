@@ -33,6 +33,23 @@ def test_push_controller_reaches_the_target_of_a_linear_content_within_three_rou
     assert abs(content(controller.push) - 0.35) <= controller.deadband  # settled inside the dead band
 
 
+@pytest.mark.parametrize("slope", [1.5, 2.7, 4.0])
+def test_a_damped_approach_from_below_settles_without_overshooting(slope):
+    controller = PushController(target=0.35, sensitivity=2.7, raise_gain=0.6, push=-0.03)
+    content = lambda push: 0.25 + slope * (push + 0.03)  # noqa: E731  starts 0.10 below the target
+    seen = []
+    for _ in range(8):
+        seen.append(content(controller.push))
+        controller.update(seen[-1])
+    assert max(seen) <= 0.35 + controller.deadband  # undamped (raise_gain 1), slope 4.0 would reach 0.40
+    assert abs(seen[-1] - 0.35) <= controller.deadband
+
+
+def test_only_the_steps_that_raise_the_displacement_are_damped():
+    assert PushController(target=0.40, raise_gain=0.6).update(0.30) == pytest.approx(0.6 * 0.10 / 2.7)
+    assert PushController(target=0.40, raise_gain=0.6).update(0.45) == pytest.approx(-0.05 / 2.7)
+
+
 def test_push_controller_steps_are_bounded():
     controller = PushController(target=0.9, max_step=0.04, push_range=(-0.06, 0.05))
     pushes = [controller.update(0.1) for _ in range(4)]
@@ -79,14 +96,15 @@ def run_episode(policy, demo, content, steps):
 @pytest.mark.parametrize("margin", [0.0, 0.05])
 def test_closed_loop_adjusts_the_push_until_the_camera_sees_the_target(margin):
     policy, demo = closed_loop_policy(target=0.4, margin=margin)
-    aim = 0.4 - margin
-    linear = lambda t, push, _: synthetic_frame(content_offset=(0.25 + 3.5 * push, 0.0))  # noqa: E731
+    aim, start = 0.4 - margin, policy.config.initial_push
+    # 0.10 below the target at the first push, as the least flowing contents are in StirFry-v1
+    linear = lambda t, push, _: synthetic_frame(content_offset=(0.30 + 3.5 * (push - start), 0.0))  # noqa: E731
     lefts = run_episode(policy, demo, linear, steps=len(policy.leader.rollout(12)[0]))
     log = policy.feedback_log[0]
     changes = [r for r in log if r["changed"]]
     assert 1 <= len(changes) <= 3, log
     assert abs(log[-1]["measured"] - aim) <= 0.03, log
-    assert log[-1]["push"] == pytest.approx((aim - 0.25) / 3.5, abs=0.01)  # +0.043 m for the target itself
+    assert log[-1]["push"] == pytest.approx(start + (aim - 0.30) / 3.5, abs=0.01)  # +0.029 m for the target
     # the executed wok motion stays continuous across every replanning: no step larger than those of a plan
     # run with the final push from the start; and the forward travel grew by the adjustment
     nominal = policy.leader.rollout(12, start=demo.actions[0, :6])[0][:, 0]
@@ -111,8 +129,9 @@ def test_rounds_average_the_cycles_run_with_the_same_push_instead_of_chasing_noi
     windows = cycle_windows(policy.leader.rollout(12)[2])
     noisy_cycle, outlier = 9, 0.035  # one cycle beyond the 0.02 dead band, after the push has settled
     scored = lambda t: next((k for k, w in windows.items() if w.start <= t < w.stop), None)  # noqa: E731
-    content = lambda t, push, _: synthetic_frame(content_offset=(  # noqa: E731  needs +0.043 m
-        0.25 + 3.5 * push + outlier * (scored(t) == noisy_cycle), 0.0))
+    start = policy.config.initial_push
+    content = lambda t, push, _: synthetic_frame(content_offset=(  # noqa: E731  needs +0.029 m
+        0.30 + 3.5 * (push - start) + outlier * (scored(t) == noisy_cycle), 0.0))
     run_episode(policy, demo, content, steps=len(policy.leader.rollout(12)[0]))
     log = policy.feedback_log[0]
     noisy_round = next(r for r in log if r["cycle"] == noisy_cycle)
@@ -120,7 +139,7 @@ def test_rounds_average_the_cycles_run_with_the_same_push_instead_of_chasing_noi
     assert not settled["changed"] and noisy_round["cycles_averaged"] >= 2, log
     assert noisy_round["measured"] == pytest.approx(settled["measured"] + outlier / noisy_round["cycles_averaged"], abs=0.005)
     assert not any(r["changed"] for r in log[log.index(noisy_round):]), log  # the outlier alone would have moved it
-    assert log[-1]["push"] == pytest.approx(0.043, abs=0.005)
+    assert log[-1]["push"] == pytest.approx(start + 0.029, abs=0.006)  # inside the dead band of it
 
 
 def test_frames_without_the_wok_hold_the_push_and_are_flagged():

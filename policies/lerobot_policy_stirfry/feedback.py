@@ -13,15 +13,18 @@ almost linearly with it (d delta / d push 2.65-3.05 per metre across the content
 moves it little. Each round measures the mean of the maxima of the cycles scored with the current push (one
 right after a change, more while the push holds: the cycle-to-cycle noise is +-0.03, beyond the dead band).
 Error e = target - measured; inside the dead band nothing changes; otherwise
-push += clip(e / slope, +-max_step), kept within `push_range`. The slope starts at the prior and, once two
+push += clip(e / slope, +-max_step), kept within `push_range`; a step that raises the displacement (e > 0)
+is scaled by `raise_gain` first. The slope starts at the prior and, once two
 rounds with different pushes exist, becomes their secant, clipped to [0.75, 1.5] x prior: a content that
 reacts up to twice more or less than the prior still converges, and a noisy secant cannot triple a step. A
 secant of the wrong sign (less push, more displacement: cycle noise or a lagging content) carries no slope,
 and the prior is kept.
 The loop can aim `target_margin` below the target (policy config): the spill hazard rises steeply with the
 displacement (benchmarks/spill_hazard.py), while success allows the tolerance on either side.
-The first push is below the demonstrated one (`initial_push` in the policy config): the target is
-approached from below, because an overshooting stroke can spill content and an undershooting one cannot.
+The target is approached from below, because an overshooting stroke can spill content and an undershooting
+one cannot: the first push is below the demonstrated one (`initial_push` in the policy config), and with
+`raise_gain` < 1 a step up covers only part of the estimated distance, so a content that reacts more than the
+prior (or shows a change late) is not pushed past the target; steps down are taken in full.
 """
 
 from __future__ import annotations
