@@ -160,3 +160,16 @@ def test_closed_loop_without_a_camera_says_how_to_run_open_loop():
     policy.config.feedback = False
     policy.reset()
     assert policy.select_action({"observation.state": torch.zeros(1, 12)}).shape == (1, 12)
+
+
+def test_stirfry_eval_set_overrides_config_numbers_and_rejects_unknown_fields(capsys):
+    import argparse
+
+    from stirfry_eval.evaluate import parse_overrides
+
+    parser = argparse.ArgumentParser(prog="stirfry-eval")
+    assert parse_overrides(parser, ["initial_push=-0.02", "raise_gain=1"]) == (("initial_push", -0.02), ("raise_gain", 1.0))
+    for bad, message in (("no_such_field=1", "not a structured_transformer config field"), ("raise_gain=fast", "not a number")):
+        with pytest.raises(SystemExit):
+            parse_overrides(parser, [bad])
+        assert message in capsys.readouterr().err
