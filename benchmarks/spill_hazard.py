@@ -6,7 +6,9 @@ for several push amplitudes and pull-back durations. The pull back drives the di
 its end and throws the content against the back wall, where a particle sometimes climbs over the rim. A
 slower pull back brakes more gently, so it is run with a longer push too, to compare at equal displacement.
 Reports per variant the mean per-cycle maximum delta (simulator, cycles 3-12), the episodes that spilled
-(with a Wilson 95 % interval) and the spilled particles, the commanded peak braking of the pull back.
+(with a Wilson 95 % interval) and the spilled particles, the commanded peak braking of the pull back, and
+whether the content's reach (the outermost particle's radial distance over the rim radius, simulator) warns of
+a spill: its maximum before the first spill in the episodes that spilled, against the others' maximum.
 Writes benchmarks/results/spill_hazard.json.   Usage: python benchmarks/spill_hazard.py [--contents 20 --workers 2]
 """
 
@@ -27,6 +29,7 @@ SEED = 7  # not stirfry-eval's seed 0: these contents are not the ones its table
 CYCLES = 12
 # (push [m], pull-back duration [s]); the scripted default is (0.11, 0.30)
 VARIANTS = ((0.10, 0.30), (0.12, 0.30), (0.14, 0.30), (0.14, 0.45), (0.18, 0.45))
+REACH_WARNING = 0.97  # outermost particle / rim radius: where the camera's analysed interior ends
 
 
 def shape(push: float, pull_back: float):
@@ -43,8 +46,13 @@ def episode(job) -> dict:
 
     actions, *_ = scripted_stir_fry(n_cycles=CYCLES, shape=shape(push, pull_back))
     r = run(actions, seed=content.seed, content=content.kind, num_particles=content.particles)
+    cycle, spill, reach = np.array(r.cycle), np.array(r.spill), np.array(r.reach)
+    # the outermost particle's reach before anything spilled: over cycles 2.. up to the one before the first spill
+    last = int(cycle[np.argmax(spill > 0)]) - 1 if spill[-1] > 0 else CYCLES
+    before = (cycle >= 2) & (cycle <= last)
     return dict(variant=(push, pull_back), kind=content.kind, spilled=r.spill[-1],
-                delta=float(np.mean(r.cycle_maxima[2:])))
+                delta=float(np.mean(r.cycle_maxima[2:])),
+                reach_before_spill=float(reach[before].max()) if before.any() else None)
 
 
 def peak_braking(push: float, pull_back: float) -> float:
@@ -55,6 +63,19 @@ def peak_braking(push: float, pull_back: float) -> float:
     actions, phase, _ = scripted_stir_fry(n_cycles=2, dt=dt, shape=shape(push, pull_back))
     accel = np.gradient(np.gradient(actions[:, 0], dt), dt)
     return float(accel[phase == 3].max())
+
+
+def reach_summary(rows: list[dict]) -> dict:
+    """Whether the outermost particle's reach warns of a spill: its maximum over the cycles before the first
+    spill (spilled episodes, where a cycle 2.. precedes it) against its maximum over the whole episode (the
+    others), and how the share of each above REACH_WARNING compares."""
+    spilled = [r["reach_before_spill"] for r in rows if r["spilled"] > 0 and r["reach_before_spill"] is not None]
+    clean = [r["reach_before_spill"] for r in rows if r["spilled"] == 0]
+    share = lambda xs: round(float(np.mean(np.array(xs) >= REACH_WARNING)), 2) if xs else None  # noqa: E731
+    return dict(reach_before_spill=[round(x, 3) for x in sorted(spilled)],
+                reach_no_spill_median=round(float(np.median(clean)), 3) if clean else None,
+                reach_no_spill_max=round(float(np.max(clean)), 3) if clean else None,
+                share_above_warning_spilled=share(spilled), share_above_warning_no_spill=share(clean))
 
 
 def main() -> None:
@@ -81,7 +102,8 @@ def main() -> None:
                           spill_episodes_pc_ci95=[round(100 * ci.low, 1), round(100 * ci.high, 1)],
                           spilled_particles=int(sum(r["spilled"] for r in mine)),
                           spill_episodes_by_content={k: sum(r["spilled"] > 0 for r in mine if r["kind"] == k)
-                                                     for k in sorted({r["kind"] for r in mine})}))
+                                                     for k in sorted({r["kind"] for r in mine})},
+                          **reach_summary(mine)))
     save_result(RESULTS, dict(motion=f"scripted_stir_fry(n_cycles={CYCLES}), push and pull-back duration varied",
                               contents=args.contents, seed=SEED, variants=table))
 

@@ -16,6 +16,7 @@ import stirfry_tasks  # noqa: F401  registers StirFry-v1
 @dataclass
 class Rollout:
     displacement: list[float] = field(default_factory=list)
+    reach: list[float] = field(default_factory=list)  # the outermost particle's radial distance / rim radius
     spill: list[int] = field(default_factory=list)
     force: list[float] = field(default_factory=list)
     cycle: list[int] = field(default_factory=list)
@@ -48,6 +49,7 @@ def run(actions: np.ndarray, seed: int = 0, render: bool = False, progress: str 
         for a in tqdm(actions, desc=progress, disable=progress is None, leave=False):
             *_, info = env.step(a)
             out.displacement.append(info["displacement"].item())
+            out.reach.append(info["content_reach"].item())
             out.spill.append(int(info["spill_count"].item()))
             out.force.append(info["spatula_wok_force"].item())
             out.cycle.append(int(info["cycle"].item()))

@@ -275,7 +275,9 @@ class StirFryEnv(BaseEnv):
         count = in_wok.sum(-1).clamp_min(1)
         centroid = (local * in_wok[..., None]).sum(1) / count[:, None]
         delta = (centroid[:, :2].norm(dim=-1) / WOK.rim_radius).clamp(0, 1)
-        return dict(centroid=centroid, displacement=delta, spilled_now=spilled_now, local=local)
+        # how close the outermost particle comes to the rim (1 = over it): where spills announce themselves
+        reach = torch.where(in_wok, radial, torch.zeros_like(radial)).amax(-1) / WOK.rim_radius
+        return dict(centroid=centroid, displacement=delta, reach=reach, spilled_now=spilled_now, local=local)
 
     def _track(self, state):
         """Advance per-env cycle bookkeeping once per control step (evaluate() may be called more often)."""
@@ -319,6 +321,7 @@ class StirFryEnv(BaseEnv):
         return dict(
             success=(completed >= k) & within & (spill_count == 0),
             displacement=state["displacement"],
+            content_reach=state["reach"],
             centroid=state["centroid"],
             spill_count=spill_count,
             spill_fraction=spill_count.float() / self.num_particles,
