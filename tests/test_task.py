@@ -86,6 +86,9 @@ def test_scripted_cycles_at_demo_speed_move_content_without_spill(make_env, cont
     assert infos[-1]["cycle"].item() == 3  # three pushes detected
     assert maxima.max().item() >= 0.3
     assert infos[-1]["spill_count"].item() == 0
+    # the outermost particle is at least as far from the wok axis as the centroid, and never beyond the lip
+    reach = np.array([i["content_reach"].item() for i in infos])
+    assert (reach >= np.array([i["displacement"].item() for i in infos]) - 1e-6).all() and reach.max() < 1.1
 
 
 def test_no_tunnelling_at_one_and_a_half_times_the_fastest_demo(make_env):
