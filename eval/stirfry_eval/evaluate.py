@@ -22,13 +22,13 @@ the first --videos contents rollout videos and per-frame segmentation-overlay vi
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache
 from multiprocessing import get_context

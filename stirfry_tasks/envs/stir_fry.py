@@ -275,7 +275,7 @@ class StirFryEnv(BaseEnv):
         count = in_wok.sum(-1).clamp_min(1)
         centroid = (local * in_wok[..., None]).sum(1) / count[:, None]
         delta = (centroid[:, :2].norm(dim=-1) / WOK.rim_radius).clamp(0, 1)
-        # how close the outermost particle comes to the rim (1 = over it): where spills announce themselves
+        # how close the outermost particle comes to the rim (1 = at the rim, beyond 1.1 it has left the lip)
         reach = torch.where(in_wok, radial, torch.zeros_like(radial)).amax(-1) / WOK.rim_radius
         return dict(centroid=centroid, displacement=delta, reach=reach, spilled_now=spilled_now, local=local)
 
