@@ -4,8 +4,8 @@ Spills are rare events: one episode more or less in 20 is noise. The share of cy
 (simulator) exceeds the spill zone, where the scripted motion spills in one episode of three or more
 (benchmarks/spill_hazard.py: 3 of 20 at a mean peak of 0.405, 8 of 20 at 0.459), measures the exposure with
 every cycle instead of every episode. Reads the files `stirfry-eval` writes (`--results` or `--out`); prints,
-per file and method, success, spill episodes, that share over cycles 2-12, the mean peak, the final error,
-and per content the mean of the last five peaks and the spill episodes.
+per file and method, its success, spill episodes and final error, that share over cycles 2-12, the mean
+peak, and per content the mean of the last five peaks and the spill episodes.
 
 Usage: python benchmarks/closed_loop_excursions.py benchmarks/results/closed_loop*.json [--zone 0.42]
 """
@@ -25,11 +25,8 @@ def excursions(rows: list[dict], zone: float) -> dict:
     peaks = [np.asarray(r["cycle_maxima"][1:]) for r in rows]  # cycle 1 starts from rest
     kinds = sorted({r["content"] for r in rows})
     return dict(
-        episodes=len(rows), success_pc=round(100 * float(np.mean([r["success"] for r in rows])), 1),
-        spill_episodes=sum(r["spilled_particles"] > 0 for r in rows),
         cycles_in_spill_zone_pc=round(100 * float(np.mean(np.concatenate(peaks) > zone)), 1),
         mean_peak=round(float(np.mean(np.concatenate(peaks))), 3),
-        final_abs_error=round(float(np.mean([r["final_abs_error"] for r in rows])), 3),
         by_content={k: dict(settled_peak=round(float(np.mean([np.mean(r["cycle_maxima"][-5:]) for r in rows
                                                                if r["content"] == k])), 3),
                             spill_episodes=sum(r["spilled_particles"] > 0 for r in rows if r["content"] == k),
@@ -45,7 +42,10 @@ def main() -> None:
     for path in args.files:
         table = json.loads(path.read_text())
         for method, rows in table["episodes"].items():
-            print(json.dumps(dict(file=str(path), method=method, seed=table["seed"], commit=rows[0].get("from_commit", table["commit"]),
+            summary = table["methods"][method]  # what stirfry-eval summarised
+            print(json.dumps(dict(file=str(path), method=method, seed=table["seed"],
+                                  commit=rows[0].get("from_commit", table["commit"]),
+                                  **{k: summary[k] for k in ("episodes", "success_pc", "spill_episodes", "final_abs_error")},
                                   **excursions(rows, args.zone))))
 
 
