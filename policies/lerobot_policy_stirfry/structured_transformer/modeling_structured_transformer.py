@@ -67,6 +67,11 @@ class CausalAttention(nn.Module):
         self.heads, self.dropout, self.window = heads, dropout, window
         self.qkv = nn.Linear(hidden, 3 * hidden)
         self.out = nn.Linear(hidden, hidden)
+        # row i: the additive mask of a query at window position i (0 on itself and earlier slots, -inf after),
+        # looked up per step rather than rebuilt in every attention call of the hot path
+        later = torch.ones(window, window, dtype=torch.bool).triu(1)
+        self.register_buffer("window_mask", torch.zeros(window, window).masked_fill(later, float("-inf")),
+                             persistent=False)
 
     def forward(self, x: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
         b, t, h = x.shape
@@ -77,8 +82,7 @@ class CausalAttention(nn.Module):
             y = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=dropout)
         else:
             k, v = write_window(cache, "k", k, at, self.window, 2), write_window(cache, "v", v, at, self.window, 2)
-            seen = torch.arange(self.window, device=at.device) <= at[:, None]  # (t, window): itself and earlier
-            y = F.scaled_dot_product_attention(q, k, v, attn_mask=seen, dropout_p=dropout)
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=self.window_mask[at], dropout_p=dropout)
         return F.linear(y.transpose(1, 2).reshape(b, t, h), self.out.weight, self.out.bias)
 
 
