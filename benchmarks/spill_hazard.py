@@ -67,7 +67,7 @@ def peak_braking(push: float, pull_back: float) -> float:
 
 def reach_summary(rows: list[dict]) -> dict:
     """Whether the outermost particle's reach warns of a spill: its maximum over the cycles before the first
-    spill (spilled episodes, where a cycle 2.. precedes it) against its maximum over the whole episode (the
+    spill (spilled episodes, where a cycle 2.. precedes it) against its maximum over cycles 2-12 (the
     others), and how the share of each above REACH_WARNING compares."""
     spilled = [r["reach_before_spill"] for r in rows if r["spilled"] > 0 and r["reach_before_spill"] is not None]
     clean = [r["reach_before_spill"] for r in rows if r["spilled"] == 0]
