@@ -1,18 +1,25 @@
 """Follower inference cost per control step, paper-size Structured-Transformer, batch 1, CPU:
 
-  plan_ahead    what the policy runs: cached keys/values, and the encoder over the leader's known plan once
-                per window (one batched pass), so a step runs the decoder alone (IncrementalFollower(plan=...))
-  incremental   cached keys/values, the encoder one step at a time (IncrementalFollower() without a plan)
-  recompute     the baseline: the whole context window through the model every step
+  plan_ahead        what the policy runs: cached keys/values, the encoder over the leader's known plan once per
+                    window (one batched pass), so a step runs the decoder alone, both traced and frozen by
+                    TorchScript (IncrementalFollower(plan=...), FrozenWindow)
+  plan_ahead_eager  the same in eager PyTorch (the policy's path before the frozen window)
+  incremental       cached keys/values, the encoder one step at a time (IncrementalFollower() without a plan)
+  recompute         the baseline: the whole context window through the model every step
 
-Writes benchmarks/results/follower_latency.json.   Usage: python benchmarks/follower_latency.py
+The variants alternate in rounds in the same process, so that a noisy host slows them alike; a row is the
+median over rounds of each round's mean per step (window slides and plan encodings included), and the
+ratios are taken within rounds.   Writes benchmarks/results/follower_latency.json.
+Usage: python benchmarks/follower_latency.py [--rounds 7]
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from bench_common import save_result
 
@@ -22,42 +29,68 @@ from lerobot_policy_stirfry.structured_transformer.modeling_structured_transform
     IncrementalFollower, StructuredTransformer)
 
 RESULTS = Path(__file__).parent / "results" / "follower_latency.json"
+STEPS, WARMUP = 300, 20
+
+
+def step_times_ms(follower: IncrementalFollower, left: torch.Tensor) -> np.ndarray:
+    follower.reset(torch.zeros(1, 6))
+    times = []
+    for t in range(STEPS):
+        start = time.perf_counter()
+        follower.step(left[:, t])
+        times.append(time.perf_counter() - start)
+    return np.array(times[WARMUP:]) * 1e3
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--rounds", type=int, default=7)
+    args = parser.parse_args()
     cfg = StructuredTransformerConfig(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (12,))},
                                       output_features={"action": PolicyFeature(FeatureType.ACTION, (12,))}, device="cpu")
+    torch.manual_seed(0)
     model = StructuredTransformer(cfg).eval()
-    steps = 300
-    left = torch.randn(1, steps, 6)
+    left = torch.randn(1, STEPS, 6)
+    plan = lambda first, end: left[:, first:end]  # noqa: E731
+
+    def eager_plan_ahead() -> IncrementalFollower:
+        follower = IncrementalFollower(model, plan=plan)
+        follower.frozen = None
+        return follower
+
+    def recompute(_: torch.Tensor) -> np.ndarray:
+        right = torch.zeros(1, cfg.context, 6)
+        times = []
+        for _ in range(40):
+            start = time.perf_counter()
+            model(left[:, : cfg.context], right)
+            times.append(time.perf_counter() - start)
+        return np.array(times) * 1e3
+
+    variants = dict(plan_ahead=lambda x: step_times_ms(IncrementalFollower(model, plan=plan), x),
+                    plan_ahead_eager=lambda x: step_times_ms(eager_plan_ahead(), x),
+                    incremental=lambda x: step_times_ms(IncrementalFollower(model), x),
+                    recompute=recompute)
     rows = {}
-
-    def per_step_ms(follower: IncrementalFollower) -> float:
-        follower.reset(torch.zeros(1, 6))
-        for t in range(20):
-            follower.step(left[:, t])
-        start = time.perf_counter()
-        for t in range(20, steps):
-            follower.step(left[:, t])
-        return (time.perf_counter() - start) / (steps - 20) * 1e3
-
     for threads in (1, 2):
         torch.set_num_threads(threads)
+        means = {name: [] for name in variants}
+        worst = {name: [] for name in variants}
         with torch.inference_mode():
-            plan_ahead = per_step_ms(IncrementalFollower(model, plan=lambda first, end: left[:, first:end]))
-            incremental = per_step_ms(IncrementalFollower(model))
-            right = torch.zeros(1, cfg.context, 6)
-            start = time.perf_counter()
-            for _ in range(40):
-                model(left[:, : cfg.context], right)
-            full = (time.perf_counter() - start) / 40 * 1e3
-        rows[f"{threads} thread(s)"] = dict(plan_ahead_ms_per_step=round(plan_ahead, 2),
-                                            incremental_ms_per_step=round(incremental, 2),
-                                            recompute_context_ms_per_step=round(full, 2),
-                                            speedup_plan_ahead=round(full / plan_ahead, 1),
-                                            speedup_incremental=round(full / incremental, 1))
+            for _ in range(args.rounds):
+                for name, run in variants.items():
+                    times = run(left)
+                    means[name].append(times.mean())
+                    worst[name].append(times.max())
+        m = {name: np.array(v) for name, v in means.items()}
+        rows[f"{threads} thread(s)"] = {
+            **{f"{name}_ms_per_step": round(float(np.median(v)), 3) for name, v in m.items()},
+            "plan_ahead_ms_per_step_best_round": round(float(m["plan_ahead"].min()), 3),
+            "plan_ahead_worst_step_ms": round(float(np.median(worst["plan_ahead"])), 2),  # a window slide
+            "speedup_frozen_vs_eager": round(float(np.median(m["plan_ahead_eager"] / m["plan_ahead"])), 2),
+            "speedup_vs_recompute": round(float(np.median(m["recompute"] / m["plan_ahead"])), 1)}
     result = dict(context=cfg.context, hidden=cfg.hidden_dim, layers=[cfg.n_encoder_layers, cfg.n_decoder_layers],
-                  rows=rows, goal_ms=1.0)
+                  rounds=args.rounds, rows=rows, goal_ms=1.0)
     save_result(RESULTS, result)
 
 

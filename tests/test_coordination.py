@@ -167,6 +167,31 @@ def test_follower_reading_the_leaders_plan_ahead_equals_the_step_by_step_one(use
             torch.testing.assert_close(ahead.step(plan[:, t]), stepwise.step(plan[:, t]), atol=1e-5, rtol=1e-5)
 
 
+def run_follower(follower: IncrementalFollower, plan: torch.Tensor) -> torch.Tensor:
+    follower.reset(torch.zeros(len(plan), 6))
+    with torch.no_grad():
+        return torch.stack([follower.step(plan[:, t]) for t in range(plan.shape[1])], 1)
+
+
+@pytest.mark.parametrize("use_graph", [True, False])
+def test_the_frozen_window_gives_the_eager_models_outputs_and_follows_its_weights(use_graph):
+    torch.manual_seed(0)
+    model = StructuredTransformer(tiny_config(use_graph=use_graph)).eval()
+    plan = torch.randn(2, 30, 6)  # the window slides twice; the last plan window is short
+    frozen_follower = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end])
+    eager = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end])
+    eager.frozen = None
+    assert frozen_follower.frozen is not None
+    torch.testing.assert_close(run_follower(frozen_follower, plan), run_follower(eager, plan), atol=1e-6, rtol=1e-6)
+    before = run_follower(IncrementalFollower(model, plan=lambda first, end: plan[:, first:end]), plan)
+    with torch.no_grad():
+        model.head.bias.add_(1.0)  # as an optimizer step or load_state_dict would: in place
+    after = run_follower(IncrementalFollower(model, plan=lambda first, end: plan[:, first:end]), plan)
+    assert not torch.allclose(before, after)
+    torch.testing.assert_close(after, run_follower(eager, plan), atol=1e-6, rtol=1e-6)
+    assert not any("frozen" in key for key in model.state_dict())
+
+
 def test_rollout_beyond_the_context_is_finite_and_autoregressive():
     model = StructuredTransformer(tiny_config()).eval()
     out = model.rollout(torch.randn(1, 50, 6), torch.zeros(1, 6))

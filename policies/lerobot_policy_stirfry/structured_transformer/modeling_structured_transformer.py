@@ -18,6 +18,7 @@ Everything works on mean/std-normalised poses (LeRobot's processor normalises `o
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 from typing import Callable
 
@@ -64,7 +65,7 @@ class CausalAttention(nn.Module):
 
     def __init__(self, hidden: int, heads: int, dropout: float, window: int):
         super().__init__()
-        self.heads, self.dropout, self.window = heads, dropout, window
+        self.heads, self.head_dim, self.dropout, self.window = heads, hidden // heads, dropout, window
         self.qkv = nn.Linear(hidden, 3 * hidden)
         self.out = nn.Linear(hidden, hidden)
         # row i: the additive mask of a query at window position i (0 on itself and earlier slots, -inf after),
@@ -76,7 +77,7 @@ class CausalAttention(nn.Module):
     def forward(self, x: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
         b, t, h = x.shape
         qkv = F.linear(x, self.qkv.weight, self.qkv.bias)  # functional: see FeedForward
-        q, k, v = qkv.view(b, t, 3, self.heads, h // self.heads).permute(2, 0, 3, 1, 4)
+        q, k, v = qkv.view(b, t, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
         dropout = self.dropout if self.training else 0.0
         if cache is None:
             y = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=dropout)
@@ -181,6 +182,7 @@ class StructuredTransformer(nn.Module):
         self.head = nn.Linear(h, POSE_DIM)
         # one row per window position: looked up per step instead of recomputed
         self.register_buffer("position_table", sinusoidal(torch.arange(cfg.context), h), persistent=False)
+        self.__dict__["_frozen"] = None
 
     def positions(self, length: int, at: Tensor | None) -> Tensor:
         """Position encodings of window positions `at` (cached steps) or 0..length-1."""
@@ -216,12 +218,74 @@ class StructuredTransformer(nn.Module):
         memory = write_window(cache, "memory", self.encode(left, cache, at), at, self.cfg.context, 1)
         return self.decode(right_in, memory, cache, at)
 
+    def frozen(self) -> "FrozenWindow":
+        """encode() and decode() of the follower's window, traced and frozen for this model's current weights."""
+        key = (tuple(p._version for p in self.parameters()), self.head.weight.device, self.head.weight.dtype)
+        if self._frozen is None or self._frozen.key != key:
+            self.__dict__["_frozen"] = FrozenWindow(self, key)  # not a submodule: no state_dict entry
+        return self._frozen
+
     @torch.no_grad()
     def rollout(self, left: Tensor, right_init: Tensor) -> Tensor:
         """Fully auto-regressive generation: (B, T, 6) left, (B, 6) right before t=0 -> (B, T, 6) right."""
         follower = IncrementalFollower(self, plan=lambda first, end: left[:, first:end])
         follower.reset(right_init)
         return torch.stack([follower.step(left[:, t]) for t in range(left.shape[1])], 1)
+
+
+class _Method(nn.Module):
+    """A model method as a module's forward, for torch.jit.trace."""
+
+    def __init__(self, model: StructuredTransformer, method: Callable):
+        super().__init__()
+        self.model, self.method = model, method
+
+    def forward(self, *args):
+        return self.method(self.model, *args)
+
+
+def _decode_window(model: StructuredTransformer, right_in: Tensor, memory: Tensor, at: Tensor,
+                   buffers: list[Tensor], names: list[tuple[str, str, str]]) -> Tensor:
+    cache: dict = {}
+    for (block, kind, key), buffer in zip(names, buffers):
+        cache.setdefault(block, {}).setdefault(kind, {})[key] = buffer
+    return model.decode(right_in, memory, cache, at)
+
+
+class FrozenWindow:
+    """The follower's hot path, `encode` over the plan and `decode` over the window cache, traced and frozen by
+    TorchScript (in 0.3 s): a step is some hundred tiny ops at batch 1, which the interpreter runs 1.5-1.8x faster
+    than Python does, outputs bit-identical (benchmarks/follower_latency.py). torch.compile gives the same after a
+    minute of compiling per process. TorchScript is deprecated, but it is in every torch lerobot 0.6 allows (< 2.12).
+    The window cache is a flat list of buffers (`new_cache`); traced shapes are dynamic in batch and length."""
+
+    def __init__(self, model: StructuredTransformer, key: tuple):
+        self.key, self.context = key, model.cfg.context
+        device, dtype, h = model.head.weight.device, model.head.weight.dtype, model.cfg.hidden_dim
+        memory, at = torch.zeros(1, self.context, h, device=device, dtype=dtype), torch.zeros(1, dtype=torch.long, device=device)
+        right_in = torch.zeros(1, 1, POSE_DIM, device=device, dtype=dtype)
+        scratch: dict = {}
+        with torch.no_grad():
+            model.decode(right_in, memory, scratch, at)  # discovers the cache's layout
+        self.names = [(block, kind, key) for block, kinds in scratch.items() for kind, keys in kinds.items() for key in keys]
+        self.shapes = [scratch[b][k][n].shape[1:] for b, k, n in self.names]
+        names = self.names
+        was_training = model.training
+        model.eval()
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # TorchScript's deprecation notice and its tracer's notes on constant sizes
+            self.encode = torch.jit.freeze(torch.jit.trace(
+                _Method(model, StructuredTransformer.encode).eval(), (memory[..., :POSE_DIM],), check_trace=False))
+            self.decode_window = torch.jit.freeze(torch.jit.trace(
+                _Method(model, lambda m, r, mem, a, bufs: _decode_window(m, r, mem, a, bufs, names)).eval(),
+                (right_in, memory, at, self.new_cache(1)), check_trace=False))
+        model.train(was_training)
+
+    def new_cache(self, batch: int) -> list[Tensor]:
+        return [torch.zeros(batch, *shape, device=self.key[1], dtype=self.key[2]) for shape in self.shapes]
+
+    def decode(self, right_in: Tensor, memory: Tensor, cache: list[Tensor], at: Tensor) -> Tensor:
+        return self.decode_window(right_in, memory, at, cache)
 
 
 class IncrementalFollower:
@@ -237,10 +301,15 @@ class IncrementalFollower:
 
     def __init__(self, model: StructuredTransformer, plan: Callable[[int, int], Tensor] | None = None):
         self.model, self.context, self.plan = model, model.cfg.context, plan
+        # with a plan, the window runs traced and frozen, unless the model is training (dropout)
+        self.frozen = model.frozen() if plan is not None and not model.training else None
 
     def reset(self, right_init: Tensor) -> None:
         self.left_hist, self.right_hist = [], [right_init]  # right_hist[t] = right pose before step t
-        self.cache, self.start, self.memory = {}, 0, None
+        self.cache, self.start, self.memory = self.new_cache(), 0, None
+
+    def new_cache(self) -> dict | list[Tensor]:
+        return {} if self.frozen is None else self.frozen.new_cache(len(self.right_hist[0]))
 
     def replanned(self) -> None:
         self.memory = None  # the window's encoder states are recomputed from the new plan at the next step
@@ -248,7 +317,8 @@ class IncrementalFollower:
     def window_memory(self) -> Tensor:
         """The encoder states of the window, from the plan."""
         if self.memory is None:
-            self.memory = self.model.encode(self.plan(self.start, self.start + self.context))
+            encode = self.model.encode if self.frozen is None else self.frozen.encode
+            self.memory = encode(self.plan(self.start, self.start + self.context))
         return self.memory
 
     def step(self, left_t: Tensor) -> Tensor:
@@ -256,7 +326,7 @@ class IncrementalFollower:
         n = len(self.left_hist) - self.start
         if n > self.context:  # slide: re-prime on the last half window
             self.start = len(self.left_hist) - self.context // 2
-            self.cache, self.memory = {}, None
+            self.cache, self.memory = self.new_cache(), None
             right_in = torch.stack(self.right_hist[self.start:len(self.left_hist)], 1)
             out = self.run(torch.stack(self.left_hist[self.start:], 1), right_in, 0)[:, -1]
         else:
@@ -269,7 +339,8 @@ class IncrementalFollower:
         if self.plan is None:
             return self.model(left, right_in, self.cache, start=position)
         at = torch.arange(position, position + right_in.shape[1], device=right_in.device)
-        return self.model.decode(right_in, self.window_memory(), self.cache, at)
+        decode = self.model.decode if self.frozen is None else self.frozen.decode
+        return decode(right_in, self.window_memory(), self.cache, at)
 
 
 def follower_loss(model: nn.Module, left: Tensor, right: Tensor, right_before: Tensor, gamma: float,
