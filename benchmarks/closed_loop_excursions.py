@@ -5,7 +5,9 @@ Spills are rare events: one episode more or less in 20 is noise. The share of cy
 (benchmarks/spill_hazard.py: 3 of 20 at a mean peak of 0.405, 8 of 20 at 0.459), measures the exposure with
 every cycle instead of every episode. Reads the files `stirfry-eval` writes (`--results` or `--out`); prints,
 per file and method, its success, spill episodes and final error, that share over cycles 2-12, the mean
-peak, and per content the mean of the last five peaks and the spill episodes.
+peak, and per content the mean of the last five peaks, the spill episodes and, for the closed loop, how far
+its camera measure of each feedback round lies above the simulator's maxima of the same cycles (the env's
+cycles, which the policy's scoring windows trail by a fraction of a cycle).
 
 Usage: python benchmarks/closed_loop_excursions.py benchmarks/results/closed_loop*.json [--zone 0.42]
 """
@@ -21,6 +23,19 @@ import numpy as np
 SPILL_ZONE = 0.42
 
 
+def camera_minus_simulator(row: dict) -> list[float]:
+    """Per feedback round: its measure (camera, the mean over the cycles scored with the current push) minus
+    the mean of the simulator's maxima of those cycles (LeaderLoop: a round scoring cycle c that changes the push
+    scores from cycle c + 3 on)."""
+    out, scored_from, peaks = [], 2, row["cycle_maxima"]  # peaks[k - 1]: cycle k
+    for r in row.get("feedback_rounds", []):
+        if r["measured"] is not None and r["cycle"] <= len(peaks):
+            out.append(r["measured"] - float(np.mean(peaks[scored_from - 1:r["cycle"]])))
+        if r["changed"]:
+            scored_from = r["cycle"] + 3
+    return out
+
+
 def excursions(rows: list[dict], zone: float) -> dict:
     peaks = [np.asarray(r["cycle_maxima"][1:]) for r in rows]  # cycle 1 starts from rest
     kinds = sorted({r["content"] for r in rows})
@@ -30,7 +45,9 @@ def excursions(rows: list[dict], zone: float) -> dict:
         by_content={k: dict(settled_peak=round(float(np.mean([np.mean(r["cycle_maxima"][-5:]) for r in rows
                                                                if r["content"] == k])), 3),
                             spill_episodes=sum(r["spilled_particles"] > 0 for r in rows if r["content"] == k),
-                            episodes=sum(r["content"] == k for r in rows))
+                            episodes=sum(r["content"] == k for r in rows),
+                            **({"camera_minus_simulator": round(float(np.mean(bias)), 4)} if (bias := [
+                                d for r in rows if r["content"] == k for d in camera_minus_simulator(r)]) else {}))
                     for k in kinds})
 
 
