@@ -6,6 +6,9 @@
   plan_ahead_eager  the same in eager PyTorch (the policy's path before the frozen window)
   incremental       cached keys/values, the encoder one step at a time (IncrementalFollower() without a plan)
   recompute         the baseline: the whole context window through the model every step
+  ff420, ff420_dec2 plan ahead, frozen, for smaller followers (random weights; not trained): a feed-forward
+                    half as wide, and that with 2 decoder layers instead of 3 (what a step costs per op vs
+                    per weight)
 
 The variants alternate in rounds in the same process, so that a noisy host slows them alike; a row is the
 median over rounds of each round's mean per step (window slides and plan encodings included), and the
@@ -16,6 +19,7 @@ Usage: python benchmarks/follower_latency.py [--rounds 7]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -50,6 +54,8 @@ def main() -> None:
                                       output_features={"action": PolicyFeature(FeatureType.ACTION, (12,))}, device="cpu")
     torch.manual_seed(0)
     model = StructuredTransformer(cfg).eval()
+    smaller = {name: StructuredTransformer(dataclasses.replace(cfg, **change)).eval() for name, change in
+               dict(ff420=dict(feedforward_dim=420), ff420_dec2=dict(feedforward_dim=420, n_decoder_layers=2)).items()}
     left = torch.randn(1, STEPS, 6)
     plan = lambda first, end: left[:, first:end]  # noqa: E731
 
@@ -70,7 +76,8 @@ def main() -> None:
     variants = dict(plan_ahead=lambda x: step_times_ms(IncrementalFollower(model, plan=plan), x),
                     plan_ahead_eager=lambda x: step_times_ms(eager_plan_ahead(), x),
                     incremental=lambda x: step_times_ms(IncrementalFollower(model), x),
-                    recompute=recompute)
+                    recompute=recompute,
+                    **{name: (lambda x, m=m: step_times_ms(IncrementalFollower(m, plan=plan), x)) for name, m in smaller.items()})
     rows = {}
     for threads in (1, 2):
         torch.set_num_threads(threads)
