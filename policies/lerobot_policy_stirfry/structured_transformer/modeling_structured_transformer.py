@@ -254,24 +254,23 @@ def _decode_window(model: StructuredTransformer, right_in: Tensor, memory: Tenso
 
 class FrozenWindow:
     """The follower's hot path, `encode` over the plan and `decode` over the window cache, traced and frozen by
-    TorchScript (in 0.3 s): a step is some hundred tiny ops at batch 1, which the interpreter runs 1.5-1.8x faster
-    than Python does, outputs bit-identical (benchmarks/follower_latency.py). torch.compile gives the same after a
-    minute of compiling per process. TorchScript is deprecated, but it is in every torch lerobot 0.6 allows (< 2.12).
-    The window cache is a flat list of buffers (`new_cache`); traced shapes are dynamic in batch and length."""
+    TorchScript (in 0.3 s): a step is some hundred tiny ops at batch 1, which the interpreter runs about 1.6x
+    faster than Python does, with the same outputs (benchmarks/follower_latency.py). torch.compile gives as much
+    after a minute of compiling per process. TorchScript is deprecated, but it is in every torch lerobot 0.6
+    allows (< 2.12). The window cache is a flat list of buffers (`new_cache`); the traced shapes are dynamic in
+    batch and length."""
 
     def __init__(self, model: StructuredTransformer, key: tuple):
-        self.key, self.context = key, model.cfg.context
-        device, dtype, h = model.head.weight.device, model.head.weight.dtype, model.cfg.hidden_dim
-        memory, at = torch.zeros(1, self.context, h, device=device, dtype=dtype), torch.zeros(1, dtype=torch.long, device=device)
-        right_in = torch.zeros(1, 1, POSE_DIM, device=device, dtype=dtype)
+        self.key, (_, self.device, self.dtype) = key, key
+        memory = torch.zeros(1, model.cfg.context, model.cfg.hidden_dim, device=self.device, dtype=self.dtype)
+        right_in = torch.zeros(1, 1, POSE_DIM, device=self.device, dtype=self.dtype)
+        at = torch.zeros(1, dtype=torch.long, device=self.device)
         scratch: dict = {}
         with torch.no_grad():
             model.decode(right_in, memory, scratch, at)  # discovers the cache's layout
-        self.names = [(block, kind, key) for block, kinds in scratch.items() for kind, keys in kinds.items() for key in keys]
-        self.shapes = [scratch[b][k][n].shape[1:] for b, k, n in self.names]
-        names = self.names
-        was_training = model.training
-        model.eval()
+        names = [(block, kind, name) for block, kinds in scratch.items() for kind, buffers in kinds.items() for name in buffers]
+        self.shapes = [scratch[b][k][n].shape[1:] for b, k, n in names]
+        was_training = model.training  # tracing runs the model in eval mode (no dropout)
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # TorchScript's deprecation notice and its tracer's notes on constant sizes
             self.encode = torch.jit.freeze(torch.jit.trace(
@@ -282,7 +281,7 @@ class FrozenWindow:
         model.train(was_training)
 
     def new_cache(self, batch: int) -> list[Tensor]:
-        return [torch.zeros(batch, *shape, device=self.key[1], dtype=self.key[2]) for shape in self.shapes]
+        return [torch.zeros(batch, *shape, device=self.device, dtype=self.dtype) for shape in self.shapes]
 
     def decode(self, right_in: Tensor, memory: Tensor, cache: list[Tensor], at: Tensor) -> Tensor:
         return self.decode_window(right_in, memory, at, cache)
