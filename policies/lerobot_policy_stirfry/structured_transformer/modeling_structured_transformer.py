@@ -244,8 +244,9 @@ class _Method(nn.Module):
         return self.method(self.model, *args)
 
 
-def _decode_window(model: StructuredTransformer, right_in: Tensor, memory: Tensor, at: Tensor,
-                   buffers: list[Tensor], names: list[tuple[str, str, str]]) -> Tensor:
+def _decode_window(model: StructuredTransformer, right_in: Tensor, memory: Tensor, buffers: list[Tensor], at: Tensor,
+                   names: list[tuple[str, str, str]]) -> Tensor:
+    """model.decode with the window cache given as the flat `buffers` (a traced function takes no dicts)."""
     cache: dict = {}
     for (block, kind, key), buffer in zip(names, buffers):
         cache.setdefault(block, {}).setdefault(kind, {})[key] = buffer
@@ -261,7 +262,8 @@ class FrozenWindow:
     batch and length."""
 
     def __init__(self, model: StructuredTransformer, key: tuple):
-        self.key, (_, self.device, self.dtype) = key, key
+        self.key = key
+        _, self.device, self.dtype = key
         memory = torch.zeros(1, model.cfg.context, model.cfg.hidden_dim, device=self.device, dtype=self.dtype)
         right_in = torch.zeros(1, 1, POSE_DIM, device=self.device, dtype=self.dtype)
         at = torch.zeros(1, dtype=torch.long, device=self.device)
@@ -275,16 +277,14 @@ class FrozenWindow:
             warnings.simplefilter("ignore")  # TorchScript's deprecation notice and its tracer's notes on constant sizes
             self.encode = torch.jit.freeze(torch.jit.trace(
                 _Method(model, StructuredTransformer.encode).eval(), (memory[..., :POSE_DIM],), check_trace=False))
-            self.decode_window = torch.jit.freeze(torch.jit.trace(
-                _Method(model, lambda m, r, mem, a, bufs: _decode_window(m, r, mem, a, bufs, names)).eval(),
-                (right_in, memory, at, self.new_cache(1)), check_trace=False))
+            # decode(right_in, memory, cache, at), as model.decode, with the cache from new_cache()
+            self.decode = torch.jit.freeze(torch.jit.trace(
+                _Method(model, lambda m, r, mem, bufs, a: _decode_window(m, r, mem, bufs, a, names)).eval(),
+                (right_in, memory, self.new_cache(1), at), check_trace=False))
         model.train(was_training)
 
     def new_cache(self, batch: int) -> list[Tensor]:
         return [torch.zeros(batch, *shape, device=self.device, dtype=self.dtype) for shape in self.shapes]
-
-    def decode(self, right_in: Tensor, memory: Tensor, cache: list[Tensor], at: Tensor) -> Tensor:
-        return self.decode_window(right_in, memory, at, cache)
 
 
 class IncrementalFollower:
