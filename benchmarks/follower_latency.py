@@ -59,11 +59,6 @@ def main() -> None:
     left = torch.randn(1, STEPS, 6)
     plan = lambda first, end: left[:, first:end]  # noqa: E731
 
-    def eager_plan_ahead() -> IncrementalFollower:
-        follower = IncrementalFollower(model, plan=plan)
-        follower.frozen = None
-        return follower
-
     def recompute(_: torch.Tensor) -> np.ndarray:
         right = torch.zeros(1, cfg.context, 6)
         times = []
@@ -74,7 +69,7 @@ def main() -> None:
         return np.array(times) * 1e3
 
     variants = dict(plan_ahead=lambda x: step_times_ms(IncrementalFollower(model, plan=plan), x),
-                    plan_ahead_eager=lambda x: step_times_ms(eager_plan_ahead(), x),
+                    plan_ahead_eager=lambda x: step_times_ms(IncrementalFollower(model, plan=plan, frozen=False), x),
                     incremental=lambda x: step_times_ms(IncrementalFollower(model), x),
                     recompute=recompute,
                     **{name: (lambda x, m=m: step_times_ms(IncrementalFollower(m, plan=plan), x)) for name, m in smaller.items()})

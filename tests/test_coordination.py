@@ -179,8 +179,8 @@ def test_the_frozen_window_gives_the_eager_models_outputs_and_follows_its_weight
     model = StructuredTransformer(tiny_config(use_graph=use_graph)).eval()
     plan = torch.randn(2, 30, 6)  # the window slides twice; the last plan window is short
     frozen_follower = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end])
-    eager = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end])
-    eager.frozen = None
+    eager = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end], frozen=False)
+    assert eager.frozen is None
     assert frozen_follower.frozen is not None
     torch.testing.assert_close(run_follower(frozen_follower, plan), run_follower(eager, plan), atol=1e-6, rtol=1e-6)
     before = run_follower(IncrementalFollower(model, plan=lambda first, end: plan[:, first:end]), plan)

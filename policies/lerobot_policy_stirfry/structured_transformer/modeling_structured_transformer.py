@@ -298,10 +298,12 @@ class IncrementalFollower:
     costs the decoder alone. Call `replanned()` when the plan changes from the current step on; `step`'s
     left pose must be the plan's."""
 
-    def __init__(self, model: StructuredTransformer, plan: Callable[[int, int], Tensor] | None = None):
+    def __init__(self, model: StructuredTransformer, plan: Callable[[int, int], Tensor] | None = None,
+                 frozen: bool = True):
         self.model, self.context, self.plan = model, model.cfg.context, plan
-        # with a plan, the window runs traced and frozen, unless the model is training (dropout)
-        self.frozen = model.frozen() if plan is not None and not model.training else None
+        # with a plan, the window runs traced and frozen (FrozenWindow), unless the model is training (dropout);
+        # frozen=False keeps it eager (the latency benchmark's baseline)
+        self.frozen = model.frozen() if frozen and plan is not None and not model.training else None
 
     def reset(self, right_init: Tensor) -> None:
         self.left_hist, self.right_hist = [], [right_init]  # right_hist[t] = right pose before step t
