@@ -18,8 +18,9 @@ output is discarded.
 Writes benchmarks/results/coordination.json, benchmarks/results/coordination_test_rollouts.npz, the test
 rollout plot benchmarks/results/coordination_test_rollout.png and the loss curves in outputs/coordination/.
 `--models` retrains only the listed models and keeps the others' results from the
-previous run.   Usage: python benchmarks/coordination.py [--demos 3 --epochs 20 --seed 0]
-                              [--act CKPT --act-dataset DIR]
+previous run. `--set FIELD=VALUE` changes a structured_transformer config field of both Transformers (an
+ablation; give it its own `--results DIR`).   Usage: python benchmarks/coordination.py [--demos 3 --epochs 20
+--seed 0] [--act CKPT --act-dataset DIR] [--set feedforward_dim=420 --results outputs/coordination_ff420]
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from lerobot_policy_stirfry.metrics import aligned_rmse, ndtw
 from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
 from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformer
 from lerobot_policy_stirfry.training import RIGHT, Episode, Normaliser, TrainConfig, generate, train_follower
+from stirfry_eval.evaluate import parse_overrides
 from stirfry_datasets import demonstrator
 from stirfry_datasets.cli import PAPER_SPLITS
 
@@ -99,9 +101,9 @@ def act_rollouts(checkpoint: Path, dataset: Path, test: list[Episode]) -> tuple[
     return out, sum(p.numel() for p in policy.parameters())
 
 
-def models(seed: int):
+def models(seed: int, changes: dict):
     feats = dict(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (12,))},
-                 output_features={"action": PolicyFeature(FeatureType.ACTION, (12,))}, device="cpu")
+                 output_features={"action": PolicyFeature(FeatureType.ACTION, (12,))}, device="cpu", **changes)
     torch.manual_seed(seed)
     yield "structured_transformer", StructuredTransformer(StructuredTransformerConfig(**feats))
     torch.manual_seed(seed)
@@ -110,13 +112,13 @@ def models(seed: int):
     yield "lstm_seq2seq", LSTMSeq2Seq()
 
 
-def plot(histories: dict, rollouts: dict, test: list[Episode]) -> None:
+def plot(histories: dict, rollouts: dict, test: list[Episode], results: Path, curves: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    PLOTS.mkdir(parents=True, exist_ok=True)
+    curves.mkdir(parents=True, exist_ok=True)
     if histories:  # (a run that retrains nothing keeps the previous loss curves)
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
         for name, h in histories.items():
@@ -126,7 +128,7 @@ def plot(histories: dict, rollouts: dict, test: list[Episode]) -> None:
         axes[1].set(xlabel="epoch", ylabel="validation nDTW (auto-regressive)", yscale="log")
         axes[1].legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(PLOTS / "loss_curves.png", dpi=120)
+        fig.savefig(curves / "loss_curves.png", dpi=120)
         plt.close(fig)
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     t = np.arange(len(test[0].right)) * 0.02
@@ -138,7 +140,7 @@ def plot(histories: dict, rollouts: dict, test: list[Episode]) -> None:
     axes[0].legend(fontsize=7, ncol=4)
     axes[-1].set_xlabel("time [s] (test split, scale 0.85, fully generated)")
     fig.tight_layout()
-    fig.savefig(RESULTS / "coordination_test_rollout.png", dpi=100)  # committed: the README shows it
+    fig.savefig(results / "coordination_test_rollout.png", dpi=100)  # committed: the README shows it
     plt.close(fig)
 
 
@@ -152,15 +154,22 @@ def main() -> None:
     parser.add_argument("--models", default="structured_transformer,vanilla_transformer,lstm_seq2seq,act")
     parser.add_argument("--act", type=Path, help="ACT checkpoint: stock lerobot-train on --act-dataset's train split")
     parser.add_argument("--act-dataset", type=Path, help="stirfry-data generate --demos D --cycles C --seed S")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                        help="a structured_transformer config field for both Transformers (repeatable)")
+    parser.add_argument("--results", type=Path, default=RESULTS, help="where the json, npz and plot go")
     args = parser.parse_args()
+    changes = {name: type(getattr(StructuredTransformerConfig, name))(value)  # 420.0 -> 420 for an int field
+               for name, value in parse_overrides(parser, args.overrides)}
+    results_dir = args.results
+    results_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(2)
     wanted = set(args.models.split(","))
     split = episodes_by_split(args.demos, args.cycles, args.seed)
     norm = Normaliser.fit(split["train"])
     cfg = TrainConfig(epochs=args.epochs, stride=args.stride, seed=args.seed)
-    previous = json.loads((RESULTS / "coordination.json").read_text()) if (RESULTS / "coordination.json").exists() else {}
+    previous = json.loads((results_dir / "coordination.json").read_text()) if (results_dir / "coordination.json").exists() else {}
     kept = {k: v for k, v in previous.get("models", {}).items() if k not in wanted}
-    old_arrays = dict(np.load(RESULTS / "coordination_test_rollouts.npz")) if kept else {}
+    old_arrays = dict(np.load(results_dir / "coordination_test_rollouts.npz")) if kept else {}
     results, histories, rollouts = {}, {}, {}
 
     def score(name: str, row: dict, generated: dict[str, list[np.ndarray]]) -> None:
@@ -173,7 +182,7 @@ def main() -> None:
         results[name] = row
         print(name, row)
 
-    for name, model in models(args.seed):
+    for name, model in models(args.seed, changes):
         if name not in wanted:
             continue
         hist = train_follower(model, split["train"], split["val"], norm, cfg, desc=name)
@@ -199,15 +208,18 @@ def main() -> None:
         stride=cfg.stride, splits={k: len(v) for k, v in split.items()}, paper_ndtw=PAPER_NDTW, goal_ndtw=0.001,
         floor_ndtw=round(floor(args.demos, args.cycles, args.seed, norm), 6), models=results,
         command=f"python benchmarks/coordination.py --demos {args.demos} --epochs {args.epochs} --seed {args.seed}"
-                + (f" --act {args.act} --act-dataset {args.act_dataset}" if args.act else ""))
-    save_result(RESULTS / "coordination.json", result)
+                + (f" --act {args.act} --act-dataset {args.act_dataset}" if args.act else "")
+                + "".join(f" --set {item}" for item in args.overrides)
+                + (f" --results {results_dir}" if results_dir != RESULTS else ""),
+        config_changes=changes)
+    save_result(results_dir / "coordination.json", result)
     arrays = dict(lo=norm.lo, hi=norm.hi)  # episodes differ in length: one array per episode and model
     for i, e in enumerate(split["test"]):
         arrays[f"left_{i}"], arrays[f"right_truth_{i}"] = e.left, e.right
         for k, v in rollouts.items():
             arrays[f"right_{k}_{i}"] = v[i]
-    np.savez_compressed(RESULTS / "coordination_test_rollouts.npz", **arrays)
-    plot(histories, rollouts, split["test"])
+    np.savez_compressed(results_dir / "coordination_test_rollouts.npz", **arrays)
+    plot(histories, rollouts, split["test"], results_dir, PLOTS if results_dir == RESULTS else results_dir)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,8 @@
 
 The variants alternate in rounds in the same process, so that a noisy host slows them alike; a row is the
 median over rounds of each round's mean per step (window slides and plan encodings included), and the
-ratios are taken within rounds.   Writes benchmarks/results/follower_latency.json.
+ratios are taken within rounds. Also reported: the median step (one without a window slide) and the worst
+one (a slide).   Writes benchmarks/results/follower_latency.json.
 Usage: python benchmarks/follower_latency.py [--rounds 7]
 """
 
@@ -78,16 +79,19 @@ def main() -> None:
         torch.set_num_threads(threads)
         means = {name: [] for name in variants}
         worst = {name: [] for name in variants}
+        typical = {name: [] for name in variants}
         with torch.inference_mode():
             for _ in range(args.rounds):
                 for name, run in variants.items():
                     times = run(left)
                     means[name].append(times.mean())
                     worst[name].append(times.max())
+                    typical[name].append(np.median(times))
         m = {name: np.array(v) for name, v in means.items()}
         rows[f"{threads} thread(s)"] = {
             **{f"{name}_ms_per_step": round(float(np.median(v)), 3) for name, v in m.items()},
             "plan_ahead_ms_per_step_best_round": round(float(m["plan_ahead"].min()), 3),
+            "plan_ahead_median_step_ms": round(float(np.median(typical["plan_ahead"])), 3),  # no slide
             "plan_ahead_worst_step_ms": round(float(np.median(worst["plan_ahead"])), 2),  # a window slide
             "speedup_frozen_vs_eager": round(float(np.median(m["plan_ahead_eager"] / m["plan_ahead"])), 2),
             "speedup_vs_recompute": round(float(np.median(m["recompute"] / m["plan_ahead"])), 1)}

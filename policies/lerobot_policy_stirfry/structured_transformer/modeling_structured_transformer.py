@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import warnings
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import torch
@@ -59,22 +59,25 @@ def sinusoidal(positions: Tensor, dim: int) -> Tensor:
     return torch.stack([angles.sin(), angles.cos()], -1).flatten(-2)[:, :dim]
 
 
+class Steps(NamedTuple):
+    """The window positions of the steps a cached call runs (`index`) and their rows of the window's additive
+    causal mask (`mask`), looked up once per call (StructuredTransformer.steps) rather than in every attention."""
+
+    index: Tensor
+    mask: Tensor
+
+
 class CausalAttention(nn.Module):
-    """Multi-head causal attention. Incremental decoding passes `cache` (a dict) and `at`, the window positions
-    of the new steps: their keys/values join the window's in the cache (`write_window`)."""
+    """Multi-head causal attention. Incremental decoding passes `cache` (a dict) and `at`, the window steps
+    of the new inputs: their keys/values join the window's in the cache (`write_window`)."""
 
     def __init__(self, hidden: int, heads: int, dropout: float, window: int):
         super().__init__()
         self.heads, self.head_dim, self.dropout, self.window = heads, hidden // heads, dropout, window
         self.qkv = nn.Linear(hidden, 3 * hidden)
         self.out = nn.Linear(hidden, hidden)
-        # row i: the additive mask of a query at window position i (0 on itself and earlier slots, -inf after),
-        # looked up per step rather than rebuilt in every attention call of the hot path
-        later = torch.ones(window, window, dtype=torch.bool).triu(1)
-        self.register_buffer("window_mask", torch.zeros(window, window).masked_fill(later, float("-inf")),
-                             persistent=False)
 
-    def forward(self, x: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
+    def forward(self, x: Tensor, cache: dict | None = None, at: Steps | None = None) -> Tensor:
         b, t, h = x.shape
         qkv = F.linear(x, self.qkv.weight, self.qkv.bias)  # functional: see FeedForward
         q, k, v = qkv.view(b, t, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
@@ -82,8 +85,9 @@ class CausalAttention(nn.Module):
         if cache is None:
             y = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=dropout)
         else:
-            k, v = write_window(cache, "k", k, at, self.window, 2), write_window(cache, "v", v, at, self.window, 2)
-            y = F.scaled_dot_product_attention(q, k, v, attn_mask=self.window_mask[at], dropout_p=dropout)
+            k = write_window(cache, "k", k, at.index, self.window, 2)
+            v = write_window(cache, "v", v, at.index, self.window, 2)
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=at.mask, dropout_p=dropout)
         return F.linear(y.transpose(1, 2).reshape(b, t, h), self.out.weight, self.out.bias)
 
 
@@ -120,7 +124,7 @@ class EncoderBlock(nn.Module):
         self.ffn = FeedForward(h, cfg.feedforward_dim, cfg.dropout)
         self.drop = nn.Dropout(cfg.dropout)
 
-    def forward(self, x: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
+    def forward(self, x: Tensor, cache: dict | None = None, at: Steps | None = None) -> Tensor:
         x = x + self.drop(self.attn(self.ln1(x), cache, at))
         return x + self.ffn(self.ln2(x))
 
@@ -156,15 +160,15 @@ class DecoderBlock(nn.Module):
         self.ffn = FeedForward(h, cfg.feedforward_dim, cfg.dropout)
         self.drop = nn.Dropout(cfg.dropout)
 
-    def forward(self, y: Tensor, memory: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
-        """memory: the encoder states aligned with y's steps (cache None) or of the whole window (with cache:
-        y's steps are at window positions `at`)."""
+    def forward(self, y: Tensor, memory: Tensor, cache: dict | None = None, at: Steps | None = None) -> Tensor:
+        """memory: the encoder states aligned with y's steps (graph), or (vanilla) of the same steps without
+        cache and of the whole window with it."""
         y = y + self.drop(self.self_attn(self.ln1(y), None if cache is None else cache.setdefault("self", {}), at))
         if self.graph is not None:
-            g = self.graph(memory if cache is None else memory.index_select(1, at), self.ln2(y))
+            g = self.graph(memory, self.ln2(y))
             y = y + self.drop(self.cross(g, None if cache is None else cache.setdefault("cross", {}), at))
         else:  # vanilla: queries from the decoder, keys/values from the (causal) encoder states so far
-            steps = torch.arange(y.shape[1], device=y.device) if at is None else at
+            steps = torch.arange(y.shape[1], device=y.device) if at is None else at.index
             hidden = torch.arange(memory.shape[1], device=y.device) > steps[:, None]  # later encoder states
             y = y + self.drop(self.cross(self.ln2(y), memory, memory, attn_mask=hidden, need_weights=False)[0])
         return y + self.ffn(self.ln3(y))
@@ -180,9 +184,16 @@ class StructuredTransformer(nn.Module):
         self.decoder = nn.ModuleList(DecoderBlock(cfg) for _ in range(cfg.n_decoder_layers))
         self.ln_enc, self.ln_dec = nn.LayerNorm(h), nn.LayerNorm(h)
         self.head = nn.Linear(h, POSE_DIM)
-        # one row per window position: looked up per step instead of recomputed
+        # one row per window position, looked up per step instead of recomputed: the position encodings, and
+        # the additive causal masks (0 on the position itself and earlier slots, -inf after)
         self.register_buffer("position_table", sinusoidal(torch.arange(cfg.context), h), persistent=False)
+        later = torch.ones(cfg.context, cfg.context, dtype=torch.bool).triu(1)
+        self.register_buffer("window_mask", torch.zeros(cfg.context, cfg.context).masked_fill(later, float("-inf")),
+                             persistent=False)
         self.__dict__["_frozen"] = None
+
+    def steps(self, index: Tensor) -> Steps:
+        return Steps(index, self.window_mask[index])
 
     def positions(self, length: int, at: Tensor | None) -> Tensor:
         """Position encodings of window positions `at` (cached steps) or 0..length-1."""
@@ -196,16 +207,20 @@ class StructuredTransformer(nn.Module):
         """(B, T, 6) normalised left poses -> (B, T, h) encoder states (causal: state t sees left <= t).
         With `cache`, the T steps are at window positions `at` and continue the cached ones."""
         x = self.left_embed(left) + self.positions(left.shape[1], at)
+        steps = None if at is None else self.steps(at)
         for i, block in enumerate(self.encoder):
-            x = block(x, None if cache is None else cache.setdefault(f"enc{i}", {}), at)
+            x = block(x, None if cache is None else cache.setdefault(f"enc{i}", {}), steps)
         return self.ln_enc(x)
 
     def decode(self, right_in: Tensor, memory: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
         """right_in (B, T, 6), right_in[:, t] the right pose before step t -> the predicted right poses (B, T, 6).
         memory: the encoder states of the same T steps, or with `cache` of the window (B, >= at[-1] + 1, h)."""
         y = self.right_embed(right_in) + self.positions(right_in.shape[1], at)
+        steps = None if at is None else self.steps(at)
+        if at is not None and self.cfg.use_graph:
+            memory = memory.index_select(1, at)  # the graph reads each step's own encoder state: gathered once
         for i, block in enumerate(self.decoder):
-            y = block(y, memory, None if cache is None else cache.setdefault(f"dec{i}", {}), at)
+            y = block(y, memory, None if cache is None else cache.setdefault(f"dec{i}", {}), steps)
         return self.head(self.ln_dec(y))
 
     def forward(self, left: Tensor, right_in: Tensor, cache: dict | None = None, start: int = 0) -> Tensor:
@@ -308,6 +323,7 @@ class IncrementalFollower:
     def reset(self, right_init: Tensor) -> None:
         self.left_hist, self.right_hist = [], [right_init]  # right_hist[t] = right pose before step t
         self.cache, self.start, self.memory = self.new_cache(), 0, None
+        self.window_positions = torch.arange(self.context, device=right_init.device)
 
     def new_cache(self) -> dict | list[Tensor]:
         return {} if self.frozen is None else self.frozen.new_cache(len(self.right_hist[0]))
@@ -339,7 +355,7 @@ class IncrementalFollower:
         """The model on T new steps from window position `position`, continuing the cache."""
         if self.plan is None:
             return self.model(left, right_in, self.cache, start=position)
-        at = torch.arange(position, position + right_in.shape[1], device=right_in.device)
+        at = self.window_positions[position:position + right_in.shape[1]]
         decode = self.model.decode if self.frozen is None else self.frozen.decode
         return decode(right_in, self.window_memory(), self.cache, at)
 
