@@ -6,9 +6,9 @@
   plan_ahead_eager  the same in eager PyTorch (the policy's path before the frozen window)
   incremental       cached keys/values, the encoder one step at a time (IncrementalFollower() without a plan)
   recompute         the baseline: the whole context window through the model every step
-  ff420, ff420_dec2 plan ahead, frozen, for smaller followers (random weights; not trained): a feed-forward
-                    half as wide, and that with 2 decoder layers instead of 3 (what a step costs per op vs
-                    per weight)
+  ff840, dec2       plan ahead, frozen, for other followers (random weights; not trained): the feed-forward of
+                    4h = 840 (the default until 2026-12-16; 2h = 420 now), and 2 decoder layers instead of 3
+                    (what a step costs per op vs per weight)
 
 The variants alternate in rounds in the same process, so that a noisy host slows them alike; a row is the
 median over rounds of each round's mean per step (window slides and plan encodings included), and the
@@ -56,7 +56,7 @@ def main() -> None:
     torch.manual_seed(0)
     model = StructuredTransformer(cfg).eval()
     smaller = {name: StructuredTransformer(dataclasses.replace(cfg, **change)).eval() for name, change in
-               dict(ff420=dict(feedforward_dim=420), ff420_dec2=dict(feedforward_dim=420, n_decoder_layers=2)).items()}
+               dict(ff840=dict(feedforward_dim=840), dec2=dict(n_decoder_layers=2)).items()}
     left = torch.randn(1, STEPS, 6)
     plan = lambda first, end: left[:, first:end]  # noqa: E731
 

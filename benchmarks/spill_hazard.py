@@ -2,7 +2,9 @@
 
 The scripted a/b/c/d motion for 12 cycles (an evaluation episode's length) on the same N randomised contents
 as `stirfry-eval` draws them (type in turn, portion 150-250 grains' volume, properties from the env seed),
-for several push amplitudes and pull-back durations. The pull back drives the displacement: the wok brakes at
+for several push amplitudes and pull-back durations, with the spatula at the scripted height and raised
+(`lift`, world z: the policy's `spatula_clearance`), all the time or for the push only (raised over the pull
+back before it, lowered over the tilt after it). The pull back drives the displacement: the wok brakes at
 its end and throws the content against the back wall, where a particle sometimes climbs over the rim. A
 slower pull back brakes more gently, so it is run with a longer push too, to compare at equal displacement.
 Reports per variant the mean per-cycle maximum delta (simulator, cycles 3-12), the episodes that spilled
@@ -27,8 +29,11 @@ from bench_common import save_result
 RESULTS = Path(__file__).parent / "results" / "spill_hazard.json"
 SEED = 7  # not stirfry-eval's seed 0: these contents are not the ones its table reports
 CYCLES = 12
-# (push [m], pull-back duration [s]); the scripted default is (0.11, 0.30)
-VARIANTS = ((0.10, 0.30), (0.12, 0.30), (0.14, 0.30), (0.14, 0.45), (0.18, 0.45))
+# (push [m], pull-back duration [s], spatula lift [m], when it is lifted); the scripted default is (0.11, 0.30, 0)
+VARIANTS = ((0.10, 0.30, 0.0, "always"), (0.12, 0.30, 0.0, "always"), (0.14, 0.30, 0.0, "always"),
+            (0.14, 0.45, 0.0, "always"), (0.18, 0.45, 0.0, "always"),
+            (0.12, 0.30, 0.02, "always"), (0.14, 0.30, 0.02, "always"), (0.14, 0.30, 0.04, "always"),
+            (0.12, 0.30, 0.02, "push"), (0.14, 0.30, 0.02, "push"))
 REACH_WARNING = 0.97  # outermost particle / rim radius: where the camera's analysed interior ends
 
 
@@ -39,18 +44,39 @@ def shape(push: float, pull_back: float):
     return CycleShape(push=push, durations=(*default.durations[:2], pull_back))
 
 
+def lift_profile(phase: np.ndarray, when: str) -> np.ndarray:
+    """(T,) fraction of the lift per step: 1 throughout ("always"), or for the push only ("push": raised along
+    a minimum-jerk ramp over each pull back, held through the next push, lowered over its tilt)."""
+    from stirfry_tasks.motions import min_jerk
+
+    if when == "always":
+        return np.ones(len(phase))
+    lift = np.zeros(len(phase))
+    edges = np.flatnonzero(np.diff(phase) != 0) + 1
+    for s, e in zip(np.r_[0, edges], np.r_[edges, len(phase)]):
+        ramp = min_jerk(np.arange(1, e - s + 1) / (e - s))
+        if phase[s] == 3:    # pull back d
+            lift[s:e] = ramp
+        elif phase[s] == 1:  # push b: lifted after a pull back (not the first, from rest)
+            lift[s:e] = lift[s - 1] if s > 0 else 0.0
+        elif phase[s] == 2:  # tilt c
+            lift[s:e] = lift[s - 1] * (1 - ramp)
+    return lift
+
+
 def episode(job) -> dict:
-    (push, pull_back), content = job
+    (push, pull_back, lift, when), content = job
     from stirfry_eval.rollout import run
     from stirfry_tasks.motions import scripted_stir_fry
 
-    actions, *_ = scripted_stir_fry(n_cycles=CYCLES, shape=shape(push, pull_back))
+    actions, phase, _ = scripted_stir_fry(n_cycles=CYCLES, shape=shape(push, pull_back))
+    actions[:, 8] += lift * lift_profile(phase, when)  # the spatula's world z
     r = run(actions, seed=content.seed, content=content.kind, num_particles=content.particles)
     cycle, spill, reach = np.array(r.cycle), np.array(r.spill), np.array(r.reach)
     # the outermost particle's reach before anything spilled: over cycles 2.. up to the one before the first spill
     last = int(cycle[np.argmax(spill > 0)]) - 1 if spill[-1] > 0 else CYCLES
     before = (cycle >= 2) & (cycle <= last)
-    return dict(variant=(push, pull_back), kind=content.kind, spilled=r.spill[-1],
+    return dict(variant=(push, pull_back, lift, when), kind=content.kind, spilled=r.spill[-1],
                 delta=float(np.mean(r.cycle_maxima[2:])),
                 reach_before_spill=float(reach[before].max()) if before.any() else None)
 
@@ -92,11 +118,11 @@ def main() -> None:
     with ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"), initializer=_one_thread) as pool:
         rows = list(tqdm(pool.map(episode, jobs), total=len(jobs), desc="episodes", unit="ep"))
     table = []
-    for push, pull_back in VARIANTS:
-        mine = [r for r in rows if r["variant"] == (push, pull_back)]
+    for push, pull_back, lift, when in VARIANTS:
+        mine = [r for r in rows if r["variant"] == (push, pull_back, lift, when)]
         spilled = sum(r["spilled"] > 0 for r in mine)
         ci = binomtest(spilled, len(mine)).proportion_ci(0.95, method="wilson")
-        table.append(dict(push_m=push, pull_back_s=pull_back, peak_braking_m_s2=round(peak_braking(push, pull_back), 1),
+        table.append(dict(push_m=push, pull_back_s=pull_back, spatula_lift_m=lift, lifted=when, peak_braking_m_s2=round(peak_braking(push, pull_back), 1),
                           mean_cycle_max_delta=round(float(np.mean([r["delta"] for r in mine])), 3),
                           spill_episodes=spilled, episodes=len(mine),
                           spill_episodes_pc_ci95=[round(100 * ci.low, 1), round(100 * ci.high, 1)],
@@ -104,7 +130,7 @@ def main() -> None:
                           spill_episodes_by_content={k: sum(r["spilled"] > 0 for r in mine if r["kind"] == k)
                                                      for k in sorted({r["kind"] for r in mine})},
                           **reach_summary(mine)))
-    save_result(RESULTS, dict(motion=f"scripted_stir_fry(n_cycles={CYCLES}), push and pull-back duration varied",
+    save_result(RESULTS, dict(motion=f"scripted_stir_fry(n_cycles={CYCLES}), push, pull-back duration and spatula lift varied",
                               contents=args.contents, seed=SEED, variants=table))
 
 

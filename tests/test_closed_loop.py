@@ -153,6 +153,24 @@ def test_frames_without_the_wok_hold_the_push_and_are_flagged():
     np.testing.assert_allclose(lefts, held, atol=1e-6)  # float32 actions
 
 
+def test_spatula_clearance_raises_the_commanded_spatula_and_nothing_else():
+    policy, demo = closed_loop_policy()
+    policy.config.feedback = False
+    state = torch.tensor((demo.actions[0] - policy.state_mean.numpy()) / policy.state_std.numpy(), dtype=torch.float32)[None]
+
+    def spatula(clearance):
+        policy.config.spatula_clearance = clearance
+        policy.reset()
+        actions = torch.cat([policy.select_action({"observation.state": state}) for _ in range(40)])
+        return policy.unnormalise(actions[:, 6:].double(), slice(6, 12)).numpy()
+
+    lifted, demonstrated = spatula(0.02), spatula(0.0)
+    # the follower reads its own un-lifted history, so every step differs by the lift alone
+    np.testing.assert_allclose(lifted - demonstrated, np.tile([0, 0, 0.02, 0, 0, 0], (40, 1)), atol=1e-5)
+    with pytest.raises(ValueError, match="driven into the wok"):
+        tiny_config(spatula_clearance=-0.01)
+
+
 def test_closed_loop_without_a_camera_says_how_to_run_open_loop():
     policy, demo = closed_loop_policy()
     with pytest.raises(ValueError, match="feedback=false"):

@@ -33,7 +33,7 @@ class StructuredTransformerConfig(PreTrainedConfig):
     n_encoder_layers: int = 3
     n_decoder_layers: int = 3
     n_heads: int = 3
-    feedforward_dim: int = 840
+    feedforward_dim: int = 420      # 2h; the paper gives no width: 4h = 840 was no more accurate, and 15 % slower
     dropout: float = 0.1
     use_graph: bool = True          # False: a vanilla Transformer (encoder-decoder attention on the encoder)
     context: int = 64               # window length in control steps (training chunk and inference context)
@@ -65,6 +65,11 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # the loop aims this far below the demonstrations' displacement (camera units): the spill hazard rises
     # steeply with the displacement (benchmarks/spill_hazard.py), success allows +-0.08; 0 = the paper's rule
     target_margin: float = 0.03
+    # [m] the commanded spatula rides this far above the follower's pose (world z; the follower's own history
+    # is not lifted). In StirFry-v1 the blade resting in the content is what flicks particles over the lip when
+    # the wok brakes: lifted 2 cm, the scripted motion spilled in 0 of 20 episodes at a displacement of 0.44,
+    # against 3 of 20 at 0.41 with the blade in (benchmarks/spill_hazard.py). 0 = the demonstrated height
+    spatula_clearance: float = 0.02
     # optimisation (paper: Adam, 5-epoch linear warm-up then decay; here in optimizer steps)
     optimizer_lr: float = 3e-4
     warmup_steps: int = 100
@@ -86,6 +91,9 @@ class StructuredTransformerConfig(PreTrainedConfig):
             raise ValueError(f"hidden_dim={self.hidden_dim} must be divisible by n_heads={self.n_heads}")
         if self.context < 2:
             raise ValueError("context must be >= 2 control steps")
+        if not 0.0 <= self.spatula_clearance <= 0.1:
+            raise ValueError(f"spatula_clearance={self.spatula_clearance} m: use 0 (the demonstrated height) to 0.1; "
+                             "below 0 the blade would be driven into the wok")
 
     def get_optimizer_preset(self) -> AdamConfig:
         return AdamConfig(lr=self.optimizer_lr)

@@ -374,8 +374,8 @@ def follower_loss(model: nn.Module, left: Tensor, right: Tensor, right_before: T
 
 # ------------------------------------------------------------------------------------------ the policy
 class StructuredTransformerPolicy(PreTrainedPolicy):
-    """`select_action` returns [left from the DMP plan | right from the follower] (normalised; LeRobot's
-    post-processor unnormalises). The leader and the closed loop's displacement target are learned from the
+    """`select_action` returns [left from the DMP plan | right from the follower, raised by
+    `spatula_clearance`] (normalised; LeRobot's post-processor unnormalises). The leader and the closed loop's displacement target are learned from the
     training data when the policy is built with `dataset_meta` (lerobot-train) and kept in buffers, so
     `from_pretrained` restores them exactly. `feedback_log` holds, per env of the batch, one record per
     feedback round of the current episode."""
@@ -489,7 +489,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         left = self.planned_left(self._t, self._t + 1)[:, 0]
         right = self._follower.step(left)
         self._t += 1
-        return torch.cat([left, right], -1).to(state.dtype)
+        lift = torch.zeros_like(right)
+        lift[:, 2] = self.config.spatula_clearance / self.action_std[POSE_DIM + 2].clamp_min(1e-8)
+        return torch.cat([left, right + lift], -1).to(state.dtype)
 
     def planned_left(self, first: int, end: int) -> Tensor:
         """(B, end - first, 6) the leaders' planned wok poses of those steps, normalised as the follower reads them."""
