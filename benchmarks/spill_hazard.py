@@ -3,8 +3,9 @@
 The scripted a/b/c/d motion for 12 cycles (an evaluation episode's length) on the same N randomised contents
 as `stirfry-eval` draws them (type in turn, portion 150-250 grains' volume, properties from the env seed),
 for several push amplitudes and pull-back durations, with the spatula at the scripted height and raised
-(`lift`, world z: the policy's `spatula_clearance`), all the time or for the push only (raised over the pull
-back before it, lowered over the tilt after it). The pull back drives the displacement: the wok brakes at
+(`lift`, world z: the policy's `spatula_clearance`): all the time, for the push only (raised over the pull
+back before it, lowered over the tilt after it), or for the pull back only (raised over the tilt before it,
+lowered over the first half of the push after it). The pull back drives the displacement: the wok brakes at
 its end and throws the content against the back wall, where a particle sometimes climbs over the rim. A
 slower pull back brakes more gently, so it is run with a longer push too, to compare at equal displacement.
 Reports per variant the mean per-cycle maximum delta (simulator, cycles 3-12), the episodes that spilled
@@ -33,7 +34,7 @@ CYCLES = 12
 VARIANTS = ((0.10, 0.30, 0.0, "always"), (0.12, 0.30, 0.0, "always"), (0.14, 0.30, 0.0, "always"),
             (0.14, 0.45, 0.0, "always"), (0.18, 0.45, 0.0, "always"),
             (0.12, 0.30, 0.02, "always"), (0.14, 0.30, 0.02, "always"), (0.14, 0.30, 0.04, "always"),
-            (0.12, 0.30, 0.02, "push"), (0.14, 0.30, 0.02, "push"))
+            (0.12, 0.30, 0.02, "push"), (0.14, 0.30, 0.02, "push"), (0.14, 0.30, 0.03, "pull_back"))
 REACH_WARNING = 0.97  # outermost particle / rim radius: where the camera's analysed interior ends
 
 
@@ -45,22 +46,28 @@ def shape(push: float, pull_back: float):
 
 
 def lift_profile(phase: np.ndarray, when: str) -> np.ndarray:
-    """(T,) fraction of the lift per step: 1 throughout ("always"), or for the push only ("push": raised along
-    a minimum-jerk ramp over each pull back, held through the next push, lowered over its tilt)."""
+    """(T,) fraction of the lift per step, along minimum-jerk ramps: 1 throughout ("always"); for the push only
+    ("push": up over each pull back, held through the next push, down over its tilt); or for the pull back only
+    ("pull_back": up over each tilt, held through the pull back, down over the first half of the next push)."""
     from stirfry_tasks.motions import min_jerk
 
     if when == "always":
         return np.ones(len(phase))
     lift = np.zeros(len(phase))
     edges = np.flatnonzero(np.diff(phase) != 0) + 1
+    rises, holds = (3, 1) if when == "push" else (2, 3)  # phases b = 1, c = 2, d = 3
     for s, e in zip(np.r_[0, edges], np.r_[edges, len(phase)]):
         ramp = min_jerk(np.arange(1, e - s + 1) / (e - s))
-        if phase[s] == 3:    # pull back d
+        before = lift[s - 1] if s > 0 else 0.0  # the first push, from rest, follows no lift
+        if phase[s] == rises:
             lift[s:e] = ramp
-        elif phase[s] == 1:  # push b: lifted after a pull back (not the first, from rest)
-            lift[s:e] = lift[s - 1] if s > 0 else 0.0
-        elif phase[s] == 2:  # tilt c
-            lift[s:e] = lift[s - 1] * (1 - ramp)
+        elif phase[s] == holds:
+            lift[s:e] = before
+        elif when == "push" and phase[s] == 2:
+            lift[s:e] = before * (1 - ramp)
+        elif when == "pull_back" and phase[s] == 1:
+            half = (e - s) // 2
+            lift[s:s + half] = before * (1 - min_jerk(np.arange(1, half + 1) / half))
     return lift
 
 
