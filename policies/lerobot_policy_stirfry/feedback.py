@@ -19,8 +19,9 @@ rounds with different pushes exist, becomes their secant, clipped to [0.75, 1.5]
 reacts up to twice more or less than the prior still converges, and a noisy secant cannot triple a step. A
 secant of the wrong sign (less push, more displacement: cycle noise or a lagging content) carries no slope,
 and the prior is kept.
-The loop can aim `target_margin` below the target (policy config): the spill hazard rises steeply with the
-displacement (benchmarks/spill_hazard.py), while success allows the tolerance on either side.
+The loop can aim `target_margin` below the target (policy config): with the spatula's blade in the content
+the spill hazard rises steeply with the displacement (benchmarks/spill_hazard.py), while success allows the
+tolerance on either side.
 The target is approached from below, because an overshooting stroke can spill content and an undershooting
 one cannot: the first push is below the demonstrated one (`initial_push` in the policy config), and with
 `raise_gain` < 1 a step up covers only part of the estimated distance, so a content that reacts more than the

@@ -62,8 +62,9 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # steps that raise the displacement are scaled by this (< 1: the target is approached from below, so a
     # slope larger than the prior or a lagging content cannot overshoot it); steps down are taken in full
     raise_gain: float = 0.6
-    # the loop aims this far below the demonstrations' displacement (camera units): the spill hazard rises
-    # steeply with the displacement (benchmarks/spill_hazard.py), success allows +-0.08; 0 = the paper's rule
+    # the loop aims this far below the demonstrations' displacement (camera units): with the blade in the
+    # content the spill hazard rose steeply with it (benchmarks/spill_hazard.py; chosen before
+    # spatula_clearance), success allows +-0.08; 0 = the paper's rule
     target_margin: float = 0.03
     # [m] the commanded spatula rides this far above the follower's pose (world z; the follower's own history
     # is not lifted). In StirFry-v1 the blade resting in the content is what flicks particles over the lip when
