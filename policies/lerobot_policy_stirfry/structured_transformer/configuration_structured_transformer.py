@@ -33,7 +33,7 @@ class StructuredTransformerConfig(PreTrainedConfig):
     n_encoder_layers: int = 3
     n_decoder_layers: int = 3
     n_heads: int = 3
-    feedforward_dim: int = 420      # 2h; the paper gives no width: 4h = 840 was no more accurate, and 15 % slower
+    feedforward_dim: int = 420      # 2h; the paper gives no width: 4h = 840 was no more accurate, 10-12 % slower
     dropout: float = 0.1
     use_graph: bool = True          # False: a vanilla Transformer (encoder-decoder attention on the encoder)
     context: int = 64               # window length in control steps (training chunk and inference context)
@@ -67,9 +67,9 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # spatula_clearance), success allows +-0.08; 0 = the paper's rule
     target_margin: float = 0.03
     # [m] the commanded spatula rides this far above the follower's pose (world z; the follower's own history
-    # is not lifted). In StirFry-v1 the blade resting in the content is what flicks particles over the lip when
-    # the wok brakes: lifted 2 cm, the scripted motion spilled in 0 of 20 episodes at a displacement of 0.44,
-    # against 3 of 20 at 0.41 with the blade in (benchmarks/spill_hazard.py). 0 = the demonstrated height
+    # is not lifted). In StirFry-v1 the blade resting in the content during the push is what spills it: lifted
+    # 2 cm, the scripted motion spilled in 0 of 20 episodes at a displacement of 0.44, against 3 of 20 at 0.41
+    # with the blade in (benchmarks/spill_hazard.py). 0 = the demonstrated height
     spatula_clearance: float = 0.02
     # optimisation (paper: Adam, 5-epoch linear warm-up then decay; here in optimizer steps)
     optimizer_lr: float = 3e-4

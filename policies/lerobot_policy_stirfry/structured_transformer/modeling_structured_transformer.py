@@ -375,9 +375,9 @@ def follower_loss(model: nn.Module, left: Tensor, right: Tensor, right_before: T
 # ------------------------------------------------------------------------------------------ the policy
 class StructuredTransformerPolicy(PreTrainedPolicy):
     """`select_action` returns [left from the DMP plan | right from the follower, raised by
-    `spatula_clearance`] (normalised; LeRobot's post-processor unnormalises). The leader and the closed loop's displacement target are learned from the
-    training data when the policy is built with `dataset_meta` (lerobot-train) and kept in buffers, so
-    `from_pretrained` restores them exactly. `feedback_log` holds, per env of the batch, one record per
+    `spatula_clearance`] (normalised; LeRobot's post-processor unnormalises). The leader and the closed loop's
+    displacement target are learned from the training data when the policy is built with `dataset_meta`
+    (lerobot-train) and kept in buffers, so `from_pretrained` restores them exactly. `feedback_log` holds, per env of the batch, one record per
     feedback round of the current episode."""
 
     config_class = StructuredTransformerConfig
