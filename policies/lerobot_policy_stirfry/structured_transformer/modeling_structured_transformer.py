@@ -377,8 +377,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
     """`select_action` returns [left from the DMP plan | right from the follower, raised by
     `spatula_clearance`] (normalised; LeRobot's post-processor unnormalises). The leader and the closed loop's
     displacement target are learned from the training data when the policy is built with `dataset_meta`
-    (lerobot-train) and kept in buffers, so `from_pretrained` restores them exactly. `feedback_log` holds, per env of the batch, one record per
-    feedback round of the current episode."""
+    (lerobot-train) and kept in buffers, so `from_pretrained` restores them exactly. `feedback_log` holds, per
+    env of the batch, one record per feedback round of the current episode."""
 
     config_class = StructuredTransformerConfig
     name = "structured_transformer"
@@ -451,7 +451,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         return self.model.parameters()
 
     def reset(self):
-        self._loops, self._t, self._follower = None, 0, None
+        self._loops, self._t, self._follower, self._lift = None, 0, None, None
         self.feedback_log: list[list[dict]] = []
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
@@ -479,6 +479,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
             self.feedback_log = [loop.log for loop in self._loops]
             self._follower = IncrementalFollower(self.model, plan=self.planned_left)
             self._follower.reset(self.normalise(observed[:, right_arm], right_arm).to(dtype))
+            # spatula_clearance in normalised units, added to every commanded spatula pose of the episode
+            self._lift = torch.zeros(POSE_DIM, dtype=dtype, device=self.action_mean.device)
+            self._lift[2] = self.config.spatula_clearance / self.action_std[POSE_DIM + 2].clamp_min(1e-8)
         if self.config.feedback:
             if IMAGE not in batch:
                 raise ValueError(f"the closed loop measures `{IMAGE}`, which this batch lacks; give the env's top "
@@ -489,9 +492,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         left = self.planned_left(self._t, self._t + 1)[:, 0]
         right = self._follower.step(left)
         self._t += 1
-        lift = torch.zeros_like(right)
-        lift[:, 2] = self.config.spatula_clearance / self.action_std[POSE_DIM + 2].clamp_min(1e-8)
-        return torch.cat([left, right + lift], -1).to(state.dtype)
+        return torch.cat([left, right + self._lift], -1).to(state.dtype)
 
     def planned_left(self, first: int, end: int) -> Tensor:
         """(B, end - first, 6) the leaders' planned wok poses of those steps, normalised as the follower reads them."""
