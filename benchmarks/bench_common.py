@@ -21,26 +21,21 @@ def camera_run(actions, content: str, seed: int, lighting: float = 0.0, every: i
 
     Per step t: `camera[t]`, the vision displacement of the frame before the step (NaN between frames or
     where no wok was found); `before[t]` / `after[t]`, the simulator's delta before / after the step; `spill`."""
-    import gymnasium as gym
     import numpy as np
 
-    import stirfry_tasks  # noqa: F401  registers StirFry-v1
-    from lerobot_policy_stirfry.vision import measure
+    from stirfry_policy.vision import measure
+    from stirfry_tasks.rollout import TaskRollout
+    from stirfry_tasks.spec import CONTROL_FREQ
 
-    env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content=content, top_camera_size=96,
-                   lighting_randomization=lighting)
     camera, before, after = (np.full(len(actions), np.nan) for _ in range(3))
-    try:
-        env.reset(seed=seed)
-        info = env.unwrapped.get_info()
+    with TaskRollout(content=content, camera_size=96, camera_hz=CONTROL_FREQ // every, lighting_randomization=lighting,
+                     max_episode_steps=len(actions) + 1) as rollout:
+        obs, info = rollout.reset(seed=seed)
         for t, a in enumerate(actions):
-            if t % every == 0:
-                m = measure(env.unwrapped.top_image()[0].numpy())
+            if obs.new_frame:
+                m = measure(obs.image)
                 camera[t] = np.nan if m is None else m.displacement
-            before[t] = info["displacement"].item()
-            *_, info = env.step(a)
-            after[t] = info["displacement"].item()
-        spill = int(info["spill_count"].item())
-    finally:
-        env.close()
-    return dict(camera=camera, before=before, after=after, spill=spill)
+            before[t] = info.displacement
+            obs, info = rollout.step(a)
+            after[t] = info.displacement
+    return dict(camera=camera, before=before, after=after, spill=info.spill_count)

@@ -34,14 +34,17 @@ import torch
 from bench_common import save_result
 
 from lerobot.configs.types import FeatureType, PolicyFeature
-from lerobot_policy_stirfry.baselines import LSTMSeq2Seq
-from lerobot_policy_stirfry.metrics import aligned_rmse, ndtw
-from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
-from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformer
-from lerobot_policy_stirfry.training import RIGHT, Episode, Normaliser, TrainConfig, generate, train_follower
-from stirfry_eval.evaluate import parse_overrides
+from stirfry_policy.baselines import LSTMSeq2Seq
+from stirfry_policy.metrics import aligned_rmse, ndtw
+from stirfry_policy.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
+from stirfry_policy.structured_transformer.network import StructuredTransformer
 from stirfry_datasets import demonstrator
 from stirfry_datasets.cli import PAPER_SPLITS
+from stirfry_eval.cli import parse_overrides
+from stirfry_policy.normalise import PoseNormaliser
+from stirfry_policy.structured_transformer.features import ACTION, FOLLOWER, IMAGE, POSES, STATE
+from stirfry_policy.training import Episode, TrainConfig, fit_normaliser, generate, train_follower
+from stirfry_tasks.spec import CONTROL_FREQ
 
 RESULTS = Path(__file__).parent / "results"
 PLOTS = Path("outputs/coordination")
@@ -58,7 +61,7 @@ def episodes_by_split(demos: int, cycles: int, seed: int) -> dict[str, list[Epis
     return split
 
 
-def floor(demos: int, cycles: int, seed: int, norm: Normaliser) -> float:
+def floor(demos: int, cycles: int, seed: int, norm: PoseNormaliser) -> float:
     """nDTW between two follower samples for the same (test-scale) left motion."""
     scores = []
     for d in range(demos):
@@ -67,43 +70,44 @@ def floor(demos: int, cycles: int, seed: int, norm: Normaliser) -> float:
         a, b = (demonstrator.follower(left, phase, 0.02, np.random.default_rng(1000 + k)) for k in (0, 1))
         sa = demonstrator.scale_demo(demonstrator.Demo(left, a, phase, cycle), 0.85)
         sb = demonstrator.scale_demo(demonstrator.Demo(left, b, phase, cycle), 0.85)
-        scores.append(ndtw(sa.right, sb.right, norm.lo[RIGHT], norm.hi[RIGHT]))
+        scores.append(ndtw(sa.right, sb.right, norm.lo[FOLLOWER], norm.hi[FOLLOWER]))
     return float(np.mean(scores))
 
 
 def act_rollouts(checkpoint: Path, dataset: Path, test: list[Episode]) -> tuple[list[np.ndarray], int]:
     """ACT's generated right poses for each test episode (the wok follows the given left motion in the simulator)."""
-    from stirfry_datasets.record import read_episodes, read_splits
-    from stirfry_eval.evaluate import load_policy, policy_action
-    from stirfry_eval.lerobot_env import StirFryLeRobotEnv
+    from stirfry_datasets.record import read_episodes, read_splits, task_string
+    from stirfry_eval.lerobot_env import lerobot_observation
+    from stirfry_eval.methods import load_policy, policy_action
+    from stirfry_tasks.rollout import TaskRollout
 
     policy, pre, post = load_policy(str(checkpoint), None)
     meta = read_splits(dataset)
     records = {r["episode_index"]: r for r in meta["episodes"]}
-    actions = read_episodes(dataset, ("action",))
+    actions = read_episodes(dataset, (ACTION,))
     out = []
     for e, episode in zip(meta["splits"]["test"], test):
         given = np.concatenate([episode.left, episode.right], 1)
-        if actions[e]["action"].shape != given.shape or not np.allclose(actions[e]["action"], given, atol=1e-4):
+        if actions[e][ACTION].shape != given.shape or not np.allclose(actions[e][ACTION], given, atol=1e-4):
             raise ValueError(f"{dataset}: test episode {e} is not this benchmark's test demo; generate it with "
                              "`stirfry-data generate` with the same --demos/--cycles/--seed")
-        env = StirFryLeRobotEnv(content=records[e]["content"], episode_length=len(given),
-                                image_size=policy.config.input_features["observation.images.top"].shape[-1])
-        obs, _ = env.reset(seed=records[e]["env_seed"])
-        policy.reset()
-        right = []
-        for t in range(len(given)):
-            action = policy_action(policy, pre, post, obs, env.task_description)
-            right.append(action[6:])
-            obs, *_ = env.step(np.concatenate([episode.left[t], action[6:]]))
-        env.close()
+        content = records[e]["content"]
+        with TaskRollout(content=content, max_episode_steps=len(given), render_size=256,
+                         camera_size=policy.config.input_features[IMAGE].shape[-1]) as rollout:
+            obs, _ = rollout.reset(seed=records[e]["env_seed"], target_displacement=0.35)
+            policy.reset()
+            right = []
+            for t in range(len(given)):
+                action = policy_action(policy, pre, post, lerobot_observation(obs), task_string(content))
+                right.append(action[FOLLOWER])
+                obs, _ = rollout.step(np.concatenate([episode.left[t], action[FOLLOWER]]))
         out.append(np.stack(right))
     return out, sum(p.numel() for p in policy.parameters())
 
 
 def models(seed: int, changes: dict):
-    feats = dict(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (12,))},
-                 output_features={"action": PolicyFeature(FeatureType.ACTION, (12,))}, device="cpu", **changes)
+    feats = dict(input_features={STATE: PolicyFeature(FeatureType.STATE, (POSES,))},
+                 output_features={ACTION: PolicyFeature(FeatureType.ACTION, (POSES,))}, device="cpu", **changes)
     torch.manual_seed(seed)
     yield "structured_transformer", StructuredTransformer(StructuredTransformerConfig(**feats))
     torch.manual_seed(seed)
@@ -131,7 +135,7 @@ def plot(histories: dict, rollouts: dict, test: list[Episode], results: Path, cu
         fig.savefig(curves / "loss_curves.png", dpi=120)
         plt.close(fig)
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-    t = np.arange(len(test[0].right)) * 0.02
+    t = np.arange(len(test[0].right)) / CONTROL_FREQ
     for ax, (d, label) in zip(axes, ((0, "right x [m]"), (2, "right z [m]"), (4, "right pitch [rad]"))):
         ax.plot(t, test[0].right[:, d], "k", lw=2, label="demonstration")
         for name, r in rollouts.items():
@@ -165,7 +169,7 @@ def main() -> None:
     torch.set_num_threads(2)
     wanted = set(args.models.split(","))
     split = episodes_by_split(args.demos, args.cycles, args.seed)
-    norm = Normaliser.fit(split["train"])
+    norm = fit_normaliser(split["train"])
     cfg = TrainConfig(epochs=args.epochs, stride=args.stride, seed=args.seed)
     previous = json.loads((results_dir / "coordination.json").read_text()) if (results_dir / "coordination.json").exists() else {}
     kept = {k: v for k, v in previous.get("models", {}).items() if k not in wanted}
@@ -174,8 +178,8 @@ def main() -> None:
 
     def score(name: str, row: dict, generated: dict[str, list[np.ndarray]]) -> None:
         for s, gen in generated.items():
-            nd = [ndtw(g, e.right, norm.lo[RIGHT], norm.hi[RIGHT]) for g, e in zip(gen, split[s])]
-            rm = [aligned_rmse(g, e.right, norm.lo[RIGHT], norm.hi[RIGHT]) for g, e in zip(gen, split[s])]
+            nd = [ndtw(g, e.right, norm.lo[FOLLOWER], norm.hi[FOLLOWER]) for g, e in zip(gen, split[s])]
+            rm = [aligned_rmse(g, e.right, norm.lo[FOLLOWER], norm.hi[FOLLOWER]) for g, e in zip(gen, split[s])]
             row[s] = dict(ndtw=round(float(np.mean(nd)), 6), rmse_mm=round(float(np.mean([r[0] for r in rm])), 2),
                           rmse_deg=round(float(np.mean([r[1] for r in rm])), 3))
         rollouts[name] = generated["test"]

@@ -29,9 +29,10 @@ import torch
 from bench_common import save_result
 
 from lerobot.configs.types import FeatureType, PolicyFeature
-from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
-from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import (
-    IncrementalFollower, StructuredTransformer)
+from stirfry_policy.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
+from stirfry_policy.structured_transformer.features import ACTION, POSES, STATE
+from stirfry_policy.structured_transformer.inference import IncrementalFollower
+from stirfry_policy.structured_transformer.network import StructuredTransformer
 
 RESULTS = Path(__file__).parent / "results" / "follower_latency.json"
 STEPS, WARMUP = 300, 20
@@ -51,8 +52,8 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--rounds", type=int, default=7)
     args = parser.parse_args()
-    cfg = StructuredTransformerConfig(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (12,))},
-                                      output_features={"action": PolicyFeature(FeatureType.ACTION, (12,))}, device="cpu")
+    cfg = StructuredTransformerConfig(input_features={STATE: PolicyFeature(FeatureType.STATE, (POSES,))},
+                                      output_features={ACTION: PolicyFeature(FeatureType.ACTION, (POSES,))}, device="cpu")
     torch.manual_seed(0)
     model = StructuredTransformer(cfg).eval()
     smaller = {name: StructuredTransformer(dataclasses.replace(cfg, **change)).eval() for name, change in

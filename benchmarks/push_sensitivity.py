@@ -16,7 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bench_common import camera_run, save_result
-from lerobot_policy_stirfry.feedback import cycle_maxima
+from stirfry_policy.feedback import cycle_maxima
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.motions import CycleShape, scripted_stir_fry
 

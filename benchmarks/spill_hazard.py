@@ -27,6 +27,8 @@ from tqdm import tqdm
 
 from bench_common import save_result
 
+from stirfry_tasks.spec import CONTROL_FREQ
+
 RESULTS = Path(__file__).parent / "results" / "spill_hazard.json"
 SEED = 7  # not stirfry-eval's seed 0: these contents are not the ones its table reports
 CYCLES = 12
@@ -73,17 +75,18 @@ def lift_profile(phase: np.ndarray, when: str) -> np.ndarray:
 
 def episode(job) -> dict:
     (push, pull_back, lift, when), content = job
-    from stirfry_eval.rollout import run
     from stirfry_tasks.motions import scripted_stir_fry
+    from stirfry_tasks.rollout import run_actions
+    from stirfry_tasks.spec import SPATULA
 
     actions, phase, _ = scripted_stir_fry(n_cycles=CYCLES, shape=shape(push, pull_back))
-    actions[:, 8] += lift * lift_profile(phase, when)  # the spatula's world z
-    r = run(actions, seed=content.seed, content=content.kind, num_particles=content.particles)
-    cycle, spill, reach = np.array(r.cycle), np.array(r.spill), np.array(r.reach)
+    actions[:, SPATULA][:, 2] += lift * lift_profile(phase, when)  # the spatula's world z
+    r = run_actions(actions, seed=content.seed, content=content.material, num_particles=content.particles)
+    cycle, spill, reach = r.series("cycle"), r.series("spill_count"), r.series("content_reach")
     # the outermost particle's reach before anything spilled: over cycles 2.. up to the one before the first spill
     last = int(cycle[np.argmax(spill > 0)]) - 1 if spill[-1] > 0 else CYCLES
     before = (cycle >= 2) & (cycle <= last)
-    return dict(variant=(push, pull_back, lift, when), kind=content.kind, spilled=r.spill[-1],
+    return dict(variant=(push, pull_back, lift, when), kind=content.material, spilled=int(spill[-1]),
                 delta=float(np.mean(r.cycle_maxima[2:])),
                 reach_before_spill=float(reach[before].max()) if before.any() else None)
 
@@ -92,7 +95,7 @@ def peak_braking(push: float, pull_back: float) -> float:
     """The commanded wok's largest forward acceleration in the pull back (the braking at its end) [m/s^2]."""
     from stirfry_tasks.motions import scripted_stir_fry
 
-    dt = 0.02
+    dt = 1.0 / CONTROL_FREQ
     actions, phase, _ = scripted_stir_fry(n_cycles=2, dt=dt, shape=shape(push, pull_back))
     accel = np.gradient(np.gradient(actions[:, 0], dt), dt)
     return float(accel[phase == 3].max())
@@ -114,15 +117,16 @@ def reach_summary(rows: list[dict]) -> dict:
 def main() -> None:
     from scipy.stats import binomtest
 
-    from stirfry_eval.evaluate import _one_thread, contents
+    from stirfry_eval.cases import sample_cases
+    from stirfry_eval.running import one_torch_thread
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--contents", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    cases = contents(args.contents, SEED, (150, 250))
+    cases = sample_cases(args.contents, SEED, (150, 250))
     jobs = [(v, c) for c in cases for v in VARIANTS]
-    with ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"), initializer=_one_thread) as pool:
+    with ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"), initializer=one_torch_thread) as pool:
         rows = list(tqdm(pool.map(episode, jobs), total=len(jobs), desc="episodes", unit="ep"))
     table = []
     for push, pull_back, lift, when in VARIANTS:

@@ -11,14 +11,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
+from bench_common import save_result
 from tqdm import tqdm
 
-from bench_common import save_result
-import stirfry_tasks  # noqa: F401
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.motions import scripted_stir_fry
+from stirfry_tasks.rollout import TaskRollout
+from stirfry_tasks.spec import SPATULA, WOK
 
 RESULTS = Path(__file__).parent / "results" / "task_physics.json"
 
@@ -32,19 +32,17 @@ def main() -> None:
     for kind in tqdm(sorted(CONTENT_TYPES), desc="contents"):
         maxima, spills = [], []
         for seed in range(args.seeds):
-            env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content=kind)
-            env.reset(seed=seed)
-            achieved = []
-            for a in actions:
-                *_, info = env.step(a)
-                achieved.append(info["tool_poses"][0].numpy())
+            with TaskRollout(content=kind, camera_hz=None, max_episode_steps=len(actions) + 1) as rollout:
+                rollout.reset(seed=seed)
+                achieved = []
+                for a in actions:
+                    obs, info = rollout.step(a)
+                    achieved.append(obs.tool_poses)
+                maxima.append(np.array(rollout.completed_cycle_maxima(info)[1:]))  # skip the first cycle
             err = np.abs(np.stack(achieved)[1:] - actions[:-1])
-            pos_err.append(err[:, [0, 1, 2, 6, 7, 8]])
-            rot_err.append(err[:, [3, 4, 5, 9, 10, 11]])
-            done = int(info["cycle"].item()) - 1
-            maxima.append(env.unwrapped.completed_cycle_maxima()[0, 1:done].numpy())  # skip the first cycle
-            spills.append(int(info["spill_count"].item()))
-            env.close()
+            pos_err.append(np.concatenate([err[:, WOK][:, :3], err[:, SPATULA][:, :3]], 1))
+            rot_err.append(np.concatenate([err[:, WOK][:, 3:], err[:, SPATULA][:, 3:]], 1))
+            spills.append(info.spill_count)
         m = np.concatenate(maxima)
         per_content[kind] = dict(cycle_max_delta_mean=round(float(m.mean()), 3), cycle_max_delta_min=round(float(m.min()), 3),
                                  cycle_max_delta_max=round(float(m.max()), 3), spilled_particles_total=int(sum(spills)))

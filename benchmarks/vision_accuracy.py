@@ -2,7 +2,7 @@
 
 The scripted a/b/c/d motion (3 cycles) for every content type, with the default lights and with
 `lighting_randomization=0.4` (intensity x U(0.6, 1.4), per-channel tint x U(0.8, 1.2)), several seeds; the
-vision pipeline (lerobot_policy_stirfry.vision) on each 10 Hz frame of the 96 px top camera. Reports the mean
+vision pipeline (stirfry_policy.vision) on each 10 Hz frame of the 96 px top camera. Reports the mean
 absolute error, the mean signed error (bias), the correlation, and the frames where no wok was found.
 Writes benchmarks/results/vision_accuracy.json.   Usage: python benchmarks/vision_accuracy.py [--seeds 2]
 """

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_policy_stirfry.dmp import CycleAdjustment, StirFryLeader
-from lerobot_policy_stirfry.feedback import PushController, cycle_maxima, cycle_windows
-from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
+from stirfry_policy.dmp import CycleAdjustment, StirFryLeader
+from stirfry_policy.feedback import PushController, cycle_maxima, cycle_windows
+from stirfry_policy.structured_transformer.features import FOLLOWER, LEADER
+from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
 from stirfry_datasets.demonstrator import sample_demo
 from test_coordination import DT, tiny_config
 from test_vision import synthetic_frame
@@ -82,14 +83,14 @@ def run_episode(policy, demo, content, steps):
     state = torch.tensor((demo.actions[0] - policy.state_mean.numpy()) / policy.state_std.numpy(), dtype=torch.float32)[None]
     lefts = []
     for t in range(steps):
-        loop = policy._loops[0] if policy._loops else None
+        loop = policy.closed_loops[0] if policy.closed_loops else None
         scored = next((k for k, w in loop.windows.items() if w.start <= t < w.stop), None) if loop else None
         push = loop.schedule[scored - 1].push if scored else policy.config.initial_push
         previous = loop.schedule[scored - 2].push if scored and scored > 1 else policy.config.initial_push
         frame = content(t, push, previous)
         image = torch.tensor(frame, dtype=torch.float32).permute(2, 0, 1)[None] / 255
         action = policy.select_action({"observation.state": state, "observation.images.top": image})
-        lefts.append(policy.unnormalise(action[0, :6].double(), slice(0, 6)).numpy())
+        lefts.append(policy.action_normaliser.unnormalise(action[0, LEADER].double(), LEADER).numpy())
     return np.stack(lefts)
 
 
@@ -100,17 +101,17 @@ def test_closed_loop_adjusts_the_push_until_the_camera_sees_the_target(margin):
     # 0.10 below the target at the first push, as the least flowing contents are in StirFry-v1
     linear = lambda t, push, _: synthetic_frame(content_offset=(0.30 + 3.5 * (push - start), 0.0))  # noqa: E731
     lefts = run_episode(policy, demo, linear, steps=len(policy.leader.rollout(12)[0]))
-    log = policy.feedback_log[0]
-    changes = [r for r in log if r["changed"]]
+    log = policy.feedback_rounds(0)
+    changes = [r for r in log if r.changed]
     assert 1 <= len(changes) <= 3, log
-    assert abs(log[-1]["measured"] - aim) <= 0.03, log
-    assert log[-1]["push"] == pytest.approx(start + (aim - 0.30) / 3.5, abs=0.01)  # +0.029 m for the target
+    assert abs(log[-1].measured - aim) <= 0.03, log
+    assert log[-1].push == pytest.approx(start + (aim - 0.30) / 3.5, abs=0.01)  # +0.029 m for the target
     # the executed wok motion stays continuous across every replanning: no step larger than those of a plan
     # run with the final push from the start; and the forward travel grew by the adjustment
     nominal = policy.leader.rollout(12, start=demo.actions[0, :6])[0][:, 0]
-    final = policy.leader.rollout(12, CycleAdjustment(push=log[-1]["push"]), start=demo.actions[0, :6])[0][:, 0]
+    final = policy.leader.rollout(12, CycleAdjustment(push=log[-1].push), start=demo.actions[0, :6])[0][:, 0]
     assert np.abs(np.diff(lefts[:, 0])).max() <= 1.05 * np.abs(np.diff(final)).max()
-    assert lefts[:, 0].max() - nominal.max() == pytest.approx(log[-1]["push"], abs=0.005)
+    assert lefts[:, 0].max() - nominal.max() == pytest.approx(log[-1].push, abs=0.005)
 
 
 def test_a_content_that_settles_a_cycle_late_is_not_overcorrected():
@@ -119,8 +120,8 @@ def test_a_content_that_settles_a_cycle_late_is_not_overcorrected():
     lagging = lambda t, push, previous: synthetic_frame(  # noqa: E731  needs +0.02 m
         content_offset=(0.4 + 3.5 * (previous - 0.02), 0.0))
     run_episode(policy, demo, lagging, steps=len(policy.leader.rollout(12)[0]))
-    pushes = [r["push"] for r in policy.feedback_log[0]]
-    assert max(pushes) <= 0.02 + 0.01, policy.feedback_log[0]  # no overshoot past what the content needs
+    pushes = [r.push for r in policy.feedback_rounds(0)]
+    assert max(pushes) <= 0.02 + 0.01, policy.feedback_rounds(0)  # no overshoot past what the content needs
     assert pushes[-1] == pytest.approx(0.02, abs=0.01)
 
 
@@ -133,22 +134,22 @@ def test_rounds_average_the_cycles_run_with_the_same_push_instead_of_chasing_noi
     content = lambda t, push, _: synthetic_frame(content_offset=(  # noqa: E731  needs +0.029 m
         0.30 + 3.5 * (push - start) + outlier * (scored(t) == noisy_cycle), 0.0))
     run_episode(policy, demo, content, steps=len(policy.leader.rollout(12)[0]))
-    log = policy.feedback_log[0]
-    noisy_round = next(r for r in log if r["cycle"] == noisy_cycle)
+    log = policy.feedback_rounds(0)
+    noisy_round = next(r for r in log if r.cycle == noisy_cycle)
     settled = log[log.index(noisy_round) - 1]
-    assert not settled["changed"] and noisy_round["cycles_averaged"] >= 2, log
-    assert noisy_round["measured"] == pytest.approx(settled["measured"] + outlier / noisy_round["cycles_averaged"], abs=0.005)
-    assert not any(r["changed"] for r in log[log.index(noisy_round):]), log  # the outlier alone would have moved it
-    assert log[-1]["push"] == pytest.approx(start + 0.029, abs=0.006)  # inside the dead band of it
+    assert not settled.changed and noisy_round.cycles_averaged >= 2, log
+    assert noisy_round.measured == pytest.approx(settled.measured + outlier / noisy_round.cycles_averaged, abs=0.005)
+    assert not any(r.changed for r in log[log.index(noisy_round):]), log  # the outlier alone would have moved it
+    assert log[-1].push == pytest.approx(start + 0.029, abs=0.006)  # inside the dead band of it
 
 
 def test_frames_without_the_wok_hold_the_push_and_are_flagged():
     policy, demo = closed_loop_policy(target=0.4)
     blind = lambda t, push, _: np.zeros((96, 96, 3), np.uint8)  # noqa: E731  lens covered all episode
     lefts = run_episode(policy, demo, blind, steps=len(policy.leader.rollout(12)[0]))
-    log = policy.feedback_log[0]
-    assert log and all(r["measured"] is None and not r["changed"] for r in log)
-    assert log[-1]["flagged_frames"] > 0
+    log = policy.feedback_rounds(0)
+    assert log and all(r.measured is None and not r.changed for r in log)
+    assert log[-1].flagged_frames > 0
     held = policy.leader.rollout(12, CycleAdjustment(push=policy.config.initial_push), start=demo.actions[0, :6])[0]
     np.testing.assert_allclose(lefts, held, atol=1e-6)  # float32 actions
 
@@ -162,7 +163,7 @@ def test_spatula_clearance_raises_the_commanded_spatula_and_nothing_else():
         policy.config.spatula_clearance = clearance
         policy.reset()
         actions = torch.cat([policy.select_action({"observation.state": state}) for _ in range(40)])
-        return policy.unnormalise(actions[:, 6:].double(), slice(6, 12)).numpy()
+        return policy.action_normaliser.unnormalise(actions[:, FOLLOWER].double(), FOLLOWER).numpy()
 
     lifted, demonstrated = spatula(0.02), spatula(0.0)
     # the follower reads its own un-lifted history, so every step differs by the lift alone
@@ -183,7 +184,7 @@ def test_closed_loop_without_a_camera_says_how_to_run_open_loop():
 def test_stirfry_eval_set_overrides_config_numbers_and_rejects_unknown_fields(capsys):
     import argparse
 
-    from stirfry_eval.evaluate import parse_overrides
+    from stirfry_eval.cli import parse_overrides
 
     parser = argparse.ArgumentParser(prog="stirfry-eval")
     assert parse_overrides(parser, ["initial_push=-0.02", "raise_gain=1"]) == (("initial_push", -0.02), ("raise_gain", 1.0))

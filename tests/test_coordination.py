@@ -5,12 +5,13 @@ import pytest
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-from lerobot_policy_stirfry.dmp import DMP, CycleAdjustment, StirFryLeader
-from lerobot_policy_stirfry.metrics import aligned_rmse, ndtw
-from lerobot_policy_stirfry.soft_dtw import soft_dtw
-from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
-from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import (
-    IncrementalFollower, StructuredTransformer, StructuredTransformerPolicy, write_window)
+from stirfry_policy.dmp import DMP, CycleAdjustment, StirFryLeader
+from stirfry_policy.metrics import aligned_rmse, ndtw
+from stirfry_policy.soft_dtw import soft_dtw
+from stirfry_policy.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
+from stirfry_policy.structured_transformer.inference import IncrementalFollower
+from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
+from stirfry_policy.structured_transformer.network import StructuredTransformer, write_window
 from stirfry_datasets.demonstrator import sample_demo
 from stirfry_tasks.motions import CycleShape, wok_trajectory
 

@@ -71,7 +71,7 @@ def test_validate_actions_names_the_row():
         validate_actions(bad, "x")
     with pytest.raises(ValueError, match=r"expected \(T, 12\)"):
         validate_actions(good[:, :11], "x")
-    with pytest.raises(ValueError, match="row 4: right tool pose .* unreachable"):
+    with pytest.raises(ValueError, match=r"row 4: right tool pose \(spatula\) .* unreachable"):
         far = good.copy()
         far[4, 6] = 1.5
         validate_actions(far, "x")

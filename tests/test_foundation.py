@@ -20,7 +20,7 @@ def test_datasets_resolves_to_hugging_face_even_from_the_repository_root():
 
 
 def test_every_directory_has_a_distinct_import_name():
-    out = run(sys.executable, "-c", "import stirfry_tasks, stirfry_datasets, stirfry_eval, lerobot_policy_stirfry")
+    out = run(sys.executable, "-c", "import stirfry_tasks, stirfry_datasets, stirfry_policy, stirfry_eval, lerobot_policy_stirfry")
     assert out.returncode == 0, out.stderr
 
 

@@ -45,9 +45,9 @@ def trained(dataset, tmp_path_factory):
 
 
 def test_lerobot_train_saves_leader_and_follower_and_from_pretrained_restores_them(trained, dataset):
-    from lerobot_policy_stirfry.structured_transformer.leader_data import load_wok_demonstrations
-    from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
-    from lerobot_policy_stirfry.dmp import StirFryLeader
+    from stirfry_policy.structured_transformer.leader_data import load_wok_demonstrations
+    from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
+    from stirfry_policy.dmp import StirFryLeader
 
     policy = StructuredTransformerPolicy.from_pretrained(trained)
     assert policy.leader_fitted.item() == 1.0
@@ -73,8 +73,8 @@ def test_lerobot_eval_runs_the_policy_in_stirfry(trained, tmp_path):
 
 
 def test_lerobot_train_learns_the_displacement_target_from_the_demonstration_video(trained, dataset):
-    from lerobot_policy_stirfry.structured_transformer.leader_data import demonstration_targets
-    from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
+    from stirfry_policy.structured_transformer.leader_data import demonstration_targets
+    from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
 
     camera, simulator = StructuredTransformerPolicy.from_pretrained(trained).displacement_target.tolist()
     assert (camera, simulator) == pytest.approx(demonstration_targets(dataset, "local/stirfry"))
@@ -134,8 +134,8 @@ def test_dataset_without_phase_is_refused_with_a_clear_error(tmp_path):
 def test_processor_requires_stats():
     from lerobot.configs.types import FeatureType, PolicyFeature
 
-    from lerobot_policy_stirfry.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
-    from lerobot_policy_stirfry.structured_transformer.processor_structured_transformer import (
+    from stirfry_policy.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
+    from stirfry_policy.structured_transformer.processor_structured_transformer import (
         make_structured_transformer_pre_post_processors)
 
     cfg = StructuredTransformerConfig(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (12,))},

@@ -8,7 +8,7 @@ from gymnasium.utils.env_checker import check_env
 from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
 from stirfry_tasks.agents import WOK
-from stirfry_tasks.envs.stir_fry import CONTROL_FREQ
+from stirfry_tasks.spec import CAMERA_SIZE, CONTROL_FREQ
 from stirfry_tasks.motions import DEMO_TEMPO_RANGE, rest_poses, scripted_stir_fry
 
 from conftest import requires_cuda
@@ -155,12 +155,13 @@ def test_rgb_observation_shows_the_green_rim(make_env):
     env = make_env(num_particles=50, obs_mode="rgb")
     obs, _ = env.reset(seed=0)
     image = obs["sensor_data"]["top"]["rgb"][0].numpy()
-    assert image.shape == (128, 128, 3) and image.dtype == np.uint8
+    size = CAMERA_SIZE
+    assert image.shape == (size, size, 3) and image.dtype == np.uint8
     r, g, b = (image[..., i].astype(int) for i in range(3))
     green = (g > r + 40) & (g > b + 40)
     assert green.sum() > 200
     ys, xs = np.nonzero(green)
-    assert abs(xs.mean() - 64) < 8 and abs(ys.mean() - 64) < 8  # wok centred under the camera
+    assert abs(xs.mean() - size / 2) < 8 and abs(ys.mean() - size / 2) < 8  # wok centred under the camera
     assert "displacement" in obs["extra"] and obs["extra"]["tool_poses"].shape == (1, 12)
 
 

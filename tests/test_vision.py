@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from lerobot_policy_stirfry.vision import DisplacementTracker, measure, overlay
+from stirfry_policy.vision import DisplacementTracker, measure, overlay
 from stirfry_tasks.motions import scripted_stir_fry
 
 

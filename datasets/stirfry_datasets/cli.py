@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from stirfry_tasks.content import CONTENT_TYPES
+from stirfry_tasks.spec import SPATULA, WOK
 
 from . import demonstrator
 from .record import EpisodeSpec, read_episodes, read_splits, write_dataset
@@ -30,7 +31,7 @@ def scaled_specs(base: list[EpisodeSpec], splits, contents: list[str]) -> list[E
     """Every base episode at every (split, scale); env seeds and contents vary per episode."""
     out = []
     for b, spec in enumerate(base):
-        demo = demonstrator.Demo(spec.actions[:, :6], spec.actions[:, 6:], spec.phase, spec.cycle)
+        demo = demonstrator.Demo(spec.actions[:, WOK], spec.actions[:, SPATULA], spec.phase, spec.cycle)
         for k, (split, scale) in enumerate(splits):
             scaled = demonstrator.scale_demo(demo, scale)
             out.append(EpisodeSpec(scaled.actions, spec.phase, spec.cycle,

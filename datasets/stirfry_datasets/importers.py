@@ -33,6 +33,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 import stirfry_tasks
 from stirfry_tasks.motions import CycleShape, rest_poses
+from stirfry_tasks.spec import WOK
 
 from .record import EpisodeSpec, validate_actions
 
@@ -225,7 +226,7 @@ def maniskill_episodes(h5_path: Path) -> tuple[list[EpisodeSpec], dict]:
             validate_actions(actions, f"{h5_path}:{key}")
             seed = ep.get("reset_kwargs", {}).get("seed", ep.get("episode_seed", 0))
             seed = int(np.atleast_1d(seed)[0])
-            phase, cycle = label_phases(actions[:, :6], 1.0 / stirfry_tasks.CONTROL_FREQ)
+            phase, cycle = label_phases(actions[:, WOK], 1.0 / stirfry_tasks.CONTROL_FREQ)
             specs.append(EpisodeSpec(actions, phase, cycle, content=kwargs.get("content", "rice"), env_seed=seed,
                                      source=f"maniskill:{h5_path.name}:{key}"))
     return specs, kwargs

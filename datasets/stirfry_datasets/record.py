@@ -18,16 +18,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator
 
-import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-import stirfry_tasks
 from stirfry_tasks.motions import PHASES
+from stirfry_tasks.rollout import TaskRollout
+from stirfry_tasks.spec import (ACTION, ARM_OF_TOOL, CONTROL_FREQ, ENV_STATE, ENV_STATE_NAMES, IMAGE, POSE_NAMES, SIM_FREQ, SPATULA,
+                                STATE, WOK)
 
 ROBOT_TYPE = "bimanual_panda_wok_spatula"
-POSE_NAMES = [f"{arm}_{d}" for arm in ("left", "right") for d in ("x", "y", "z", "roll", "pitch", "yaw")]
-ENV_STATE_NAMES = list(stirfry_tasks.StirFryEnv.ENV_STATE_NAMES)
 JOINT_NAMES = [f"{arm}_joint{i}" for arm in ("left", "right") for i in range(1, 8)]
 SPLITS_FILE = "meta/stirfry_episodes.json"
 
@@ -35,11 +34,10 @@ SPLITS_FILE = "meta/stirfry_episodes.json"
 def features(image_size: int) -> dict:
     f32 = "float32"
     return {
-        "observation.state": dict(dtype=f32, shape=(12,), names=POSE_NAMES),
-        "observation.images.top": dict(dtype="video", shape=(image_size, image_size, 3),
-                                       names=["height", "width", "channels"]),
-        "observation.environment_state": dict(dtype=f32, shape=(5,), names=ENV_STATE_NAMES),
-        "action": dict(dtype=f32, shape=(12,), names=POSE_NAMES),
+        STATE: dict(dtype=f32, shape=(len(POSE_NAMES),), names=list(POSE_NAMES)),
+        IMAGE: dict(dtype="video", shape=(image_size, image_size, 3), names=["height", "width", "channels"]),
+        ENV_STATE: dict(dtype=f32, shape=(len(ENV_STATE_NAMES),), names=list(ENV_STATE_NAMES)),
+        ACTION: dict(dtype=f32, shape=(len(POSE_NAMES),), names=list(POSE_NAMES)),
         "joints.position": dict(dtype=f32, shape=(14,), names=JOINT_NAMES),
         "joints.velocity": dict(dtype=f32, shape=(14,), names=JOINT_NAMES),
         "phase": dict(dtype="int64", shape=(1,), names=["phase"]),
@@ -77,48 +75,43 @@ def validate_actions(actions: np.ndarray, where: str) -> None:
         raise ValueError(f"{where}: row {bad[0]} contains NaN/inf")
     from stirfry_tasks.agents import LEFT_BASE, RIGHT_BASE
 
-    for arm, base, cols in (("left", LEFT_BASE, slice(0, 3)), ("right", RIGHT_BASE, slice(6, 9))):
-        reach = np.linalg.norm(actions[:, cols] - base.p, axis=1)
-        low = actions[:, cols][:, 2] < 0.02
-        out = np.nonzero((reach > 0.80) | low)[0]
+    for tool, base, pose in (("wok", LEFT_BASE, WOK), ("spatula", RIGHT_BASE, SPATULA)):
+        xyz = actions[:, pose][:, :3]
+        reach = np.linalg.norm(xyz - base.p, axis=1)
+        out = np.nonzero((reach > 0.80) | (xyz[:, 2] < 0.02))[0]
         if len(out):
             r = out[0]
-            raise ValueError(f"{where}: row {r}: {arm} tool pose {np.round(actions[r, cols], 3).tolist()} is unreachable "
-                             f"({reach[r]:.2f} m from its arm base, limit 0.80 m; z must be >= 0.02 m above the table)")
+            raise ValueError(f"{where}: row {r}: {ARM_OF_TOOL[tool]} tool pose ({tool}) {np.round(xyz[r], 3).tolist()} "
+                             f"is unreachable ({reach[r]:.2f} m from its arm base, limit 0.80 m; z must be >= 0.02 m "
+                             "above the table)")
 
 
 def execute(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: int) -> Iterator[dict]:
-    """Run one episode in StirFry-v1 and yield LeRobot frames."""
-    fps = stirfry_tasks.CONTROL_FREQ
-    hold = max(1, round(fps / image_hz))
-    env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content=spec.content,
-                   num_particles=num_particles, top_camera_size=image_size, max_episode_steps=len(spec.actions) + 1)
-    try:
-        env.reset(seed=spec.env_seed)
-        u = env.unwrapped
-        info = u.get_info()
-        image = None
+    """Run one episode in StirFry-v1 and yield LeRobot frames: the observation before action t, and action t."""
+    rollout = TaskRollout(content=spec.content, num_particles=num_particles, camera_size=image_size,
+                          camera_hz=image_hz, max_episode_steps=len(spec.actions) + 1)
+    with rollout:
+        obs, _ = rollout.reset(seed=spec.env_seed)
         for t, action in enumerate(spec.actions):
-            if t % hold == 0:
-                image = u.top_image()[0].cpu().numpy()
-            qpos = np.concatenate([a.robot.get_qpos()[0].cpu().numpy() for a in u.agent.agents])
-            qvel = np.concatenate([a.robot.get_qvel()[0].cpu().numpy() for a in u.agent.agents])
-            env_state = u.environment_state(info)[0].cpu().numpy()
+            qpos, qvel = rollout.joints()
             yield {
-                "observation.state": info["tool_poses"][0].cpu().numpy().astype(np.float32),
-                "observation.images.top": image,
-                "observation.environment_state": env_state.astype(np.float32),
-                "action": np.asarray(action, dtype=np.float32),
+                STATE: obs.tool_poses,
+                IMAGE: obs.image,
+                ENV_STATE: obs.environment_state,
+                ACTION: np.asarray(action, dtype=np.float32),
                 "joints.position": qpos.astype(np.float32),
                 "joints.velocity": qvel.astype(np.float32),
                 "phase": np.array([spec.phase[t]], dtype=np.int64),
                 "cycle": np.array([spec.cycle[t]], dtype=np.int64),
                 "scale": np.array([spec.scale], dtype=np.float32),
-                "task": f"stir-fry {spec.content}",
+                "task": task_string(spec.content),
             }
-            *_, info = env.step(action)
-    finally:
-        env.close()
+            obs, _ = rollout.step(action)
+
+
+def task_string(content: str) -> str:
+    """The language task of an episode (LeRobot's `task`), the same in datasets and the LeRobot env."""
+    return f"stir-fry {content}"
 
 
 def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *, n_episodes: int | None = None,
@@ -135,7 +128,7 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *, 
     tmp_root = staging / "dataset"
     ds = None
     try:
-        ds = LeRobotDataset.create(repo_id=repo_id, fps=stirfry_tasks.CONTROL_FREQ, features=features(image_size),
+        ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_FREQ, features=features(image_size),
                                    root=tmp_root, robot_type=ROBOT_TYPE, use_videos=True)
         records = []
         for index, spec in enumerate(tqdm(episodes, total=n_episodes, desc="episodes", unit="ep")):
@@ -199,12 +192,12 @@ tags: [LeRobot, robotics, stir-fry, bimanual, maniskill]
 
 Bimanual robot stir-fry demonstrations (Liu et al., RA-L 2022) executed in the ManiSkill task `StirFry-v1`
 (package `stirfry`): a Franka Panda holding a wok (left) and one holding a spatula (right), semi-fluid content
-of {num_particles} particles. LeRobot v3 format, {stirfry_tasks.CONTROL_FREQ} fps, robot type `{ROBOT_TYPE}`.
+of {num_particles} particles. LeRobot v3 format, {CONTROL_FREQ} fps, robot type `{ROBOT_TYPE}`.
 
 ## How it was made
 {extra}
-Every episode was executed from a seeded reset of `StirFry-v1` (sim {stirfry_tasks.SIM_FREQ} Hz, control
-{stirfry_tasks.CONTROL_FREQ} Hz). `action` is the commanded 12-D world-frame tool pose [left | right]
+Every episode was executed from a seeded reset of `StirFry-v1` (sim {SIM_FREQ} Hz, control
+{CONTROL_FREQ} Hz). `action` is the commanded 12-D world-frame tool pose [left | right]
 (x, y, z, roll, pitch, yaw; R = Rz(yaw) Ry(pitch) Rx(roll)); `observation.state` the achieved one before the
 action. `observation.images.top`: the top-down camera at (0.5, 0, 1.3) m, {image_size}x{image_size},
 rendered at {image_hz} Hz and held in between. `observation.environment_state`: {", ".join(ENV_STATE_NAMES)}

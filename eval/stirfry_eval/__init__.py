@@ -1,1 +1,2 @@
-"""Displacement-success evaluation and the LeRobot `stirfry` env config."""
+"""Evaluation: the LeRobot env config `stirfry` (`lerobot_env`), the displacement-success evaluation
+`stirfry-eval` (`cli`: cases, methods, running, scoring, plots, results) and `make demo` (`demo`)."""

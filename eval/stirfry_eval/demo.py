@@ -20,12 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from stirfry_tasks import CONTROL_FREQ
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.motions import scripted_stir_fry
+from stirfry_tasks.rollout import run_actions
+from stirfry_tasks.spec import ACTION, CONTROL_FREQ, SPATULA, WOK
 
-from .evaluate import right_arm_range
-from .rollout import plot_displacement, run, save_json, save_video
+from .plots import plot_displacement, save_video
+from .results import save_json
+from .scoring import spatula_range
 
 BIN = Path(sys.executable).parent
 STAGES = 6
@@ -50,28 +52,29 @@ def fresh(path: Path) -> Path:
 
 def scripted_stage(out: Path, cycles: int, seed: int) -> dict:
     actions, *_ = scripted_stir_fry(n_cycles=cycles)
-    rollouts = {kind: run(actions, seed=seed, render=kind == "rice", content=kind, progress=f"scripted {kind}")
+    rollouts = {kind: run_actions(actions, seed=seed, render=kind == "rice", content=kind, progress=f"scripted {kind}")
                 for kind in sorted(CONTENT_TYPES)}
     save_video(rollouts["rice"].frames, out / "scripted_rice.mp4", fps=CONTROL_FREQ)
-    plot_displacement(rollouts, out / "scripted_displacement.png", dt=1.0 / CONTROL_FREQ)
+    plot_displacement({k: r.series("displacement") for k, r in rollouts.items()}, out / "scripted_displacement.png")
     return {kind: r.metrics() for kind, r in rollouts.items()}
 
 
 def coordination_stage(dataset: Path, model: Path, out: Path) -> dict:
     """The trained follower generates the spatula for the test episode's wok motion (fully auto-regressive)."""
-    from lerobot_policy_stirfry.metrics import aligned_rmse, ndtw
-    from lerobot_policy_stirfry.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
+    from stirfry_policy.metrics import aligned_rmse, ndtw
     from stirfry_datasets.record import read_episodes, read_splits
+    from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
 
     policy = StructuredTransformerPolicy.from_pretrained(model)
     splits = read_splits(dataset)["splits"]
-    actions = {e: cols["action"].astype(np.float64) for e, cols in read_episodes(dataset, ("action",)).items()}
-    lo, hi = right_arm_range(dataset)
+    actions = {e: cols[ACTION].astype(np.float64) for e, cols in read_episodes(dataset, (ACTION,)).items()}
+    lo, hi = spatula_range(dataset)
     test = actions[splits["test"][0]]
-    generated = policy.rollout_follower(test[:, :6], test[0, 6:])
-    pos, rot = aligned_rmse(generated, test[:, 6:], lo, hi)
-    _plot_rollout(test[:, 6:], generated, out / "test_follower.png")
-    return dict(test_ndtw=round(ndtw(generated, test[:, 6:], lo, hi), 5), rmse_mm=round(pos, 1), rmse_deg=round(rot, 2))
+    wok, spatula = test[:, WOK], test[:, SPATULA]
+    generated = policy.rollout_follower(wok, spatula[0])
+    pos, rot = aligned_rmse(generated, spatula, lo, hi)
+    _plot_rollout(spatula, generated, out / "test_follower.png")
+    return dict(test_ndtw=round(ndtw(generated, spatula, lo, hi), 5), rmse_mm=round(pos, 1), rmse_deg=round(rot, 2))
 
 
 def _plot_rollout(truth: np.ndarray, generated: np.ndarray, path: Path) -> None:

@@ -18,9 +18,9 @@ from mani_skill.utils.structs.types import GPUMemoryConfig, SceneConfig, SimConf
 from ..agents import LEFT_BASE, LEFT_REST_QPOS, RIGHT_BASE, RIGHT_REST_QPOS, WOK, WOK_REST_POSITION, PandaSpatula, PandaWok
 from ..content import CONTENT_TYPES, ContentParams, Particles
 from ..poses import pose_to_xyzrpy, world_to_root_action
+from ..spec import (CAMERA_SIZE, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, ENV_STATE_NAMES, SIM_FREQ, SUCCESS_CYCLES,
+                    TARGET_DISPLACEMENT)
 
-SIM_FREQ = 100      # Hz: capped particle travel per step (15 mm) stays below the 20 mm wok wall; see README
-CONTROL_FREQ = 50   # Hz: the rate of demonstrations, datasets and policies
 TOP_CAMERA_EYE = (0.50, 0.0, 1.30)  # the paper's camera, looking straight down
 
 
@@ -63,9 +63,10 @@ class StirFryEnv(BaseEnv):
     max_cycles = 64
 
     def __init__(self, *args, robot_uids=("panda_wok", "panda_spatula"), content: str = "rice",
-                 num_particles: int = 200, target_displacement: float = 0.35, displacement_tolerance: float = 0.08,
-                 success_cycles: int = 2, robot_init_qpos_noise: float = 0.0, settle_steps: int = 60,
-                 top_camera_size: int = 128, lighting_randomization: float = 0.0, **kwargs):
+                 num_particles: int = 200, target_displacement: float = TARGET_DISPLACEMENT,
+                 displacement_tolerance: float = DISPLACEMENT_TOLERANCE, success_cycles: int = SUCCESS_CYCLES,
+                 robot_init_qpos_noise: float = 0.0, settle_steps: int = 60, top_camera_size: int = CAMERA_SIZE,
+                 lighting_randomization: float = 0.0, **kwargs):
         if content != "random" and content not in CONTENT_TYPES:
             raise ValueError(f"content={content!r}: choose one of {sorted(CONTENT_TYPES)} or 'random'")
         if not 1 <= num_particles <= 5000:
@@ -248,12 +249,12 @@ class StirFryEnv(BaseEnv):
                 raise ValueError("action contains NaN or inf")
             action = action.reshape(-1, dim)
             half = dim // 2
-            left, right = action[:, :half], action[:, half:]
+            wok, spatula = action[:, :half], action[:, half:]  # [wok arm | spatula arm], poses or joints
             if self.control_mode_name == "pd_ee_pose":
-                left = world_to_root_action(left, self.left_agent.robot.pose)
-                right = world_to_root_action(right, self.right_agent.robot.pose)
-            uids = list(self.agent.agents_dict)
-            action = {uids[0]: left, uids[1]: right}
+                wok = world_to_root_action(wok, self.left_agent.robot.pose)
+                spatula = world_to_root_action(spatula, self.right_agent.robot.pose)
+            uids = list(self.agent.agents_dict)  # [wok arm, spatula arm], the order of robot_uids
+            action = {uids[0]: wok, uids[1]: spatula}
         return super()._step_action(action)
 
     def _before_simulation_step(self):
@@ -349,7 +350,7 @@ class StirFryEnv(BaseEnv):
                 impulse += total if b0 is spatula else -total
         return torch.as_tensor(impulse * self.sim_freq, dtype=torch.float32, device=self.device)[None]
 
-    ENV_STATE_NAMES = ("displacement", "centroid_x", "centroid_y", "centroid_z", "spill_fraction")
+    ENV_STATE_NAMES = ENV_STATE_NAMES
 
     @staticmethod
     def environment_state(info: dict) -> torch.Tensor:

@@ -181,18 +181,21 @@ class StirFryLeader:
                 cycle.append(np.full(len(seg), k + 1))
         return np.concatenate(poses), np.concatenate(phase), np.concatenate(cycle)
 
-    # ---- (de)serialisation into flat arrays, so the policy can keep the leader in registered buffers
+    # ---- (de)serialisation into flat arrays, so the policy can keep the leader in registered buffers.
+    # `meta` is one float64 vector whose entries are named by META_FIELDS.
+    META_FIELDS = ("duration_push", "duration_tilt", "duration_pull", "static", "dt", "alpha_y", "alpha_x")
+
     def to_arrays(self) -> dict[str, np.ndarray]:
+        meta = dict(zip(self.META_FIELDS[:3], (d.duration for d in self.dmps)), static=self.static, dt=self.dt,
+                    alpha_y=self.dmps[0].alpha_y, alpha_x=self.dmps[0].alpha_x)
         return dict(weights=np.stack([d.weights for d in self.dmps]), y0=np.stack([d.y0 for d in self.dmps]),
                     goal=np.stack([d.goal for d in self.dmps]),
-                    meta=np.array([*[d.duration for d in self.dmps], self.static, self.dt,
-                                   self.dmps[0].alpha_y, self.dmps[0].alpha_x]),
-                    points=self.points)
+                    meta=np.array([meta[name] for name in self.META_FIELDS]), points=self.points)
 
     @classmethod
     def from_arrays(cls, a: dict[str, np.ndarray]) -> "StirFryLeader":
-        meta = np.asarray(a["meta"], dtype=np.float64)
+        meta = {name: float(x) for name, x in zip(cls.META_FIELDS, np.asarray(a["meta"], dtype=np.float64))}
         dmps = [DMP(np.asarray(a["weights"][i], np.float64), np.asarray(a["y0"][i], np.float64),
-                    np.asarray(a["goal"][i], np.float64), float(meta[i]), float(meta[5]), float(meta[6]))
-                for i in range(3)]
-        return cls(dmps, np.asarray(a["points"], np.float64), float(meta[3]), float(meta[4]))
+                    np.asarray(a["goal"][i], np.float64), meta[duration], meta["alpha_y"], meta["alpha_x"])
+                for i, duration in enumerate(cls.META_FIELDS[:3])]
+        return cls(dmps, np.asarray(a["points"], np.float64), meta["static"], meta["dt"])

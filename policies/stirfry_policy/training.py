@@ -19,35 +19,20 @@ from torch import nn
 from tqdm import tqdm
 
 from .metrics import ndtw
-from .structured_transformer.modeling_structured_transformer import follower_loss
+from .normalise import PoseNormaliser
+from .structured_transformer.features import FOLLOWER, LEADER
+from .structured_transformer.network import follower_loss
 
 
 @dataclass
 class Episode:
-    left: np.ndarray   # (T, 6) world frame
-    right: np.ndarray  # (T, 6)
+    left: np.ndarray   # (T, 6) world-frame leader (wok) poses
+    right: np.ndarray  # (T, 6) follower (spatula) poses
 
 
-@dataclass
-class Normaliser:
-    mean: np.ndarray   # (12,)
-    std: np.ndarray
-    lo: np.ndarray     # (12,) min/max of the train split, for nDTW
-    hi: np.ndarray
-
-    @classmethod
-    def fit(cls, episodes: list[Episode]) -> "Normaliser":
-        both = np.concatenate([np.concatenate([e.left, e.right], 1) for e in episodes])
-        return cls(both.mean(0), both.std(0) + 1e-8, both.min(0), both.max(0))
-
-    def norm(self, x: np.ndarray, arm: slice) -> np.ndarray:
-        return (x - self.mean[arm]) / self.std[arm]
-
-    def denorm(self, x: np.ndarray, arm: slice) -> np.ndarray:
-        return x * self.std[arm] + self.mean[arm]
-
-
-LEFT, RIGHT = slice(0, 6), slice(6, 12)
+def fit_normaliser(episodes: list[Episode]) -> PoseNormaliser:
+    """The pose normaliser of a split: mean/std of [leader | follower] poses, and their range for nDTW."""
+    return PoseNormaliser.fit(np.concatenate([np.concatenate([e.left, e.right], 1) for e in episodes]))
 
 
 @dataclass
@@ -72,32 +57,32 @@ class History:
     seconds: float = 0.0
 
 
-def windows(episodes: list[Episode], norm: Normaliser, context: int, stride: int) -> torch.Tensor:
+def windows(episodes: list[Episode], norm: PoseNormaliser, context: int, stride: int) -> torch.Tensor:
     """(N, context + 1, 12) normalised windows [a_{t-1} .. a_{t+context-1}] (a_{-1} := a_0 at a start)."""
     out = []
     for e in episodes:
-        a = np.concatenate([norm.norm(e.left, LEFT), norm.norm(e.right, RIGHT)], 1)
+        a = np.concatenate([norm.normalise(e.left, LEADER), norm.normalise(e.right, FOLLOWER)], 1)
         a = np.concatenate([a[:1], a])
         for s in range(0, len(a) - context - 1 + 1, stride):
             out.append(a[s:s + context + 1])
     return torch.tensor(np.stack(out), dtype=torch.float32)
 
 
-def generate(model: nn.Module, episode: Episode, norm: Normaliser) -> np.ndarray:
+def generate(model: nn.Module, episode: Episode, norm: PoseNormaliser) -> np.ndarray:
     """Fully auto-regressive right trajectory (world frame) for an episode's left motion."""
     model.eval()
-    left = torch.tensor(norm.norm(episode.left, LEFT), dtype=torch.float32)[None]
-    r0 = torch.tensor(norm.norm(episode.right[0], RIGHT), dtype=torch.float32)[None]
+    left = torch.tensor(norm.normalise(episode.left, LEADER), dtype=torch.float32)[None]
+    r0 = torch.tensor(norm.normalise(episode.right[0], FOLLOWER), dtype=torch.float32)[None]
     with torch.no_grad():
         out = model.rollout(left, r0)[0].numpy()
-    return norm.denorm(out, RIGHT)
+    return norm.unnormalise(out, FOLLOWER)
 
 
-def evaluate(model: nn.Module, episodes: list[Episode], norm: Normaliser) -> float:
-    return float(np.mean([ndtw(generate(model, e, norm), e.right, norm.lo[RIGHT], norm.hi[RIGHT]) for e in episodes]))
+def evaluate(model: nn.Module, episodes: list[Episode], norm: PoseNormaliser) -> float:
+    return float(np.mean([ndtw(generate(model, e, norm), e.right, norm.lo[FOLLOWER], norm.hi[FOLLOWER]) for e in episodes]))
 
 
-def train_follower(model: nn.Module, train: list[Episode], val: list[Episode], norm: Normaliser,
+def train_follower(model: nn.Module, train: list[Episode], val: list[Episode], norm: PoseNormaliser,
                    cfg: TrainConfig, desc: str = "train") -> History:
     torch.manual_seed(cfg.seed)
     data = windows(train, norm, cfg.context, cfg.stride)
@@ -114,7 +99,7 @@ def train_follower(model: nn.Module, train: list[Episode], val: list[Episode], n
         losses = []
         for idx in torch.randperm(len(data), generator=gen).split(cfg.batch_size):
             batch = data[idx]
-            loss, _ = follower_loss(model, batch[:, 1:, LEFT], batch[:, 1:, 6:], batch[:, 0, 6:], cfg.gamma,
+            loss, _ = follower_loss(model, batch[:, 1:, LEADER], batch[:, 1:, FOLLOWER], batch[:, 0, FOLLOWER], cfg.gamma,
                                     cfg.mse_weight, cfg.teacher_noise)
             optim.zero_grad()
             loss.backward()

@@ -9,7 +9,9 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
-POSE_DIM = 6  # x, y, z, roll, pitch, yaw per arm
+from stirfry_tasks.spec import CAMERA_HZ
+
+from .features import ACTION, POSE_DIM, POSES, STATE
 
 
 @PreTrainedConfig.register_subclass("structured_transformer")
@@ -33,7 +35,7 @@ class StructuredTransformerConfig(PreTrainedConfig):
     n_encoder_layers: int = 3
     n_decoder_layers: int = 3
     n_heads: int = 3
-    feedforward_dim: int = 420      # 2h; the paper gives no width: 4h = 840 was no more accurate, 10-12 % slower
+    feedforward_dim: int = 420      # 2h; the paper gives no width (the choice: docs/design.md)
     dropout: float = 0.1
     use_graph: bool = True          # False: a vanilla Transformer (encoder-decoder attention on the encoder)
     context: int = 64               # window length in control steps (training chunk and inference context)
@@ -48,28 +50,26 @@ class StructuredTransformerConfig(PreTrainedConfig):
     dmp_basis: int = 40
     plan_cycles: int = 12           # cycles the leader plans after a reset
     train_split_only: bool = True   # fit the leader on the dataset's train split (meta/stirfry_episodes.json)
-    # closed loop (paper sec. VI-B; rule in lerobot_policy_stirfry/feedback.py): the top camera's per-cycle
+    # closed loop (paper sec. VI-B; rule in stirfry_policy/feedback.py): the top camera's per-cycle
     # maximum displacement is driven to the demonstrations' by adjusting the leader's push; False = open loop
     feedback: bool = True
-    feedback_hz: int = 10           # camera frames measured per second (the paper's 10 Hz)
-    push_sensitivity: float = 2.7   # prior d(delta)/d(push) [1/m], measured in StirFry-v1
+    feedback_hz: int = CAMERA_HZ    # camera frames measured per second (the paper's 10 Hz)
+    push_sensitivity: float = 2.7   # prior d(delta)/d(push) [1/m] (benchmarks/push_sensitivity.py)
     feedback_deadband: float = 0.02
     max_push_step: float = 0.04     # [m] per feedback round
-    # [m] the closed loop's first push: approaching the target from below, because an overshooting stroke can
-    # spill and an undershooting one cannot; three cycles run with it before the first round can act, so it
-    # is low enough that the most flowing contents stay below the spill zone (~0.42) meanwhile
+    # [m] the closed loop's first push, below the demonstrated one: the target is approached from below,
+    # because an overshooting stroke can spill and an undershooting one cannot; three cycles run with it
+    # before the first round can act
     initial_push: float = -0.03
     # steps that raise the displacement are scaled by this (< 1: the target is approached from below, so a
     # slope larger than the prior or a lagging content cannot overshoot it); steps down are taken in full
     raise_gain: float = 0.6
-    # the loop aims this far below the demonstrations' displacement (camera units): with the blade in the
-    # content the spill hazard rose steeply with it (benchmarks/spill_hazard.py; chosen before
-    # spatula_clearance), success allows +-0.08; 0 = the paper's rule
+    # the loop aims this far below the demonstrations' displacement (camera units), inside the success
+    # tolerance, because the spill hazard rises with the displacement; 0 = the paper's rule
     target_margin: float = 0.03
     # [m] the commanded spatula rides this far above the follower's pose (world z; the follower's own history
-    # is not lifted). In StirFry-v1 the blade resting in the content during the push is what spills it: lifted
-    # 2 cm, the scripted motion spilled in 0 of 20 episodes at a displacement of 0.44, against 3 of 20 at 0.41
-    # with the blade in (benchmarks/spill_hazard.py). 0 = the demonstrated height
+    # is not lifted), because the blade resting in the content during the push spills it in StirFry-v1
+    # (docs/results.md, "Spill hazard"). 0 = the demonstrated height
     spatula_clearance: float = 0.02
     # optimisation (paper: Adam, 5-epoch linear warm-up then decay; here in optimizer steps)
     optimizer_lr: float = 3e-4
@@ -104,13 +104,13 @@ class StructuredTransformerConfig(PreTrainedConfig):
                                                     peak_lr=self.optimizer_lr, decay_lr=self.optimizer_lr * 0.05)
 
     def validate_features(self) -> None:
-        state = self.input_features.get("observation.state")
-        action = self.output_features.get("action")
-        if state is None or state.type is not FeatureType.STATE or tuple(state.shape) != (2 * POSE_DIM,):
-            raise ValueError("structured_transformer needs `observation.state` of shape (12,): the two tool poses "
-                             f"[left | right] (x, y, z, roll, pitch, yaw); got {state}")
-        if action is None or tuple(action.shape) != (2 * POSE_DIM,):
-            raise ValueError(f"structured_transformer needs a 12-D `action` [left | right] tool poses; got {action}")
+        state = self.input_features.get(STATE)
+        action = self.output_features.get(ACTION)
+        if state is None or state.type is not FeatureType.STATE or tuple(state.shape) != (POSES,):
+            raise ValueError(f"structured_transformer needs `{STATE}` of shape ({POSES},): the two tool poses "
+                             f"[wok | spatula] (x, y, z, roll, pitch, yaw); got {state}")
+        if action is None or tuple(action.shape) != (POSES,):
+            raise ValueError(f"structured_transformer needs a {POSES}-D `{ACTION}` [wok | spatula] tool poses; got {action}")
 
     @property
     def observation_delta_indices(self) -> None:

@@ -1,0 +1,145 @@
+"""`stirfry-eval`: the displacement-success evaluation of Liu et al. sec. VI over randomised contents.
+
+Every method (closed_loop, open_loop, act, replay: stirfry_eval.methods) runs the same N contents (material
+in turn rice / vegetables / sauce, portion drawn in --portion, the material's physical properties drawn by
+the env from its seed) for one long episode each, and is scored as stirfry_eval.scoring describes.
+
+Writes the table to --results (benchmarks/results/closed_loop.json), per-episode records, plots, and for
+the first --videos contents rollout videos and per-frame segmentation-overlay videos to --out.
+  Usage: stirfry-eval --policy CKPT --dataset DIR [--act CKPT] [--contents 20 --seed 0 --workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+from tqdm import tqdm
+
+from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
+
+from .cases import sample_cases
+from .methods import METHODS, POLICY_METHODS, load_policy
+from .plots import plot_cycles, plot_feedback, save_video
+from .results import previous_rows, print_table, save_json
+from .running import VIDEO_EVERY, RunSettings, one_torch_thread, run_episode
+from .scoring import score, spatula_range, summarise
+
+PAPER_NDTW = 0.0049  # the paper's nDTW of commanded vs achieved spatula poses
+
+
+def _job(job):
+    return run_episode(*job)
+
+
+def parse_overrides(parser: argparse.ArgumentParser, items: list[str]) -> tuple[tuple[str, float], ...]:
+    """`FIELD=VALUE` strings -> ((field, float), ...); an unknown field or a non-number is a parser error."""
+    from stirfry_policy.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
+
+    fields = {f.name for f in dataclasses.fields(StructuredTransformerConfig)}
+    out = []
+    for item in items:
+        name, _, value = item.partition("=")
+        if name not in fields:
+            parser.error(f"--set {item}: {name!r} is not a structured_transformer config field")
+        try:
+            out.append((name, float(value)))
+        except ValueError:
+            parser.error(f"--set {item}: {value!r} is not a number")
+    return tuple(out)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="stirfry-eval", description=__doc__.splitlines()[0])
+    p.add_argument("--policy", type=Path, required=True, help="structured_transformer checkpoint (pretrained_model)")
+    p.add_argument("--dataset", type=Path, required=True, help="the stirfry dataset it was trained on")
+    p.add_argument("--act", type=Path, default=None, help="ACT checkpoint trained on the same dataset")
+    p.add_argument("--target-margin", type=float, default=None,
+                   help="how far below the target the closed loop aims (default: the checkpoint's; 0 = the paper's rule)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a numeric field of the checkpoint's config, e.g. --set initial_push=-0.03 (repeatable)")
+    p.add_argument("--methods", default=",".join(METHODS))
+    p.add_argument("--contents", type=int, default=20)
+    p.add_argument("--portion", type=int, nargs=2, default=(150, 250),
+                   help="portion range, in rice grains' volume (default: 150-250, the datasets' 200 in the middle)")
+    p.add_argument("--episode-length", type=int, default=EPISODE_LENGTH,
+                   help=f"control steps (default {EPISODE_LENGTH}: static + 12 cycles)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--videos", type=int, default=2, help="contents recorded as videos (closed and open loop)")
+    p.add_argument("--out", type=Path, default=Path("outputs/closed_loop"))
+    p.add_argument("--results", type=Path, default=None, help="also write the table here (benchmarks/results/...)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
+    args = p.parse_args(argv)
+    methods = [m for m in args.methods.split(",") if m]
+    unknown = set(methods) - set(METHODS)
+    if unknown:
+        p.error(f"unknown methods {sorted(unknown)}; choose from {list(METHODS)}")
+    if "act" in methods and args.act is None:
+        print("[stirfry-eval] no --act checkpoint: ACT is left out")
+        methods.remove("act")
+    overrides = parse_overrides(p, args.overrides) + ((("target_margin", args.target_margin),)
+                                                      if args.target_margin is not None else ())
+    policy, _, _ = load_policy(str(args.policy), True, overrides)
+    target_camera, target = policy.target
+    if target <= 0:
+        p.error(f"{args.policy} has no learned displacement target (train it with lerobot-train on a stirfry dataset)")
+    tol = DISPLACEMENT_TOLERANCE  # StirFry-v1's default, which the env is run with
+    pose_range = spatula_range(args.dataset)
+    settings = RunSettings(policy=str(args.policy), act=str(args.act), dataset=str(args.dataset),
+                           length=args.episode_length, target=target,
+                           image_size=policy.config.input_features[IMAGE].shape[-1], overrides=overrides)
+    cases = sample_cases(args.contents, args.seed, tuple(args.portion))
+    jobs = [(m, c, settings, c.index < args.videos and m in POLICY_METHODS) for m in methods for c in cases]
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    episodes = {m: [] for m in methods}
+    pool = ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"),
+                               initializer=one_torch_thread) if args.workers > 1 else None
+    results = pool.map(_job, jobs) if pool else map(_job, jobs)
+    for ep in tqdm(results, total=len(jobs), desc="episodes", unit="ep"):
+        episodes[ep.method].append(ep)
+        name = f"{ep.method}_{ep.case.index:02d}_{ep.case.material}"
+        if ep.frames:
+            save_video(ep.frames, out / f"{name}.mp4", fps=CONTROL_FREQ // VIDEO_EVERY)
+        if ep.overlays:  # every measured frame with its segmentation (at the analysed size), at the camera's rate
+            save_video(ep.overlays, out / f"{name}_segmentation.mp4", fps=CAMERA_HZ)
+            if ep.method == "closed_loop" and ep.case.index == 0:
+                plot_feedback(ep, target_camera, out / "feedback_overlays.png")
+    if pool:
+        pool.shutdown()
+    rows = {m: [score(ep, target, pose_range) for ep in eps] for m, eps in episodes.items()}
+    setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
+                 target_displacement=round(target, 4), target_displacement_camera=round(target_camera, 4), tolerance=tol)
+    kept, kept_commands = previous_rows(args.results, setup, methods)
+    rows = {m: kept.get(m) or rows[m] for m in METHODS if m in kept or m in rows}
+    command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
+    table = dict(commands=kept_commands + [command], commit=commit, **setup,
+                 paper_coordination_ndtw=PAPER_NDTW, minutes=round((time.time() - start) / 60, 1),
+                 methods={m: summarise(r) for m, r in rows.items()})
+    save_json(dict(table, episodes=rows), out / "results.json")
+    plot_cycles(rows, target, tol, out / "cycle_maxima.png")
+    if args.results:  # the committed table, and its two figures beside it
+        save_json(dict(table, episodes=rows), args.results)
+        shutil.copy(out / "cycle_maxima.png", args.results.with_name(args.results.stem + "_cycle_maxima.png"))
+        if (out / "feedback_overlays.png").exists():
+            shutil.copy(out / "feedback_overlays.png", args.results.with_name(args.results.stem + "_feedback.png"))
+    print_table(table)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

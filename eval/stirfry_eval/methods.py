@@ -1,0 +1,70 @@
+"""The methods `stirfry-eval` compares, and how each chooses its actions:
+
+  closed_loop   the structured_transformer policy with visual feedback (adjusts its push every round)
+  open_loop     the same checkpoint with feedback off (the demonstrated motion, unadjusted)
+  act           LeRobot's ACT, trained with stock lerobot-train on the same dataset
+  replay        the first scale-1 training demonstration's commanded motion, its cycles repeated
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from stirfry_tasks.spec import ACTION
+
+METHODS = ("closed_loop", "open_loop", "act", "replay")
+POLICY_METHODS = ("closed_loop", "open_loop")  # the structured_transformer checkpoint under evaluation
+
+
+@lru_cache(maxsize=4)
+def load_policy(path: str, feedback: bool | None, overrides: tuple[tuple[str, float], ...] = ()):
+    """(policy, preprocessor, postprocessor) from a lerobot-train checkpoint, as lerobot-eval builds them;
+    `feedback` (when given) and `overrides`, (config field, value) pairs, override the checkpoint's config."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    # registers structured_transformer with LeRobot (its CLIs do it through the plugin module)
+    import stirfry_policy.structured_transformer  # noqa: F401
+
+    cfg = PreTrainedConfig.from_pretrained(path)
+    cfg.device = "cpu"
+    policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
+    if feedback is not None:
+        policy.config.feedback = feedback
+    for name, value in overrides:
+        setattr(policy.config, name, value)
+    policy.eval()
+    pre, post = make_pre_post_processors(cfg, pretrained_path=path,
+                                         preprocessor_overrides={"device_processor": {"device": "cpu"}})
+    return policy, pre, post
+
+
+def policy_action(policy, pre, post, obs: dict, task: str) -> np.ndarray:
+    """One control step of a LeRobot policy on one LeRobot-convention observation
+    (stirfry_eval.lerobot_env.lerobot_observation), as lerobot-eval runs it."""
+    import torch
+    from lerobot.envs.utils import preprocess_observation
+
+    batch = preprocess_observation({"pixels": {"top": obs["pixels"]["top"][None]}, "agent_pos": obs["agent_pos"][None],
+                                    "environment_state": obs["environment_state"][None]})
+    batch["task"] = [task]
+    with torch.inference_mode():
+        return post(policy.select_action(pre(batch)))[0].numpy().astype(np.float64)
+
+
+@lru_cache(maxsize=2)  # the same demonstration for every content of a run
+def replay_actions(dataset: Path, length: int) -> np.ndarray:
+    """The first scale-1 train demonstration's commanded actions, its cycles repeated up to `length` steps."""
+    from stirfry_datasets.record import read_episodes, read_splits
+
+    meta = read_splits(dataset)
+    train = set(meta["splits"]["train"])
+    demo = next(r["episode_index"] for r in meta["episodes"] if r["episode_index"] in train and abs(r["scale"] - 1) < 1e-6)
+    cols = read_episodes(dataset, (ACTION, "cycle"))[demo]
+    actions, cycle = cols[ACTION].astype(np.float64), cols["cycle"][:, 0]
+    head, cycles = actions[cycle == 0], actions[cycle >= 1]
+    reps = int(np.ceil(max(length - len(head), 0) / len(cycles))) + 1
+    return np.concatenate([head, *[cycles] * reps])[:length]

@@ -1,0 +1,37 @@
+"""The results file of `stirfry-eval` (the committed `benchmarks/results/closed_loop*.json`): writing it,
+keeping the rows of methods a run did not evaluate, and printing its table."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def save_json(obj, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj, indent=2) + "\n")
+
+
+def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> tuple[dict[str, list[dict]], list[str]]:
+    """Rows of the methods this run did not evaluate, and the commands that made them, from an earlier
+    results file with the same setup (so `--methods act` adds ACT to a table without rerunning the others)."""
+    if path is None or not path.exists():
+        return {}, []
+    old = json.loads(path.read_text())
+    if any(old.get(k) != v for k, v in setup.items()):
+        return {}, []
+    kept = {m: [{**r, "from_commit": r.get("from_commit", old["commit"])} for r in rows]
+            for m, rows in old["episodes"].items() if m not in methods}
+    return kept, old.get("commands", []) if kept else []
+
+
+def print_table(table: dict) -> None:
+    print(f"[stirfry-eval] {table['contents']} contents, target delta {table['target_displacement']} "
+          f"+- {table['tolerance']} (camera {table['target_displacement_camera']}), {table['minutes']} min")
+    print(f"  {'method':<12} {'success':>8} {'95% CI':>11} {'<=3 rnds':>8} {'rounds':>6} {'|d-t|':>6} {'spill':>5} "
+          f"{'force N':>7} {'nDTW':>7}")
+    for m, s in table["methods"].items():
+        ci = "{:.0f}-{:.0f}%".format(*s["success_pc_ci95"])
+        print(f"  {m:<12} {s['success_pc']:>7}% {ci:>11} {s['success_within_3_rounds_pc']:>7}% {str(s['mean_rounds_to_success']):>6} "
+              f"{str(s['final_abs_error']):>6} {s['spill_episodes']:>5} {str(s['max_spatula_wok_force_N']):>7} "
+              f"{str(s['coordination_ndtw']):>7}")

@@ -1,0 +1,108 @@
+"""One `stirfry-eval` episode: one method on one case, on the one task loop (stirfry_tasks.rollout), with the
+per-step series the scores are computed from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stirfry_tasks.rollout import TaskRollout
+from stirfry_tasks.spec import SPATULA
+
+from .cases import EvalCase
+from .lerobot_env import lerobot_observation
+from .methods import POLICY_METHODS, load_policy, policy_action, replay_actions
+
+VIDEO_EVERY = 2  # render every 2nd control step: 25 fps videos
+RENDER_SIZE = 256
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """What every episode of a run shares."""
+
+    policy: str                  # structured_transformer checkpoint
+    act: str | None              # ACT checkpoint
+    dataset: str                 # the dataset both were trained on (replay reads it)
+    length: int                  # control steps per episode
+    target: float                # the env's success target (simulator measure)
+    image_size: int              # the top camera's, as the checkpoint was trained
+    overrides: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass
+class EpisodeRun:
+    """What one episode leaves: per-step series, the completed cycles' maxima, the feedback rounds, and the
+    frames when recorded."""
+
+    method: str
+    case: EvalCase
+    cycle_maxima: list[float]
+    spill: int
+    rounds: list = field(default_factory=list)  # closed loop: the policy's FeedbackRound records
+    series: dict[str, list] = field(default_factory=dict)
+    frames: list[np.ndarray] = field(default_factory=list)
+    overlays: list[np.ndarray] = field(default_factory=list)
+
+
+SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "achieved_spatula", "force",
+          "success", "spill", "cycle")
+
+
+def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool) -> EpisodeRun:
+    """One episode of one method on one case."""
+    import torch
+
+    from stirfry_datasets.record import task_string
+    from stirfry_policy.vision import measure, overlay
+
+    policy = None
+    if method in POLICY_METHODS:
+        policy, pre, post = load_policy(settings.policy, method == "closed_loop", settings.overrides)
+    elif method == "act":
+        policy, pre, post = load_policy(settings.act, None)
+    else:
+        actions = replay_actions(Path(settings.dataset), settings.length)
+    task = task_string(case.material)
+    series = {k: [] for k in SERIES}
+    frames, overlays = [], []
+    with TaskRollout(content=case.material, num_particles=case.particles, camera_size=settings.image_size,
+                     max_episode_steps=settings.length, render_size=RENDER_SIZE) as rollout:
+        obs, info = rollout.reset(seed=case.seed, target_displacement=settings.target)
+        if policy is not None:
+            policy.reset()
+        torch.manual_seed(case.seed)
+        for t in range(settings.length):
+            if policy is not None:
+                action = policy_action(policy, pre, post, lerobot_observation(obs), task)
+            else:
+                action = actions[t]
+            if obs.new_frame:  # the vision measure beside the simulator's
+                m = measure(obs.image)
+                series["vision"].append(np.nan if m is None else m.displacement)
+                series["frame_displacement"].append(info.displacement)
+                if record:
+                    overlays.append(overlay(obs.image, m))
+            obs, info = rollout.step(action)
+            series["displacement"].append(info.displacement)
+            series["commanded_spatula"].append(np.asarray(action[SPATULA], np.float64))
+            series["achieved_spatula"].append(obs.tool_poses[SPATULA].astype(np.float64))
+            series["force"].append(info.spatula_wok_force)
+            series["success"].append(info.success)
+            series["spill"].append(info.spill_count)
+            series["cycle"].append(info.cycle)
+            if record and t % VIDEO_EVERY == 0:
+                frames.append(rollout.render())
+        cycle_maxima = rollout.completed_cycle_maxima(info)
+    rounds = list(policy.feedback_rounds(0)) if method == "closed_loop" else []
+    return EpisodeRun(method, case, cycle_maxima, info.spill_count, rounds, series, frames, overlays)
+
+
+def one_torch_thread() -> None:
+    """Worker start-up: one torch thread each. Two 2-thread torch processes on 2 cores spin against each other
+    and run several times slower than one after the other."""
+    import torch
+
+    torch.set_num_threads(1)

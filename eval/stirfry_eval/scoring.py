@@ -1,0 +1,78 @@
+"""Scores of `stirfry-eval`: per episode (success, rounds to success, final error, spill, force, coordination,
+camera error) and per method (rates with 95 % Wilson intervals and means).
+
+An episode succeeds when its last two completed cycles each peak within the env's tolerance of the
+demonstrations' displacement (the policy's learned target, simulator measure) and nothing spilled; rounds
+to success counts the closed loop's push changes before the first step the env reports success.
+Coordination: nDTW (stirfry_policy.metrics) of the commanded vs the achieved spatula poses, with the train
+split's range.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from stirfry_tasks.spec import ACTION, SPATULA
+
+from .cases import MATERIALS
+from .running import EpisodeRun
+
+
+def spatula_range(dataset: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The train split's spatula pose range, as nDTW defines it."""
+    from stirfry_datasets.record import read_episodes, read_splits
+
+    train = read_splits(dataset)["splits"]["train"]
+    poses = np.concatenate([cols[ACTION][:, SPATULA] for e, cols in read_episodes(dataset, (ACTION,)).items() if e in train])
+    return poses.min(0).astype(np.float64), poses.max(0).astype(np.float64)
+
+
+def score(ep: EpisodeRun, target: float, pose_range) -> dict:
+    from stirfry_policy.metrics import ndtw
+
+    s = ep.series
+    success_steps = np.flatnonzero(s["success"])
+    success = bool(s["success"][-1])
+    rounds = None
+    if len(success_steps):
+        first = success_steps[0]
+        rounds = sum(1 for r in ep.rounds if r.changed and r.step < first)
+    last = np.asarray(ep.cycle_maxima[-2:])
+    commanded, achieved = np.stack(s["commanded_spatula"])[:-1], np.stack(s["achieved_spatula"])[1:]
+    vision, privileged = np.asarray(s["vision"]), np.asarray(s["frame_displacement"])
+    seen = np.isfinite(vision)
+    spilled = np.flatnonzero(np.asarray(s["spill"]) > 0)
+    return dict(
+        content=ep.case.material, particles=ep.case.particles, seed=ep.case.seed,
+        success=success, rounds_to_success=rounds, success_within_3_rounds=success and rounds is not None and rounds <= 3,
+        final_abs_error=round(float(np.abs(last - target).mean()), 4) if len(last) else None,
+        cycle_maxima=[round(x, 3) for x in ep.cycle_maxima], spilled_particles=int(ep.spill),
+        first_spill_cycle=int(s["cycle"][spilled[0]]) if len(spilled) else None,
+        max_spatula_wok_force_N=round(float(max(s["force"])), 2),
+        coordination_ndtw=round(ndtw(commanded, achieved, *pose_range), 5),
+        vision_mae=round(float(np.abs(vision[seen] - privileged[seen]).mean()), 4) if seen.any() else None,
+        feedback_rounds=[dict(cycle=r.cycle, measured=r.measured, push=r.push, changed=r.changed) for r in ep.rounds])
+
+
+def summarise(rows: list[dict]) -> dict:
+    def mean(key):
+        vals = [r[key] for r in rows if r[key] is not None]
+        return round(float(np.mean(vals)), 4) if vals else None
+
+    from scipy.stats import binomtest
+
+    rounds = [r["rounds_to_success"] for r in rows if r["success"] and r["rounds_to_success"] is not None]
+    successes = sum(r["success"] for r in rows)
+    ci = binomtest(successes, len(rows)).proportion_ci(0.95, method="wilson")
+    return dict(episodes=len(rows), success_pc=round(100 * successes / len(rows), 1),
+                success_pc_ci95=[round(100 * ci.low, 1), round(100 * ci.high, 1)],
+                success_within_3_rounds_pc=round(100 * np.mean([r["success_within_3_rounds"] for r in rows]), 1),
+                mean_rounds_to_success=round(float(np.mean(rounds)), 2) if rounds else None,
+                final_abs_error=mean("final_abs_error"), spill_episodes=sum(r["spilled_particles"] > 0 for r in rows),
+                spilled_particles=sum(r["spilled_particles"] for r in rows),
+                max_spatula_wok_force_N=mean("max_spatula_wok_force_N"), coordination_ndtw=mean("coordination_ndtw"),
+                vision_mae=mean("vision_mae"),
+                success_pc_by_content={k: round(100 * np.mean([r["success"] for r in rows if r["content"] == k]), 1)
+                                       for k in MATERIALS if any(r["content"] == k for r in rows)})

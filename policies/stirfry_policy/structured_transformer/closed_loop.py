@@ -1,0 +1,94 @@
+"""The closed loop of one env (Liu et al., sec. VI-B): the leader's DMP plan, the camera's measure of the
+content's displacement, and the feedback rounds that adjust the push and replan the remaining cycles.
+
+Cycle k is scored over its window (feedback.cycle_windows), which ends 0.4 cycle into cycle k + 1; the
+earliest boundary after that is the start of cycle k + 2, where the remaining cycles are replanned with the
+new push. The first cycle run with a push settles and is not scored, so a round takes three cycles (the first
+scores cycle 2, at the start of cycle 4); while the push holds, each cycle boundary runs a round that
+averages every cycle scored with it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..dmp import CycleAdjustment, StirFryLeader
+from ..feedback import PushController, cycle_windows
+from ..vision import DisplacementTracker
+from .configuration_structured_transformer import StructuredTransformerConfig
+
+
+@dataclass(frozen=True)
+class FeedbackRound:
+    """One feedback round, at the start of a cycle."""
+
+    step: int                   # control step of the round (the cycle boundary)
+    cycle: int                  # the last cycle scored
+    measured: float | None      # camera measure: mean of the maxima of the cycles scored with the push; None: no usable frame
+    push: float                 # [m] the leader's push from now on
+    changed: bool               # the push changed, and the plan was replanned from this step
+    flagged_frames: int         # frames so far in which the camera found no wok
+    cycles_averaged: int = 0    # cycles behind `measured`
+    target: float | None = None  # what the loop aims at: the demonstrations' measure less the target margin
+
+
+class LeaderLoop:
+    """One env's leader during an episode: the DMP plan and, with `config.feedback`, its closed loop.
+    `rounds` holds the feedback rounds of the episode so far."""
+
+    def __init__(self, leader: StirFryLeader, config: StructuredTransformerConfig, target: float, start: np.ndarray):
+        cfg = config
+        self.leader, self.start, self.cycles = leader, start, cfg.plan_cycles
+        self.schedule = [CycleAdjustment(push=cfg.initial_push if cfg.feedback else 0.0)] * self.cycles
+        self.plan, _, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=start)
+        self.windows = cycle_windows(self.cycle)
+        self.frame_every = max(1, round(1.0 / (self.leader.dt * cfg.feedback_hz)))
+        self.seen = np.full(len(self.plan), np.nan)
+        self.tracker = DisplacementTracker()
+        self.rounds: list[FeedbackRound] = []
+        self.scored_from = 2  # first cycle scored with the current push (cycle 1 starts from rest)
+        if cfg.feedback:
+            if target <= 0:
+                raise RuntimeError("this structured_transformer has no displacement target: train it with lerobot-train "
+                                   "on a stirfry dataset with top-camera video, call set_target(), or set "
+                                   "--policy.feedback=false")
+            self.controller = PushController(target - cfg.target_margin, cfg.push_sensitivity, cfg.feedback_deadband,
+                                             cfg.max_push_step, push=cfg.initial_push, raise_gain=cfg.raise_gain)
+
+    def pose(self, t: int) -> np.ndarray:
+        return self.plan[min(t, len(self.plan) - 1)]
+
+    def observe(self, t: int, frame: np.ndarray) -> bool:
+        """Measure the frame (every `frame_every` steps) and, at a cycle boundary, run a feedback round.
+        True when the round changed the push and the plan from step t on."""
+        if t >= len(self.plan):
+            return False
+        if t % self.frame_every == 0:
+            value, flagged = self.tracker.update(frame)
+            self.seen[t] = np.nan if flagged else value  # a frame without the wok is not scored
+        boundary = t > 0 and self.cycle[t] != self.cycle[t - 1]
+        scored = int(self.cycle[t]) - 2
+        if not boundary or scored < self.scored_from or scored not in self.windows:
+            return False
+        # the measure: the mean of the maxima of every cycle scored with the current push, so the rounds after
+        # the first one average out the cycle-to-cycle noise instead of chasing it
+        maxima = [np.nanmax(w) for w in (self.seen[self.windows[k]] for k in range(self.scored_from, scored + 1))
+                  if np.isfinite(w).any()]
+        if not maxima:  # no usable frame since the push changed: hold the push, flag it
+            self.rounds.append(FeedbackRound(step=t, cycle=scored, measured=None, push=self.controller.push,
+                                             changed=False, flagged_frames=self.tracker.flagged))
+            return False
+        measured, before = float(np.mean(maxima)), self.controller.push
+        push = self.controller.update(measured)
+        self.rounds.append(FeedbackRound(step=t, cycle=scored, measured=round(measured, 4), push=round(push, 4),
+                                         changed=push != before, flagged_frames=self.tracker.flagged,
+                                         cycles_averaged=len(maxima), target=round(self.controller.target, 4)))
+        if push == before:
+            return False
+        first = int(self.cycle[t])  # the cycle starting now
+        self.schedule = self.schedule[:first - 1] + [CycleAdjustment(push=push)] * (self.cycles - first + 1)
+        self.plan, _, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=self.start)
+        self.scored_from = first + 1
+        return True

@@ -1,0 +1,187 @@
+"""The decoupled stir-fry policy as a LeRobot policy: a DMP leader for the wok, the Structured-Transformer
+follower for the spatula, and the closed loop that adjusts the leader from the top camera.
+
+Where the parts live: the network in `network.py`, its step-by-step inference in `inference.py`, one env's
+closed loop in `closed_loop.py`, what is learned from a dataset besides the follower in `leader_data.py`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lerobot.policies.pretrained import PreTrainedPolicy
+
+from ..dmp import StirFryLeader
+from ..normalise import PoseNormaliser
+from .closed_loop import FeedbackRound, LeaderLoop
+from .configuration_structured_transformer import StructuredTransformerConfig
+from .features import ACTION, FOLLOWER, IMAGE, LEADER, POSE_DIM, POSES, STATE
+from .inference import IncrementalFollower
+from .network import StructuredTransformer, follower_loss
+
+
+class DisplacementTarget(NamedTuple):
+    """The closed loop's target, learned from the demonstrations: the mean per-cycle maximum displacement."""
+
+    camera: float     # as the top camera measures it (what the loop compares with)
+    simulator: float  # the simulator's privileged delta of the same cycles (the env's success threshold)
+
+
+class StructuredTransformerPolicy(PreTrainedPolicy):
+    """`select_action` returns [leader from the DMP plan | follower from the Structured-Transformer, raised by
+    `spatula_clearance`], normalised (LeRobot's post-processor unnormalises). The leader and the displacement
+    target are learned from the training data when the policy is built with `dataset_meta` (lerobot-train:
+    `learn_from_dataset`) and kept in buffers, so `from_pretrained` restores them exactly.
+
+    During an episode: `closed_loops` holds each env's `LeaderLoop`, and `feedback_rounds(i)` env i's feedback
+    rounds so far."""
+
+    config_class = StructuredTransformerConfig
+    name = "structured_transformer"
+
+    LEADER_BUFFERS = ("weights", "y0", "goal", "meta", "points")  # StirFryLeader.to_arrays, as dmp_<key>
+
+    def __init__(self, config: StructuredTransformerConfig, dataset_stats: dict | None = None,
+                 dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.model = StructuredTransformer(config)
+        self._leader: StirFryLeader | None = None  # built from the buffers on first use
+        n = config.dmp_basis
+        for name, shape in dict(dmp_weights=(3, POSE_DIM, n), dmp_y0=(3, POSE_DIM), dmp_goal=(3, POSE_DIM),
+                                dmp_meta=(len(StirFryLeader.META_FIELDS),), dmp_points=(4, POSE_DIM),
+                                action_mean=(POSES,), action_std=(POSES,), state_mean=(POSES,), state_std=(POSES,),
+                                leader_fitted=(1,), displacement_target=(len(DisplacementTarget._fields),)).items():
+            self.register_buffer(name, torch.zeros(shape, dtype=torch.float64))
+        for key, prefix in ((ACTION, "action"), (STATE, "state")):
+            if dataset_stats is not None and key in dataset_stats:
+                for stat in ("mean", "std"):
+                    getattr(self, f"{prefix}_{stat}").copy_(torch.as_tensor(np.asarray(dataset_stats[key][stat]),
+                                                                            dtype=torch.float64))
+        if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
+            self.learn_from_dataset(Path(dataset_meta.root), dataset_meta.fps, dataset_meta.repo_id)
+        self.reset()
+
+    # ---- what is learned from the dataset besides the follower
+    def learn_from_dataset(self, root: Path, fps: int, repo_id: str) -> None:
+        """Fit the DMP leader to the demonstrations' wok poses, and (with feedback) learn the displacement target
+        from their top-camera video. lerobot-train gets here through `dataset_meta`."""
+        from .leader_data import demonstration_targets, load_wok_demonstrations
+
+        trajectories, phases = load_wok_demonstrations(root, self.config.train_split_only)
+        self.set_leader(StirFryLeader.fit(trajectories, phases, 1.0 / fps, self.config.dmp_basis))
+        if self.config.feedback:
+            self.set_target(*demonstration_targets(root, repo_id, self.config.train_split_only))
+
+    def set_target(self, camera: float, simulator: float) -> None:
+        """The closed loop's target (camera measure) and the same demonstrations' privileged delta."""
+        self.displacement_target.copy_(torch.tensor([camera, simulator], dtype=torch.float64))
+
+    @property
+    def target(self) -> DisplacementTarget:
+        return DisplacementTarget(*(float(x) for x in self.displacement_target))
+
+    def set_leader(self, leader: StirFryLeader) -> None:
+        arrays = leader.to_arrays()
+        for key in self.LEADER_BUFFERS:
+            getattr(self, f"dmp_{key}").copy_(torch.as_tensor(arrays[key], dtype=torch.float64))
+        self.leader_fitted.fill_(1.0)
+        self._leader = None
+
+    @property
+    def leader(self) -> StirFryLeader:
+        if self.leader_fitted.item() != 1.0:
+            raise RuntimeError("this structured_transformer has no fitted leader: train it with lerobot-train on a "
+                               "stirfry dataset (with the `phase` feature), or call set_leader()")
+        if self._leader is None:
+            self._leader = StirFryLeader.from_arrays({k: getattr(self, f"dmp_{k}").cpu().numpy()
+                                                      for k in self.LEADER_BUFFERS})
+        return self._leader
+
+    @property
+    def action_normaliser(self) -> PoseNormaliser:
+        """World poses <-> the follower's units, with the dataset's action statistics."""
+        return PoseNormaliser.from_stats(self.action_mean, self.action_std)
+
+    @property
+    def state_normaliser(self) -> PoseNormaliser:
+        """`observation.state` as the pre-processor normalised it <-> world poses."""
+        return PoseNormaliser.from_stats(self.state_mean, self.state_std)
+
+    # ---- LeRobot API
+    def get_optim_params(self):
+        return self.model.parameters()
+
+    def reset(self):
+        self.closed_loops: list[LeaderLoop] | None = None  # one per env of the batch, made at the first step
+        self._t, self._follower, self._lift = 0, None, None
+
+    def feedback_rounds(self, env: int = 0) -> list[FeedbackRound]:
+        """Env `env`'s feedback rounds in the current episode (empty before the first step and open loop)."""
+        return [] if self.closed_loops is None else self.closed_loops[env].rounds
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        actions = batch[ACTION]  # (B, context + 1, 12), normalised; index 0 is a_{t-1}
+        if actions.ndim != 3 or actions.shape[-1] != POSES:
+            raise ValueError(f"expected action windows (B, {self.config.context + 1}, {POSES}), got {tuple(actions.shape)}")
+        cfg = self.config
+        return follower_loss(self.model, actions[:, 1:, LEADER], actions[:, 1:, FOLLOWER], actions[:, 0, FOLLOWER],
+                             cfg.soft_dtw_gamma, cfg.mse_weight, cfg.teacher_noise)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
+        return self.select_action(batch)[:, None]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor]) -> Tensor:
+        self.eval()
+        state = batch[STATE]
+        if self.closed_loops is None:
+            self._start_episode(state)
+        if self.config.feedback:
+            if IMAGE not in batch:
+                raise ValueError(f"the closed loop measures `{IMAGE}`, which this batch lacks; give the env's top "
+                                 "camera, or run open loop with --policy.feedback=false")
+            frames = (batch[IMAGE].permute(0, 2, 3, 1) * 255).round().clamp(0, 255).to(torch.uint8).cpu().numpy()
+            if any([loop.observe(self._t, frame) for loop, frame in zip(self.closed_loops, frames)]):  # every loop observes
+                self._follower.replanned()
+        leader = self.planned_leader(self._t, self._t + 1)[:, 0]
+        follower = self._follower.step(leader)
+        self._t += 1
+        return torch.cat([leader, follower + self._lift], -1).to(state.dtype)
+
+    def _start_episode(self, state: Tensor) -> None:
+        """At an episode's first step: each env's leader loop starts from its observed wok pose, the follower
+        from the observed spatula pose."""
+        observed = self.state_normaliser.unnormalise(state.to(torch.float64), slice(None))
+        target = self.target.camera
+        self.closed_loops = [LeaderLoop(self.leader, self.config, target, o[LEADER].cpu().numpy()) for o in observed]
+        dtype = self.model.head.weight.dtype
+        self._follower = IncrementalFollower(self.model, plan=self.planned_leader)
+        self._follower.reset(self.action_normaliser.normalise(observed[:, FOLLOWER], FOLLOWER).to(dtype))
+        # spatula_clearance in normalised units (world z), added to every commanded spatula pose of the episode
+        self._lift = torch.zeros(POSE_DIM, dtype=dtype, device=self.action_mean.device)
+        self._lift[2] = self.config.spatula_clearance / self.action_normaliser.std[FOLLOWER][2]
+
+    def planned_leader(self, first: int, end: int) -> Tensor:
+        """(B, end - first, 6) the leaders' planned wok poses of those steps, normalised as the follower reads them."""
+        poses = np.stack([[loop.pose(t) for t in range(first, end)] for loop in self.closed_loops])
+        leader = self.action_normaliser.normalise(torch.as_tensor(poses, device=self.action_mean.device), LEADER)
+        return leader.to(self.model.head.weight.dtype)
+
+    def rollout_follower(self, left_poses: np.ndarray, right_init: np.ndarray) -> np.ndarray:
+        """World-frame API: (T, 6) wok poses and the spatula pose before t=0 -> (T, 6) generated spatula poses."""
+        norm = self.action_normaliser
+        device, dtype = self.action_mean.device, self.model.head.weight.dtype
+        leader = torch.as_tensor(np.asarray(left_poses), dtype=torch.float64, device=device)
+        follower0 = torch.as_tensor(np.asarray(right_init), dtype=torch.float64, device=device)
+        self.eval()
+        out = self.model.rollout(norm.normalise(leader, LEADER)[None].to(dtype),
+                                 norm.normalise(follower0, FOLLOWER)[None].to(dtype))
+        return norm.unnormalise(out[0].to(torch.float64), FOLLOWER).cpu().numpy()

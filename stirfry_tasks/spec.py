@@ -1,0 +1,38 @@
+"""What every layer of stirfry agrees on, defined once: rates, the pose layout, the feature keys, the episode
+and success defaults. Plain Python, no simulator: the task, the datasets, the policy and the evaluation all
+read their constants from here.
+
+Pose layout. Every 12-D pose vector (actions, `observation.state`) is [wok | spatula], each (x, y, z, roll,
+pitch, yaw) in the world frame, R = Rz(yaw) Ry(pitch) Rx(roll). The wok is held by the left arm, the spatula
+by the right. The policy calls the wok the *leader* and the spatula the *follower*
+(stirfry_policy.structured_transformer.features); the task and the datasets speak of wok and spatula.
+"""
+
+from __future__ import annotations
+
+# ---- rates
+SIM_FREQ = 100      # Hz physics: a particle's capped travel per step (15 mm) stays below the 20 mm wok wall
+CONTROL_FREQ = 50   # Hz: demonstrations, datasets, policies and the env's control step
+CAMERA_HZ = 10      # Hz: the top camera (the paper's); held in between control steps
+CAMERA_SIZE = 96    # px, square: the top camera of the datasets, the policy and the evaluation
+
+# ---- pose layout
+POSE_DIM = 6
+POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+WOK = slice(0, POSE_DIM)                 # the left arm's tool in a 12-D pose vector
+SPATULA = slice(POSE_DIM, 2 * POSE_DIM)  # the right arm's tool
+ARM_OF_TOOL = {"wok": "left", "spatula": "right"}
+POSE_NAMES = tuple(f"{arm}_{axis}" for arm in ("left", "right") for axis in POSE_AXES)
+
+# ---- LeRobot feature keys (datasets and the policy)
+ACTION = "action"
+STATE = "observation.state"
+IMAGE = "observation.images.top"
+ENV_STATE = "observation.environment_state"
+ENV_STATE_NAMES = ("displacement", "centroid_x", "centroid_y", "centroid_z", "spill_fraction")
+
+# ---- episodes and success
+EPISODE_LENGTH = 650          # control steps: the static phase and 12 cycles, room for several feedback rounds
+TARGET_DISPLACEMENT = 0.35    # the env's default target when none is given
+DISPLACEMENT_TOLERANCE = 0.08  # a cycle's peak counts as on target within this
+SUCCESS_CYCLES = 2             # the last this many completed cycles must be on target
