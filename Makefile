@@ -2,7 +2,7 @@
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: demo test test-fast install bench
+.PHONY: demo test test-fast install bench results
 
 install:
 	@bash scripts/bootstrap.sh
@@ -18,3 +18,6 @@ demo: install
 
 bench: install
 	$(PY) benchmarks/sim_speed.py
+
+results: install
+	$(PY) benchmarks/make_results.py

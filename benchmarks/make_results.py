@@ -1,7 +1,8 @@
-"""Write docs/results.md from benchmarks/results/*.json, so no table can drift from its data (`make results`).
+"""Write docs/results.md and the README's headline table from benchmarks/results/*.json, so no table can drift
+from its data (`make results`).
 
 Every table is rendered from one committed results file, with the command that reproduces it and the commit
-the file was made at. `--check` exits 1 when docs/results.md is not what the files give (the test suite runs
+the file was made at. `--check` exits 1 when either is not what the files give (the test suite runs
 it). Usage: python benchmarks/make_results.py [--check]
 """
 
@@ -14,6 +15,8 @@ from pathlib import Path
 
 RESULTS = Path(__file__).parent / "results"
 DOC = Path(__file__).parent.parent / "docs" / "results.md"
+README = Path(__file__).parent.parent / "README.md"
+HEADLINE = ("<!-- headline:start (written by benchmarks/make_results.py) -->\n", "<!-- headline:end -->\n")
 
 HEADER = """# Results
 
@@ -191,19 +194,43 @@ def render() -> str:
     return "\n".join(parts)
 
 
+def headline() -> str:
+    """The README's results table: the seed-0 closed loop per method, and the follower on the paper's split."""
+    d, c, lat = load("closed_loop"), load("coordination"), load("follower_latency")
+    names = dict(closed_loop="**closed loop (ours)**", open_loop="open loop (same policy, no feedback)",
+                 act="ACT (stock LeRobot, same dataset)", replay="demo replay")
+    rows = [[names.get(m, m), f"{s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])})", s["spill_episodes"],
+             f"{s['final_abs_error']:.3f}", f"{s['max_spatula_wok_force_N']:.0f}"] for m, s in d["methods"].items()]
+    loop = table(["method", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|", "peak spatula–wok force [N]"], rows)
+    models = c["models"]
+    follower = (f"Follower, test nDTW on the paper's 0.85 scale: Structured-Transformer "
+                f"{models['structured_transformer']['test']['ndtw']:.4f}, vanilla Transformer "
+                f"{models['vanilla_transformer']['test']['ndtw']:.4f}, demonstrator floor {c['floor_ndtw']:.4f}, paper "
+                f"{c['paper_ndtw']} (its own data); a control step takes "
+                f"{lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads.")
+    return loop + "\n\n" + follower + "\n"
+
+
+def with_headline(readme: str) -> str:
+    start, end = readme.index(HEADLINE[0]) + len(HEADLINE[0]), readme.index(HEADLINE[1])
+    return readme[:start] + headline() + readme[end:]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="exit 1 when docs/results.md is out of date")
     args = parser.parse_args()
-    text = render()
+    text, readme = render(), with_headline(README.read_text())
     if args.check:
-        if not DOC.exists() or DOC.read_text() != text:
-            print(f"{DOC} is out of date with benchmarks/results/*.json: run `make results`", file=sys.stderr)
+        stale = [str(path) for path, want in ((DOC, text), (README, readme)) if not path.exists() or path.read_text() != want]
+        if stale:
+            print(f"{', '.join(stale)} out of date with benchmarks/results/*.json: run `make results`", file=sys.stderr)
             return 1
         return 0
     DOC.parent.mkdir(parents=True, exist_ok=True)
     DOC.write_text(text)
-    print(f"wrote {DOC}")
+    README.write_text(readme)
+    print(f"wrote {DOC} and the headline table of {README}")
     return 0
 
 
