@@ -1,8 +1,8 @@
 """How often the closed loop's content enters the spill zone, per `stirfry-eval` results file.
 
 Spills are rare events: one episode more or less in 20 is noise. The share of cycles whose peak displacement
-(simulator) exceeds the spill zone, where the scripted motion spills in one episode of three or more
-(benchmarks/spill_hazard.py: 3 of 20 at a mean peak of 0.405, 8 of 20 at 0.459), measures the exposure with
+(simulator) exceeds the spill zone, where the scripted motion spills often (benchmarks/spill_hazard.py,
+docs/results.md "Spill hazard"), measures the exposure with
 every cycle instead of every episode. Reads the files `stirfry-eval` writes (`--results` or `--out`); prints,
 per file and method, its success, spill episodes and final error, that share over cycles 2-12, the mean
 peak, and per content the mean of the last five peaks, the spill episodes and, for the closed loop, how far

@@ -144,7 +144,7 @@ def plot(histories: dict, rollouts: dict, test: list[Episode], results: Path, cu
     axes[0].legend(fontsize=7, ncol=4)
     axes[-1].set_xlabel("time [s] (test split, scale 0.85, fully generated)")
     fig.tight_layout()
-    fig.savefig(results / "coordination_test_rollout.png", dpi=100)  # committed: the README shows it
+    fig.savefig(results / "coordination_test_rollout.png", dpi=100)  # committed: docs/results.md shows it
     plt.close(fig)
 
 

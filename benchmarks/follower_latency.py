@@ -7,7 +7,7 @@
   incremental       cached keys/values, the encoder one step at a time (IncrementalFollower() without a plan)
   recompute         the baseline: the whole context window through the model every step
   ff840, dec2       plan ahead, frozen, for other followers (random weights; not trained): the feed-forward of
-                    4h = 840 (the default until 2026-12-16; 2h = 420 now), and 2 decoder layers instead of 3
+                    4h = 840 (the default is 2h = 420), and 2 decoder layers instead of 3
                     (what a step costs per op vs per weight)
 
 The variants alternate in rounds in the same process, so that a noisy host slows them alike; a row is the

@@ -4,7 +4,7 @@
 #
 #   1. Python >= 3.12 (PATH first, then pyenv versions)    -> .venv
 #   2. pip install -e ".[dev]" (skipped while pyproject.toml is unchanged since the last install)
-#   3. one owner for cv2: opencv-python-headless (see README "Install decisions")
+#   3. one owner for cv2: opencv-python-headless (see docs/design.md "Install decisions")
 #   4. a Vulkan device SAPIEN accepts; on Debian bookworm as root: Mesa 25 lavapipe from bookworm-backports
 #   5. ffmpeg shared libraries, so torchcodec (LeRobot's default video decoder) loads instead of pyav
 set -euo pipefail

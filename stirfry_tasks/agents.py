@@ -155,7 +155,7 @@ class _PandaTool(BaseAgent):
     urdf_config = dict(_materials=dict(oiled_steel=dict(static_friction=0.05, dynamic_friction=0.05, restitution=0.0)),
                        link=dict(wok_frame=dict(material="oiled_steel"), spatula_frame=dict(material="oiled_steel")))
     # Stiff joint PD (an impedance-controlled Panda in the paper) so the fast stir-fry motion is tracked
-    # within a few mm; see README "Tracking" for the measured error.
+    # within a few mm (docs/results.md, "Task physics": the measured tracking error).
     arm_stiffness = 1e4
     arm_damping = 1.5e2
     arm_force_limit = 300

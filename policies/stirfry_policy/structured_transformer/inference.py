@@ -49,11 +49,11 @@ def _decode_window(model: StructuredTransformer, right_in: Tensor, memory: Tenso
 
 class FrozenWindow:
     """The follower's hot path, `encode` over the plan and `decode` over the window cache, traced and frozen by
-    TorchScript (in 0.3 s): a step is some hundred tiny ops at batch 1, which the interpreter runs about 1.6x
-    faster than Python does, with the same outputs (benchmarks/follower_latency.py). torch.compile gives as much
-    after a minute of compiling per process. TorchScript is deprecated, but it is in every torch lerobot 0.6
-    allows (< 2.12). The window cache is a flat list of buffers (`new_cache`); the traced shapes are dynamic in
-    batch and length."""
+    TorchScript: a step is some hundred tiny ops at batch 1, which the TorchScript interpreter runs faster than
+    Python does, with the same outputs (benchmarks/follower_latency.py measures both). TorchScript is
+    deprecated, but it is in every torch lerobot 0.6 allows (< 2.12), and it traces in a fraction of a second
+    where torch.compile takes about a minute per process. The window cache is a flat list of buffers
+    (`new_cache`); the traced shapes are dynamic in batch and length."""
 
     def __init__(self, model: StructuredTransformer, key: tuple):
         self.key = key
