@@ -2,6 +2,8 @@
 
 import csv
 import json
+import re
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,7 +13,8 @@ import pytest
 
 from stirfry_datasets import demonstrator, importers
 from stirfry_datasets.cli import PAPER_SPLITS, TEST_SCALES, TRAIN_SCALES, VAL_SCALES, main
-from stirfry_datasets.record import EpisodeSpec, execute, read_splits, validate_actions, write_dataset
+from stirfry_datasets.record import (EpisodeSpec, execute, read_episodes, read_splits, remove_stale_staging,
+                                     validate_actions, write_dataset)
 from stirfry_tasks.motions import PHASES
 
 BIN = Path(sys.executable).parent
@@ -91,7 +94,7 @@ def test_hand_import_maps_resamples_and_labels(tmp_path):
     ("missing", "missing columns: left_z"),
     ("nan", "data row 5 contains NaN"),
     ("time", "timestamps not strictly increasing at data row 9"),
-    ("fields", "line 4 has"),
+    ("fields", "line 4 has 14 comma-separated fields, the header has 15"),
 ])
 def test_hand_import_bad_input_names_file_and_row(tmp_path, defect, message):
     demo = demonstrator.sample_demo(0, n_cycles=1)
@@ -114,10 +117,129 @@ def test_hand_import_bad_input_names_file_and_row(tmp_path, defect, message):
     assert str(path) in str(err.value)
 
 
+def exported_text(tmp_path, **kw) -> str:
+    """A two-hand CSV as export_hands_csv writes it (100 Hz, quaternions), as text."""
+    demo = demonstrator.sample_demo(0, n_cycles=1)
+    importers.export_hands_csv(tmp_path / "export.csv", demo.left, demo.right, **kw)
+    return (tmp_path / "export.csv").read_text()
+
+
+@pytest.mark.parametrize("variant", ["bom", "blank_lines", "semicolon", "tab"])
+def test_hand_import_reads_what_real_exports_write(tmp_path, variant):
+    text = exported_text(tmp_path)
+    reference = importers.read_hands(tmp_path / "export.csv")
+    if variant == "bom":
+        data = ("\ufeff" + text).encode("utf-8")
+    elif variant == "blank_lines":
+        data = (text + "\n\n  \n").encode()
+    else:
+        data = text.replace(",", ";" if variant == "semicolon" else "\t").encode()
+    path = tmp_path / f"{variant}.csv"
+    path.write_bytes(data)
+    t, hands = importers.read_hands(path)
+    np.testing.assert_array_equal(t, reference[0])
+    np.testing.assert_array_equal(hands["left"][0], reference[1]["left"][0])
+
+
+@pytest.mark.parametrize("variant, message", [
+    ("mixed_header", "the header mixes delimiters \\(comma, semicolon\\)"),
+    ("mixed_line", "line 3 has 1 comma-separated fields, the header has 15 \\(it contains a semicolon"),
+    ("decimal_comma", r"line 2, column 't': .* is not a number \(a decimal comma"),
+    ("milliseconds", "timestamps span .* s at 0.1 Hz: they look like milliseconds; pass --time-unit ms"),
+    ("too_slow", "at 3.33 Hz; a recording lasts 1-600 s, sampled at 10-5000 Hz"),
+])
+def test_hand_import_refuses_misread_exports_with_the_reason_and_the_fix(tmp_path, variant, message):
+    lines = exported_text(tmp_path).splitlines()
+    if variant == "mixed_header":
+        lines[0] = lines[0].replace(",", ";", 3)
+    elif variant == "mixed_line":
+        lines[2] = lines[2].replace(",", ";")
+    elif variant == "decimal_comma":
+        lines = [line.replace(",", ";") for line in lines]
+        lines[1] = lines[1].replace(".", ",", 1)
+    else:
+        factor = 1000.0 if variant == "milliseconds" else 30.0  # too slow: a 100 Hz recording read as 3.3 Hz
+        rows = [line.split(",") for line in lines]
+        lines = [lines[0]] + [",".join([repr(float(r[0]) * factor)] + r[1:]) for r in rows[1:]]
+    path = tmp_path / "bad.csv"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=message) as err:
+        importers.read_hands(path)
+    assert str(path) in str(err.value)
+
+
+def test_hand_import_takes_milliseconds_when_told(tmp_path):
+    lines = exported_text(tmp_path).splitlines()
+    rows = [line.split(",") for line in lines]
+    (tmp_path / "ms.csv").write_text("\n".join([lines[0]] + [",".join([repr(float(r[0]) * 1000)] + r[1:])
+                                                              for r in rows[1:]]) + "\n")
+    t, _ = importers.read_hands(tmp_path / "ms.csv", time_unit="ms")
+    np.testing.assert_allclose(t, importers.read_hands(tmp_path / "export.csv")[0], atol=1e-12)
+
+
+def test_npy_import_of_a_non_numeric_array_names_the_file(tmp_path):
+    np.save(tmp_path / "objects.npy", np.array([[None] * 13] * 4, dtype=object), allow_pickle=True)
+    with pytest.raises(ValueError, match="objects.npy: not a numeric .npy array"):
+        importers.read_hands(tmp_path / "objects.npy")
+
+
 def test_npy_import_rejects_wrong_shape(tmp_path):
     np.save(tmp_path / "h.npy", np.zeros((10, 7)))
     with pytest.raises(ValueError, match=r"expected shape \(T, 13\)"):
         importers.read_hands(tmp_path / "h.npy")
+
+
+def test_readers_say_locally_that_a_folder_is_not_a_dataset(tmp_path, capsys):
+    (tmp_path / "notes").mkdir()
+    for folder, message in ((tmp_path / "notes", "not a LeRobot dataset (no meta/info.json)"),
+                            (tmp_path / "typo", "no such folder")):
+        assert main(["info", str(folder)]) == 2
+        err = capsys.readouterr().err
+        assert message in err and str(folder) in err and "Traceback" not in err
+        with pytest.raises(FileNotFoundError, match=re.escape(message)):
+            read_episodes(folder)
+
+
+def test_stale_staging_folders_of_a_root_are_removed_and_live_ones_kept(tmp_path):
+    import subprocess
+
+    root = tmp_path / "stirfry"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    folders = {}
+    for name, owner in (("killed", dead.stdout.strip()), ("writing", str(os.getpid())), ("unowned", None)):
+        folders[name] = tmp_path / f".stirfry.{name}"
+        (folders[name] / "dataset").mkdir(parents=True)
+        if owner is not None:
+            (folders[name] / "owner.pid").write_text(owner)
+    other = tmp_path / ".other.killed"  # another root's staging is not this root's to remove
+    other.mkdir()
+    (other / "owner.pid").write_text(dead.stdout.strip())
+    os.utime(folders["unowned"], (0, 0))  # older than a minute
+    removed = remove_stale_staging(root)
+    assert sorted(p.name for p in removed) == [".stirfry.killed", ".stirfry.unowned"]
+    assert folders["writing"].exists() and other.exists() and not folders["killed"].exists()
+
+
+@pytest.mark.sim
+def test_sigterm_during_a_write_leaves_no_staging_folder(tmp_path):
+    import signal
+    import subprocess
+    import time
+
+    script = ("from stirfry_datasets import demonstrator\n"
+              "from stirfry_datasets.record import EpisodeSpec, write_dataset\n"
+              "d = demonstrator.sample_demo(0, n_cycles=8)\n"
+              f"write_dataset({str(tmp_path / 'ds')!r}, 'local/x', [EpisodeSpec(d.actions, d.phase, d.cycle)] * 3, "
+              "image_size=32, num_particles=40)\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not list(tmp_path.glob(".ds.*/dataset")) and time.time() < deadline:
+        time.sleep(0.2)
+    assert list(tmp_path.glob(".ds.*")), "the write never started"
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 128 + signal.SIGTERM, proc.stderr.read()
+    assert not list(tmp_path.glob(".ds.*")) and not (tmp_path / "ds").exists()
 
 
 # ---------------------------------------------------------------- simulator + LeRobot

@@ -32,6 +32,20 @@ def test_gymnasium_env_checker_passes_through_cpu_gym_wrapper(make_env):
     assert env.action_space.shape == (12,)
 
 
+@pytest.mark.parametrize("argument, message", [
+    (dict(top_camera_size=-5), "top_camera_size=-5 must be an integer number of pixels in 16..1024"),
+    (dict(top_camera_size=96.5), "top_camera_size=96.5 must be an integer"),
+    (dict(target_displacement=0), "target_displacement=0 must be in \\(0, 1\\]"),
+    (dict(displacement_tolerance=-0.1), "displacement_tolerance=-0.1 must be in \\(0, 1\\]"),
+    (dict(success_cycles=0), "success_cycles=0 must be an integer in 1..64"),
+    (dict(robot_init_qpos_noise=-1.0), "robot_init_qpos_noise=-1.0 must be in \\[0, 0.5\\]"),
+    (dict(content="soup"), "content='soup': choose one of"),
+])
+def test_bad_constructor_arguments_get_one_clear_error(argument, message):
+    with pytest.raises(ValueError, match=message):
+        gym.make("StirFry-v1", render_backend="cpu", obs_mode="state", **argument)
+
+
 def test_max_episode_steps_truncates(make_env):
     env = make_env(num_particles=20, max_episode_steps=3)
     env.reset(seed=0)

@@ -18,7 +18,7 @@ import numpy as np
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.spec import SPATULA, WOK
 
-from . import demonstrator
+from . import demonstrator, importers
 from .record import EpisodeSpec, read_episodes, read_splits, write_dataset
 
 TRAIN_SCALES = tuple(round(0.5 + 0.1 * i, 2) for i in range(11))  # 0.5 .. 1.5 step 0.1
@@ -93,11 +93,9 @@ def cmd_generate(args) -> None:
 
 
 def cmd_import(args) -> None:
-    from . import importers
-
     if args.kind == "hands":
         mapping = importers.HandMapping(scale=args.scale, rotation_rpy=tuple(args.rotation))
-        base = [importers.hands_to_episode(f, mapping, args.content[0], env_seed=args.seed + i)
+        base = [importers.hands_to_episode(f, mapping, args.content[0], env_seed=args.seed + i, time_unit=args.time_unit)
                 for i, f in enumerate(args.files)]
         card = f"Imported from two-hand recordings {[Path(f).name for f in args.files]} with {mapping}.\n"
     else:
@@ -127,8 +125,8 @@ def cmd_augment(args) -> None:
 def cmd_info(args) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
+    splits = read_splits(args.root)  # checks locally that it is a dataset before LeRobot reads it
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.root)
-    splits = read_splits(args.root)
     print(f"{args.root}: {meta.total_episodes} episodes, {meta.total_frames} frames at {meta.fps} fps, "
           f"robot {meta.robot_type}")
     for name, eps in splits["splits"].items():
@@ -160,6 +158,10 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("--scale", type=float, default=None, help="hands: human->robot scale (default: fitted)")
     i.add_argument("--rotation", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("ROLL", "PITCH", "YAW"),
                    help="hands: recording frame -> world rotation")
+    i.add_argument("--time-unit", choices=sorted(importers.TIME_UNITS), default="s",
+                   help="hands: unit of the `t` column (default s). In seconds, a recording must last "
+                        "{:.0f}-{:.0f} s and be sampled at {:.0f}-{:.0f} Hz; others are refused before simulation"
+                        .format(*importers.DURATION_RANGE_S, *importers.RATE_RANGE_HZ))
     i.add_argument("--content", type=contents_arg, default=["rice"])
     i.add_argument("--splits", choices=["paper", "none"], default="none")
     i.add_argument("--seed", type=int, default=0)

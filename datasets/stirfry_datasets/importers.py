@@ -63,35 +63,90 @@ class HandMapping:
         return out
 
 
+DELIMITERS = {",": "comma", ";": "semicolon", "\t": "tab"}
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+# what a hand recording may look like once its timestamps are in seconds; anything else is refused before
+# it is resampled and simulated (a recording read in the wrong unit would otherwise run for hours)
+DURATION_RANGE_S = (1.0, 600.0)  # at least one stir-fry cycle, at most ten minutes
+RATE_RANGE_HZ = (10.0, 5000.0)
+
+
 def _read_csv(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
+    """A header and numeric rows; a UTF-8 byte-order mark and blank lines are ignored, the delimiter (comma,
+    semicolon or tab) is detected from the header."""
+    with open(path, newline="", encoding="utf-8-sig") as f:
+        lines = [(i, line) for i, line in enumerate(f.read().splitlines(), start=1) if line.strip()]
+    if not lines:
+        raise ValueError(f"{path}: empty file")
+    header_no, header = lines[0]
+    found = [d for d in DELIMITERS if d in header]
+    if len(found) > 1:
+        raise ValueError(f"{path}: the header mixes delimiters ({', '.join(DELIMITERS[d] for d in found)}); "
+                         "use one of comma, semicolon or tab throughout")
+    delimiter = found[0] if found else ","
+    rows = list(csv.reader((line for _, line in lines), delimiter=delimiter))
+    cols = [h.strip().lower() for h in rows[0]]
+    for alias, canon in ALIASES.items():
+        cols = [c.replace(alias, canon) if c.startswith(alias) else c for c in cols]
+    data = []
+    for (i, line), row in zip(lines[1:], rows[1:]):
+        if len(row) != len(cols):
+            other = [DELIMITERS[d] for d in DELIMITERS if d != delimiter and d in line]
+            hint = f" (it contains a {other[0]}: mixed delimiters?)" if other else ""
+            raise ValueError(f"{path}: line {i} has {len(row)} {DELIMITERS[delimiter]}-separated fields, the header "
+                             f"has {len(cols)}{hint}")
         try:
-            header = next(reader)
-        except StopIteration:
-            raise ValueError(f"{path}: empty file") from None
-        cols = [h.strip().lower() for h in header]
-        for alias, canon in ALIASES.items():
-            cols = [c.replace(alias, canon) if c.startswith(alias) else c for c in cols]
-        rows = []
-        for i, row in enumerate(reader, start=2):
-            if len(row) != len(cols):
-                raise ValueError(f"{path}: line {i} has {len(row)} fields, the header has {len(cols)}")
-            try:
-                rows.append([float(x) for x in row])
-            except ValueError:
-                raise ValueError(f"{path}: line {i} has a non-numeric field") from None
-    data = np.array(rows, dtype=np.float64).reshape(-1, len(cols))
-    return data, {c: data[:, j] for j, c in enumerate(cols)}
+            data.append([float(x) for x in row])
+        except ValueError:
+            bad = next(j for j, x in enumerate(row) if not _is_number(x))
+            hint = " (a decimal comma? write decimals with a point)" if "," in row[bad] else ""
+            raise ValueError(f"{path}: line {i}, column {cols[bad]!r}: {row[bad]!r} is not a number{hint}") from None
+    arr = np.array(data, dtype=np.float64).reshape(-1, len(cols))
+    return arr, {c: arr[:, j] for j, c in enumerate(cols)}
 
 
-def read_hands(path: Path) -> tuple[np.ndarray, dict[str, tuple[np.ndarray, Rotation]]]:
-    """-> (timestamps[T], {"left": (positions[T, 3], rotations), "right": ...}); validated."""
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def _load_npy(path: Path) -> np.ndarray:
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"{path}: not a numeric .npy array ({exc})") from None
+    if not np.issubdtype(arr.dtype, np.number):
+        raise ValueError(f"{path}: dtype {arr.dtype} is not numeric; save the recording as a float array")
+    return arr.astype(np.float64)
+
+
+def check_timing(path: Path, t: np.ndarray) -> None:
+    """Refuse timestamps that no hand recording has (in seconds), and name the unit they look like."""
+    span, rate = float(t[-1] - t[0]), float((len(t) - 1) / max(t[-1] - t[0], 1e-12))
+    (shortest, longest), (lo, hi) = DURATION_RANGE_S, RATE_RANGE_HZ
+    plausible = lambda span, rate: shortest <= span <= longest and lo <= rate <= hi  # noqa: E731
+    if plausible(span, rate):
+        return
+    fits = [u for u, f in TIME_UNITS.items() if f != 1.0 and plausible(span * f, rate / f)]
+    hint = f": they look like {dict(ms='milliseconds', us='microseconds')[fits[0]]}; pass --time-unit {fits[0]}" \
+        if fits else f"; a recording lasts {shortest:.0f}-{longest:.0f} s, sampled at {lo:.0f}-{hi:.0f} Hz"
+    span_text = f"{span:,.0f}".replace(",", " ") if span >= 1 else f"{span:.3g}"
+    raise ValueError(f"{path}: timestamps span {span_text} s at {rate:.3g} Hz{hint}")
+
+
+def read_hands(path: Path, time_unit: str = "s") -> tuple[np.ndarray, dict[str, tuple[np.ndarray, Rotation]]]:
+    """-> (timestamps[T] in seconds, {"left": (positions[T, 3], rotations), "right": ...}); validated.
+    `time_unit`: the unit of the file's timestamps (s, ms or us)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(path)
+    if time_unit not in TIME_UNITS:
+        raise ValueError(f"time unit {time_unit!r}: use one of {', '.join(TIME_UNITS)}")
     if path.suffix == ".npy":
-        arr = np.load(path)
+        arr = _load_npy(path)
         if arr.ndim != 2 or arr.shape[1] not in (13, 15):
             raise ValueError(f"{path}: expected shape (T, 13) [t, left xyz rpy, right xyz rpy] or (T, 15) with "
                              f"quaternions, got {arr.shape}")
@@ -112,13 +167,14 @@ def read_hands(path: Path) -> tuple[np.ndarray, dict[str, tuple[np.ndarray, Rota
     bad = np.nonzero(~np.isfinite(data).all(axis=1))[0]
     if len(bad):
         raise ValueError(f"{path}: data row {bad[0]} contains NaN/inf")
-    t = columns["t"]
+    t = columns["t"] * TIME_UNITS[time_unit]
     if len(t) < 2:
         raise ValueError(f"{path}: needs at least 2 samples")
     back = np.nonzero(np.diff(t) <= 0)[0]
     if len(back):
         raise ValueError(f"{path}: timestamps not strictly increasing at data row {back[0] + 1} "
-                         f"({t[back[0]]} -> {t[back[0] + 1]})")
+                         f"({columns['t'][back[0]]} -> {columns['t'][back[0] + 1]})")
+    check_timing(path, t)
     hands = {}
     for h in ("left", "right"):
         pos = np.stack([columns[f"{h}_{a}"] for a in "xyz"], 1)
@@ -190,8 +246,9 @@ def label_phases(left: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return phase, cycle
 
 
-def hands_to_episode(path: Path, mapping: HandMapping, content: str, env_seed: int) -> EpisodeSpec:
-    t, hands = read_hands(path)
+def hands_to_episode(path: Path, mapping: HandMapping, content: str, env_seed: int,
+                     time_unit: str = "s") -> EpisodeSpec:
+    t, hands = read_hands(path, time_unit)
     mapped = mapping.apply(hands)
     fps = stirfry_tasks.CONTROL_FREQ
     left, right = (resample(t, mapped[h], fps) for h in ("left", "right"))

@@ -12,8 +12,14 @@ complete; an existing `root` is refused unless `overwrite=True`.
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
+import sys
 import tempfile
+import threading
+import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -124,43 +130,109 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *, 
     if root.exists() and not overwrite:
         raise FileExistsError(f"{root} exists; pass --overwrite to replace it")
     root.parent.mkdir(parents=True, exist_ok=True)
+    stale = remove_stale_staging(root)
+    if stale:
+        print(f"stirfry-data: removed {len(stale)} staging folder(s) of {root} left by interrupted writes: "
+              + ", ".join(p.name for p in stale), file=sys.stderr)
     staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
+    (staging / STAGING_OWNER).write_text(str(os.getpid()))
     tmp_root = staging / "dataset"
     ds = None
-    try:
-        ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_FREQ, features=features(image_size),
-                                   root=tmp_root, robot_type=ROBOT_TYPE, use_videos=True)
-        records = []
-        for index, spec in enumerate(tqdm(episodes, total=n_episodes, desc="episodes", unit="ep")):
-            validate_actions(spec.actions, f"episode {index} ({spec.source})")
-            for frame in execute(spec, image_size, image_hz, num_particles):
-                ds.add_frame(frame)
-            ds.save_episode()
-            records.append(dict(episode_index=index, **spec.meta()))
-        if not records:
-            raise ValueError("no episodes to write")
-        ds.finalize()
-        images = tmp_root / "images"  # LeRobot's frame staging folder, empty once videos are encoded
-        if images.exists() and not any(p.is_file() for p in images.rglob("*")):
-            shutil.rmtree(images)
-        splits = {s: [r["episode_index"] for r in records if r["split"] == s] for s in ("train", "val", "test")}
-        (tmp_root / SPLITS_FILE).write_text(json.dumps(dict(splits=splits, episodes=records), indent=2) + "\n")
-        (tmp_root / "README.md").write_text(dataset_card(repo_id, records, image_size, image_hz, num_particles, card))
-        if root.exists():
-            root.rename(staging / "replaced")
-        tmp_root.rename(root)
-    finally:
-        if ds is not None:
-            ds.finalize()  # idempotent; closes LeRobot's writers so nothing writes into staging after removal
-        shutil.rmtree(staging, ignore_errors=True)
+    with terminate_raises():
+        try:
+            ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_FREQ, features=features(image_size),
+                                       root=tmp_root, robot_type=ROBOT_TYPE, use_videos=True)
+            records = []
+            for index, spec in enumerate(tqdm(episodes, total=n_episodes, desc="episodes", unit="ep")):
+                validate_actions(spec.actions, f"episode {index} ({spec.source})")
+                for frame in execute(spec, image_size, image_hz, num_particles):
+                    ds.add_frame(frame)
+                ds.save_episode()
+                records.append(dict(episode_index=index, **spec.meta()))
+            if not records:
+                raise ValueError("no episodes to write")
+            ds.finalize()
+            images = tmp_root / "images"  # LeRobot's frame staging folder, empty once videos are encoded
+            if images.exists() and not any(p.is_file() for p in images.rglob("*")):
+                shutil.rmtree(images)
+            splits = {s: [r["episode_index"] for r in records if r["split"] == s] for s in ("train", "val", "test")}
+            (tmp_root / SPLITS_FILE).write_text(json.dumps(dict(splits=splits, episodes=records), indent=2) + "\n")
+            (tmp_root / "README.md").write_text(dataset_card(repo_id, records, image_size, image_hz, num_particles, card))
+            if root.exists():
+                root.rename(staging / "replaced")
+            tmp_root.rename(root)
+        finally:
+            if ds is not None:
+                ds.finalize()  # idempotent; closes LeRobot's writers so nothing writes into staging after removal
+            shutil.rmtree(staging, ignore_errors=True)
     return root
 
 
-def read_episodes(root: Path, columns: tuple[str, ...] = ("action", "phase", "cycle")) -> dict[int, dict[str, np.ndarray]]:
+STAGING_OWNER = "owner.pid"  # in each staging folder: the writing process
+
+
+def remove_stale_staging(root: Path) -> list[Path]:
+    """Remove the staging folders of `root` whose writer is gone (killed, e.g. by SIGKILL); -> those removed.
+    A folder without an owner file counts as stale once it is a minute old."""
+    stale = []
+    for folder in root.parent.glob(f".{root.name}.*"):
+        if not folder.is_dir():
+            continue
+        try:
+            alive = _process_alive(int((folder / STAGING_OWNER).read_text()))
+        except (OSError, ValueError):
+            alive = time.time() - folder.stat().st_mtime < 60
+        if not alive:
+            shutil.rmtree(folder, ignore_errors=True)
+            stale.append(folder)
+    return stale
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+@contextmanager
+def terminate_raises():
+    """SIGTERM raises SystemExit inside the block (as SIGINT raises KeyboardInterrupt), so a write's `finally`
+    removes its staging folder; the previous handler comes back afterwards. Main thread only (Python's rule)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def raise_exit(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, raise_exit)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def require_dataset(root: Path) -> Path:
+    """`root` if it holds a LeRobot dataset (meta/info.json), else one clear error, locally: LeRobot's own
+    reader would try the Hugging Face Hub for a folder that is not a dataset, and fail offline."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such folder; give the --root a stirfry-data command wrote")
+    if not (root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"{root}: not a LeRobot dataset (no meta/info.json); give the --root a stirfry-data "
+                                "command wrote, or write one with `stirfry-data generate --root DIR`")
+    return root
+
+
+def read_episodes(root: Path, columns: tuple[str, ...] = (ACTION, "phase", "cycle")) -> dict[int, dict[str, np.ndarray]]:
     """{episode_index: {column: (T, ...) array in frame order}} straight from the dataset's parquet files."""
     import pandas as pd
 
-    files = sorted(Path(root).glob("data/*/*.parquet"))
+    files = sorted(require_dataset(root).glob("data/*/*.parquet"))
     if not files:
         raise FileNotFoundError(f"{root}: no data/*/*.parquet files; is this a LeRobot v3 dataset?")
     frames = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
@@ -175,7 +247,7 @@ def read_episodes(root: Path, columns: tuple[str, ...] = ("action", "phase", "cy
 
 
 def read_splits(root: Path) -> dict:
-    path = Path(root) / SPLITS_FILE
+    path = require_dataset(root) / SPLITS_FILE
     if not path.exists():
         raise FileNotFoundError(f"{path} missing: not a stirfry dataset (write it with stirfry-data)")
     return json.loads(path.read_text())

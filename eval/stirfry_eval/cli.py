@@ -89,6 +89,16 @@ def main(argv: list[str] | None = None) -> int:
     if "act" in methods and args.act is None:
         print("[stirfry-eval] no --act checkpoint: ACT is left out")
         methods.remove("act")
+    from stirfry_datasets.record import require_dataset
+
+    try:
+        require_dataset(args.dataset)
+    except FileNotFoundError as exc:
+        p.error(f"--dataset {exc}")
+    for flag, path in (("--policy", args.policy), ("--act", args.act)):
+        if path is not None and not (path / "config.json").is_file():
+            p.error(f"{flag} {path}: no config.json; give a checkpoint's pretrained_model folder, e.g. "
+                    "outputs/st/checkpoints/last/pretrained_model")
     overrides = parse_overrides(p, args.overrides) + ((("target_margin", args.target_margin),)
                                                       if args.target_margin is not None else ())
     policy, _, _ = load_policy(str(args.policy), True, overrides)

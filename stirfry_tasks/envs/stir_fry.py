@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+from numbers import Integral
 from typing import Any, Tuple
 
 import gymnasium as gym
@@ -71,6 +72,21 @@ class StirFryEnv(BaseEnv):
             raise ValueError(f"content={content!r}: choose one of {sorted(CONTENT_TYPES)} or 'random'")
         if not 1 <= num_particles <= 5000:
             raise ValueError(f"num_particles={num_particles} must be in 1..5000 (default 200; 50-1000 is typical)")
+        checks = (("top_camera_size", top_camera_size, isinstance(top_camera_size, Integral) and 16 <= top_camera_size <= 1024,
+                   f"an integer number of pixels in 16..1024 (default {CAMERA_SIZE})"),
+                  ("target_displacement", target_displacement, 0.0 < target_displacement <= 1.0,
+                   f"in (0, 1]: a fraction of the rim radius (default {TARGET_DISPLACEMENT})"),
+                  ("displacement_tolerance", displacement_tolerance, 0.0 < displacement_tolerance <= 1.0,
+                   f"in (0, 1] (default {DISPLACEMENT_TOLERANCE})"),
+                  ("success_cycles", success_cycles, isinstance(success_cycles, Integral) and 1 <= success_cycles <= self.max_cycles,
+                   f"an integer in 1..{self.max_cycles} (default {SUCCESS_CYCLES})"),
+                  ("robot_init_qpos_noise", robot_init_qpos_noise, 0.0 <= robot_init_qpos_noise <= 0.5,
+                   "in [0, 0.5] rad (default 0)"),
+                  ("settle_steps", settle_steps, isinstance(settle_steps, Integral) and settle_steps >= 0,
+                   "an integer >= 0 (default 60)"))
+        for name, value, ok, rule in checks:
+            if not ok:
+                raise ValueError(f"StirFry-v1: {name}={value!r} must be {rule}")
         self.content_choice = content
         self.num_particles = num_particles
         self.target_displacement = target_displacement
