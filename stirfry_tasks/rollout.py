@@ -38,6 +38,8 @@ class StepInfo:
     spatula_wok_force: float        # [N] contact force between spatula and wok over the last physics step
     cycle: int                      # stir-fry cycle in progress (0: static phase)
     success: bool
+    ik_failed: bool = False         # an arm could not reach its commanded pose and held its posture
+    action_clipped: bool = False    # the action was outside the action space and was clipped to it
     reward: float = 0.0
     terminated: bool = False
     truncated: bool = False
@@ -48,6 +50,7 @@ class StepInfo:
         return cls(displacement=float(item(info["displacement"])), content_reach=float(item(info["content_reach"])),
                    spill_count=int(item(info["spill_count"])), spatula_wok_force=float(item(info["spatula_wok_force"])),
                    cycle=int(item(info["cycle"])), success=bool(item(info["success"])),
+                   ik_failed=bool(item(info["ik_failed"])), action_clipped=bool(item(info["action_clipped"])),
                    reward=float(item(reward)) if reward is not None else 0.0,
                    terminated=bool(item(terminated)) if terminated is not None else False,
                    truncated=bool(item(truncated)) if truncated is not None else False)

@@ -192,3 +192,22 @@ def test_stirfry_eval_set_overrides_config_numbers_and_rejects_unknown_fields(ca
         with pytest.raises(SystemExit):
             parse_overrides(parser, [bad])
         assert message in capsys.readouterr().err
+
+
+def test_stirfry_eval_scores_an_episode_and_counts_unreached_steps():
+    from stirfry_eval.cases import EvalCase
+    from stirfry_eval.running import EpisodeRun
+    from stirfry_eval.scoring import score, summarise
+
+    steps = 20
+    spatula = np.zeros((steps, 6))
+    series = dict(displacement=[0.4] * steps, vision=[0.41, np.nan], frame_displacement=[0.4, 0.4],
+                  commanded_spatula=list(spatula), achieved_spatula=list(spatula), force=[0.0] * steps,
+                  success=[False] * 10 + [True] * 10, spill=[0] * steps, cycle=[3] * steps,
+                  ik_failed=[False] * 17 + [True] * 3)
+    ep = EpisodeRun("open_loop", EvalCase(0, "rice", 200, 7), [0.39, 0.42], 0, [], series)
+    row = score(ep, target=0.4, pose_range=(np.zeros(6) - 1, np.ones(6)))
+    assert row["success"] and row["rounds_to_success"] == 0 and row["unreached_steps"] == 3
+    assert row["final_abs_error"] == pytest.approx(0.015) and row["vision_mae"] == pytest.approx(0.01)
+    summary = summarise([row, {**row, "success": False, "unreached_steps": 0}])
+    assert summary["success_pc"] == 50.0 and summary["unreached_steps"] == 3

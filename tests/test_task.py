@@ -80,6 +80,30 @@ def test_nan_and_wrong_shape_actions_raise(make_env):
         env.step(np.zeros(7))
 
 
+def test_actions_outside_the_space_are_clipped_and_unreachable_poses_are_reported(make_env):
+    env = make_env(num_particles=20)
+    env.reset(seed=0)
+    rest = np.concatenate(rest_poses())
+    info = env.step(rest)[-1]
+    assert not info["ik_failed"].item() and not info["action_clipped"].item()
+    before = info["tool_poses"][0].numpy()
+    far = rest.copy()
+    far[0] = 100.0  # 100 m ahead: outside the action space
+    info = env.step(far)[-1]
+    assert info["action_clipped"].item() and info["ik_failed"].item()  # clipped to x = 1 m, still out of reach
+    np.testing.assert_allclose(info["tool_poses"][0].numpy()[6:], before[6:], atol=2e-3)  # the other arm holds
+    unreachable = rest.copy()
+    unreachable[[0, 2]] = 0.98, 0.9  # inside the space, beyond the arm
+    info = env.step(unreachable)[-1]
+    assert info["ik_failed"].item() and not info["action_clipped"].item()
+    turned = rest.copy()
+    turned[3] += 2 * np.pi  # the same pose, written with a wrapped angle
+    info = env.step(turned)[-1]
+    assert not info["ik_failed"].item() and not info["action_clipped"].item()
+    env.reset(seed=1)
+    assert not env.unwrapped.get_info()["ik_failed"].item()
+
+
 def test_still_wok_for_two_seconds_keeps_content_in_place(make_env):
     env = make_env(content="vegetables")
     env.reset(seed=1)
@@ -190,3 +214,35 @@ def test_gpu_batched_construction():
         obs, _, _, _, info = env.step(torch.as_tensor(a, device="cuda").repeat(4, 1))
     assert info["displacement"].shape == (4,) and torch.isfinite(info["displacement"]).all()
     env.close()
+
+
+def test_maniskill_tools_run_the_suite(tmp_path):
+    """RecordEpisode trajectories replay with ManiSkill's replay_trajectory (same states, step for step), and
+    demo_random_action runs the task by its module-qualified id."""
+    import subprocess
+    import sys
+
+    import h5py
+    from mani_skill.utils.wrappers.record import RecordEpisode
+
+    env = RecordEpisode(gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", num_particles=30,
+                                 max_episode_steps=40), str(tmp_path), save_video=False, trajectory_name="traj")
+    env.reset(seed=3)
+    for a in scripted_stir_fry(n_cycles=1)[0][:30]:
+        env.step(a)
+    env.close()
+    replay = subprocess.run([sys.executable, "-m", "mani_skill.trajectory.replay_trajectory", "--traj-path",
+                             str(tmp_path / "traj.h5"), "--save-traj", "--allow-failure", "-o", "state"],
+                            capture_output=True, text=True, cwd=tmp_path)
+    assert replay.returncode == 0 and "1/1" in replay.stdout, replay.stdout + replay.stderr
+    replayed = next(p for p in tmp_path.glob("traj.*.h5"))
+    with h5py.File(tmp_path / "traj.h5") as a, h5py.File(replayed) as b:
+        states = []
+        a["traj_0/env_states"].visit(lambda k: states.append(k) if isinstance(a["traj_0/env_states"][k], h5py.Dataset) else None)
+        assert len(states) > 30  # every particle and both arms
+        for k in states:
+            np.testing.assert_array_equal(a["traj_0/env_states"][k][:], b["traj_0/env_states"][k][:], err_msg=k)
+    demo = subprocess.run([sys.executable, "-m", "mani_skill.examples.demo_random_action", "-e",
+                           "stirfry_tasks:StirFry-v1", "-rb", "cpu", "--render-mode", "none", "-s", "0"],
+                          capture_output=True, text=True, timeout=300)
+    assert demo.returncode == 0 and "truncated" in demo.stdout, demo.stdout[-2000:] + demo.stderr[-2000:]

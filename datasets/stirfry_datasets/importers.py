@@ -268,7 +268,7 @@ def maniskill_episodes(h5_path: Path) -> tuple[list[EpisodeSpec], dict]:
         raise FileNotFoundError(f"{meta_path}: RecordEpisode writes a .json beside the .h5; both are needed")
     meta = json.loads(meta_path.read_text())
     env_info = meta.get("env_info", {})
-    if env_info.get("env_id") != "StirFry-v1":
+    if str(env_info.get("env_id")).split(":")[-1] != "StirFry-v1":  # RecordEpisode writes stirfry_tasks:StirFry-v1
         raise ValueError(f"{meta_path}: env_id is {env_info.get('env_id')!r}, only StirFry-v1 trajectories import")
     kwargs = env_info.get("env_kwargs", {})
     if kwargs.get("control_mode", "pd_ee_pose") != "pd_ee_pose":

@@ -35,7 +35,8 @@ def lerobot_observation(obs: Observation) -> dict:
 def lerobot_info(info: StepInfo) -> dict:
     """LeRobot reads `is_success`; the rest is what stirfry-eval scores."""
     return {"is_success": info.success, "displacement": info.displacement, "spill_count": info.spill_count,
-            "cycle": info.cycle, "spatula_wok_force": info.spatula_wok_force}
+            "cycle": info.cycle, "spatula_wok_force": info.spatula_wok_force, "ik_failed": info.ik_failed,
+            "action_clipped": info.action_clipped}
 
 
 class StirFryLeRobotEnv(gym.Env):

@@ -5,7 +5,8 @@ An episode succeeds when its last two completed cycles each peak within the env'
 demonstrations' displacement (the policy's learned target, simulator measure) and nothing spilled; rounds
 to success counts the closed loop's push changes before the first step the env reports success.
 Coordination: nDTW (stirfry_policy.metrics) of the commanded vs the achieved spatula poses, with the train
-split's range.
+split's range. Unreached steps: control steps whose commanded pose an arm could not reach (the IK failed, or
+the action was clipped to the action space).
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ def score(ep: EpisodeRun, target: float, pose_range) -> dict:
         max_spatula_wok_force_N=round(float(max(s["force"])), 2),
         coordination_ndtw=round(ndtw(commanded, achieved, *pose_range), 5),
         vision_mae=round(float(np.abs(vision[seen] - privileged[seen]).mean()), 4) if seen.any() else None,
+        unreached_steps=int(np.sum(s["ik_failed"])),
         feedback_rounds=[dict(cycle=r.cycle, measured=r.measured, push=r.push, changed=r.changed) for r in ep.rounds])
 
 
@@ -73,6 +75,6 @@ def summarise(rows: list[dict]) -> dict:
                 final_abs_error=mean("final_abs_error"), spill_episodes=sum(r["spilled_particles"] > 0 for r in rows),
                 spilled_particles=sum(r["spilled_particles"] for r in rows),
                 max_spatula_wok_force_N=mean("max_spatula_wok_force_N"), coordination_ndtw=mean("coordination_ndtw"),
-                vision_mae=mean("vision_mae"),
+                vision_mae=mean("vision_mae"), unreached_steps=sum(r.get("unreached_steps", 0) for r in rows),
                 success_pc_by_content={k: round(100 * np.mean([r["success"] for r in rows if r["content"] == k]), 1)
                                        for k in MATERIALS if any(r["content"] == k for r in rows)})

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import dataclasses
 from numbers import Integral
 from typing import Any, Tuple
 
@@ -39,7 +40,9 @@ class StirFryEnv(BaseEnv):
 
     Actions (default `pd_ee_pose`): 12-D absolute tool poses in the world frame, [left | right] each
     (x, y, z, roll, pitch, yaw), R = Rz(yaw) Ry(pitch) Rx(roll), tracked through ManiSkill's IK + joint PD.
-    `pd_joint_pos`: 14-D joint targets [left 7 | right 7]. Sim 100 Hz, control 50 Hz.
+    `pd_joint_pos`: 14-D joint targets [left 7 | right 7]. Sim 100 Hz, control 50 Hz. An action outside the
+    action space is clipped to it (angles wrapped into [-pi, pi]) and flagged in `info["action_clipped"]`; a
+    pose the IK cannot reach leaves that arm where it is and is flagged in `info["ik_failed"]`.
 
     **Randomizations:**
     - content type (`content=` "rice" | "vegetables" | "sauce" | "random"), and per content type the particle
@@ -104,6 +107,20 @@ class StirFryEnv(BaseEnv):
             kwargs.setdefault("reconfiguration_freq", 1)  # resample particle radius/friction every episode
         super().__init__(*args, robot_uids=robot_uids, **kwargs)
         self._set_flat_action_space()
+
+    # ------------------------------------------------------------------ registration
+    # gym.make sets `spec`; RecordEpisode stores its id in every trajectory file, and ManiSkill's tools
+    # (replay_trajectory) make the env from that id in a fresh process. The id "stirfry_tasks:StirFry-v1"
+    # makes gymnasium import this suite (which registers the task) before it looks the task up.
+    @property
+    def spec(self) -> gym.envs.registration.EnvSpec | None:
+        return self.__dict__.get("_gym_spec")
+
+    @spec.setter
+    def spec(self, value) -> None:
+        if value is not None and ":" not in value.id:
+            value = dataclasses.replace(value, id=f"{__name__.split('.')[0]}:{value.id}")
+        self.__dict__["_gym_spec"] = value
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -219,6 +236,9 @@ class StirFryEnv(BaseEnv):
             self.cycle_history = torch.zeros(n, self.max_cycles, device=self.device)
             self.spilled = torch.zeros(n, self.num_particles, dtype=torch.bool, device=self.device)
             self._tracked_step = torch.full((n,), -1, dtype=torch.int32, device=self.device)
+            self._ik_failed, self._action_clipped = z(torch.bool), z(torch.bool)  # of the last step
+        self._ik_failed[env_idx] = False
+        self._action_clipped[env_idx] = False
         self.cycle_index[env_idx] = 0
         self.cycle_armed[env_idx] = True
         self.cycle_max[env_idx] = 0
@@ -263,7 +283,7 @@ class StirFryEnv(BaseEnv):
                                  f"[left | right], got shape {tuple(action.shape)}")
             if not torch.isfinite(action).all():
                 raise ValueError("action contains NaN or inf")
-            action = action.reshape(-1, dim)
+            action = self._bounded(action.reshape(-1, dim))
             half = dim // 2
             wok, spatula = action[:, :half], action[:, half:]  # [wok arm | spatula arm], poses or joints
             if self.control_mode_name == "pd_ee_pose":
@@ -271,7 +291,38 @@ class StirFryEnv(BaseEnv):
                 spatula = world_to_root_action(spatula, self.right_agent.robot.pose)
             uids = list(self.agent.agents_dict)  # [wok arm, spatula arm], the order of robot_uids
             action = {uids[0]: wok, uids[1]: spatula}
-        return super()._step_action(action)
+        else:  # ManiSkill's own dict of per-agent actions, passed through as given
+            self._action_clipped = torch.zeros_like(self._action_clipped)
+        out = super()._step_action(action)
+        self._ik_failed = self._ik_failures()
+        return out
+
+    def _bounded(self, action: torch.Tensor) -> torch.Tensor:
+        """The action within the action space, as ManiSkill clips its normalised actions: positions (and joint
+        targets) are clipped to the space's bounds; Euler angles outside [-pi, pi] are wrapped into it (the same
+        pose). `action_clipped` in info says which envs had a position or joint target clipped. Values inside
+        the bounds stay bit-identical."""
+        low = torch.as_tensor(self.single_action_space.low, device=self.device)
+        high = torch.as_tensor(self.single_action_space.high, device=self.device)
+        angles = torch.zeros(action.shape[-1], dtype=torch.bool, device=self.device)
+        if self.control_mode_name == "pd_ee_pose":
+            angles[[3, 4, 5, 9, 10, 11]] = True
+        clipped = torch.minimum(torch.maximum(action, low), high)
+        wrapped = torch.where(action.abs() > np.pi, torch.remainder(action + np.pi, 2 * np.pi) - np.pi, action)
+        self._action_clipped = ((clipped != action) & ~angles).any(-1)
+        return torch.where(angles, wrapped, clipped)
+
+    def _ik_failures(self) -> torch.Tensor:
+        """(num_envs,) True where an arm's IK found no joint targets for the commanded tool pose this step, so
+        the arm holds its posture. ManiSkill's CPU controller then targets its start posture itself (the same
+        tensor object), which is what this reads; its GPU IK takes one step and never fails."""
+        failed = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        if self.control_mode_name != "pd_ee_pose" or self.gpu_sim_enabled:
+            return failed
+        for agent in self.agent.agents:
+            arm = agent.controller.controllers["arm"]
+            failed |= arm._target_qpos is arm._start_qpos
+        return failed
 
     def _before_simulation_step(self):
         self.particles.apply_cohesion(self.cohesion, self.viscosity, 1.0 / SIM_FREQ)
@@ -348,6 +399,8 @@ class StirFryEnv(BaseEnv):
             last_cycle_max_displacement=torch.where(completed > 0, last_max, torch.zeros_like(last_max)),
             target_displacement=self.target.clone(),
             tool_poses=tool_poses,
+            ik_failed=self._ik_failed.clone(),
+            action_clipped=self._action_clipped.clone(),
         )
 
     def spatula_wok_force(self) -> torch.Tensor:
