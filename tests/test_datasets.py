@@ -359,3 +359,21 @@ def test_augment_reexecutes_scaled_copies_of_the_scale_one_episodes(small_datase
     np.testing.assert_allclose(first - first.mean(0), 1.2 * (base - base.mean(0)), atol=1e-5)
     with pytest.raises(SystemExit):  # argparse: "unknown split(s) ['dev']"
         main(["augment", "--source", str(root), "--root", str(tmp_path / "x"), "--scales", "dev:1"])
+
+
+def test_push_builds_the_hub_card_offline_and_says_what_to_do_without_a_token(small_dataset, tmp_path):
+    from stirfry_datasets.share import CITATION, LICENSE, TAGS, hub_card, load_for_push
+
+    root, specs, _ = small_dataset
+    card = hub_card(load_for_push(root, "someone/stirfry-test"))  # LeRobot's own load checks the folder
+    assert card.data.license == LICENSE and set(TAGS) | {"LeRobot"} <= set(card.data.tags)
+    assert "robotics" in card.data.task_categories
+    assert "| 1 | test | 0.85 | sauce |" in card.text and CITATION.splitlines()[1] in card.text
+    with pytest.raises(ValueError, match="use USER/NAME"):
+        load_for_push(root, "no-owner")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HF_")}
+    env.update(HF_ENDPOINT="http://127.0.0.1:9", HF_HOME=str(tmp_path / "hf"))  # a closed port, no token
+    out = subprocess.run([str(Path(sys.executable).parent / "stirfry-data"), "push", str(root), "--repo-id",
+                          "someone/stirfry-test"], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "could not push" in out.stderr and "hf auth login" in out.stderr and "Traceback" not in out.stderr

@@ -5,6 +5,7 @@
   stirfry-data import maniskill FILE.h5 --root DIR   ManiSkill RecordEpisode trajectories of StirFry-v1
   stirfry-data augment --source DIR --root DIR   re-execute a dataset's episodes at the paper's scales
   stirfry-data info DIR                          episodes, splits, frames, features
+  stirfry-data push DIR --repo-id USER/NAME      share it on the Hugging Face Hub (card, licence, tags, videos)
 """
 
 from __future__ import annotations
@@ -136,6 +137,13 @@ def cmd_info(args) -> None:
         print(f"  {key:<32} {ft['dtype']:<8} {tuple(ft['shape'])}")
 
 
+def cmd_push(args) -> None:
+    from .share import push
+
+    url = push(args.root, args.repo_id, private=args.private, branch=args.branch)
+    print(f"pushed {args.root} to {url}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="stirfry-data", description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -180,10 +188,20 @@ def main(argv: list[str] | None = None) -> int:
     n.add_argument("--repo-id", default="local/stirfry")
     n.set_defaults(func=cmd_info)
 
+    u = sub.add_parser("push", help="share a dataset on the Hugging Face Hub through LeRobot's push_to_hub",
+                       description="Upload a stirfry dataset (data, videos, metadata) to the Hugging Face Hub with "
+                                   "its card (how it was made, the episodes, the paper), the Apache-2.0 licence and "
+                                   "tags, through LeRobot's own push_to_hub. Needs a token: `hf auth login` or HF_TOKEN.")
+    u.add_argument("root", type=Path)
+    u.add_argument("--repo-id", required=True, help="USER/NAME or ORG/NAME on the Hub")
+    u.add_argument("--private", action="store_true", help="create the repository private")
+    u.add_argument("--branch", default=None, help="push to this branch (created if missing)")
+    u.set_defaults(func=cmd_push)
+
     args = parser.parse_args(argv)
     try:
         args.func(args)
-    except (ValueError, FileExistsError, FileNotFoundError) as exc:
+    except (ValueError, FileExistsError, FileNotFoundError, ConnectionError) as exc:
         print(f"stirfry-data: error: {exc}", file=sys.stderr)
         return 2
     return 0
