@@ -31,6 +31,7 @@ def main() -> None:
     args = parser.parse_args()
     demo = demonstrator.sample_demo(0, n_cycles=args.cycles)
     frames = len(demo.actions)
+    # the baseline steps the env itself, with no observation read: what the writer adds is measured against it
     env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu")
     env.reset(seed=0)
     start = time.perf_counter()

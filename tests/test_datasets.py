@@ -221,9 +221,9 @@ def test_stale_staging_folders_of_a_root_are_removed_and_live_ones_kept(tmp_path
 
 
 @pytest.mark.sim
-def test_sigterm_during_a_write_leaves_no_staging_folder(tmp_path):
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGINT"])
+def test_an_interrupted_write_leaves_no_staging_folder(tmp_path, signame):
     import signal
-    import subprocess
     import time
 
     script = ("from stirfry_datasets import demonstrator\n"
@@ -237,8 +237,9 @@ def test_sigterm_during_a_write_leaves_no_staging_folder(tmp_path):
         time.sleep(0.2)
     assert list(tmp_path.glob(".ds.*")), "the write never started"
     time.sleep(1.0)
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=60) == 128 + signal.SIGTERM, proc.stderr.read()
+    proc.send_signal(getattr(signal, signame))
+    code = proc.wait(timeout=60)
+    assert code != 0 and (signame != "SIGTERM" or code == 128 + signal.SIGTERM), proc.stderr.read()
     assert not list(tmp_path.glob(".ds.*")) and not (tmp_path / "ds").exists()
 
 
