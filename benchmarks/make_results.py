@@ -30,6 +30,14 @@ been run yet.
 VARIANTS = {  # closed-loop results files beside the five seed sets: what each changes
     "ff420": "the same checkpoint with the blade at the demonstrated height (run before `spatula_clearance` existed; today `--set spatula_clearance=0`)",
     "seed1_margin0": "seed 1, aiming at the target itself (`--target-margin 0`, the paper's rule)",
+    "retrained": "seed 0, the whole recipe rerun from scratch (dataset, training, evaluation)",
+}
+NOTES = {  # what a reader needs beside a table; no figures here, they come from the files
+    "closed_loop_retrained": (
+        "The recipe of the seed-0 table rerun end to end: `stirfry-data generate --root outputs/bench_data --demos 3 "
+        "--cycles 4 --seed 0`, `lerobot-train` as in the commands of the seed-0 table, then the commands above. Its "
+        "learned target differs from the seed-0 table's, so that table's dataset and checkpoint came from older code "
+        "than the commit it names; this one reproduces from its own commit."),
 }
 
 
@@ -75,7 +83,8 @@ def closed_loop(name: str, title: str) -> str:
         if (RESULTS / f"{name}_cycle_maxima.png").exists() else []
     if (RESULTS / f"{name}_feedback.png").exists():
         figures.append(f"![{name} feedback](../benchmarks/results/{name}_feedback.png)")
-    return section(title, "\n".join(d["commands"]), d["commit"], setup + "\n\n" + body, "\n".join(figures))
+    note = "\n\n".join(x for x in (NOTES.get(name, ""), "\n".join(figures)) if x)
+    return section(title, "\n".join(d["commands"]), d["commit"], setup + "\n\n" + body, note)
 
 
 def coordination() -> str:
@@ -208,7 +217,14 @@ def headline() -> str:
                 f"{models['vanilla_transformer']['test']['ndtw']:.4f}, demonstrator floor {c['floor_ndtw']:.4f}, paper "
                 f"{c['paper_ndtw']} (its own data); a control step takes "
                 f"{lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads.")
-    return loop + "\n\n" + follower + "\n"
+    rerun = ""
+    if (RESULTS / "closed_loop_retrained.json").exists():
+        r = load("closed_loop_retrained")
+        rerun = ("\n\nThe table's dataset and checkpoint were kept from earlier sessions. The whole recipe rerun from "
+                 "scratch (docs/results.md, \"from scratch\"): " + "; ".join(
+                     f"{m.replace('_', ' ')} {s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])}), {s['spill_episodes']} "
+                     f"spill episodes, final error {s['final_abs_error']:.3f}" for m, s in r["methods"].items()) + ".")
+    return loop + "\n\n" + follower + rerun + "\n"
 
 
 def with_headline(readme: str) -> str:
