@@ -226,7 +226,9 @@ def test_an_interrupted_write_leaves_no_staging_folder(tmp_path, signame):
     import signal
     import time
 
-    script = ("from stirfry_datasets import demonstrator\n"
+    # a shell's background job starts with SIGINT ignored; a user's Ctrl-C raises KeyboardInterrupt
+    script = ("import signal; signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+              "from stirfry_datasets import demonstrator\n"
               "from stirfry_datasets.record import EpisodeSpec, write_dataset\n"
               "d = demonstrator.sample_demo(0, n_cycles=8)\n"
               f"write_dataset({str(tmp_path / 'ds')!r}, 'local/x', [EpisodeSpec(d.actions, d.phase, d.cycle)] * 3, "
