@@ -17,6 +17,7 @@ from torch import Tensor, nn
 from .features import POSE_DIM
 from .network import StructuredTransformer
 
+
 def frozen_window(model: StructuredTransformer) -> "FrozenWindow":
     """encode() and decode() of the follower's window, traced and frozen for this model's current weights
     (rebuilt when they change: the key holds every parameter's version counter, its device and dtype)."""
