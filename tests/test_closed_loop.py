@@ -204,7 +204,7 @@ def test_stirfry_eval_scores_an_episode_and_counts_unreached_steps():
     series = dict(displacement=[0.4] * steps, vision=[0.41, np.nan], frame_displacement=[0.4, 0.4],
                   commanded_spatula=list(spatula), achieved_spatula=list(spatula), force=[0.0] * steps,
                   success=[False] * 10 + [True] * 10, spill=[0] * steps, cycle=[3] * steps,
-                  ik_failed=[False] * 17 + [True] * 3)
+                  unreached=[False] * 17 + [True] * 3)
     ep = EpisodeRun("open_loop", EvalCase(0, "rice", 200, 7), [0.39, 0.42], 0, [], series)
     row = score(ep, target=0.4, pose_range=(np.zeros(6) - 1, np.ones(6)))
     assert row["success"] and row["rounds_to_success"] == 0 and row["unreached_steps"] == 3

@@ -48,7 +48,7 @@ class EpisodeRun:
 
 
 SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "achieved_spatula", "force",
-          "success", "spill", "cycle", "ik_failed")
+          "success", "spill", "cycle", "unreached")
 
 
 def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool) -> EpisodeRun:
@@ -93,7 +93,7 @@ def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool
             series["success"].append(info.success)
             series["spill"].append(info.spill_count)
             series["cycle"].append(info.cycle)
-            series["ik_failed"].append(info.ik_failed or info.action_clipped)
+            series["unreached"].append(info.ik_failed or info.action_clipped)
             if record and t % VIDEO_EVERY == 0:
                 frames.append(rollout.render())
         cycle_maxima = rollout.completed_cycle_maxima(info)

@@ -54,7 +54,7 @@ def score(ep: EpisodeRun, target: float, pose_range) -> dict:
         max_spatula_wok_force_N=round(float(max(s["force"])), 2),
         coordination_ndtw=round(ndtw(commanded, achieved, *pose_range), 5),
         vision_mae=round(float(np.abs(vision[seen] - privileged[seen]).mean()), 4) if seen.any() else None,
-        unreached_steps=int(np.sum(s["ik_failed"])),
+        unreached_steps=int(np.sum(s["unreached"])),
         feedback_rounds=[dict(cycle=r.cycle, measured=r.measured, push=r.push, changed=r.changed) for r in ep.rounds])
 
 

@@ -190,6 +190,12 @@ class StirFryEnv(BaseEnv):
         self.single_action_space = gym.spaces.Box(low, high, (dim,), np.float32)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs) \
             if self.num_envs > 1 else self.single_action_space
+        # what _bounded clips each step against, built once: the bounds, and which entries are Euler angles
+        self._action_low = torch.as_tensor(low, device=self.device)
+        self._action_high = torch.as_tensor(high, device=self.device)
+        self._action_angles = torch.zeros(dim, dtype=torch.bool, device=self.device)
+        if self.control_mode_name == "pd_ee_pose":
+            self._action_angles[[3, 4, 5, 9, 10, 11]] = True
 
     @property
     def control_mode_name(self) -> str:
@@ -302,12 +308,8 @@ class StirFryEnv(BaseEnv):
         targets) are clipped to the space's bounds; Euler angles outside [-pi, pi] are wrapped into it (the same
         pose). `action_clipped` in info says which envs had a position or joint target clipped. Values inside
         the bounds stay bit-identical."""
-        low = torch.as_tensor(self.single_action_space.low, device=self.device)
-        high = torch.as_tensor(self.single_action_space.high, device=self.device)
-        angles = torch.zeros(action.shape[-1], dtype=torch.bool, device=self.device)
-        if self.control_mode_name == "pd_ee_pose":
-            angles[[3, 4, 5, 9, 10, 11]] = True
-        clipped = torch.minimum(torch.maximum(action, low), high)
+        angles = self._action_angles
+        clipped = torch.minimum(torch.maximum(action, self._action_low), self._action_high)
         wrapped = torch.where(action.abs() > np.pi, torch.remainder(action + np.pi, 2 * np.pi) - np.pi, action)
         self._action_clipped = ((clipped != action) & ~angles).any(-1)
         return torch.where(angles, wrapped, clipped)
