@@ -125,10 +125,46 @@ def follower_latency() -> str:
 def sim_speed() -> str:
     d = load("sim_speed")
     rows = [[name, r["steps_per_s"], r["sim_s_per_wall_s"], r["ratio_to_bare_physics"]] for name, r in d["rows"].items()]
-    body = table(["env", "control steps/s", "× real time", "ratio to bare physics"], rows)
+    body = table(["env", "control steps/s", "× real time", "median ratio to bare physics"], rows)
+    if "breakdown_ms_per_step" in d:
+        body += "\n\nOne StirFry-v1 control step at 300 particles, by part:\n\n" + table(
+            ["part", "ms per control step"], [[k, v] for k, v in d["breakdown_ms_per_step"].items()])
+    rounds = (f"{d['rounds']} alternating rounds of {d['steps_per_round']} steps per row" if "rounds" in d
+              else f"{d['steps_per_row']} steps per row")
+    goal = (f" Goal: {d['goal_steps_per_s']} control steps/s (2× real time) and {d['goal_ratio_to_bare_physics']} of the "
+            "bare physics at 300 particles." if "goal_steps_per_s" in d else "")
     return section("Simulation speed", "python benchmarks/sim_speed.py", d["commit"],
-                   f"Sim {d['sim_freq_hz']} Hz, control {d['control_freq_hz']} Hz, {d['steps_per_row']} steps per row, "
-                   f"{d['machine']}, all rows in one process.\n\n" + body)
+                   f"Sim {d['sim_freq_hz']} Hz, control {d['control_freq_hz']} Hz, {rounds}, {d['machine']}, all rows "
+                   f"in one process.{goal}\n\n" + body)
+
+
+def throughput() -> str:
+    if not (RESULTS / "throughput.json").exists():
+        return ""
+    d = load("throughput")
+    rows = [[f"`{'stirfry-data generate' if c == 'generate' else 'stirfry-eval'}`", r["1_workers"]["episodes_per_min"],
+             r["2_workers"]["episodes_per_min"], r["speedup_2_vs_1"]] for c, r in d["rows"].items()]
+    g, e = d["generate"], d["eval"]
+    return section("Throughput with worker processes", "python benchmarks/throughput.py", d["commit"],
+                   f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
+                   f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
+                   f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n"
+                   + table(["command", "episodes/min, 1 worker", "2 workers", "2 vs 1"], rows))
+
+
+def gpu_check() -> str:
+    command = "python benchmarks/gpu_check.py"
+    if not (RESULTS / "gpu_check.json").exists():
+        return (f"## GPU simulation\n\n```bash\n{command}\n```\n\nNot run yet: no GPU has been available to this "
+                "project. The script is ready (physx_cuda at 16 / 256 / 1024 envs against the CPU run); "
+                "`--cpu-only` runs its CPU reference here.\n")
+    d = load("gpu_check")
+    rows = [[r["num_envs"], r.get("env_steps_per_s"), r.get("cycle_max_delta_mean"), r.get("cycle_max_delta_range"),
+             r.get("spill_envs"), r.get("envs_within_tolerance"), r.get("skipped")] for r in d["gpu"]]
+    return section("GPU simulation", command, d["commit"],
+                   f"{d['content']}, {d['particles']} particles per env, {d['motion']}; CPU reference {d['cpu']}; "
+                   f"tolerance {d['tolerance']}.\n\n" + table(
+                       ["envs", "env steps/s", "mean δ", "δ range", "spill envs", "within tolerance", "skipped"], rows))
 
 
 def task_physics() -> str:
@@ -199,7 +235,8 @@ def render() -> str:
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
     parts += [coordination(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
-              task_physics(), sim_speed(), dataset_speed()]
+              task_physics(), sim_speed(), throughput(), gpu_check(), dataset_speed()]
+    parts = [p for p in parts if p]
     return "\n".join(parts)
 
 

@@ -118,7 +118,7 @@ def main() -> None:
     from scipy.stats import binomtest
 
     from stirfry_eval.cases import sample_cases
-    from stirfry_eval.running import one_torch_thread
+    from stirfry_tasks.rollout import one_torch_thread
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--contents", type=int, default=20)

@@ -19,14 +19,16 @@ from pathlib import Path
 
 import numpy as np
 import sapien
+import torch
 from scipy.spatial.transform import Rotation
 
 from mani_skill import PACKAGE_ASSET_DIR
 from mani_skill.agents.base_agent import BaseAgent, Keyframe
-from mani_skill.agents.controllers import PDEEPoseControllerConfig, PDJointPosControllerConfig, deepcopy_dict
+from mani_skill.agents.controllers import PDJointPosControllerConfig, deepcopy_dict
 from mani_skill.agents.registration import register_agent
 from mani_skill.utils import sapien_utils
 
+from .controllers import ToolPoseControllerConfig
 from .geometry import WOOD, Box, SpatulaGeometry, WokGeometry, box_urdf
 
 WOK = WokGeometry()
@@ -165,12 +167,19 @@ class _PandaTool(BaseAgent):
         pd_joint_pos = PDJointPosControllerConfig(
             ARM_JOINTS, lower=None, upper=None, stiffness=self.arm_stiffness, damping=self.arm_damping,
             force_limit=self.arm_force_limit, normalize_action=False)
-        # Absolute tool pose in the robot root frame (the env converts its world-frame 12-D action to this).
-        pd_ee_pose = PDEEPoseControllerConfig(
+        # Absolute tool pose in the robot root frame (the env converts its world-frame 12-D action to this):
+        # ManiSkill's pd_ee_pose with its pose arithmetic done in numpy on CPU (stirfry_tasks.controllers).
+        pd_ee_pose = ToolPoseControllerConfig(
             ARM_JOINTS, pos_lower=-2.0, pos_upper=2.0, rot_lower=-2 * np.pi, rot_upper=2 * np.pi,
             stiffness=self.arm_stiffness, damping=self.arm_damping, force_limit=self.arm_force_limit,
             ee_link=self.tool_link_name, urdf_path=self.urdf_path, use_delta=False, normalize_action=False)
         return deepcopy_dict(dict(pd_ee_pose=dict(arm=pd_ee_pose), pd_joint_pos=dict(arm=pd_joint_pos)))
+
+    def set_action(self, action):
+        """ManiSkill's, with its CPU NaN check done in torch: numpy's on a tensor costs 5x and warns every step."""
+        if not self.scene.gpu_sim_enabled and torch.isnan(torch.as_tensor(action)).any():
+            raise ValueError(f"{self.uid}: the action contains NaN: {action}")
+        self.controller.set_action(action)
 
     tool_contact_offset = 0.002  # m: a speculative margin on the tool's shapes only, against tunnelling
 

@@ -179,18 +179,18 @@ class Particles:
             return
         i, j = pairs[:, 0], pairs[:, 1]
         d = pos[j] - pos[i]
-        dist = np.linalg.norm(d, axis=1, keepdims=True).clip(1e-6)
-        n = d / dist
-        gap = (dist[:, 0] - 2 * p.radius).clip(0.0, p.cutoff)
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d)).clip(1e-6)
+        n = d / dist[:, None]
+        gap = (dist - 2 * p.radius).clip(0.0, p.cutoff)
         attract = float(cohesion[0]) * m_pair * GRAVITY * (1.0 - gap / p.cutoff)
         v_rel_n = np.einsum("ij,ij->i", vel[j] - vel[i], n)
         damp = float(viscosity[0]) * m_pair / (MAX_NEIGHBOURS * dt) * v_rel_n
         f_pair = (attract + damp)[:, None] * n  # force on i, towards j (and opposite on j)
-        force = np.zeros_like(pos)
-        np.add.at(force, i, f_pair)
-        np.add.at(force, j, -f_pair)
+        # per-particle sums (bincount: one pass per axis, far cheaper than np.add.at)
+        force = np.stack([np.bincount(i, f_pair[:, k], self.count) - np.bincount(j, f_pair[:, k], self.count)
+                          for k in range(3)], axis=1).astype(np.float32)
         zero = np.zeros(3, dtype=np.float32)
-        for body, f in zip(self._bodies, force.astype(np.float32)):
+        for body, f in zip(self._bodies, force):
             body.add_force_torque(f, zero)
 
     def _apply_dense(self, cohesion, viscosity, dt, reach, m_pair):

@@ -8,6 +8,8 @@ every control step; they replace chains of small Pose ops whose per-op overhead 
 
 from __future__ import annotations
 
+import numpy as np
+import sapien
 import torch
 
 from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
@@ -52,3 +54,32 @@ def world_to_root_action(x: torch.Tensor, root: Pose) -> torch.Tensor:
     p = (root_rot_t @ (x[..., :3] - root.p)[..., None])[..., 0]
     rot = root_rot_t @ rpy_to_matrix(x[..., 3:6])
     return torch.cat([p, matrix_to_intrinsic_xyz(rot)], dim=-1)
+
+
+# One pose at a time for the CPU simulation (one env), where a SAPIEN pose op (C++, about 1 us) replaces a
+# batched torch op (about 10 us). sapien.Pose.set_rpy takes the same R = Rz(yaw) Ry(pitch) Rx(roll).
+
+def world_to_root_action_np(x: np.ndarray, root: sapien.Pose) -> np.ndarray:
+    """world_to_root_action for one (6,) pose, in numpy."""
+    world = sapien.Pose(np.asarray(x[:3], dtype=np.float32))
+    world.set_rpy(np.asarray(x[3:6], dtype=np.float32))
+    local = root.inv() * world
+    m = local.to_transformation_matrix().astype(np.float64)
+    angles = (np.arctan2(-m[1, 2], m[2, 2]), np.arcsin(np.clip(m[0, 2], -1.0, 1.0)), np.arctan2(-m[0, 1], m[0, 0]))
+    return np.array([*local.p, *angles])
+
+
+def intrinsic_xyz_to_pose(action: np.ndarray) -> sapien.Pose:
+    """(6,) xyz + intrinsic XYZ Euler angles (pd_ee_pose's action) -> the pose, R = Rx(a) Ry(b) Rz(c)."""
+    half = np.asarray(action[3:6], dtype=np.float64) / 2
+    c, s = np.cos(half), np.sin(half)
+    pose = sapien.Pose(q=[c[0], s[0], 0, 0]) * sapien.Pose(q=[c[1], 0, s[1], 0]) * sapien.Pose(q=[c[2], 0, 0, s[2]])
+    pose.set_p(np.asarray(action[:3], dtype=np.float32))
+    return pose
+
+
+def pose_to_xyzrpy_np(pose: sapien.Pose) -> np.ndarray:
+    """(6,) world x, y, z, roll, pitch, yaw of one SAPIEN pose (the angles as matrix_to_rpy takes them)."""
+    m = pose.to_transformation_matrix().astype(np.float64)
+    angles = (np.arctan2(m[2, 1], m[2, 2]), np.arcsin(np.clip(-m[2, 0], -1.0, 1.0)), np.arctan2(m[1, 0], m[0, 0]))
+    return np.array([*pose.p, *angles])

@@ -175,3 +175,11 @@ def run_actions(actions: np.ndarray, seed: int = 0, render: bool = False, progre
                 out.frames.append(rollout.render())
         out.cycle_maxima = rollout.completed_cycle_maxima(out.infos[-1])
     return out
+
+
+def one_torch_thread() -> None:
+    """Worker start-up for rollouts in parallel processes: one torch thread each. Two 2-thread torch processes
+    on 2 cores spin against each other and run several times slower than one after the other."""
+    import torch
+
+    torch.set_num_threads(1)

@@ -248,14 +248,15 @@ def test_an_interrupted_write_leaves_no_staging_folder(tmp_path, signame):
 # ---------------------------------------------------------------- simulator + LeRobot
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
-    """One demonstrator demo (2 cycles) at scales 1.0 and 0.85, with the frames that were written."""
+    """One demonstrator demo (2 cycles) at scales 1.0 and 0.85, with the frames that were written: simulated in
+    two worker processes, and compared below with the frames of this process."""
     root = tmp_path_factory.mktemp("ds") / "stirfry"
     demo = demonstrator.sample_demo(0, n_cycles=2)
     specs = [EpisodeSpec(demonstrator.scale_demo(demo, s).actions, demo.phase, demo.cycle, env_seed=i, scale=s,
                          split=split, content=content)
              for i, (s, split, content) in enumerate([(1.0, "train", "rice"), (0.85, "test", "sauce")])]
     written = [list(execute(s, 64, 10, 80)) for s in specs]
-    write_dataset(root, "local/stirfry", specs, image_size=64, num_particles=80)
+    write_dataset(root, "local/stirfry", specs, image_size=64, num_particles=80, workers=2)
     return root, specs, written
 
 

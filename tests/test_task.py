@@ -246,3 +246,82 @@ def test_maniskill_tools_run_the_suite(tmp_path):
                            "stirfry_tasks:StirFry-v1", "-rb", "cpu", "--render-mode", "none", "-s", "0"],
                           capture_output=True, text=True, timeout=300)
     assert demo.returncode == 0 and "truncated" in demo.stdout, demo.stdout[-2000:] + demo.stderr[-2000:]
+
+
+def test_spatula_wok_force_equals_maniskills_contact_helper_at_every_step(make_env):
+    """The contact broad phase skips PhysX's contact list only where the tools cannot touch: with the blade
+    pressed into the wok and swept through the food, the force equals ManiSkill's pairwise helper each step."""
+    env = make_env(num_particles=60)
+    env.reset(seed=0)
+    u = env.unwrapped
+    actions = scripted_stir_fry(n_cycles=2)[0].copy()
+    touching = 0
+    for t, a in enumerate(actions[:150]):
+        a[8] -= 0.06 * min(1.0, t / 40)  # the spatula's z, 6 cm below its path: into the wok bottom
+        a[7] += 0.04 * np.sin(t / 8)     # and swept sideways
+        *_, info = env.step(a)
+        reference = u.scene.get_pairwise_contact_forces(u.right_agent.tool, u.left_agent.tool).norm(dim=-1)
+        assert torch.allclose(info["spatula_wok_force"], reference, rtol=1e-4, atol=1e-3), t
+        touching += int(reference.item() > 0)
+    assert 20 < touching < 150  # both kinds of step were checked
+
+
+def test_contact_broad_phase_separates_boxes_apart_and_keeps_boxes_that_touch():
+    import sapien
+
+    from stirfry_tasks.contact import boxes_may_touch
+
+    class Boxes:  # one 2 cm cube, grown by a 2 mm contact offset, at the origin of its link
+        centres, axes, half = np.zeros((1, 3)), np.eye(3)[None], np.full((1, 3), 0.012)
+        radius = np.linalg.norm(half, axis=1)
+
+    at = lambda x, rpy=(0, 0, 0): (lambda p: (p.set_rpy(rpy), p)[1])(sapien.Pose([x, 0, 0]))  # noqa: E731
+    assert boxes_may_touch(Boxes, at(0.0), Boxes, at(0.023))          # 3 mm apart: within both offsets
+    assert not boxes_may_touch(Boxes, at(0.0), Boxes, at(0.025))      # 5 mm apart
+    assert boxes_may_touch(Boxes, at(0.0), Boxes, at(0.027, (0, 0, np.pi / 4)))  # a corner turned towards it
+    assert not boxes_may_touch(Boxes, at(0.0), Boxes, at(0.032, (0, 0, np.pi / 4)))
+
+
+def test_numpy_pose_conversions_of_the_cpu_path_match_the_batched_torch_ones():
+    import sapien
+    from mani_skill.utils.geometry.rotation_conversions import euler_angles_to_matrix, quaternion_to_matrix
+    from mani_skill.utils.structs.pose import Pose
+
+    from stirfry_tasks.poses import (intrinsic_xyz_to_pose, pose_to_xyzrpy, pose_to_xyzrpy_np, world_to_root_action,
+                                     world_to_root_action_np)
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x = np.concatenate([rng.uniform(-1, 1, 3), rng.uniform(-1.4, 1.4, 3)]).astype(np.float32)
+        q = rng.normal(size=4)
+        root = sapien.Pose(rng.normal(size=3).astype(np.float32), (q / np.linalg.norm(q)).astype(np.float32))
+        batched = Pose.create_from_pq(torch.tensor(root.p[None]), torch.tensor(root.q[None]))
+        action = world_to_root_action_np(x, root)
+        np.testing.assert_allclose(action, world_to_root_action(torch.tensor(x[None]), batched)[0].numpy(), atol=2e-5)
+        target = intrinsic_xyz_to_pose(action)
+        expected = euler_angles_to_matrix(torch.tensor(action[None, 3:], dtype=torch.float32), "XYZ")[0].numpy()
+        np.testing.assert_allclose(quaternion_to_matrix(torch.tensor(target.q[None]))[0].numpy(), expected, atol=2e-6)
+        pose = sapien.Pose(x[:3], root.q)
+        np.testing.assert_allclose(pose_to_xyzrpy_np(pose), pose_to_xyzrpy(Pose.create(pose))[0].numpy(), atol=2e-5)
+
+
+def test_seeded_runs_are_bit_for_bit_reproducible_across_processes():
+    import subprocess
+    import sys
+
+    script = ("import hashlib, numpy as np, sys\n"
+              "from stirfry_tasks.motions import scripted_stir_fry\n"
+              "from stirfry_tasks.rollout import TaskRollout\n"
+              "h = hashlib.sha256()\n"
+              "with TaskRollout(content='vegetables', num_particles=150, camera_hz=None, max_episode_steps=200) as r:\n"
+              "    obs, info = r.reset(seed=int(sys.argv[1]))\n"
+              "    for a in scripted_stir_fry(n_cycles=2)[0][:90]:\n"
+              "        obs, info = r.step(a)\n"
+              "        h.update(obs.tool_poses.tobytes()); h.update(obs.environment_state.tobytes())\n"
+              "        h.update(np.float64([info.spatula_wok_force, info.content_reach]).tobytes())\n"
+              "    h.update(r.joints()[0].tobytes())\n"
+              "print(h.hexdigest())\n")
+    run = lambda seed: subprocess.run([sys.executable, "-c", script, str(seed)], capture_output=True, text=True,  # noqa: E731
+                                      check=True).stdout.strip().splitlines()[-1]
+    first = run(3)
+    assert run(3) == first and run(4) != first

@@ -71,11 +71,13 @@ def add_writer_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image-hz", type=int, default=10, help="top camera rate (the paper: 10 Hz), held in between")
     p.add_argument("--particles", type=int, default=200, help="content particles")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --root")
+    p.add_argument("--workers", type=int, default=1, help="simulate episodes in this many processes (same dataset)")
 
 
 def write(args, specs: list[EpisodeSpec], card: str) -> None:
-    root = write_dataset(args.root, args.repo_id, specs, n_episodes=len(specs), image_size=args.image_size,
-                         image_hz=args.image_hz, num_particles=args.particles, overwrite=args.overwrite, card=card)
+    root = write_dataset(args.root, args.repo_id, specs, image_size=args.image_size,
+                         image_hz=args.image_hz, num_particles=args.particles, overwrite=args.overwrite, card=card,
+                         workers=args.workers)
     print(f"wrote {len(specs)} episodes to {root}")
 
 

@@ -5,6 +5,9 @@ observation before action t (achieved tool poses, joint state, top image, conten
 The top camera is rendered at `image_hz` (the paper's camera runs at 10 Hz) and held in between, which is
 what a 10 Hz camera gives a 50 Hz controller.
 
+With `workers` > 1 the episodes are simulated in that many processes (forkserver, one torch thread each) and
+their frames written in order by this one, so the dataset is the same as with one worker.
+
 Writes are atomic: the dataset is built in a temporary folder beside `root` and renamed into place only when
 complete; an existing `root` is refused unless `overwrite=True`.
 """
@@ -19,8 +22,11 @@ import sys
 import tempfile
 import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import partial
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -28,7 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from stirfry_tasks.motions import PHASES
-from stirfry_tasks.rollout import TaskRollout
+from stirfry_tasks.rollout import TaskRollout, one_torch_thread
 from stirfry_tasks.spec import (ACTION, ARM_OF_TOOL, CONTROL_FREQ, ENV_STATE, ENV_STATE_NAMES, IMAGE, POSE_NAMES, SIM_FREQ, SPATULA,
                                 STATE, WOK)
 
@@ -115,17 +121,24 @@ def execute(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: in
             obs, _ = rollout.step(action)
 
 
+def execute_all(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: int) -> list[dict]:
+    """`execute`'s frames as a list (what a worker process sends back)."""
+    return list(execute(spec, image_size, image_hz, num_particles))
+
+
 def task_string(content: str) -> str:
     """The language task of an episode (LeRobot's `task`), the same in datasets and the LeRobot env."""
     return f"stir-fry {content}"
 
 
-def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *, n_episodes: int | None = None,
+def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
                   image_size: int = 96, image_hz: int = 10, num_particles: int = 200, overwrite: bool = False,
-                  card: str = "") -> Path:
-    """Execute `episodes` and write them as one LeRobot dataset at `root`, atomically."""
+                  card: str = "", workers: int = 1) -> Path:
+    """Execute `episodes` (in `workers` processes) and write them as one LeRobot dataset at `root`, atomically."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    if workers < 1:
+        raise ValueError(f"workers={workers}: give 1 or more processes")
     root = Path(root).resolve()
     if root.exists() and not overwrite:
         raise FileExistsError(f"{root} exists; pass --overwrite to replace it")
@@ -143,12 +156,18 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *, 
             ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_FREQ, features=features(image_size),
                                        root=tmp_root, robot_type=ROBOT_TYPE, use_videos=True)
             records = []
-            for index, spec in enumerate(tqdm(episodes, total=n_episodes, desc="episodes", unit="ep")):
+            specs = list(episodes)
+            for index, spec in enumerate(specs):  # all checked before any simulation
                 validate_actions(spec.actions, f"episode {index} ({spec.source})")
-                for frame in execute(spec, image_size, image_hz, num_particles):
-                    ds.add_frame(frame)
-                ds.save_episode()
-                records.append(dict(episode_index=index, **spec.meta()))
+            run = partial(execute_all, image_size=image_size, image_hz=image_hz, num_particles=num_particles)
+            with ProcessPoolExecutor(workers, mp_context=get_context("forkserver"), initializer=one_torch_thread) \
+                    if workers > 1 else _InProcess() as pool:
+                for index, (spec, frames) in enumerate(tqdm(zip(specs, pool.map(run, specs)), total=len(specs),
+                                                            desc="episodes", unit="ep")):
+                    for frame in frames:
+                        ds.add_frame(frame)
+                    ds.save_episode()
+                    records.append(dict(episode_index=index, **spec.meta()))
             if not records:
                 raise ValueError("no episodes to write")
             ds.finalize()
@@ -166,6 +185,20 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *, 
                 ds.finalize()  # idempotent; closes LeRobot's writers so nothing writes into staging after removal
             shutil.rmtree(staging, ignore_errors=True)
     return root
+
+
+class _InProcess:
+    """The executor interface over this process (one worker): lazy `map`, nothing to shut down."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    @staticmethod
+    def map(fn, items):
+        return map(fn, items)
 
 
 STAGING_OWNER = "owner.pid"  # in each staging folder: the writing process

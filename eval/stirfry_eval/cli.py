@@ -23,13 +23,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from stirfry_tasks.rollout import one_torch_thread
 from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
 
 from .cases import sample_cases
 from .methods import METHODS, POLICY_METHODS, load_policy
 from .plots import plot_cycles, plot_feedback, save_video
 from .results import previous_rows, print_table, save_json
-from .running import VIDEO_EVERY, RunSettings, one_torch_thread, run_episode
+from .running import VIDEO_EVERY, RunSettings, run_episode
 from .scoring import score, spatula_range, summarise
 
 PAPER_NDTW = 0.0049  # the paper's nDTW of commanded vs achieved spatula poses

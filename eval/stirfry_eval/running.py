@@ -99,11 +99,3 @@ def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool
         cycle_maxima = rollout.completed_cycle_maxima(info)
     rounds = list(policy.feedback_rounds(0)) if method == "closed_loop" else []
     return EpisodeRun(method, case, cycle_maxima, info.spill_count, rounds, series, frames, overlays)
-
-
-def one_torch_thread() -> None:
-    """Worker start-up: one torch thread each. Two 2-thread torch processes on 2 cores spin against each other
-    and run several times slower than one after the other."""
-    import torch
-
-    torch.set_num_threads(1)

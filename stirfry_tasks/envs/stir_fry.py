@@ -18,8 +18,9 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import GPUMemoryConfig, SceneConfig, SimConfig
 
 from ..agents import LEFT_BASE, LEFT_REST_QPOS, RIGHT_BASE, RIGHT_REST_QPOS, WOK, WOK_REST_POSITION, PandaSpatula, PandaWok
+from ..contact import BoxSet, boxes_may_touch
 from ..content import CONTENT_TYPES, ContentParams, Particles
-from ..poses import pose_to_xyzrpy, world_to_root_action
+from ..poses import pose_to_xyzrpy, pose_to_xyzrpy_np, world_to_root_action, world_to_root_action_np
 from ..spec import (CAMERA_SIZE, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, ENV_STATE_NAMES, SIM_FREQ, SUCCESS_CYCLES,
                     TARGET_DISPLACEMENT)
 
@@ -162,6 +163,12 @@ class StirFryEnv(BaseEnv):
         self.content_params = ContentParams.sample(kind, rng)
         self.particles = Particles(self.scene, self.content_params, self.num_particles, rng)
 
+    def _after_reconfigure(self, options: dict):
+        super()._after_reconfigure(options)
+        if not self.gpu_sim_enabled:  # the tools' boxes for the spatula-wok contact broad phase
+            self._tool_bodies = (self.left_agent.tool._bodies[0], self.right_agent.tool._bodies[0])
+            self._tool_boxes = tuple(BoxSet(body) for body in self._tool_bodies)
+
     def _load_lighting(self, options: dict):
         """ManiSkill's default lights; with `lighting_randomization` r, each light's intensity is scaled by
         U(1 - r, 1 + r) and tinted per channel by U(1 - r/2, 1 + r/2), drawn at each (re)configuration."""
@@ -252,6 +259,7 @@ class StirFryEnv(BaseEnv):
         self.spilled[env_idx] = False
         self._tracked_step[env_idx] = -1
         self.target[env_idx] = float(options.get("target_displacement", self.target_displacement))
+        self._score_completed_cycles()
 
     def _place_particles(self, env_idx):
         """A jittered pack in the bottom of the bowl, in the wok's rest frame."""
@@ -293,8 +301,7 @@ class StirFryEnv(BaseEnv):
             half = dim // 2
             wok, spatula = action[:, :half], action[:, half:]  # [wok arm | spatula arm], poses or joints
             if self.control_mode_name == "pd_ee_pose":
-                wok = world_to_root_action(wok, self.left_agent.robot.pose)
-                spatula = world_to_root_action(spatula, self.right_agent.robot.pose)
+                wok, spatula = self._root_frame(wok, self.left_agent), self._root_frame(spatula, self.right_agent)
             uids = list(self.agent.agents_dict)  # [wok arm, spatula arm], the order of robot_uids
             action = {uids[0]: wok, uids[1]: spatula}
         else:  # ManiSkill's own dict of per-agent actions, passed through as given
@@ -302,6 +309,13 @@ class StirFryEnv(BaseEnv):
         out = super()._step_action(action)
         self._ik_failed = self._ik_failures()
         return out
+
+    def _root_frame(self, pose: torch.Tensor, agent) -> torch.Tensor:
+        """(B, 6) world-frame tool poses -> the arm's root-frame pd_ee_pose action (numpy for one CPU env)."""
+        if self.gpu_sim_enabled:
+            return world_to_root_action(pose, agent.robot.pose)
+        root = agent.robot._objs[0].root_pose
+        return torch.as_tensor(world_to_root_action_np(pose[0].numpy(), root)[None], dtype=torch.float32)
 
     def _bounded(self, action: torch.Tensor) -> torch.Tensor:
         """The action within the action space, as ManiSkill clips its normalised actions: positions (and joint
@@ -332,10 +346,9 @@ class StirFryEnv(BaseEnv):
     # ------------------------------------------------------------------ task state
     def content_state(self) -> dict[str, torch.Tensor]:
         """Privileged content state from particles, in the wok frame (wok frame: rim centre, z up)."""
-        wok = self.left_agent.tool.pose
+        rot, origin = self._wok_frame()
         pos = self.particles.positions().to(self.device)
-        rot = wok.to_transformation_matrix()[:, :3, :3]
-        local = torch.einsum("bji,bnj->bni", rot, pos - wok.p[:, None, :])  # R^T (p - c)
+        local = (pos - origin[:, None, :]) @ rot  # R^T (p - c), row-wise
         r = self.content_params.radius
         radial = local[..., :2].norm(dim=-1)
         outside_rim = radial > WOK.rim_radius + WOK.lip_width + r
@@ -347,7 +360,16 @@ class StirFryEnv(BaseEnv):
         delta = (centroid[:, :2].norm(dim=-1) / WOK.rim_radius).clamp(0, 1)
         # how close the outermost particle comes to the rim (1 = at the rim, beyond 1.1 it has left the lip)
         reach = torch.where(in_wok, radial, torch.zeros_like(radial)).amax(-1) / WOK.rim_radius
-        return dict(centroid=centroid, displacement=delta, reach=reach, spilled_now=spilled_now, local=local)
+        return dict(centroid=centroid, displacement=delta, reach=reach, spilled_now=spilled_now, local=local,
+                    wok_position=origin)
+
+    def _wok_frame(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(num_envs, 3, 3) rotation and (num_envs, 3) origin of the wok frame in the world."""
+        if self.gpu_sim_enabled:
+            wok = self.left_agent.tool.pose
+            return wok.to_transformation_matrix()[:, :3, :3], wok.p
+        m = torch.from_numpy(self._tool_bodies[0].entity_pose.to_transformation_matrix())
+        return m[None, :3, :3], m[None, :3, 3]
 
     def _track(self, state):
         """Advance per-env cycle bookkeeping once per control step (evaluate() may be called more often)."""
@@ -358,17 +380,32 @@ class StirFryEnv(BaseEnv):
             return
         self._tracked_step = torch.where(fresh, step, self._tracked_step)
         self.spilled |= state["spilled_now"] & fresh[:, None]
-        forward = self.left_agent.tool.pose.p[:, 0] - float(WOK_REST_POSITION[0])
+        forward = state["wok_position"][:, 0] - float(WOK_REST_POSITION[0])
         starts = fresh & self.cycle_armed & (forward > self.cycle_start)
-        closing = starts & (self.cycle_index > 0)
-        idx = (self.cycle_index - 1).clamp(0, self.max_cycles - 1).long()
-        envs = torch.nonzero(closing).flatten()
-        self.cycle_history[envs, idx[envs]] = self.cycle_max[envs]
-        self.cycle_index += starts.to(torch.int32)
-        self.cycle_max = torch.where(starts, torch.zeros_like(self.cycle_max), self.cycle_max)
+        if starts.any():  # a cycle starts (and the one before it closes) a few times per episode
+            closing = starts & (self.cycle_index > 0)
+            idx = (self.cycle_index - 1).clamp(0, self.max_cycles - 1).long()
+            envs = torch.nonzero(closing).flatten()
+            self.cycle_history[envs, idx[envs]] = self.cycle_max[envs]
+            self.cycle_index += starts.to(torch.int32)
+            self.cycle_max = torch.where(starts, torch.zeros_like(self.cycle_max), self.cycle_max)
+            self._score_completed_cycles()
         self.cycle_armed = (self.cycle_armed & ~starts) | (forward < self.cycle_rearm)
         in_cycle = fresh & (self.cycle_index > 0)
         self.cycle_max = torch.where(in_cycle, torch.maximum(self.cycle_max, state["displacement"]), self.cycle_max)
+
+    def _score_completed_cycles(self):
+        """What success reads from the completed cycles, recomputed only when one closes: whether the last
+        `success_cycles` of them are within tolerance of the target, and the last one's maximum."""
+        completed = (self.cycle_index - 1).clamp_min(0)
+        k = self.success_cycles
+        cols = torch.arange(self.max_cycles, device=self.device)[None]
+        last_k = (cols < completed[:, None]) & (cols >= (completed[:, None] - k))
+        err = (self.cycle_history - self.target[:, None]).abs()
+        self._completed_cycles = completed
+        self._last_cycles_within = torch.where(last_k, err <= self.displacement_tolerance, torch.ones_like(last_k)).all(-1)
+        last_max = self.cycle_history.gather(1, (completed - 1).clamp_min(0).long()[:, None])[:, 0]
+        self._last_cycle_max = torch.where(completed > 0, last_max, torch.zeros_like(last_max))
 
     def completed_cycle_maxima(self) -> torch.Tensor:
         """(num_envs, max_cycles) maximum delta of each completed cycle, 0 where none."""
@@ -377,30 +414,20 @@ class StirFryEnv(BaseEnv):
     def evaluate(self):
         state = self.content_state()
         self._track(state)
-        completed = (self.cycle_index - 1).clamp_min(0)
-        k = self.success_cycles
-        cols = torch.arange(self.max_cycles, device=self.device)[None]
-        last_k = (cols < completed[:, None]) & (cols >= (completed[:, None] - k))
-        err = (self.cycle_history - self.target[:, None]).abs()
-        within = torch.where(last_k, err <= self.displacement_tolerance, torch.ones_like(last_k)).all(-1)
         spill_count = self.spilled.sum(-1)
-        last_idx = (completed - 1).clamp_min(0).long()
-        last_max = self.cycle_history.gather(1, last_idx[:, None])[:, 0]
-        contact = self.spatula_wok_force().norm(dim=-1)
-        tool_poses = self.tool_poses()
         return dict(
-            success=(completed >= k) & within & (spill_count == 0),
+            success=(self._completed_cycles >= self.success_cycles) & self._last_cycles_within & (spill_count == 0),
             displacement=state["displacement"],
             content_reach=state["reach"],
             centroid=state["centroid"],
             spill_count=spill_count,
             spill_fraction=spill_count.float() / self.num_particles,
-            spatula_wok_force=contact,
+            spatula_wok_force=self.spatula_wok_force().norm(dim=-1),
             cycle=self.cycle_index.clone(),
             cycle_max_displacement=self.cycle_max.clone(),
-            last_cycle_max_displacement=torch.where(completed > 0, last_max, torch.zeros_like(last_max)),
+            last_cycle_max_displacement=self._last_cycle_max.clone(),
             target_displacement=self.target.clone(),
-            tool_poses=tool_poses,
+            tool_poses=self.tool_poses(),
             ik_failed=self._ik_failed.clone(),
             action_clipped=self._action_clipped.clone(),
         )
@@ -409,10 +436,13 @@ class StirFryEnv(BaseEnv):
         """(num_envs, 3) contact force of the wok on the spatula over the last physics step [N]."""
         if self.gpu_sim_enabled:
             return self.scene.get_pairwise_contact_forces(self.right_agent.tool, self.left_agent.tool)
-        # CPU: ManiSkill's helper walks every contact through several layers of Python (about 3 ms with 300
-        # particles); one direct pass over PhysX's contact list with identity tests (pybind11 hands back the
-        # registered wrapper of each component) does the same filter in under 1 ms.
-        wok, spatula = self.left_agent.tool._bodies[0], self.right_agent.tool._bodies[0]
+        # CPU: ManiSkill's helper walks every contact through several layers of Python. A broad phase over the
+        # tools' boxes (stirfry_tasks.contact) settles most steps, where the tools are apart and the force is
+        # exactly zero; otherwise one direct pass over PhysX's contact list with identity tests (pybind11
+        # hands back the registered wrapper of each component) does the filter.
+        wok, spatula = self._tool_bodies
+        if not boxes_may_touch(self._tool_boxes[0], wok.entity_pose, self._tool_boxes[1], spatula.entity_pose):
+            return torch.zeros(1, 3, dtype=torch.float32, device=self.device)
         impulse = np.zeros(3)
         for contact in self.scene.px.get_contacts():
             b0, b1 = contact.bodies
@@ -434,7 +464,10 @@ class StirFryEnv(BaseEnv):
 
     def tool_poses(self) -> torch.Tensor:
         """(num_envs, 12) world [left | right] (x, y, z, roll, pitch, yaw) of the wok and spatula frames."""
-        return torch.cat([pose_to_xyzrpy(self.left_agent.tool.pose), pose_to_xyzrpy(self.right_agent.tool.pose)], -1)
+        if self.gpu_sim_enabled:
+            return torch.cat([pose_to_xyzrpy(self.left_agent.tool.pose), pose_to_xyzrpy(self.right_agent.tool.pose)], -1)
+        poses = [pose_to_xyzrpy_np(agent.tool._bodies[0].entity_pose) for agent in self.agent.agents]
+        return torch.as_tensor(np.concatenate(poses)[None], dtype=torch.float32)
 
     def _get_obs_extra(self, info: dict):
         return dict(
