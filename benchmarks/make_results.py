@@ -125,7 +125,7 @@ def follower_latency() -> str:
 def sim_speed() -> str:
     d = load("sim_speed")
     rows = [[name, r["steps_per_s"], r["sim_s_per_wall_s"], r["ratio_to_bare_physics"]] for name, r in d["rows"].items()]
-    body = table(["env", "control steps/s", "× real time", "median ratio to bare physics"], rows)
+    body = table(["env", "control steps/s (median of rounds)", "× real time", "ratio to bare physics"], rows)
     if "breakdown_ms_per_step" in d:
         body += "\n\nOne StirFry-v1 control step at 300 particles, by part:\n\n" + table(
             ["part", "ms per control step"], [[k, v] for k, v in d["breakdown_ms_per_step"].items()])
@@ -177,7 +177,11 @@ def task_physics() -> str:
                    f"{d['motion']}, {d['seeds']} seeds per content.\n\n{body}\n\nSpread of the means "
                    f"{d['spread_of_means']}. Pose tracking (achieved vs commanded one step earlier, both arms): "
                    f"{t['position_mm_rms']} mm RMS / {t['position_mm_max']} mm max, "
-                   f"{t['rotation_deg_rms']}° RMS / {t['rotation_deg_max']}° max.")
+                   f"{t['rotation_deg_rms']}° RMS / {t['rotation_deg_max']}° max." + "".join(
+                       f"\n\nSpill at {where}: rerun {v['runs']} times with the commanded poses perturbed by "
+                       f"{v['perturbation']:g}, {v['runs_with_spill']} of the reruns spilled ({v['spilled']}): this seed's "
+                       "content reaches the rim, and whether a particle goes over it is chaotic."
+                       for where, v in d.get("spill_sensitivity", {}).items()))
 
 
 def dataset_speed() -> str:

@@ -6,8 +6,8 @@ wok and 300 particles in a bare SAPIEN scene with no robots, IK, cohesion or tas
 kinematically along the same scripted motion, at the same physics step and substeps per control step.
 
 Every env is built first; then each round steps every row for `--steps` control steps, so a slow spell of
-this shared machine hits all rows alike. A row's rate is its total steps over its total time; its ratio to
-the bare physics is the median of the per-round ratios. A last pass times the parts of one StirFry-v1 300
+this shared machine hits all rows alike. A row's rate and its ratio to the bare physics are the medians over
+the rounds. A last pass times the parts of one StirFry-v1 300
 control step (physics, cohesion, the arms' controllers, evaluate()) by wrapping those public methods.
 
 Writes benchmarks/results/sim_speed.json.   Usage: python benchmarks/sim_speed.py [--steps 50] [--rounds 6]
@@ -189,7 +189,7 @@ def main() -> None:
               f"steps/s, bare physics at {args.steps / times[BARE][-1]:.1f}", flush=True)
     table = {}
     for name, t in times.items():
-        rate = args.steps * len(t) / sum(t)
+        rate = statistics.median(args.steps / x for x in t)
         ratio = statistics.median(b / x for b, x in zip(times[BARE], t))
         table[name] = dict(steps_per_s=round(rate, 1), sim_s_per_wall_s=round(rate / control_freq, 2),
                            ratio_to_bare_physics=round(ratio, 3))
