@@ -186,9 +186,9 @@ class Particles:
         v_rel_n = np.einsum("ij,ij->i", vel[j] - vel[i], n)
         damp = float(viscosity[0]) * m_pair / (MAX_NEIGHBOURS * dt) * v_rel_n
         f_pair = (attract + damp)[:, None] * n  # force on i, towards j (and opposite on j)
-        # per-particle sums (bincount: one pass per axis, far cheaper than np.add.at)
-        force = np.stack([np.bincount(i, f_pair[:, k], self.count) - np.bincount(j, f_pair[:, k], self.count)
-                          for k in range(3)], axis=1).astype(np.float32)
+        # per-particle sums, +f on i and -f on j (bincount: one pass per axis, far cheaper than np.add.at)
+        ends, signed = np.concatenate([i, j]), np.concatenate([f_pair, -f_pair])
+        force = np.stack([np.bincount(ends, signed[:, k], self.count) for k in range(3)], axis=1).astype(np.float32)
         zero = np.zeros(3, dtype=np.float32)
         for body, f in zip(self._bodies, force):
             body.add_force_torque(f, zero)

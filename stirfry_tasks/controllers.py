@@ -32,10 +32,11 @@ class ToolPoseController(PDEEPoseController):
             return super().set_action(action)
         action = self._preprocess_action(action)
         self._step = 0
-        self._start_qpos = self.qpos
-        target = intrinsic_xyz_to_pose(action[0].cpu().numpy())
         kin = self.kinematics
-        q0 = self.articulation.get_qpos()[0, kin.pmodel_active_joint_indices].cpu().numpy()
+        qpos = self.articulation.get_qpos()
+        self._start_qpos = qpos[..., self.active_joint_indices]
+        target = intrinsic_xyz_to_pose(action[0].cpu().numpy())
+        q0 = qpos[0, kin.pmodel_active_joint_indices].cpu().numpy()
         result, success, _ = kin.pmodel.compute_inverse_kinematics(
             kin.end_link_idx, target, initial_qpos=q0, active_qmask=kin.qmask, max_iterations=IK_MAX_ITERATIONS)
         if success:
