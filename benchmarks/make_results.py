@@ -71,11 +71,13 @@ def closed_loop(name: str, title: str) -> str:
                      f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})", f"{s['success_within_3_rounds_pc']} %",
                      s["mean_rounds_to_success"], s["final_abs_error"],
                      f"{s['spill_episodes']} / {s['spilled_particles']}", s["max_spatula_wok_force_N"],
-                     s["coordination_ndtw"], s["vision_mae"], s.get("unreached_steps"),
+                     s["coordination_ndtw"], s["vision_mae"], s.get("unreached_steps"), s.get("spatula_contact_share"),
+                     s.get("heat_exposure_cv"), s.get("heat_longest_contact_s"), s.get("mixing_index"),
                      ", ".join(f"{k} {v:.0f} %" for k, v in s["success_pc_by_content"].items())])
     body = table(["method", "success (95 % CI)", "within ≤ 3 rounds", "rounds to success", "final \\|δ − target\\|",
                   "spill (episodes / particles)", "max spatula–wok force [N]", "nDTW commanded vs achieved spatula",
-                  "camera MAE", "unreached steps", "success by content"], rows)
+                  "camera MAE", "unreached steps", "spatula–wok contact share", "heat exposure CV",
+                  "longest wok contact [s]", "mixing index", "success by content"], rows)
     setup = (f"{d['contents']} contents (seed {d['seed']}, portions {d['portion'][0]}–{d['portion'][1]} rice grains' "
              f"volume), {d['episode_length']} control steps each; target δ {d['target_displacement']} ± {d['tolerance']} "
              f"(camera {d['target_displacement_camera']}); paper nDTW {d['paper_coordination_ndtw']}; {d['minutes']} min.")

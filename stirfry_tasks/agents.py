@@ -11,6 +11,7 @@ a cache folder, written atomically so that parallel workers never read half a fi
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import re
@@ -161,6 +162,11 @@ class _PandaTool(BaseAgent):
     arm_stiffness = 1e4
     arm_damping = 1.5e2
     arm_force_limit = 300
+    # The compliant mode (`pd_ee_pose_compliant`): joint gains of an arm that yields to contact, with velocity
+    # feed-forward so it still tracks in free space. None: the arm keeps its stiff gains in that mode too.
+    compliant_stiffness: float | None = None
+    compliant_damping: float | None = None
+    compliant_force_limit: float | None = None
 
     @property
     def _controller_configs(self):
@@ -173,7 +179,13 @@ class _PandaTool(BaseAgent):
             ARM_JOINTS, pos_lower=-2.0, pos_upper=2.0, rot_lower=-2 * np.pi, rot_upper=2 * np.pi,
             stiffness=self.arm_stiffness, damping=self.arm_damping, force_limit=self.arm_force_limit,
             ee_link=self.tool_link_name, urdf_path=self.urdf_path, use_delta=False, normalize_action=False)
-        return deepcopy_dict(dict(pd_ee_pose=dict(arm=pd_ee_pose), pd_joint_pos=dict(arm=pd_joint_pos)))
+        if self.compliant_stiffness is None:
+            compliant = pd_ee_pose
+        else:
+            compliant = dataclasses.replace(pd_ee_pose, stiffness=self.compliant_stiffness, damping=self.compliant_damping,
+                                            force_limit=self.compliant_force_limit, feedforward=True)
+        return deepcopy_dict(dict(pd_ee_pose=dict(arm=pd_ee_pose), pd_ee_pose_compliant=dict(arm=compliant),
+                                  pd_joint_pos=dict(arm=pd_joint_pos)))
 
     def set_action(self, action):
         """ManiSkill's, with its CPU NaN check done in torch: numpy's on a tensor costs 5x and warns every step."""
@@ -208,3 +220,9 @@ class PandaSpatula(_PandaTool):
     urdf_path = tool_urdf_path("spatula")
     tool_link_name = "spatula_frame"
     keyframes = dict(rest=Keyframe(qpos=RIGHT_REST_QPOS, pose=RIGHT_BASE))
+    # pd_ee_pose_compliant, chosen by measurement (docs/design.md): with the feed-forward it tracks a
+    # demonstration lifted out of the wok within 2 mm RMS, and a blade commanded 1 cm into the bowl rests on
+    # it with about 7 N (the stiff gains: 49 N). Joint torques are capped at 60 N m.
+    compliant_stiffness = 1000.0  # N m / rad
+    compliant_damping = 200.0     # N m s / rad, on the velocity error (the targets' velocity is fed forward)
+    compliant_force_limit = 60.0  # N m

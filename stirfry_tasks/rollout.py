@@ -39,6 +39,10 @@ class StepInfo:
     cycle: int                      # stir-fry cycle in progress (0: static phase)
     success: bool
     ik_failed: bool = False         # an arm could not reach its commanded pose and held its posture
+    heat_exposure_cv: float = 0.0   # StirFryEnv.cooking_quality, as of the last cycle start: evenness of the pieces' time on the hot wok
+    heat_touched_recent: float = 0.0  # share of pieces on the wok within the last 4 cycles
+    heat_longest_contact_s: float = 0.0  # longest unbroken stay of a piece on the wok (burn risk)
+    mixing_index: float = 0.0       # Lacey's index of the pile's two starting halves
     action_clipped: bool = False    # the action was outside the action space and was clipped to it
     reward: float = 0.0
     terminated: bool = False
@@ -51,6 +55,7 @@ class StepInfo:
                    spill_count=int(item(info["spill_count"])), spatula_wok_force=float(item(info["spatula_wok_force"])),
                    cycle=int(item(info["cycle"])), success=bool(item(info["success"])),
                    ik_failed=bool(item(info["ik_failed"])), action_clipped=bool(item(info["action_clipped"])),
+                   **{k: float(item(info[k])) for k in spec.QUALITY_KEYS},
                    reward=float(item(reward)) if reward is not None else 0.0,
                    terminated=bool(item(terminated)) if terminated is not None else False,
                    truncated=bool(item(truncated)) if truncated is not None else False)
@@ -113,6 +118,11 @@ class TaskRollout:
         """The maximum delta of each completed cycle so far (the cycle in progress has none yet)."""
         done = max(info.cycle - 1, 0)
         return self.task.completed_cycle_maxima()[0, :done].tolist()
+
+    def cooking_quality(self) -> dict[str, float]:
+        """The task's cooking-quality measures now (StirFryEnv.cooking_quality; `StepInfo` has them as of the
+        last cycle start)."""
+        return {k: float(v[0]) for k, v in self.task.cooking_quality().items()}
 
     def render(self) -> np.ndarray:
         return self.env.render()[0].cpu().numpy()

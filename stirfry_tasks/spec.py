@@ -36,3 +36,6 @@ EPISODE_LENGTH = 650          # control steps: the static phase and 12 cycles, r
 TARGET_DISPLACEMENT = 0.35    # the env's default target when none is given
 DISPLACEMENT_TOLERANCE = 0.08  # a cycle's peak counts as on target within this
 SUCCESS_CYCLES = 2             # the last this many completed cycles must be on target
+
+# The task's cooking-quality measures beside displacement (StirFryEnv.cooking_quality), as info and results keys.
+QUALITY_KEYS = ("heat_exposure_cv", "heat_touched_recent", "heat_longest_contact_s", "mixing_index")

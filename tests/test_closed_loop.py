@@ -202,12 +202,15 @@ def test_stirfry_eval_scores_an_episode_and_counts_unreached_steps():
     steps = 20
     spatula = np.zeros((steps, 6))
     series = dict(displacement=[0.4] * steps, vision=[0.41, np.nan], frame_displacement=[0.4, 0.4],
-                  commanded_spatula=list(spatula), achieved_spatula=list(spatula), force=[0.0] * steps,
+                  commanded_spatula=list(spatula), achieved_spatula=list(spatula), force=[0.0] * 15 + [4.0] * 5,
                   success=[False] * 10 + [True] * 10, spill=[0] * steps, cycle=[3] * steps,
                   unreached=[False] * 17 + [True] * 3)
-    ep = EpisodeRun("open_loop", EvalCase(0, "rice", 200, 7), [0.39, 0.42], 0, [], series)
+    quality = dict(heat_exposure_cv=0.5, heat_touched_recent=0.8, heat_longest_contact_s=2.0, mixing_index=0.3)
+    ep = EpisodeRun("open_loop", EvalCase(0, "rice", 200, 7), [0.39, 0.42], 0, [], series, quality=quality)
     row = score(ep, target=0.4, pose_range=(np.zeros(6) - 1, np.ones(6)))
     assert row["success"] and row["rounds_to_success"] == 0 and row["unreached_steps"] == 3
+    assert row["spatula_contact_share"] == 0.25 and row["max_spatula_wok_force_N"] == 4.0 and row["mixing_index"] == 0.3
     assert row["final_abs_error"] == pytest.approx(0.015) and row["vision_mae"] == pytest.approx(0.01)
     summary = summarise([row, {**row, "success": False, "unreached_steps": 0}])
     assert summary["success_pc"] == 50.0 and summary["unreached_steps"] == 3
+    assert summary["spatula_contact_share"] == 0.25 and summary["heat_exposure_cv"] == 0.5

@@ -325,3 +325,97 @@ def test_seeded_runs_are_bit_for_bit_reproducible_across_processes():
                                       check=True).stdout.strip().splitlines()[-1]
     first = run(3)
     assert run(3) == first and run(4) != first
+
+
+def test_scripted_motion_stays_within_the_committed_task_physics_table():
+    """One seed per content of the task-physics benchmark's motion lands inside its committed ranges: a change
+    that moves the physics shows up here, not only when someone reruns the benchmark."""
+    import json
+    from pathlib import Path
+
+    from stirfry_tasks.rollout import TaskRollout
+
+    table = json.loads((Path(__file__).parent.parent / "benchmarks" / "results" / "task_physics.json").read_text())
+    actions, *_ = scripted_stir_fry(n_cycles=4)
+    for content, row in table["per_content"].items():
+        with TaskRollout(content=content, camera_hz=None, max_episode_steps=len(actions) + 1) as rollout:
+            rollout.reset(seed=0)
+            for a in actions:
+                _, info = rollout.step(a)
+            maxima = np.array(rollout.completed_cycle_maxima(info)[1:])
+        assert len(maxima) >= 2 and info.spill_count == 0, content
+        assert row["cycle_max_delta_min"] <= maxima.min() and maxima.max() <= row["cycle_max_delta_max"], (content, maxima)
+
+
+def _press_into_the_bowl(env, depth: float = 0.01) -> tuple[float, float]:
+    """Still wok; the blade lowered beside the content until `depth` below where it first meets the bowl.
+    -> (mean spatula-wok force over the last 20 steps [N], blade height relative to that first contact [m])."""
+    from stirfry_tasks.agents import SPATULA, WOK_REST_POSITION
+
+    env.reset(seed=1)
+    rest = np.concatenate(rest_poses())
+    x, y = 0.0, -0.06  # blade centre in the wok frame, clear of the content at the bottom centre
+    corners = [(x + sx * SPATULA.blade_width / 2, y + sy * SPATULA.blade_length / 2) for sx in (-1, 1) for sy in (-1, 1)]
+    surface = max(WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - cx**2 - cy**2) for cx, cy in corners)
+    meet = WOK_REST_POSITION[2] + surface + SPATULA.blade_thickness / 2
+    target = rest.copy()
+    target[6:8] = WOK_REST_POSITION[:2] + [x, y]
+    forces = []
+    for t in range(150):
+        target[8] = rest[8] + (meet - depth - rest[8]) * min(1.0, t / 60)
+        *_, info = env.step(target)
+        forces.append(info["spatula_wok_force"].item())
+    return float(np.mean(forces[-20:])), float(info["tool_poses"][0, 8]) - meet
+
+
+def test_compliant_spatula_tracks_in_free_space_and_rests_on_the_wok_with_a_bounded_force(make_env):
+    from stirfry_datasets import demonstrator
+
+    env = make_env(num_particles=20, control_mode="pd_ee_pose_compliant")
+    actions = np.array(demonstrator.sample_demo(0, n_cycles=2).actions)
+    actions[:, 8] += 0.12 * np.clip(np.arange(len(actions)) / 50, 0, 1)  # lifted out of the wok: free space
+    env.reset(seed=0)
+    errors = []
+    for t, a in enumerate(actions):
+        *_, info = env.step(a)
+        if t >= 60:
+            errors.append(np.linalg.norm(info["tool_poses"][0, 6:9].numpy() - a[6:9]))
+    assert np.sqrt(np.mean(np.square(errors))) < 0.003
+    compliant_force, compliant_height = _press_into_the_bowl(make_env(num_particles=1, control_mode="pd_ee_pose_compliant"))
+    stiff_force, _ = _press_into_the_bowl(make_env(num_particles=1))
+    assert 1.0 < compliant_force <= 15.0 and compliant_height > -0.003  # rests on the bowl, does not push through
+    assert stiff_force > 3 * compliant_force
+    softer, _ = _press_into_the_bowl(make_env(num_particles=1, control_mode="pd_ee_pose_compliant", spatula_stiffness=300.0))
+    assert softer < compliant_force
+
+
+@pytest.mark.parametrize("argument, message", [(dict(control_mode="pd_ee_soft"), "control_mode='pd_ee_soft' must be one of"),
+                                               (dict(spatula_stiffness=0.0), "spatula_stiffness=0.0 must be")])
+def test_a_control_mode_that_does_not_exist_or_a_stiffness_of_zero_gets_one_clear_error(argument, message):
+    with pytest.raises(ValueError, match=message):
+        gym.make("StirFry-v1", render_backend="cpu", num_particles=10, **argument)
+
+
+def test_cooking_quality_separates_a_resting_pile_from_a_monolayer_and_from_the_stir_fry_motion():
+    """Constructed cases: a resting pile heats unevenly (its bottom layer never leaves the wok, its top never
+    touches it) and stays segregated; a resting monolayer heats every piece alike; the scripted motion mixes
+    the two halves of the pile more than rest does."""
+    from types import SimpleNamespace
+
+    from stirfry_tasks.rollout import TaskRollout
+
+    def run(actions, particles, content="vegetables"):
+        with TaskRollout(content=content, num_particles=particles, camera_hz=None,
+                         max_episode_steps=len(actions) + 1) as rollout:
+            rollout.reset(seed=0)
+            for a in actions:
+                _, info = rollout.step(a)
+            return SimpleNamespace(**rollout.cooking_quality(), spill_count=info.spill_count)
+
+    motion = scripted_stir_fry(n_cycles=6)[0]
+    still = np.repeat(np.concatenate(rest_poses())[None], len(motion), 0)
+    pile, layer, stirred = run(still, 200), run(still[:100], 12), run(motion, 200)
+    assert layer.heat_exposure_cv < 0.1 and layer.heat_touched_recent == 1.0
+    assert layer.heat_longest_contact_s == pytest.approx(100 / CONTROL_FREQ, abs=0.03)  # never lifted: burn risk
+    assert pile.heat_exposure_cv > 0.5 and pile.heat_touched_recent < 0.8
+    assert stirred.mixing_index > pile.mixing_index + 0.1 and stirred.spill_count == 0

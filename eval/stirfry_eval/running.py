@@ -45,6 +45,7 @@ class EpisodeRun:
     series: dict[str, list] = field(default_factory=dict)
     frames: list[np.ndarray] = field(default_factory=list)
     overlays: list[np.ndarray] = field(default_factory=list)
+    quality: dict[str, float] = field(default_factory=dict)  # the task's cooking-quality measures at the end
 
 
 SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "achieved_spatula", "force",
@@ -97,5 +98,6 @@ def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool
             if record and t % VIDEO_EVERY == 0:
                 frames.append(rollout.render())
         cycle_maxima = rollout.completed_cycle_maxima(info)
+        quality = {k: round(v, 4) for k, v in rollout.cooking_quality().items()}
     rounds = list(policy.feedback_rounds(0)) if method == "closed_loop" else []
-    return EpisodeRun(method, case, cycle_maxima, info.spill_count, rounds, series, frames, overlays)
+    return EpisodeRun(method, case, cycle_maxima, info.spill_count, rounds, series, frames, overlays, quality)

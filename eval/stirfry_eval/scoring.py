@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stirfry_tasks.spec import ACTION, SPATULA
+from stirfry_tasks.spec import ACTION, QUALITY_KEYS, SPATULA
 
 from .cases import MATERIALS
 from .running import EpisodeRun
@@ -52,6 +52,8 @@ def score(ep: EpisodeRun, target: float, pose_range) -> dict:
         cycle_maxima=[round(x, 3) for x in ep.cycle_maxima], spilled_particles=int(ep.spill),
         first_spill_cycle=int(s["cycle"][spilled[0]]) if len(spilled) else None,
         max_spatula_wok_force_N=round(float(max(s["force"])), 2),
+        spatula_contact_share=round(float(np.mean(np.asarray(s["force"]) > 0)), 4),
+        **ep.quality,
         coordination_ndtw=round(ndtw(commanded, achieved, *pose_range), 5),
         vision_mae=round(float(np.abs(vision[seen] - privileged[seen]).mean()), 4) if seen.any() else None,
         unreached_steps=int(np.sum(s["unreached"])),
@@ -60,7 +62,7 @@ def score(ep: EpisodeRun, target: float, pose_range) -> dict:
 
 def summarise(rows: list[dict]) -> dict:
     def mean(key):
-        vals = [r[key] for r in rows if r[key] is not None]
+        vals = [r[key] for r in rows if r.get(key) is not None]
         return round(float(np.mean(vals)), 4) if vals else None
 
     from scipy.stats import binomtest
@@ -75,6 +77,9 @@ def summarise(rows: list[dict]) -> dict:
                 final_abs_error=mean("final_abs_error"), spill_episodes=sum(r["spilled_particles"] > 0 for r in rows),
                 spilled_particles=sum(r["spilled_particles"] for r in rows),
                 max_spatula_wok_force_N=mean("max_spatula_wok_force_N"), coordination_ndtw=mean("coordination_ndtw"),
+                peak_spatula_wok_force_N=max((r["max_spatula_wok_force_N"] for r in rows), default=None),
+                spatula_contact_share=mean("spatula_contact_share"),
+                **{k: mean(k) for k in QUALITY_KEYS if all(k in r for r in rows)},
                 vision_mae=mean("vision_mae"), unreached_steps=sum(r.get("unreached_steps", 0) for r in rows),
                 success_pc_by_content={k: round(100 * np.mean([r["success"] for r in rows if r["content"] == k]), 1)
                                        for k in MATERIALS if any(r["content"] == k for r in rows)})

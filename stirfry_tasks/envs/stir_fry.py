@@ -21,10 +21,12 @@ from ..agents import LEFT_BASE, LEFT_REST_QPOS, RIGHT_BASE, RIGHT_REST_QPOS, WOK
 from ..contact import BoxSet, boxes_may_touch
 from ..content import CONTENT_TYPES, ContentParams, Particles
 from ..poses import pose_to_xyzrpy, pose_to_xyzrpy_np, world_to_root_action, world_to_root_action_np
-from ..spec import (CAMERA_SIZE, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, ENV_STATE_NAMES, SIM_FREQ, SUCCESS_CYCLES,
-                    TARGET_DISPLACEMENT)
+from ..spec import (CAMERA_SIZE, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, ENV_STATE_NAMES, QUALITY_KEYS, SIM_FREQ,
+                    SUCCESS_CYCLES, TARGET_DISPLACEMENT)
 
 TOP_CAMERA_EYE = (0.50, 0.0, 1.30)  # the paper's camera, looking straight down
+POSE_MODES = ("pd_ee_pose", "pd_ee_pose_compliant")  # 12-D world-frame tool poses
+CONTROL_MODES = (*POSE_MODES, "pd_joint_pos")
 
 
 @register_env("StirFry-v1", max_episode_steps=500)
@@ -41,7 +43,9 @@ class StirFryEnv(BaseEnv):
 
     Actions (default `pd_ee_pose`): 12-D absolute tool poses in the world frame, [left | right] each
     (x, y, z, roll, pitch, yaw), R = Rz(yaw) Ry(pitch) Rx(roll), tracked through ManiSkill's IK + joint PD.
-    `pd_joint_pos`: 14-D joint targets [left 7 | right 7]. Sim 100 Hz, control 50 Hz. An action outside the
+    `pd_ee_pose_compliant`: the same actions, with the spatula arm soft (joint stiffness `spatula_stiffness`,
+    velocity and inertial feed-forward, torques capped; `stirfry_tasks.controllers`): it tracks in free space
+    and yields against the wok and the food. `pd_joint_pos`: 14-D joint targets [left 7 | right 7]. Sim 100 Hz, control 50 Hz. An action outside the
     action space is clipped to it (angles wrapped into [-pi, pi]) and flagged in `info["action_clipped"]`; a
     pose the IK cannot reach leaves that arm where it is and is flagged in `info["ik_failed"]`.
 
@@ -58,6 +62,10 @@ class StirFryEnv(BaseEnv):
       `target_displacement` (reset option or constructor argument), and no particle has spilled
     A cycle starts each time the wok moves more than 1.5 cm forward of its rest position, after having come
     back within 0.75 cm of it.
+
+    **Cooking quality** (in `info`, as of the last cycle start; `cooking_quality()` for now): the evenness of
+    the pieces' time on the hot wok, the share heated in the last cycles, the longest unbroken stay of a
+    piece on the wok (burn risk), and Lacey's mixing index of the pile's two starting halves.
     """
 
     SUPPORTED_ROBOTS = [("panda_wok", "panda_spatula")]
@@ -71,7 +79,7 @@ class StirFryEnv(BaseEnv):
                  num_particles: int = 200, target_displacement: float = TARGET_DISPLACEMENT,
                  displacement_tolerance: float = DISPLACEMENT_TOLERANCE, success_cycles: int = SUCCESS_CYCLES,
                  robot_init_qpos_noise: float = 0.0, settle_steps: int = 60, top_camera_size: int = CAMERA_SIZE,
-                 lighting_randomization: float = 0.0, **kwargs):
+                 lighting_randomization: float = 0.0, spatula_stiffness: float | None = None, **kwargs):
         if content != "random" and content not in CONTENT_TYPES:
             raise ValueError(f"content={content!r}: choose one of {sorted(CONTENT_TYPES)} or 'random'")
         if not 1 <= num_particles <= 5000:
@@ -87,7 +95,10 @@ class StirFryEnv(BaseEnv):
                   ("robot_init_qpos_noise", robot_init_qpos_noise, 0.0 <= robot_init_qpos_noise <= 0.5,
                    "in [0, 0.5] rad (default 0)"),
                   ("settle_steps", settle_steps, isinstance(settle_steps, Integral) and settle_steps >= 0,
-                   "an integer >= 0 (default 60)"))
+                   "an integer >= 0 (default 60)"),
+                  ("spatula_stiffness", spatula_stiffness, spatula_stiffness is None or spatula_stiffness > 0,
+                   f"a joint stiffness > 0 [N m/rad] for control_mode='pd_ee_pose_compliant' (default "
+                   f"{PandaSpatula.compliant_stiffness:g})"))
         for name, value, ok, rule in checks:
             if not ok:
                 raise ValueError(f"StirFry-v1: {name}={value!r} must be {rule}")
@@ -102,7 +113,13 @@ class StirFryEnv(BaseEnv):
         if not 0.0 <= lighting_randomization < 1.0:
             raise ValueError(f"lighting_randomization={lighting_randomization} must be in [0, 1)")
         self.lighting_randomization = lighting_randomization
-        kwargs.setdefault("control_mode", "pd_ee_pose")
+        self.spatula_stiffness = spatula_stiffness
+        if kwargs.get("control_mode") is None:  # ManiSkill's tools pass None for "the default"
+            kwargs["control_mode"] = "pd_ee_pose"
+        if kwargs["control_mode"] not in CONTROL_MODES:
+            raise ValueError(f"StirFry-v1: control_mode={kwargs['control_mode']!r} must be one of {list(CONTROL_MODES)} "
+                             "(default pd_ee_pose; pd_ee_pose_compliant: the same 12-D poses with a spatula arm that "
+                             "yields to contact)")
         kwargs.setdefault("enhanced_determinism", True)  # unseeded resets draw from the seeded episode RNG too
         if kwargs.get("num_envs", 1) == 1:
             kwargs.setdefault("reconfiguration_freq", 1)  # resample particle radius/friction every episode
@@ -149,6 +166,10 @@ class StirFryEnv(BaseEnv):
 
     def _load_agent(self, options: dict):
         super()._load_agent(options, [LEFT_BASE, RIGHT_BASE])
+        if self.spatula_stiffness is not None and self.control_mode_name == "pd_ee_pose_compliant":
+            arm = self.right_agent.controller.controllers["arm"]
+            arm.config.stiffness = self.spatula_stiffness
+            arm.set_drive_property()
 
     def _load_scene(self, options: dict):
         table = self.scene.create_actor_builder()
@@ -186,8 +207,8 @@ class StirFryEnv(BaseEnv):
         self.scene.add_directional_light([0, 0, -1], colour(1.0))
 
     def _set_flat_action_space(self):
-        dim = 12 if self.control_mode_name == "pd_ee_pose" else 14
-        if self.control_mode_name == "pd_ee_pose":
+        dim = 12 if self.control_mode_name in POSE_MODES else 14
+        if self.control_mode_name in POSE_MODES:
             low = np.array([-0.2, -0.9, -0.1, -np.pi, -np.pi, -np.pi] * 2, dtype=np.float32)
             high = np.array([1.0, 0.9, 1.0, np.pi, np.pi, np.pi] * 2, dtype=np.float32)
         else:
@@ -201,7 +222,7 @@ class StirFryEnv(BaseEnv):
         self._action_low = torch.as_tensor(low, device=self.device)
         self._action_high = torch.as_tensor(high, device=self.device)
         self._action_angles = torch.zeros(dim, dtype=torch.bool, device=self.device)
-        if self.control_mode_name == "pd_ee_pose":
+        if self.control_mode_name in POSE_MODES:
             self._action_angles[[3, 4, 5, 9, 10, 11]] = True
 
     @property
@@ -250,6 +271,14 @@ class StirFryEnv(BaseEnv):
             self.spilled = torch.zeros(n, self.num_particles, dtype=torch.bool, device=self.device)
             self._tracked_step = torch.full((n,), -1, dtype=torch.int32, device=self.device)
             self._ik_failed, self._action_clipped = z(torch.bool), z(torch.bool)  # of the last step
+            per_particle = lambda dtype: torch.zeros(n, self.num_particles, dtype=dtype, device=self.device)  # noqa: E731
+            # heat exposure: control steps each particle has spent on the wok's inner surface, its current and
+            # longest unbroken stay there, and the last step it touched it
+            self.heat_steps, self.heat_run, self.heat_longest = (per_particle(torch.int32) for _ in range(3))
+            self.last_touch = per_particle(torch.int32)
+            self.pile_half = per_particle(torch.bool)
+            self.cycle_start_step = torch.zeros(n, self.max_cycles, dtype=torch.int32, device=self.device)
+            self._quality = {key: z() for key in QUALITY_KEYS}  # as of the last cycle start
         self._ik_failed[env_idx] = False
         self._action_clipped[env_idx] = False
         self.cycle_index[env_idx] = 0
@@ -258,6 +287,11 @@ class StirFryEnv(BaseEnv):
         self.cycle_history[env_idx] = 0
         self.spilled[env_idx] = False
         self._tracked_step[env_idx] = -1
+        for buffer in (self.heat_steps, self.heat_run, self.heat_longest, self.cycle_start_step):
+            buffer[env_idx] = 0
+        self.last_touch[env_idx] = -1
+        for value in self._quality.values():
+            value[env_idx] = 0
         self.target[env_idx] = float(options.get("target_displacement", self.target_displacement))
         self._score_completed_cycles()
 
@@ -278,6 +312,10 @@ class StirFryEnv(BaseEnv):
         all_pos = self.particles.positions().to(self.device)
         all_pos[env_idx] = pts[None] + jitter[env_idx]
         self.particles.set_positions(all_pos)
+        # the mixing index's two labels: the half of the pile (the wok's y, which is world y at rest) each
+        # particle starts in
+        y = all_pos[env_idx][..., 1]
+        self.pile_half[env_idx] = y < y.median(dim=-1, keepdim=True).values
 
     def _settle(self):
         """Let the content come to rest in the still wok before the episode's first observation (CPU only)."""
@@ -300,7 +338,7 @@ class StirFryEnv(BaseEnv):
             action = self._bounded(action.reshape(-1, dim))
             half = dim // 2
             wok, spatula = action[:, :half], action[:, half:]  # [wok arm | spatula arm], poses or joints
-            if self.control_mode_name == "pd_ee_pose":
+            if self.control_mode_name in POSE_MODES:
                 wok, spatula = self._root_frame(wok, self.left_agent), self._root_frame(spatula, self.right_agent)
             uids = list(self.agent.agents_dict)  # [wok arm, spatula arm], the order of robot_uids
             action = {uids[0]: wok, uids[1]: spatula}
@@ -333,7 +371,7 @@ class StirFryEnv(BaseEnv):
         the arm holds its posture. ManiSkill's CPU controller then targets its start posture itself (the same
         tensor object), which is what this reads; its GPU IK takes one step and never fails."""
         failed = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        if self.control_mode_name != "pd_ee_pose" or self.gpu_sim_enabled:
+        if self.control_mode_name not in POSE_MODES or self.gpu_sim_enabled:
             return failed
         for agent in self.agent.agents:
             arm = agent.controller.controllers["arm"]
@@ -360,8 +398,12 @@ class StirFryEnv(BaseEnv):
         delta = (centroid[:, :2].norm(dim=-1) / WOK.rim_radius).clamp(0, 1)
         # how close the outermost particle comes to the rim (1 = at the rim, beyond 1.1 it has left the lip)
         reach = torch.where(in_wok, radial, torch.zeros_like(radial)).amax(-1) / WOK.rim_radius
+        # on the hot surface: within HEAT_CONTACT_GAP of the bowl's inner sphere, below the rim
+        centre = torch.tensor([0.0, 0.0, WOK.sphere_centre_z], device=local.device)
+        on_wok = in_wok & (local[..., 2] < 0.0) & \
+            ((local - centre).norm(dim=-1) >= WOK.sphere_radius - r - self.HEAT_CONTACT_GAP)
         return dict(centroid=centroid, displacement=delta, reach=reach, spilled_now=spilled_now, local=local,
-                    wok_position=origin)
+                    wok_position=origin, in_wok=in_wok, on_wok=on_wok)
 
     def _wok_frame(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(num_envs, 3, 3) rotation and (num_envs, 3) origin of the wok frame in the world."""
@@ -380,6 +422,11 @@ class StirFryEnv(BaseEnv):
             return
         self._tracked_step = torch.where(fresh, step, self._tracked_step)
         self.spilled |= state["spilled_now"] & fresh[:, None]
+        touching = state["on_wok"] & fresh[:, None]
+        self.heat_steps += touching.to(torch.int32)
+        self.heat_run = torch.where(touching, self.heat_run + 1, torch.where(fresh[:, None], 0, self.heat_run))
+        self.heat_longest = torch.maximum(self.heat_longest, self.heat_run)
+        self.last_touch = torch.where(touching, step[:, None], self.last_touch)
         forward = state["wok_position"][:, 0] - float(WOK_REST_POSITION[0])
         starts = fresh & self.cycle_armed & (forward > self.cycle_start)
         if starts.any():  # a cycle starts (and the one before it closes) a few times per episode
@@ -388,8 +435,13 @@ class StirFryEnv(BaseEnv):
             envs = torch.nonzero(closing).flatten()
             self.cycle_history[envs, idx[envs]] = self.cycle_max[envs]
             self.cycle_index += starts.to(torch.int32)
+            started = torch.nonzero(starts).flatten()
+            self.cycle_start_step[started, (self.cycle_index[started] - 1).clamp(0, self.max_cycles - 1).long()] = step[started]
             self.cycle_max = torch.where(starts, torch.zeros_like(self.cycle_max), self.cycle_max)
             self._score_completed_cycles()
+            fresh_quality = self.cooking_quality(state["in_wok"], state["local"])
+            for key, value in fresh_quality.items():
+                self._quality[key] = torch.where(starts, value, self._quality[key])
         self.cycle_armed = (self.cycle_armed & ~starts) | (forward < self.cycle_rearm)
         in_cycle = fresh & (self.cycle_index > 0)
         self.cycle_max = torch.where(in_cycle, torch.maximum(self.cycle_max, state["displacement"]), self.cycle_max)
@@ -430,7 +482,59 @@ class StirFryEnv(BaseEnv):
             tool_poses=self.tool_poses(),
             ik_failed=self._ik_failed.clone(),
             action_clipped=self._action_clipped.clone(),
+            **{key: value.clone() for key, value in self._quality.items()},
         )
+
+    HEAT_CONTACT_GAP = 0.001  # m: a particle this close to the bowl's inner surface counts as on the hot wok
+    RECENT_CYCLES = 4
+    MIXING_CELLS = 4  # per side of the wok-frame xy grid the mixing index samples
+
+    def cooking_quality(self, in_wok: torch.Tensor | None = None, local: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """How well the content is being stir-fried, beside displacement, now (each (num_envs,), over the
+        particles still in the wok). `info` carries these as of the last cycle start, when a cycle closes
+        (computing them every step would cost 15 % of the step):
+
+        - `heat_exposure_cv`: coefficient of variation of the particles' time on the wok's inner surface (0:
+          every piece equally heated);
+        - `heat_touched_recent`: share of particles that touched it within the last `RECENT_CYCLES` cycles
+          (since the episode start before that many);
+        - `heat_longest_contact_s`: the longest unbroken stay of any particle on it (burn risk);
+        - `mixing_index`: Lacey's index of the two halves the pile started in, sampled on a
+          `MIXING_CELLS` x `MIXING_CELLS` grid of the wok's plane (0: as segregated as at the start, 1: random).
+        """
+        if in_wok is None or local is None:
+            state = self.content_state()
+            in_wok, local = state["in_wok"], state["local"]
+        count = in_wok.sum(-1).clamp_min(1)
+        heat = self.heat_steps.float() * in_wok
+        mean = heat.sum(-1) / count
+        std = (((heat - mean[:, None]) ** 2) * in_wok).sum(-1).div(count).sqrt()
+        k = self.RECENT_CYCLES
+        since = self.cycle_start_step.gather(1, (self.cycle_index - k).clamp_min(0).long()[:, None])[:, 0]
+        since = torch.where(self.cycle_index >= k, since, torch.zeros_like(since))
+        recent = ((self.last_touch >= since[:, None]) & (self.last_touch >= 0) & in_wok).sum(-1) / count
+        longest = (self.heat_longest * in_wok).amax(-1).float() / self.control_freq
+        return dict(heat_exposure_cv=torch.where(mean > 0, std / mean.clamp_min(1e-9), torch.zeros_like(mean)),
+                    heat_touched_recent=recent.float(), heat_longest_contact_s=longest,
+                    mixing_index=self._lacey(in_wok, local))
+
+    def _lacey(self, in_wok: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
+        """Lacey's mixing index M = (s0^2 - s^2) / (s0^2 - sr^2) of the start-half labels over grid cells."""
+        cells = self.MIXING_CELLS
+        ij = ((local[..., :2] + WOK.rim_radius) / (2 * WOK.rim_radius) * cells).long().clamp(0, cells - 1)
+        cell = (ij[..., 0] * cells + ij[..., 1]) * in_wok + (~in_wok) * cells * cells  # spilled: a discard cell
+        ones = in_wok.float()
+        n_cell = torch.zeros(cell.shape[0], cells * cells + 1, device=local.device).scatter_add_(1, cell, ones)
+        a_cell = torch.zeros_like(n_cell).scatter_add_(1, cell, ones * self.pile_half)
+        n_cell, a_cell = n_cell[:, :-1], a_cell[:, :-1]
+        used = n_cell >= 3  # a cell needs a few particles for its concentration to mean anything
+        n_used = (n_cell * used).sum(-1).clamp_min(1)
+        p = (a_cell * used).sum(-1) / n_used
+        conc = a_cell / n_cell.clamp_min(1)
+        s2 = ((conc - p[:, None]) ** 2 * n_cell * used).sum(-1) / n_used
+        s0 = p * (1 - p)
+        sr = s0 / (n_used / used.sum(-1).clamp_min(1))
+        return ((s0 - s2) / (s0 - sr).clamp_min(1e-9)).clamp(0, 1)
 
     def spatula_wok_force(self) -> torch.Tensor:
         """(num_envs, 3) contact force of the wok on the spatula over the last physics step [N]."""
