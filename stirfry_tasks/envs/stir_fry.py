@@ -290,6 +290,7 @@ class StirFryEnv(BaseEnv):
         for buffer in (self.heat_steps, self.heat_run, self.heat_longest, self.cycle_start_step):
             buffer[env_idx] = 0
         self.last_touch[env_idx] = -1
+        self._quality = {key: value.clone() for key, value in self._quality.items()}  # earlier infos keep theirs
         for value in self._quality.values():
             value[env_idx] = 0
         self.target[env_idx] = float(options.get("target_displacement", self.target_displacement))
@@ -398,10 +399,10 @@ class StirFryEnv(BaseEnv):
         delta = (centroid[:, :2].norm(dim=-1) / WOK.rim_radius).clamp(0, 1)
         # how close the outermost particle comes to the rim (1 = at the rim, beyond 1.1 it has left the lip)
         reach = torch.where(in_wok, radial, torch.zeros_like(radial)).amax(-1) / WOK.rim_radius
-        # on the hot surface: within HEAT_CONTACT_GAP of the bowl's inner sphere, below the rim
-        centre = torch.tensor([0.0, 0.0, WOK.sphere_centre_z], device=local.device)
-        on_wok = in_wok & (local[..., 2] < 0.0) & \
-            ((local - centre).norm(dim=-1) >= WOK.sphere_radius - r - self.HEAT_CONTACT_GAP)
+        # on the hot surface: within HEAT_CONTACT_GAP of the bowl's inner sphere, below the rim (the sphere's
+        # centre is above the rim, so a point below the rim and that far from it is on the bowl's side)
+        from_centre = (local - local.new_tensor([0.0, 0.0, WOK.sphere_centre_z])).norm(dim=-1)
+        on_wok = in_wok & (from_centre >= WOK.sphere_radius - r - self.HEAT_CONTACT_GAP) & (local[..., 2] < 0.0)
         return dict(centroid=centroid, displacement=delta, reach=reach, spilled_now=spilled_now, local=local,
                     wok_position=origin, in_wok=in_wok, on_wok=on_wok)
 
@@ -422,9 +423,13 @@ class StirFryEnv(BaseEnv):
             return
         self._tracked_step = torch.where(fresh, step, self._tracked_step)
         self.spilled |= state["spilled_now"] & fresh[:, None]
-        touching = state["on_wok"] & fresh[:, None]
-        self.heat_steps += touching.to(torch.int32)
-        self.heat_run = torch.where(touching, self.heat_run + 1, torch.where(fresh[:, None], 0, self.heat_run))
+        touching = state["on_wok"]
+        run = (self.heat_run + 1) * touching
+        if not fresh.all():  # evaluate() at a partial reset (GPU): only the reset envs advance
+            touching = touching & fresh[:, None]
+            run = torch.where(fresh[:, None], run, self.heat_run)
+        self.heat_steps += touching
+        self.heat_run = run
         self.heat_longest = torch.maximum(self.heat_longest, self.heat_run)
         self.last_touch = torch.where(touching, step[:, None], self.last_touch)
         forward = state["wok_position"][:, 0] - float(WOK_REST_POSITION[0])
@@ -482,7 +487,7 @@ class StirFryEnv(BaseEnv):
             tool_poses=self.tool_poses(),
             ik_failed=self._ik_failed.clone(),
             action_clipped=self._action_clipped.clone(),
-            **{key: value.clone() for key, value in self._quality.items()},
+            **self._quality,  # replaced, never written in place (but for a fresh copy at reset)
         )
 
     HEAT_CONTACT_GAP = 0.001  # m: a particle this close to the bowl's inner surface counts as on the hot wok
