@@ -1,12 +1,13 @@
 """Coordination learning benchmark: Structured-Transformer vs. a vanilla Transformer (no graph), an LSTM
-seq2seq (same splits, same budget: epochs, windows, optimiser, loss) and LeRobot's ACT, plus the floor.
+seq2seq (same splits, same budget: epochs, windows, optimiser, loss), a relative-frame ridge regression (the
+spatula in the wok's frame from the wok's recent motion, closed form) and LeRobot's ACT, plus the floor.
 
 Data: `--demos` demonstrator demos, each at the paper's scales (train 0.5-1.5 step 0.1, val 0.65/0.75,
 test 0.85): the commanded trajectories a `stirfry-data generate` dataset holds in its `action` column (no
 simulation is needed to learn the left -> right mapping). Each model is trained with teacher forcing and
 soft-DTW, validated fully auto-regressively every epoch, the best validation epoch is kept, and the test
-split is generated fully auto-regressively from the given left motion. Metric: nDTW (metrics.py), aligned
-RMSE. Floor: nDTW between two demonstrator samples for the same left motion that differ only in the
+split is generated fully auto-regressively from the given left motion. Metrics: nDTW (metrics.py), aligned
+RMSE, and the two that do not forgive timing: unwarped RMSE and the lag behind the demonstration. Floor: nDTW between two demonstrator samples for the same left motion that differ only in the
 demonstrator's own randomness (tremor, coupling jitter).
 
 ACT is trained with stock lerobot-train on a `stirfry-data generate` dataset of the same demos (same seeds,
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -34,8 +36,8 @@ import torch
 from bench_common import save_result
 
 from lerobot.configs.types import FeatureType, PolicyFeature
-from stirfry_policy.baselines import LSTMSeq2Seq
-from stirfry_policy.metrics import aligned_rmse, ndtw
+from stirfry_policy.baselines import LSTMSeq2Seq, RelativeFrameRidge
+from stirfry_policy.metrics import aligned_rmse, lag_s, ndtw, unwarped_rmse
 from stirfry_policy.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
 from stirfry_policy.structured_transformer.network import StructuredTransformer
 from stirfry_datasets import demonstrator
@@ -59,6 +61,26 @@ def episodes_by_split(demos: int, cycles: int, seed: int) -> dict[str, list[Epis
             s = demonstrator.scale_demo(demo, scale)
             split[name].append(Episode(s.left, s.right))
     return split
+
+
+def timing(generated: list[np.ndarray], truth: list[np.ndarray]) -> dict:
+    """The measures that do not warp: unwarped RMSE and the lag behind the demonstration (means over episodes)."""
+    rm = [unwarped_rmse(g, t) for g, t in zip(generated, truth)]
+    return dict(unwarped_rmse_mm=round(float(np.mean([r[0] for r in rm])), 2),
+                unwarped_rmse_deg=round(float(np.mean([r[1] for r in rm])), 3),
+                lag_ms=round(1000 * float(np.mean([lag_s(g, t, 1 / CONTROL_FREQ) for g, t in zip(generated, truth)])), 1))
+
+
+def floor_timing(demos: int, cycles: int, seed: int) -> dict:
+    """`timing` between two follower samples for the same (test-scale) left motion."""
+    pairs = []
+    for d in range(demos):
+        wok_rng, _ = (np.random.default_rng(s) for s in np.random.SeedSequence(seed + d).spawn(2))
+        left, phase, cycle = demonstrator.wok_motion(wok_rng, cycles, 0.02)
+        a, b = (demonstrator.scale_demo(demonstrator.Demo(left, demonstrator.follower(
+            left, phase, 0.02, np.random.default_rng(1000 + k)), phase, cycle), 0.85).right for k in (0, 1))
+        pairs.append((a, b))
+    return timing([a for a, _ in pairs], [b for _, b in pairs])
 
 
 def floor(demos: int, cycles: int, seed: int, norm: PoseNormaliser) -> float:
@@ -155,7 +177,7 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=20)
     parser.add_argument("--stride", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--models", default="structured_transformer,vanilla_transformer,lstm_seq2seq,act")
+    parser.add_argument("--models", default="structured_transformer,vanilla_transformer,lstm_seq2seq,relative_frame_ridge,act")
     parser.add_argument("--act", type=Path, help="ACT checkpoint: stock lerobot-train on --act-dataset's train split")
     parser.add_argument("--act-dataset", type=Path, help="stirfry-data generate --demos D --cycles C --seed S")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
@@ -181,7 +203,8 @@ def main() -> None:
             nd = [ndtw(g, e.right, norm.lo[FOLLOWER], norm.hi[FOLLOWER]) for g, e in zip(gen, split[s])]
             rm = [aligned_rmse(g, e.right, norm.lo[FOLLOWER], norm.hi[FOLLOWER]) for g, e in zip(gen, split[s])]
             row[s] = dict(ndtw=round(float(np.mean(nd)), 6), rmse_mm=round(float(np.mean([r[0] for r in rm])), 2),
-                          rmse_deg=round(float(np.mean([r[1] for r in rm])), 3))
+                          rmse_deg=round(float(np.mean([r[1] for r in rm])), 3),
+                          **timing(gen, [e.right for e in split[s]]))
         rollouts[name] = generated["test"]
         results[name] = row
         print(name, row)
@@ -194,6 +217,11 @@ def main() -> None:
         score(name, dict(params=sum(p.numel() for p in model.parameters()), train_seconds=round(hist.seconds, 1),
                          best_epoch=hist.best_epoch),
               {s: [generate(model, e, norm) for e in split[s]] for s in ("val", "test")})
+    if "relative_frame_ridge" in wanted:
+        start = time.perf_counter()
+        ridge = RelativeFrameRidge().fit([e.left for e in split["train"]], [e.right for e in split["train"]])
+        score("relative_frame_ridge", dict(params=int(ridge.weights.size), train_seconds=round(time.perf_counter() - start, 1)),
+              {s: [ridge.rollout_follower(e.left) for e in split[s]] for s in ("val", "test")})
     if "act" in wanted and args.act is not None:
         generated, params = act_rollouts(args.act, args.act_dataset, split["test"])
         train_cfg = json.loads((args.act / "train_config.json").read_text())
@@ -205,12 +233,14 @@ def main() -> None:
     for name, row in kept.items():  # not retrained this run: results and rollouts of the previous run
         results[name] = {**row, "kept_from_commit": row.get("kept_from_commit", previous.get("commit"))}
         rollouts[name] = [old_arrays[f"right_{name}_{i}"] for i in range(len(split["test"]))]
-    order = ["structured_transformer", "vanilla_transformer", "lstm_seq2seq", "act"]
+        results[name]["test"] = {**row["test"], **timing(rollouts[name], [e.right for e in split["test"]])}
+    order = ["structured_transformer", "vanilla_transformer", "lstm_seq2seq", "relative_frame_ridge", "act"]
     results = {k: results[k] for k in order if k in results}
     result = dict(
         demos=args.demos, cycles=args.cycles, seed=args.seed, epochs=args.epochs, window=cfg.context,
         stride=cfg.stride, splits={k: len(v) for k, v in split.items()}, paper_ndtw=PAPER_NDTW, goal_ndtw=0.001,
-        floor_ndtw=round(floor(args.demos, args.cycles, args.seed, norm), 6), models=results,
+        floor_ndtw=round(floor(args.demos, args.cycles, args.seed, norm), 6),
+        floor_timing=floor_timing(args.demos, args.cycles, args.seed), models=results,
         command=f"python benchmarks/coordination.py --demos {args.demos} --epochs {args.epochs} --seed {args.seed}"
                 + (f" --act {args.act} --act-dataset {args.act_dataset}" if args.act else "")
                 + "".join(f" --set {item}" for item in args.overrides)

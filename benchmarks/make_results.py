@@ -89,19 +89,28 @@ def closed_loop(name: str, title: str) -> str:
     return section(title, "\n".join(d["commands"]), d["commit"], setup + "\n\n" + body, note)
 
 
+def unwarped(m: dict) -> str | None:
+    return f"{m['unwarped_rmse_mm']} mm / {m['unwarped_rmse_deg']}°" if "unwarped_rmse_mm" in m else None
+
+
 def coordination() -> str:
     d = load("coordination")
     names = dict(structured_transformer="Structured-Transformer (ours)", vanilla_transformer="vanilla Transformer (no graph)",
-                 lstm_seq2seq="LSTM seq2seq", act="ACT (stock lerobot-train)")
+                 lstm_seq2seq="LSTM seq2seq", relative_frame_ridge="relative-frame ridge (spatula in the wok's frame)",
+                 act="ACT (stock lerobot-train)")
     rows = []
     for key, m in d["models"].items():
         val, test = m.get("val"), m["test"]
         rows.append([names.get(key, key) + (f" (kept from {m['kept_from_commit']})" if m.get("kept_from_commit") else ""),
-                     f"{m['params'] / 1e6:.1f} M", val["ndtw"] if val else None, test["ndtw"],
-                     f"{test['rmse_mm']} mm / {test['rmse_deg']}°", m.get("best_epoch"), m.get("train_seconds")])
-    rows.append(["demonstrator floor (two samples, same wok motion)", None, None, d["floor_ndtw"], None, None, None])
-    rows.append(["paper (its own data)", None, None, d["paper_ndtw"], None, None, None])
-    body = table(["model", "params", "val nDTW", "test nDTW", "test aligned RMSE", "best epoch", "train s"], rows)
+                     f"{m['params'] / 1e6:.1f} M" if m["params"] >= 1e5 else str(m["params"]), val["ndtw"] if val else None, test["ndtw"],
+                     f"{test['rmse_mm']} mm / {test['rmse_deg']}°", unwarped(test), test.get("lag_ms"),
+                     m.get("best_epoch"), m.get("train_seconds")])
+    floor_timing = d.get("floor_timing", {})
+    rows.append(["demonstrator floor (two samples, same wok motion)", None, None, d["floor_ndtw"], None,
+                 unwarped(floor_timing), floor_timing.get("lag_ms"), None, None])
+    rows.append(["paper (its own data)", None, None, d["paper_ndtw"], None, None, None, None, None])
+    body = table(["model", "params", "val nDTW", "test nDTW", "test aligned RMSE", "test unwarped RMSE",
+                  "test lag [ms]", "best epoch", "train s"], rows)
     setup = (f"{d['demos']} demonstrator demos × the paper's 14 scales ({d['splits']['train']} train / {d['splits']['val']} "
              f"val / {d['splits']['test']} test episodes), {d['epochs']} epochs, windows of {d['window']} steps "
              f"(stride {d['stride']}); test = the 0.85-scale episodes, the spatula fully generated from the given wok "
@@ -258,7 +267,7 @@ def headline() -> str:
     follower = (f"Follower, test nDTW on the paper's 0.85 scale: Structured-Transformer "
                 f"{models['structured_transformer']['test']['ndtw']:.4f}, vanilla Transformer "
                 f"{models['vanilla_transformer']['test']['ndtw']:.4f}, demonstrator floor {c['floor_ndtw']:.4f}, paper "
-                f"{c['paper_ndtw']} (its own data); a control step takes "
+                f"{c['paper_ndtw']} (its own data)" + ridge_line(models) + "; a control step takes "
                 f"{lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads.")
     rerun = ""
     if (RESULTS / "closed_loop_retrained.json").exists():
@@ -268,6 +277,17 @@ def headline() -> str:
                      f"{m.replace('_', ' ')} {s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])}), {s['spill_episodes']} "
                      f"spill episodes, final error {s['final_abs_error']:.3f}" for m, s in r["methods"].items()) + ".")
     return loop + "\n\n" + follower + rerun + "\n"
+
+
+def ridge_line(models: dict) -> str:
+    """The simplest baseline beside the Transformers, on the measures that do not forgive timing."""
+    if "relative_frame_ridge" not in models or "unwarped_rmse_mm" not in models["structured_transformer"]["test"]:
+        return ""
+    r, st = models["relative_frame_ridge"]["test"], models["structured_transformer"]["test"]
+    return (f". A {models['relative_frame_ridge']['params']}-parameter relative-frame ridge regression scores nDTW "
+            f"{r['ndtw']:.4f} and holds the spatula within {r['unwarped_rmse_mm']} mm unwarped RMSE (lag "
+            f"{r['lag_ms']:.0f} ms), where the Structured-Transformer is {st['unwarped_rmse_mm']} mm off and "
+            f"{st['lag_ms']:.0f} ms late")
 
 
 def with_headline(readme: str) -> str:

@@ -241,3 +241,46 @@ def test_training_step_reduces_the_loss_and_rollout_follower_api():
     policy.config.feedback = False  # open loop: no camera here (the closed loop has tests/test_closed_loop.py)
     action = policy.select_action({"observation.state": torch.zeros(1, 12)})
     assert action.shape == (1, 12)
+
+
+def test_unwarped_rmse_and_lag_measure_offset_rotation_and_delay():
+    from scipy.spatial.transform import Rotation
+
+    from stirfry_policy.metrics import lag_s, unwarped_rmse
+
+    t = np.arange(300) * DT
+    b = np.stack([0.1 * np.sin(2 * np.pi * t), 0.05 * np.cos(2 * np.pi * t), 0.02 * t, 0.2 * np.sin(2 * np.pi * t),
+                  np.zeros_like(t), np.zeros_like(t)], 1)
+    shifted = b + [0.01, 0, 0, 0, 0, 0]
+    turned = b.copy()
+    turned[:, 3:6] = (Rotation.from_euler("xyz", b[:, 3:6]) * Rotation.from_euler("z", 5, degrees=True)).as_euler("xyz")
+    assert unwarped_rmse(b, b) == (0.0, 0.0)
+    assert unwarped_rmse(shifted, b)[0] == pytest.approx(10.0) and unwarped_rmse(turned, b)[1] == pytest.approx(5.0)
+    late = np.concatenate([np.repeat(b[:1], 5, 0), b[:-5]])  # 5 steps behind
+    assert lag_s(late, b, DT) == pytest.approx(5 * DT) and lag_s(b, late, DT) == pytest.approx(-5 * DT)
+    assert lag_s(b, b, DT) == 0.0
+    # warping forgives the delay that the unwarped error and the lag report
+    lo, hi = b.min(0), b.max(0)
+    assert aligned_rmse(late, b, lo, hi)[0] < 0.5 * unwarped_rmse(late, b)[0]
+
+
+def test_relative_frame_ridge_recovers_a_spatula_held_in_the_wok_frame_with_a_lag():
+    from scipy.spatial.transform import Rotation
+
+    from stirfry_policy.baselines import RelativeFrameRidge
+
+    def spatula_of(left):  # 4 cm to the side of and 3 cm above the wok's pose 3 steps ago, its tilt halved
+        past = left[np.maximum(np.arange(len(left)) - 3, 0)]
+        rot = Rotation.from_euler("xyz", left[:, 3:6])
+        out = left.copy()
+        out[:, :3] = left[:, :3] + rot.apply(np.array([0.0, -0.04, 0.03])) + (past[:, :3] - left[:, :3])
+        out[:, 3:6] = left[:, 3:6] * 0.5
+        return out
+
+    lefts = [np.array(sample_demo(s, n_cycles=2).left) for s in range(3)]
+    model = RelativeFrameRidge(window=8, ridge=1e-8).fit(lefts[:2], [spatula_of(x) for x in lefts[:2]])
+    held_out = lefts[2]
+    error = np.abs(model.rollout_follower(held_out) - spatula_of(held_out))
+    assert error[:, :3].max() < 2e-3 and error[:, 3:].max() < 0.02
+    with pytest.raises(RuntimeError, match="fit"):
+        RelativeFrameRidge().rollout_follower(held_out)

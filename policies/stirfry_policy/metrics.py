@@ -6,12 +6,17 @@ and the accumulated cost is divided by the length of the optimal warping path.
 
 Aligned RMSE: along that same optimal path, the RMS position error in mm and rotation error in degrees, in
 world units.
+
+DTW forgives timing, and timing is what coordination is about, so two measures do not warp:
+unwarped RMSE compares the poses at the same instants, and the lag is the delay that best lines one
+trajectory up with the other (cross-correlation).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from dtaidistance import dtw, dtw_ndim
+from scipy.spatial.transform import Rotation
 
 
 def _path(a: np.ndarray, b: np.ndarray) -> tuple[float, list[tuple[int, int]]]:
@@ -34,3 +39,29 @@ def aligned_rmse(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -
     diff = np.asarray(a)[i] - np.asarray(b)[j]
     return (float(np.sqrt((diff[:, :3] ** 2).sum(1).mean()) * 1000),
             float(np.degrees(np.sqrt((diff[:, 3:] ** 2).sum(1).mean()))))
+
+
+def unwarped_rmse(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(position RMSE [mm], rotation RMSE [deg]) of two (T, 6) world poses at the same instants, rotation as the
+    angle of R_a^T R_b. For two spatula trajectories against the same wok motion these are the errors in the
+    wok's frame too (a rotation of both changes neither)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    position = np.sqrt(((a[:, :3] - b[:, :3]) ** 2).sum(1).mean()) * 1000
+    relative = Rotation.from_euler("xyz", a[:, 3:6]).inv() * Rotation.from_euler("xyz", b[:, 3:6])
+    return float(position), float(np.degrees(np.sqrt((relative.magnitude() ** 2).mean())))
+
+
+def lag_s(a: np.ndarray, b: np.ndarray, dt: float, max_lag_s: float = 0.5) -> float:
+    """How far a runs behind b [s] (negative: ahead): the shift within +-max_lag_s that maximises the
+    cross-correlation of their mean-removed, per-dimension standardised (T, D) trajectories, summed over D."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    scale = b.std(0)
+    keep = scale > 1e-9
+    za, zb = (a[:, keep] - a[:, keep].mean(0)) / scale[keep], (b[:, keep] - b[:, keep].mean(0)) / scale[keep]
+    best, best_shift = -np.inf, 0
+    for shift in range(-int(round(max_lag_s / dt)), int(round(max_lag_s / dt)) + 1):
+        x, y = (za[shift:], zb[:len(zb) - shift]) if shift >= 0 else (za[:shift], zb[-shift:])
+        score = (x * y).sum() / len(x)
+        if score > best:
+            best, best_shift = score, shift
+    return best_shift * dt
