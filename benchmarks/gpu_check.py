@@ -92,6 +92,8 @@ def main() -> None:
     parser.add_argument("--budget-s", type=float, default=270.0, help="skip sizes that would run past this")
     parser.add_argument("--cpu-only", action="store_true", help="the CPU reference alone (no GPU needed)")
     args = parser.parse_args()
+    if not args.cpu_only and not torch.cuda.is_available():
+        raise SystemExit("gpu_check: no CUDA device here; run it on a GPU machine, or pass --cpu-only")
     start = time.perf_counter()
     actions, *_ = scripted_stir_fry(n_cycles=4)
     cpu = cpu_reference(actions, args.cpu_seeds, args.particles)
@@ -100,8 +102,6 @@ def main() -> None:
     print(f"CPU reference, {args.cpu_seeds} seeds: mean cycle max delta {cpu['cycle_max_delta_means']}, "
           f"spills {cpu['spills']}; a GPU env passes within [{lo:.3f}, {hi:.3f}] with no spill")
     if not args.cpu_only:
-        if not torch.cuda.is_available():
-            raise SystemExit("gpu_check: no CUDA device here; run it on a GPU machine, or pass --cpu-only")
         for n in sorted(args.num_envs):
             if time.perf_counter() - start + 4 * last_s > args.budget_s:
                 rows.append(dict(num_envs=n, skipped="would exceed --budget-s"))
