@@ -143,6 +143,10 @@ class Particles:
         p = self.view.pose.p if self.scene.gpu_sim_enabled else torch.from_numpy(self._cpu_state()[0].copy())
         return p.reshape(self.count, self.num_envs, 3).transpose(0, 1)
 
+    def positions_np(self) -> np.ndarray:
+        """(N, 3) float32 world positions of one CPU env (a view of PhysX's packed state, no torch)."""
+        return self._cpu_state()[0]
+
     def velocities(self) -> torch.Tensor:
         v = self.view.linear_velocity if self.scene.gpu_sim_enabled else torch.from_numpy(self._cpu_state()[1].copy())
         return v.reshape(self.count, self.num_envs, 3).transpose(0, 1)

@@ -385,34 +385,38 @@ class StirFryEnv(BaseEnv):
     # ------------------------------------------------------------------ task state
     def content_state(self) -> dict[str, torch.Tensor]:
         """Privileged content state from particles, in the wok frame (wok frame: rim centre, z up)."""
-        rot, origin = self._wok_frame()
-        pos = self.particles.positions().to(self.device)
-        local = (pos - origin[:, None, :]) @ rot  # R^T (p - c), row-wise
+        if self.gpu_sim_enabled:
+            wok = self.left_agent.tool.pose
+            rot, origin, pos = wok.to_transformation_matrix()[:, :3, :3], wok.p, self.particles.positions()
+            return self._content_measures(torch, (pos - origin[:, None, :]) @ rot, self.spilled, origin)
+        # one CPU env: the same arithmetic on numpy arrays (a tenth of torch's per-op cost at this size)
+        m = self._tool_bodies[0].entity_pose.to_transformation_matrix()
+        local = ((self.particles.positions_np() - m[:3, 3]) @ m[:3, :3])[None]  # R^T (p - c), row-wise
+        state = self._content_measures(np, local, self.spilled.numpy(), m[None, :3, 3])
+        return {k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32 if v.dtype.kind == "f" else None))
+                for k, v in state.items()}
+
+    def _content_measures(self, xp, local, spilled, origin) -> dict:
+        """content_state's measures from the particles' wok-frame positions `local` (num_envs, N, 3), in the
+        array library `xp` (numpy or torch) that the inputs come in."""
         r = self.content_params.radius
-        radial = local[..., :2].norm(dim=-1)
+        radial = xp.sqrt(local[..., 0] ** 2 + local[..., 1] ** 2)
         outside_rim = radial > WOK.rim_radius + WOK.lip_width + r
         below_bowl = local[..., 2] < -(WOK.depth + WOK.wall + 2 * r)
         spilled_now = (outside_rim & (local[..., 2] < 0.0)) | below_bowl
-        in_wok = ~(self.spilled | spilled_now)
-        count = in_wok.sum(-1).clamp_min(1)
+        in_wok = ~(spilled | spilled_now)
+        count = xp.clip(in_wok.sum(-1), 1, None)
         centroid = (local * in_wok[..., None]).sum(1) / count[:, None]
-        delta = (centroid[:, :2].norm(dim=-1) / WOK.rim_radius).clamp(0, 1)
+        delta = xp.clip(xp.sqrt(centroid[:, 0] ** 2 + centroid[:, 1] ** 2) / WOK.rim_radius, 0, 1)
         # how close the outermost particle comes to the rim (1 = at the rim, beyond 1.1 it has left the lip)
-        reach = torch.where(in_wok, radial, torch.zeros_like(radial)).amax(-1) / WOK.rim_radius
+        reach = xp.amax(xp.where(in_wok, radial, 0.0), -1) / WOK.rim_radius
         # on the hot surface: within HEAT_CONTACT_GAP of the bowl's inner sphere, below the rim (the sphere's
         # centre is above the rim, so a point below the rim and that far from it is on the bowl's side)
-        from_centre = (local - local.new_tensor([0.0, 0.0, WOK.sphere_centre_z])).norm(dim=-1)
+        above = local[..., 2] - WOK.sphere_centre_z
+        from_centre = xp.sqrt(radial ** 2 + above ** 2)
         on_wok = in_wok & (from_centre >= WOK.sphere_radius - r - self.HEAT_CONTACT_GAP) & (local[..., 2] < 0.0)
         return dict(centroid=centroid, displacement=delta, reach=reach, spilled_now=spilled_now, local=local,
                     wok_position=origin, in_wok=in_wok, on_wok=on_wok)
-
-    def _wok_frame(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(num_envs, 3, 3) rotation and (num_envs, 3) origin of the wok frame in the world."""
-        if self.gpu_sim_enabled:
-            wok = self.left_agent.tool.pose
-            return wok.to_transformation_matrix()[:, :3, :3], wok.p
-        m = torch.from_numpy(self._tool_bodies[0].entity_pose.to_transformation_matrix())
-        return m[None, :3, :3], m[None, :3, 3]
 
     def _track(self, state):
         """Advance per-env cycle bookkeeping once per control step (evaluate() may be called more often)."""
