@@ -138,8 +138,14 @@ def sim_speed() -> str:
     rows = [[name, r["steps_per_s"], r["sim_s_per_wall_s"], r["ratio_to_bare_physics"]] for name, r in d["rows"].items()]
     body = table(["env", "control steps/s (median of rounds)", "× real time", "ratio to bare physics"], rows)
     if "breakdown_ms_per_step" in d:
+        parts = d["breakdown_ms_per_step"]
+        bare_ms = 1000 / d["rows"][next(iter(d["rows"]))]["steps_per_s"]
         body += "\n\nOne StirFry-v1 control step at 300 particles, by part:\n\n" + table(
-            ["part", "ms per control step"], [[k, v] for k, v in d["breakdown_ms_per_step"].items()])
+            ["part", "ms per control step"], [[k, v] for k, v in parts.items()])
+        body += (f"\n\nThe physics alone takes {parts['physics']} ms here against {bare_ms:.2f} ms for the bare wok and "
+                 f"particles: {parts['physics'] / bare_ms:.1f}× the floor, with the same number of contacts, so a ratio "
+                 f"above {bare_ms / parts['physics']:.2f} is out of reach of the code around it. Rounds on this shared "
+                 "machine differ by ±15 %; the ratio, measured in the same rounds, is the figure to compare across runs.")
     rounds = (f"{d['rounds']} alternating rounds of {d['steps_per_round']} steps per row" if "rounds" in d
               else f"{d['steps_per_row']} steps per row")
     goal = (f" Goal: {d['goal_steps_per_s']} control steps/s (2× real time) and {d['goal_ratio_to_bare_physics']} of the "
