@@ -389,8 +389,10 @@ def test_compliant_spatula_tracks_in_free_space_and_rests_on_the_wok_with_a_boun
     assert softer < compliant_force
 
 
-@pytest.mark.parametrize("argument, message", [(dict(control_mode="pd_ee_soft"), "control_mode='pd_ee_soft' must be one of"),
-                                               (dict(spatula_stiffness=0.0), "spatula_stiffness=0.0 must be")])
+@pytest.mark.parametrize("argument, message", [
+    (dict(control_mode="pd_ee_soft"), "control_mode='pd_ee_soft' must be one of"),
+    (dict(spatula_stiffness=0.0, control_mode="pd_ee_pose_compliant"), "spatula_stiffness=0.0 must be"),
+    (dict(spatula_stiffness=500.0), "pass control_mode='pd_ee_pose_compliant' with it")])
 def test_a_control_mode_that_does_not_exist_or_a_stiffness_of_zero_gets_one_clear_error(argument, message):
     with pytest.raises(ValueError, match=message):
         gym.make("StirFry-v1", render_backend="cpu", num_particles=10, **argument)

@@ -120,6 +120,9 @@ class StirFryEnv(BaseEnv):
             raise ValueError(f"StirFry-v1: control_mode={kwargs['control_mode']!r} must be one of {list(CONTROL_MODES)} "
                              "(default pd_ee_pose; pd_ee_pose_compliant: the same 12-D poses with a spatula arm that "
                              "yields to contact)")
+        if spatula_stiffness is not None and kwargs["control_mode"] != "pd_ee_pose_compliant":
+            raise ValueError(f"StirFry-v1: spatula_stiffness={spatula_stiffness!r} sets the compliant spatula arm; pass "
+                             f"control_mode='pd_ee_pose_compliant' with it (got control_mode={kwargs['control_mode']!r})")
         kwargs.setdefault("enhanced_determinism", True)  # unseeded resets draw from the seeded episode RNG too
         if kwargs.get("num_envs", 1) == 1:
             kwargs.setdefault("reconfiguration_freq", 1)  # resample particle radius/friction every episode
