@@ -28,19 +28,27 @@ def rpy_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
     ], -2)
 
 
-def matrix_to_rpy(m: torch.Tensor) -> torch.Tensor:
-    roll = torch.atan2(m[..., 2, 1], m[..., 2, 2])
-    pitch = torch.asin((-m[..., 2, 0]).clamp(-1.0, 1.0))
-    yaw = torch.atan2(m[..., 1, 0], m[..., 0, 0])
-    return torch.stack([roll, pitch, yaw], -1)
+def _library(m):
+    """numpy or torch, whichever `m` comes from: the conversions below are written once for both."""
+    return torch if torch.is_tensor(m) else np
 
 
-def matrix_to_intrinsic_xyz(m: torch.Tensor) -> torch.Tensor:
-    """R = Rx(a) Ry(b) Rz(c) -> (a, b, c), ManiSkill's "XYZ" convention."""
-    a = torch.atan2(-m[..., 1, 2], m[..., 2, 2])
-    b = torch.asin(m[..., 0, 2].clamp(-1.0, 1.0))
-    c = torch.atan2(-m[..., 0, 1], m[..., 0, 0])
-    return torch.stack([a, b, c], -1)
+def matrix_to_rpy(m):
+    """(..., 3, 3) rotation (torch or numpy) -> (..., 3) roll, pitch, yaw of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    xp = _library(m)
+    roll = xp.arctan2(m[..., 2, 1], m[..., 2, 2])
+    pitch = xp.arcsin(xp.clip(-m[..., 2, 0], -1.0, 1.0))
+    yaw = xp.arctan2(m[..., 1, 0], m[..., 0, 0])
+    return xp.stack([roll, pitch, yaw], -1)
+
+
+def matrix_to_intrinsic_xyz(m):
+    """R = Rx(a) Ry(b) Rz(c) -> (a, b, c), ManiSkill's "XYZ" convention (torch or numpy)."""
+    xp = _library(m)
+    a = xp.arctan2(-m[..., 1, 2], m[..., 2, 2])
+    b = xp.arcsin(xp.clip(m[..., 0, 2], -1.0, 1.0))
+    c = xp.arctan2(-m[..., 0, 1], m[..., 0, 0])
+    return xp.stack([a, b, c], -1)
 
 
 def pose_to_xyzrpy(pose: Pose) -> torch.Tensor:
@@ -56,8 +64,8 @@ def world_to_root_action(x: torch.Tensor, root: Pose) -> torch.Tensor:
     return torch.cat([p, matrix_to_intrinsic_xyz(rot)], dim=-1)
 
 
-# One pose at a time for the CPU simulation (one env), where a SAPIEN pose op (C++, about 1 us) replaces a
-# batched torch op (about 10 us). sapien.Pose.set_rpy takes the same R = Rz(yaw) Ry(pitch) Rx(roll).
+# One pose at a time for the CPU simulation (one env), where a SAPIEN pose op (C++) costs a fraction of a
+# batched torch op. sapien.Pose.set_rpy takes the same R = Rz(yaw) Ry(pitch) Rx(roll).
 
 def world_to_root_action_np(x: np.ndarray, root: sapien.Pose) -> np.ndarray:
     """world_to_root_action for one (6,) pose, in numpy."""
@@ -65,8 +73,7 @@ def world_to_root_action_np(x: np.ndarray, root: sapien.Pose) -> np.ndarray:
     world.set_rpy(np.asarray(x[3:6], dtype=np.float32))
     local = root.inv() * world
     m = local.to_transformation_matrix().astype(np.float64)
-    angles = (np.arctan2(-m[1, 2], m[2, 2]), np.arcsin(np.clip(m[0, 2], -1.0, 1.0)), np.arctan2(-m[0, 1], m[0, 0]))
-    return np.array([*local.p, *angles])
+    return np.concatenate([local.p, matrix_to_intrinsic_xyz(m[:3, :3])])
 
 
 def intrinsic_xyz_to_pose(action: np.ndarray) -> sapien.Pose:
@@ -81,5 +88,4 @@ def intrinsic_xyz_to_pose(action: np.ndarray) -> sapien.Pose:
 def pose_to_xyzrpy_np(pose: sapien.Pose) -> np.ndarray:
     """(6,) world x, y, z, roll, pitch, yaw of one SAPIEN pose (the angles as matrix_to_rpy takes them)."""
     m = pose.to_transformation_matrix().astype(np.float64)
-    angles = (np.arctan2(m[2, 1], m[2, 2]), np.arcsin(np.clip(-m[2, 0], -1.0, 1.0)), np.arctan2(m[1, 0], m[0, 0]))
-    return np.array([*pose.p, *angles])
+    return np.concatenate([pose.p, matrix_to_rpy(m[:3, :3])])

@@ -45,9 +45,10 @@ class StirFryEnv(BaseEnv):
     (x, y, z, roll, pitch, yaw), R = Rz(yaw) Ry(pitch) Rx(roll), tracked through ManiSkill's IK + joint PD.
     `pd_ee_pose_compliant`: the same actions, with the spatula arm soft (joint stiffness `spatula_stiffness`,
     velocity and inertial feed-forward, torques capped; `stirfry_tasks.controllers`): it tracks in free space
-    and yields against the wok and the food. `pd_joint_pos`: 14-D joint targets [left 7 | right 7]. Sim 100 Hz, control 50 Hz. An action outside the
-    action space is clipped to it (angles wrapped into [-pi, pi]) and flagged in `info["action_clipped"]`; a
-    pose the IK cannot reach leaves that arm where it is and is flagged in `info["ik_failed"]`.
+    and yields against the wok and the food. `pd_joint_pos`: 14-D joint targets [left 7 | right 7].
+    Sim 100 Hz, control 50 Hz. An action outside the action space is clipped to it (angles wrapped into
+    [-pi, pi]) and flagged in `info["action_clipped"]`; a pose the IK cannot reach leaves that arm where it is
+    and is flagged in `info["ik_failed"]`.
 
     **Randomizations:**
     - content type (`content=` "rice" | "vegetables" | "sauce" | "random"), and per content type the particle
@@ -392,7 +393,7 @@ class StirFryEnv(BaseEnv):
             wok = self.left_agent.tool.pose
             rot, origin, pos = wok.to_transformation_matrix()[:, :3, :3], wok.p, self.particles.positions()
             return self._content_measures(torch, (pos - origin[:, None, :]) @ rot, self.spilled, origin)
-        # one CPU env: the same arithmetic on numpy arrays (a tenth of torch's per-op cost at this size)
+        # one CPU env: the same arithmetic on numpy arrays (far less per-op overhead than torch at this size)
         m = self._tool_bodies[0].entity_pose.to_transformation_matrix()
         local = ((self.particles.positions_np() - m[:3, 3]) @ m[:3, :3])[None]  # R^T (p - c), row-wise
         state = self._content_measures(np, local, self.spilled.numpy(), m[None, :3, 3])
@@ -504,7 +505,7 @@ class StirFryEnv(BaseEnv):
     def cooking_quality(self, in_wok: torch.Tensor | None = None, local: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """How well the content is being stir-fried, beside displacement, now (each (num_envs,), over the
         particles still in the wok). `info` carries these as of the last cycle start, when a cycle closes
-        (computing them every step would cost 15 % of the step):
+        (computing them every step would be a large share of the step, docs/design.md):
 
         - `heat_exposure_cv`: coefficient of variation of the particles' time on the wok's inner surface (0:
           every piece equally heated);
@@ -524,7 +525,7 @@ class StirFryEnv(BaseEnv):
         k = self.RECENT_CYCLES
         since = self.cycle_start_step.gather(1, (self.cycle_index - k).clamp_min(0).long()[:, None])[:, 0]
         since = torch.where(self.cycle_index >= k, since, torch.zeros_like(since))
-        recent = ((self.last_touch >= since[:, None]) & (self.last_touch >= 0) & in_wok).sum(-1) / count
+        recent = ((self.last_touch >= since[:, None]) & in_wok).sum(-1) / count  # never touched: last_touch -1
         longest = (self.heat_longest * in_wok).amax(-1).float() / self.control_freq
         return dict(heat_exposure_cv=torch.where(mean > 0, std / mean.clamp_min(1e-9), torch.zeros_like(mean)),
                     heat_touched_recent=recent.float(), heat_longest_contact_s=longest,
