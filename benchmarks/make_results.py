@@ -155,6 +155,24 @@ def sim_speed() -> str:
                    f"in one process.{goal}\n\n" + body)
 
 
+def compliant_spatula() -> str:
+    if not (RESULTS / "compliant_spatula.json").exists():
+        return ""
+    d = load("compliant_spatula")
+    rows = [[name, f"{r['free_space']['tracking_mm_rms']} / {r['free_space']['tracking_mm_max']}",
+             r["press_1cm"]["resting_force_N"], r["press_1cm"]["below_first_contact_mm"],
+             r["in_food"]["contact_share"], r["in_food"]["peak_force_N"]] for name, r in d["rows"].items()]
+    g = d["compliant_gains"]
+    return section("Compliant spatula", "python benchmarks/compliant_spatula.py", d["commit"],
+                   f"Spatula of {d['demo']} ({d['cycles']} cycles, {d['particles']} particles). Compliant gains: joint "
+                   f"stiffness {g['stiffness']:g} N m/rad, damping {g['damping']:g}, torque cap {g['force_limit']:g} N m. "
+                   f"Goals: ≤ {d['goals']['free_space_mm_rms']} mm RMS in free space, ≤ {d['goals']['press_force_N']} N "
+                   "resting on the bowl.\n\n" + table(
+                       ["arm", "free space: tracking RMS / max [mm]", "blade commanded 1 cm into the bowl: force [N]",
+                        "sinks below first contact [mm]", "in the food: spatula–wok contact share", "peak force [N]"],
+                       rows))
+
+
 def throughput() -> str:
     if not (RESULTS / "throughput.json").exists():
         return ""
@@ -256,7 +274,7 @@ def render() -> str:
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
     parts += [coordination(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
-              task_physics(), sim_speed(), throughput(), gpu_check(), dataset_speed()]
+              task_physics(), compliant_spatula(), sim_speed(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
 

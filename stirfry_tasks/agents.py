@@ -163,7 +163,7 @@ class _PandaTool(BaseAgent):
     arm_damping = 1.5e2
     arm_force_limit = 300
     # The compliant mode (`pd_ee_pose_compliant`): joint gains of an arm that yields to contact, with velocity
-    # feed-forward so it still tracks in free space. None: the arm keeps its stiff gains in that mode too.
+    # and inertial feed-forward so it still tracks in free space. None: the arm keeps its stiff gains there too.
     compliant_stiffness: float | None = None
     compliant_damping: float | None = None
     compliant_force_limit: float | None = None
@@ -174,7 +174,7 @@ class _PandaTool(BaseAgent):
             ARM_JOINTS, lower=None, upper=None, stiffness=self.arm_stiffness, damping=self.arm_damping,
             force_limit=self.arm_force_limit, normalize_action=False)
         # Absolute tool pose in the robot root frame (the env converts its world-frame 12-D action to this):
-        # ManiSkill's pd_ee_pose with its pose arithmetic done in numpy on CPU (stirfry_tasks.controllers).
+        # ManiSkill's pd_ee_pose with its pose arithmetic done by SAPIEN poses on CPU (stirfry_tasks.controllers).
         pd_ee_pose = ToolPoseControllerConfig(
             ARM_JOINTS, pos_lower=-2.0, pos_upper=2.0, rot_lower=-2 * np.pi, rot_upper=2 * np.pi,
             stiffness=self.arm_stiffness, damping=self.arm_damping, force_limit=self.arm_force_limit,
@@ -188,7 +188,7 @@ class _PandaTool(BaseAgent):
                                   pd_joint_pos=dict(arm=pd_joint_pos)))
 
     def set_action(self, action):
-        """ManiSkill's, with its CPU NaN check done in torch: numpy's on a tensor costs 5x and warns every step."""
+        """ManiSkill's, with its CPU NaN check done in torch: numpy's on a tensor is slower and warns every step."""
         if not self.scene.gpu_sim_enabled and torch.isnan(torch.as_tensor(action)).any():
             raise ValueError(f"{self.uid}: the action contains NaN: {action}")
         self.controller.set_action(action)
@@ -220,9 +220,8 @@ class PandaSpatula(_PandaTool):
     urdf_path = tool_urdf_path("spatula")
     tool_link_name = "spatula_frame"
     keyframes = dict(rest=Keyframe(qpos=RIGHT_REST_QPOS, pose=RIGHT_BASE))
-    # pd_ee_pose_compliant, chosen by measurement (docs/design.md): with the feed-forward it tracks a
-    # demonstration lifted out of the wok within 2 mm RMS, and a blade commanded 1 cm into the bowl rests on
-    # it with about 7 N (the stiff gains: 49 N). Joint torques are capped at 60 N m.
+    # pd_ee_pose_compliant, chosen by measurement against the goals of tracking in free space and resting
+    # lightly on the bowl (docs/results.md, "Compliant spatula"). Joint torques are capped.
     compliant_stiffness = 1000.0  # N m / rad
     compliant_damping = 200.0     # N m s / rad, on the velocity error (the targets' velocity is fed forward)
     compliant_force_limit = 60.0  # N m

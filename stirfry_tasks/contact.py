@@ -1,7 +1,7 @@
 """A broad phase for the spatula-wok contact force on CPU: can the two tools touch at all this step?
 
 Reading one pair's contact force on PhysX's CPU backend means walking the scene's whole contact list in
-Python (about 1 500 contacts with 300 particles, 1.5 ms). Both tools are unions of boxes, so an exact
+Python, and with hundreds of particles that list holds thousands of contacts. Both tools are unions of boxes, so an exact
 conservative test is cheap: PhysX only creates a contact between two shapes closer than the sum of their
 contact offsets, and a box grown by its own contact offset contains every point that close to it. If no
 grown wok box overlaps a grown spatula box (separating-axis test, vectorised over the wok's boxes), the

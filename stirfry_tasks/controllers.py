@@ -4,8 +4,8 @@
 intrinsic "XYZ" Euler angles, IK then joint PD) with the same IK solver on CPU: SAPIEN's Pinocchio CLIK,
 warm-started at the arm's current joint positions, up to 100 iterations. What differs is the pose
 arithmetic around it. ManiSkill's CPU path builds the target and two unused current-pose products out of
-batched torch `Pose` ops, about 2.8 ms per arm per control step at batch size 1 while the solver itself
-takes 0.05 ms; here the target is a few SAPIEN pose ops. The GPU path is ManiSkill's, unchanged.
+batched torch `Pose` ops, which at batch size 1 cost far more than the solver itself (docs/design.md); here
+the target is a few SAPIEN pose ops. The GPU path is ManiSkill's, unchanged.
 
 On failure the arm holds its posture, as in ManiSkill (`_target_qpos is _start_qpos`, which the task reads
 to flag `info["ik_failed"]`).
