@@ -93,32 +93,91 @@ def unwarped(m: dict) -> str | None:
     return f"{m['unwarped_rmse_mm']} mm / {m['unwarped_rmse_deg']}°" if "unwarped_rmse_mm" in m else None
 
 
+COORDINATION_MODELS = dict(
+    structured_transformer="Structured-Transformer (ours, the paper's mixed layout)",
+    per_feature_transformer="Structured-Transformer, per-feature layout",
+    **{"structured_transformer_noise_0.3": "Structured-Transformer, teacher noise 0.3 (the former default)"},
+    vanilla_transformer="vanilla Transformer (no graph)", lstm_seq2seq="LSTM seq2seq",
+    relative_frame_ridge="relative-frame ridge (spatula in the wok's frame)", act="ACT (stock lerobot-train)")
+COORDINATION_SETS = dict(
+    paper="paper: the 0.85 scale of the training demos (interpolation)",
+    held_out="held-out demonstrations (never seen at any scale)",
+    adjusted_leader="adjusted leader: DMP wok motions across the closed loop's push, tilt and tempo; "
+                    "reference = the demonstrator's noise-free response")
+FLOOR_ROW = dict(paper="demonstrator floor (two samples, same wok motion)",
+                 held_out="demonstrator floor (two samples, same wok motion)",
+                 adjusted_leader="one demonstrator sample vs the noise-free reference")
+
+
 def coordination() -> str:
     d = load("coordination")
-    names = dict(structured_transformer="Structured-Transformer (ours)", vanilla_transformer="vanilla Transformer (no graph)",
-                 lstm_seq2seq="LSTM seq2seq", relative_frame_ridge="relative-frame ridge (spatula in the wok's frame)",
-                 act="ACT (stock lerobot-train)")
-    rows = []
-    for key, m in d["models"].items():
-        val, test = m.get("val"), m["test"]
-        rows.append([names.get(key, key) + (f" (kept from {m['kept_from_commit']})" if m.get("kept_from_commit") else ""),
-                     f"{m['params'] / 1e6:.1f} M" if m["params"] >= 1e5 else str(m["params"]), val["ndtw"] if val else None, test["ndtw"],
-                     f"{test['rmse_mm']} mm / {test['rmse_deg']}°", unwarped(test), test.get("lag_ms"),
-                     m.get("best_epoch"), m.get("train_seconds")])
-    floor_timing = d.get("floor_timing", {})
-    rows.append(["demonstrator floor (two samples, same wok motion)", None, None, d["floor_ndtw"], None,
-                 unwarped(floor_timing), floor_timing.get("lag_ms"), None, None])
-    rows.append(["paper (its own data)", None, None, d["paper_ndtw"], None, None, None, None, None])
-    body = table(["model", "params", "val nDTW", "test nDTW", "test aligned RMSE", "test unwarped RMSE",
-                  "test lag [ms]", "best epoch", "train s"], rows)
-    setup = (f"{d['demos']} demonstrator demos × the paper's 14 scales ({d['splits']['train']} train / {d['splits']['val']} "
-             f"val / {d['splits']['test']} test episodes), {d['epochs']} epochs, windows of {d['window']} steps "
-             f"(stride {d['stride']}); test = the 0.85-scale episodes, the spatula fully generated from the given wok "
-             f"motion. Config changes: {d['config_changes'] or 'none'}.")
-    note = ("The test scale 0.85 lies between the 0.8 and 0.9 training copies of the same demonstrations: this split "
-            "measures interpolation, not generalisation.\n\n"
-            "![Test rollout](../benchmarks/results/coordination_test_rollout.png)")
-    return section("Coordination (follower)", d["command"], d["commit"], setup + "\n\n" + body, note)
+    tables = []
+    for test_set, t in d["test_sets"].items():
+        trained = "paper" if test_set == "paper" else "held_out"
+        rows = []
+        for key, m in t["models"].items():
+            train = d["training"][trained]["models"].get(key, {})
+            kept = f" (kept from {train['kept_from_commit']})" if train.get("kept_from_commit") else ""
+            params = train.get("params")
+            rows.append([COORDINATION_MODELS.get(key, key) + kept,
+                         None if params is None else f"{params / 1e6:.2f} M" if params >= 1e5 else str(params),
+                         m["ndtw"], f"{m['rmse_mm']} mm / {m['rmse_deg']}°", unwarped(m), m["lag_ms"],
+                         train.get("best_epoch"), train.get("train_seconds")])
+        f = t["floor"]
+        rows.append([FLOOR_ROW[test_set], None, f["ndtw"], f"{f['rmse_mm']} mm / {f['rmse_deg']}°", unwarped(f),
+                     f["lag_ms"], None, None])
+        if test_set != "held_out":
+            rows.append(["paper (its own data)", None, d["paper_ndtw"], None, None, None, None, None])
+        episodes = d["training"][trained]["episodes"][test_set]
+        tables.append(f"**{COORDINATION_SETS.get(test_set, test_set)}** ({episodes} episodes)\n\n" + table(
+            ["model", "params", "nDTW", "aligned RMSE", "unwarped RMSE", "lag [ms]", "best epoch", "train s"], rows))
+    paper, held = d["training"]["paper"]["episodes"], d["training"]["held_out"]["episodes"]
+    split = d["held_out_split"]
+    setup = (f"Paper set: {d['demos']} demonstrator demos × the paper's 14 scales ({paper['train']} train / "
+             f"{paper['val']} val / {paper['paper']} test episodes), window stride {d['training']['paper']['stride']}. "
+             f"Held-out set: {d['held_out_demos']} demos, {split['train']} of them at the 11 train scales "
+             f"({held['train']} episodes, stride {d['training']['held_out']['stride']}), {split['val']} for validation "
+             f"and {split['test']} for test at scale 1; the same models are scored on {d['adjusted']} adjusted-leader "
+             f"wok motions. {d['epochs']} epochs, windows of {d['window']} steps; every spatula fully generated from the "
+             f"given wok motion. nDTW uses the training split's range. Config changes: {d['config_changes'] or 'none'}.")
+    goal_rows = []
+    names = dict(held_out_ndtw_vs_floor="held-out nDTW / floor ≤ 0.6", adjusted_ndtw="adjusted-leader nDTW ≤ 0.003",
+                 adjusted_rmse_mm="adjusted-leader unwarped RMSE ≤ 5 mm")
+    for model, g in d.get("goals", {}).items():
+        for key, v in g.items():
+            if key == "all_met":
+                continue
+            label = names.get(key) or key.replace("no_worse_than_baselines_", "no worse than every baseline: ").replace("_", " ")
+            goal = f"≤ {v['goal']}" if key in names else f"best baseline {v['goal']}"
+            goal_rows.append([COORDINATION_MODELS.get(model, model), label, v["value"], goal, "yes" if v["met"] else "**no**"])
+    goal_table = ("\n\nGoals\n\n" + table(["model", "goal", "value", "needed", "met"], goal_rows)) if goal_rows else ""
+    note = "![Test rollouts, one episode per test set](../benchmarks/results/coordination_test_rollout.png)"
+    return section("Coordination (follower)", d["command"], d["commit"],
+                   setup + "\n\n" + "\n\n".join(tables) + goal_table, note)
+
+
+def demo() -> str:
+    """`make demo`'s own figures: the time of each stage and the follower it trains."""
+    if not (RESULTS / "demo.json").exists():
+        return ""
+    d = load("demo")
+    c = d["coordination"]
+    stages = table(["stage", "seconds"], [[k.replace("_", " "), v] for k, v in d["stage_seconds"].items()]
+                   + [["**all**", round(60 * d["minutes"])]])
+    follower = table(["follower (trained by the demo)", "value"], [
+        ["test nDTW (scale 0.85)", c["test_ndtw"]], ["test aligned RMSE", f"{c['rmse_mm']} mm / {c['rmse_deg']}°"],
+        [f"{c['unseen_hz']} Hz periodic wok motion (not in the training set): correlation with the demonstrator's "
+         "noise-free response", c["unseen_correlation"]],
+        ["its lag [ms]", c["unseen_lag_ms"]], ["in phase (correlation > 0.5, lag within a quarter period)",
+                                               "yes" if c["unseen_in_phase"] else "**no**"],
+        ["its nDTW", c["unseen_ndtw"]]])
+    loop = table(["stirfry-eval method", "success", "spill episodes", "nDTW"],
+                 [[m, f"{v['success_pc']:.0f} %", v["spill_episodes"], v["coordination_ndtw"]]
+                  for m, v in d["closed_loop"].items()])
+    note = " ".join(f"![{what}](../benchmarks/results/demo_{plot}.png)" for plot, what in (
+        ("test_follower", "The demo's follower on the test split"),
+        ("unseen_follower", "The demo's follower on the unseen periodic wok motion")) if (RESULTS / f"demo_{plot}.png").exists())
+    return section("make demo", d["command"], d["commit"], stages + "\n\n" + follower + "\n\n" + loop, note)
 
 
 def follower_latency() -> str:
@@ -273,7 +332,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [coordination(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [coordination(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
@@ -287,12 +346,7 @@ def headline() -> str:
     rows = [[names.get(m, m), f"{s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])})", s["spill_episodes"],
              f"{s['final_abs_error']:.3f}", f"{s['max_spatula_wok_force_N']:.0f}"] for m, s in d["methods"].items()]
     loop = table(["method", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|", "peak spatula–wok force [N]"], rows)
-    models = c["models"]
-    follower = (f"Follower, test nDTW on the paper's 0.85 scale: Structured-Transformer "
-                f"{models['structured_transformer']['test']['ndtw']:.4f}, vanilla Transformer "
-                f"{models['vanilla_transformer']['test']['ndtw']:.4f}, demonstrator floor {c['floor_ndtw']:.4f}, paper "
-                f"{c['paper_ndtw']} (its own data)" + ridge_line(models) + "; a control step takes "
-                f"{lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads.")
+    follower = follower_line(c) + f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads."
     rerun = ""
     if (RESULTS / "closed_loop_retrained.json").exists():
         r = load("closed_loop_retrained")
@@ -303,15 +357,17 @@ def headline() -> str:
     return loop + "\n\n" + follower + rerun + "\n"
 
 
-def ridge_line(models: dict) -> str:
-    """The simplest baseline beside the Transformers, on the measures that do not forgive timing."""
-    if "relative_frame_ridge" not in models or "unwarped_rmse_mm" not in models["structured_transformer"]["test"]:
-        return ""
-    r, st = models["relative_frame_ridge"]["test"], models["structured_transformer"]["test"]
-    return (f". A {models['relative_frame_ridge']['params']}-parameter relative-frame ridge regression scores nDTW "
-            f"{r['ndtw']:.4f} and holds the spatula within {r['unwarped_rmse_mm']} mm unwarped RMSE (lag "
-            f"{r['lag_ms']:.0f} ms), where the Structured-Transformer is {st['unwarped_rmse_mm']} mm off and "
-            f"{st['lag_ms']:.0f} ms late")
+def follower_line(c: dict) -> str:
+    """The follower on demonstrations it never saw and on adjusted wok motions, against the best baseline."""
+    held, adjusted = c["test_sets"]["held_out"], c["test_sets"]["adjusted_leader"]
+    st, hst, r = adjusted["models"]["structured_transformer"], held["models"]["structured_transformer"], adjusted["models"]["relative_frame_ridge"]
+    return (f"Follower on held-out demonstrations: Structured-Transformer nDTW {hst['ndtw']:.4f} against the "
+            f"demonstrator's floor {held['floor']['ndtw']:.4f}; relative-frame ridge "
+            f"({c['training']['held_out']['models']['relative_frame_ridge']['params']} parameters) "
+            f"{held['models']['relative_frame_ridge']['ndtw']:.4f}. On wok motions adjusted across the closed loop's range, "
+            f"against the demonstrator's noise-free response: Structured-Transformer nDTW {st['ndtw']:.4f}, "
+            f"{st['unwarped_rmse_mm']} mm unwarped, {st['lag_ms']:.0f} ms lag; ridge {r['ndtw']:.4f}, "
+            f"{r['unwarped_rmse_mm']} mm, {r['lag_ms']:.0f} ms; paper {c['paper_ndtw']} (its own data).")
 
 
 def with_headline(readme: str) -> str:

@@ -25,6 +25,9 @@ def tiny_config(**kw):
                                        n_decoder_layers=2, context=16, dropout=0.0, device="cpu", **kw)
 
 
+LAYOUTS = {"graph": dict(use_graph=True), "vanilla": dict(use_graph=False), "per_feature": dict(token_layout="per_feature")}
+
+
 def first_segment(traj, phase, p):
     idx = np.flatnonzero(phase == p)
     idx = idx[: np.argmax(np.diff(idx) > 1) + 1]
@@ -127,15 +130,35 @@ def test_soft_dtw_matches_reference_and_tends_to_dtw():
     assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
 
 
-@pytest.mark.parametrize("use_graph", [True, False])
-def test_incremental_inference_equals_the_full_pass(use_graph):
+@pytest.mark.parametrize("layout", LAYOUTS, ids=list(LAYOUTS))
+def test_incremental_inference_equals_the_full_pass(layout):
     torch.manual_seed(0)
-    model = StructuredTransformer(tiny_config(use_graph=use_graph)).eval()
+    model = StructuredTransformer(tiny_config(**LAYOUTS[layout])).eval()
     left, right_in = torch.randn(2, 16, 6), torch.randn(2, 16, 6)
     full = model(left, right_in)
     cache = {}
     steps = [model(left[:, t:t + 1], right_in[:, t:t + 1], cache, start=t)[:, 0] for t in range(16)]
     torch.testing.assert_close(torch.stack(steps, 1), full, atol=1e-5, rtol=1e-5)
+
+
+def test_per_feature_layout_keeps_each_wok_feature_in_its_own_slot_through_the_encoder():
+    torch.manual_seed(0)
+    left = torch.randn(1, 16, 6)
+    moved = left.clone()
+    moved[..., 1] += 1.0  # only the wok's y
+    for layout, separate in (("per_feature", True), ("graph", False)):
+        model = StructuredTransformer(tiny_config(**LAYOUTS[layout])).eval()
+        change = (model.encode(moved) - model.encode(left)).abs().unflatten(-1, (6, -1)).amax((0, 1, 3))
+        assert change[1] > 1e-3
+        others = torch.cat([change[:1], change[2:]])
+        assert bool((others == 0).all()) == separate, (layout, change)
+
+
+def test_token_layout_names_are_checked():
+    with pytest.raises(ValueError, match="token_layout='diagonal'.*mixed, per_feature"):
+        tiny_config(token_layout="diagonal")
+    with pytest.raises(ValueError, match="needs use_graph=True"):
+        tiny_config(token_layout="per_feature", use_graph=False)
 
 
 def test_the_window_buffer_keeps_every_step_written_at_its_position():
@@ -149,10 +172,10 @@ def test_the_window_buffer_keeps_every_step_written_at_its_position():
         assert torch.equal(k[:, :, :start], torch.cat(chunks, 2)[:, :, :start]) and not k[:, :, start:].any()
 
 
-@pytest.mark.parametrize("use_graph", [True, False])
-def test_follower_reading_the_leaders_plan_ahead_equals_the_step_by_step_one(use_graph):
+@pytest.mark.parametrize("layout", LAYOUTS, ids=list(LAYOUTS))
+def test_follower_reading_the_leaders_plan_ahead_equals_the_step_by_step_one(layout):
     torch.manual_seed(0)
-    model = StructuredTransformer(tiny_config(use_graph=use_graph)).eval()  # context 16: the window slides twice
+    model = StructuredTransformer(tiny_config(**LAYOUTS[layout])).eval()  # context 16: the window slides twice
     old_plan, new_plan = torch.randn(2, 30, 6), torch.randn(2, 30, 6)
     new_plan[:, :13] = old_plan[:, :13]  # replanned at step 13, mid-window: the executed head is kept
     plan = old_plan
@@ -174,10 +197,10 @@ def run_follower(follower: IncrementalFollower, plan: torch.Tensor) -> torch.Ten
         return torch.stack([follower.step(plan[:, t]) for t in range(plan.shape[1])], 1)
 
 
-@pytest.mark.parametrize("use_graph", [True, False])
-def test_the_frozen_window_gives_the_eager_models_outputs_and_follows_its_weights(use_graph):
+@pytest.mark.parametrize("layout", LAYOUTS, ids=list(LAYOUTS))
+def test_the_frozen_window_gives_the_eager_models_outputs_and_follows_its_weights(layout):
     torch.manual_seed(0)
-    model = StructuredTransformer(tiny_config(use_graph=use_graph)).eval()
+    model = StructuredTransformer(tiny_config(**LAYOUTS[layout])).eval()
     plan = torch.randn(2, 30, 6)  # the window slides twice; the last plan window is short
     frozen_follower = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end])
     eager = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end], frozen=False)
@@ -262,6 +285,18 @@ def test_unwarped_rmse_and_lag_measure_offset_rotation_and_delay():
     # warping forgives the delay that the unwarped error and the lag report
     lo, hi = b.min(0), b.max(0)
     assert aligned_rmse(late, b, lo, hi)[0] < 0.5 * unwarped_rmse(late, b)[0]
+
+
+def test_phase_correlation_tells_in_phase_from_anti_phase():
+    from stirfry_policy.metrics import phase_correlation
+
+    t = np.arange(300) * DT
+    b = np.stack([0.05 * np.sin(2 * np.pi * 0.9 * t), 0.3 * np.sin(2 * np.pi * 0.9 * t - 0.5)] + [np.zeros_like(t)] * 4, 1)
+    assert phase_correlation(b, b) == pytest.approx(1.0)
+    assert phase_correlation(0.5 * b + 0.1, b) == pytest.approx(1.0)  # amplitude and offset do not matter
+    assert phase_correlation(-b, b) == pytest.approx(-1.0)
+    noise = np.random.default_rng(0).standard_normal(b.shape)
+    assert abs(phase_correlation(noise, b)) < 0.15
 
 
 def test_relative_frame_ridge_recovers_a_spatula_held_in_the_wok_frame_with_a_lag():

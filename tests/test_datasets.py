@@ -66,6 +66,29 @@ def test_follower_floor_differs_only_by_the_demonstrators_own_randomness():
     assert 0.0005 < diff < 0.03
 
 
+def test_noise_free_follower_is_the_nominal_response_the_samples_scatter_around():
+    left, phase, _ = demonstrator.wok_motion(np.random.default_rng(5), 3, 0.02)
+    reference = demonstrator.follower(left, phase, 0.02, None, noise=False)
+    assert np.array_equal(reference, demonstrator.follower(left, phase, 0.02, np.random.default_rng(9), noise=False))
+    samples = np.stack([demonstrator.follower(left, phase, 0.02, np.random.default_rng(k)) for k in range(8)])
+    spread = np.abs(samples - reference)[..., :3].max()
+    assert 0.0005 < spread < 0.03  # the samples differ from it by the demonstrator's randomness only
+    assert np.abs(samples.mean(0) - reference)[:, :3].mean() < np.abs(samples[0] - reference)[:, :3].mean()
+    with pytest.raises(ValueError, match="pass an rng"):
+        demonstrator.follower(left, phase, 0.02, None)
+
+
+def test_periodic_wok_motion_pushes_then_tilts_at_its_frequency():
+    left, phase = demonstrator.periodic_wok_motion(0.9, 6.0, 0.02, static=0.5)
+    assert left.shape == (325, 6) and (phase[:25] == 0).all() and set(phase[25:]) == {1, 2, 3}
+    push = left[25:, 0] - left[0, 0]
+    assert push.max() == pytest.approx(0.11, abs=1e-3) and push.min() == pytest.approx(0.0, abs=1e-9)
+    spectrum = np.abs(np.fft.rfft(push - push.mean()))
+    assert np.fft.rfftfreq(len(push), 0.02)[spectrum.argmax()] == pytest.approx(0.9, abs=1 / 6.0)
+    tilting = phase == 2
+    assert (np.gradient(left[:, 4])[tilting] < 0).all()  # c: the front edge rises (pitch goes negative)
+
+
 def test_validate_actions_names_the_row():
     good = demonstrator.sample_demo(0, n_cycles=1).actions
     with pytest.raises(ValueError, match="row 7 contains NaN"):

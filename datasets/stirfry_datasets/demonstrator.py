@@ -24,7 +24,9 @@ wok's history, nonlinearly and with lag, so it is not a function of the current 
 
 The demonstrator's own randomness for the spatula (tremor and ±10 % jitter of the coupling gains) is drawn
 from its own generator, so two samples for the same wok motion give the *floor* of what any model can
-reproduce (`follower(left, rng)` with two seeds).
+reproduce (`follower(left, rng)` with two seeds). `follower(..., noise=False)` is the demonstrator without its
+randomness (nominal coupling gains, no tremor): its response to a wok motion, the reference for wok motions
+that no demonstration holds.
 """
 
 from __future__ import annotations
@@ -100,16 +102,38 @@ def wok_motion(rng: np.random.Generator, n_cycles: int, dt: float, tempo: float 
     return left + tremor(rng, len(left), dt), np.concatenate(phases), np.concatenate(cycles)
 
 
+def periodic_wok_motion(frequency: float, seconds: float, dt: float, static: float = 0.5,
+                        shape: CycleShape = CycleShape()) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth periodic wok motion that no demonstration holds: (left[T, 6], phase[T]).
+
+    After `static` seconds at rest, the push is a raised cosine at `frequency` [Hz] with the demonstrations'
+    amplitude, and the tilt (with its lift) the same curve a quarter period later. Phase labels, for the
+    demonstrator's contact model: c while the front edge rises, else b moving forward and d moving back."""
+    n_static, n = int(round(static / dt)), int(round(seconds / dt))
+    t = np.arange(n) * dt
+    push = 0.5 * (1 - np.cos(2 * np.pi * frequency * t))
+    tilt = 0.5 * (1 - np.cos(2 * np.pi * frequency * np.maximum(t - 0.25 / frequency, 0.0)))
+    rest, pushed, tilted, _ = connection_points(shape)
+    moving = rest + push[:, None] * (pushed - rest) + tilt[:, None] * (tilted - pushed)
+    left = np.concatenate([np.repeat(rest[None], n_static, 0), moving])
+    phase = np.where(np.gradient(left[:, 4]) < -1e-9, TILT, np.where(np.gradient(left[:, 0]) >= 0, 1, 3))
+    phase[:n_static] = 0
+    return left, phase
+
+
 def _inner_surface_z(x: float, y: float) -> float:
     """Height of the bowl's inner surface below the rim plane at (x, y) in the wok frame."""
     r2 = min(x * x + y * y, WOK.rim_radius**2)
     return WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - r2)
 
 
-def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Generator,
-             coupling: Coupling = Coupling()) -> np.ndarray:
-    """(T, 6) spatula poses for a wok trajectory; see the module docstring for the model."""
-    c = coupling.jittered(rng)
+def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Generator | None,
+             coupling: Coupling = Coupling(), noise: bool = True) -> np.ndarray:
+    """(T, 6) spatula poses for a wok trajectory; see the module docstring for the model. `noise=False`: the
+    nominal coupling and no tremor (`rng` is not used)."""
+    if noise and rng is None:
+        raise ValueError("follower: pass an rng (or noise=False for the noise-free response)")
+    c = coupling.jittered(rng) if noise else coupling
     home = SPATULA_REST_POSITION - WOK_REST_POSITION  # blade position in the wok frame at rest
     vel = np.gradient(left[:, 0], dt)
     pitch_rate = np.gradient(left[:, 4], dt)
@@ -134,7 +158,7 @@ def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Gene
         v += dt * (c.omega**2 * (target - y) - 2 * c.omega * v)
         y = y + dt * v
         out.append(y.copy())
-    return np.array(out) + tremor(rng, len(targets), dt)
+    return np.array(out) + (tremor(rng, len(targets), dt) if noise else 0.0)
 
 
 def sample_demo(seed: int, n_cycles: int = 4, dt: float = 0.02) -> Demo:

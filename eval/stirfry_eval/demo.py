@@ -3,7 +3,9 @@
   1. scripted stir-fry in StirFry-v1 for every content type: video, delta curves, metrics
   2. demonstrations -> LeRobot dataset       stirfry-data generate (the paper's scale splits)
   3. training                                 lerobot-train --policy.type=structured_transformer (train split)
-  4. coordination on the test split           fully generated spatula motion vs the demonstration (nDTW)
+  4. coordination                             the spatula fully generated for the test split's wok motion
+                                              (nDTW) and for a periodic wok motion outside the training set
+                                              (in phase with the demonstrator's response?)
   5. evaluation in simulation                 lerobot-eval --env.type=stirfry (videos, success)
   6. displacement-success evaluation          stirfry-eval: closed loop vs open loop vs demo replay
 Stages 2, 3 and 5 run the stock command-line tools, exactly as a user would.
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -31,10 +34,30 @@ from .scoring import spatula_range
 
 BIN = Path(sys.executable).parent
 STAGES = 6
+# The demo trains a follower smaller than the paper's (h = 96, 2 + 2 layers; 0.43 M parameters against 3.1 M)
+# with a higher learning rate, so that it learns the strokes within the demo's minutes on two cores; the
+# benchmarks train the paper's size (benchmarks/coordination.py).
+DEMO_FOLLOWER = ("--policy.hidden_dim=96", "--policy.feedforward_dim=192", "--policy.n_encoder_layers=2",
+                 "--policy.n_decoder_layers=2", "--policy.optimizer_lr=1e-3")
 
 
-def stage(i: int, text: str) -> None:
-    print(f"[demo] {i}/{STAGES} {text}", flush=True)
+class Stages:
+    """Announces each stage and keeps how long each one took (metrics.json: stage_seconds)."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+        self._current: tuple[str, float] | None = None
+
+    def start(self, i: int, name: str, text: str) -> None:
+        self.finish()
+        print(f"[demo] {i}/{STAGES} {text}", flush=True)
+        self._current = (name, time.time())
+
+    def finish(self) -> None:
+        if self._current is not None:
+            name, started = self._current
+            self.seconds[name] = round(time.time() - started, 1)
+            self._current = None
 
 
 def sh(*cmd) -> None:
@@ -44,8 +67,6 @@ def sh(*cmd) -> None:
 
 def fresh(path: Path) -> Path:
     """An empty output folder (stock LeRobot tools refuse to write into an existing one)."""
-    import shutil
-
     shutil.rmtree(path, ignore_errors=True)
     return path
 
@@ -59,10 +80,17 @@ def scripted_stage(out: Path, cycles: int, seed: int) -> dict:
     return {kind: r.metrics() for kind, r in rollouts.items()}
 
 
+UNSEEN_HZ, UNSEEN_SECONDS = 0.9, 6.0  # the periodic wok motion outside the training set
+IN_PHASE_CORRELATION = 0.5
+
+
 def coordination_stage(dataset: Path, model: Path, out: Path) -> dict:
-    """The trained follower generates the spatula for the test episode's wok motion (fully auto-regressive)."""
-    from stirfry_policy.metrics import aligned_rmse, ndtw
+    """The trained follower generates the spatula (fully auto-regressive) for the test episode's wok motion,
+    and for a periodic wok motion that no demonstration holds, against the demonstrator's noise-free response
+    to it: in phase means a correlation with it above IN_PHASE_CORRELATION and a lag within a quarter period."""
+    from stirfry_datasets.demonstrator import follower, periodic_wok_motion
     from stirfry_datasets.record import read_episodes, read_splits
+    from stirfry_policy.metrics import aligned_rmse, lag_s, ndtw, phase_correlation
     from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
 
     policy = StructuredTransformerPolicy.from_pretrained(model)
@@ -73,11 +101,20 @@ def coordination_stage(dataset: Path, model: Path, out: Path) -> dict:
     wok, spatula = test[:, WOK], test[:, SPATULA]
     generated = policy.rollout_follower(wok, spatula[0])
     pos, rot = aligned_rmse(generated, spatula, lo, hi)
-    _plot_rollout(spatula, generated, out / "test_follower.png")
-    return dict(test_ndtw=round(ndtw(generated, spatula, lo, hi), 5), rmse_mm=round(pos, 1), rmse_deg=round(rot, 2))
+    wok_unseen, phase = periodic_wok_motion(UNSEEN_HZ, UNSEEN_SECONDS, 1 / CONTROL_FREQ)
+    reference = follower(wok_unseen, phase, 1 / CONTROL_FREQ, None, noise=False)
+    unseen = policy.rollout_follower(wok_unseen, reference[0])
+    lag, correlation = lag_s(unseen, reference, 1 / CONTROL_FREQ), phase_correlation(unseen, reference)
+    _plot_rollout(spatula, generated, out / "test_follower.png", "test split, scale 0.85")
+    _plot_rollout(reference, unseen, out / "unseen_follower.png",
+                  f"a {UNSEEN_HZ} Hz periodic wok motion; reference: the demonstrator's noise-free response")
+    return dict(test_ndtw=round(ndtw(generated, spatula, lo, hi), 5), rmse_mm=round(pos, 1), rmse_deg=round(rot, 2),
+                unseen_hz=UNSEEN_HZ, unseen_ndtw=round(ndtw(unseen, reference, lo, hi), 5),
+                unseen_lag_ms=round(1000 * lag), unseen_correlation=round(correlation, 3),
+                unseen_in_phase=bool(correlation > IN_PHASE_CORRELATION and abs(lag) <= 0.25 / UNSEEN_HZ))
 
 
-def _plot_rollout(truth: np.ndarray, generated: np.ndarray, path: Path) -> None:
+def _plot_rollout(truth: np.ndarray, generated: np.ndarray, path: Path, what: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -86,11 +123,11 @@ def _plot_rollout(truth: np.ndarray, generated: np.ndarray, path: Path) -> None:
     fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
     t = np.arange(len(truth)) / CONTROL_FREQ
     for ax, (d, label) in zip(axes, ((0, "spatula x [m]"), (2, "spatula z [m]"), (4, "spatula pitch [rad]"))):
-        ax.plot(t, truth[:, d], "k", lw=2, label="demonstration")
+        ax.plot(t, truth[:, d], "k", lw=2, label="demonstrator")
         ax.plot(t, generated[:, d], "r", label="Structured-Transformer (generated)")
         ax.set_ylabel(label)
     axes[0].legend(fontsize=8)
-    axes[-1].set_xlabel("time [s] (test split, scale 0.85)")
+    axes[-1].set_xlabel(f"time [s] ({what})")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -100,64 +137,81 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"))
     parser.add_argument("--cycles", type=int, default=4)
-    parser.add_argument("--train-steps", type=int, default=600)
+    parser.add_argument("--train-steps", type=int, default=1500)
     parser.add_argument("--eval-episodes", type=int, default=2)
     parser.add_argument("--contents", type=int, default=3, help="randomised contents for stirfry-eval")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--results", type=Path, help="also write the summary here, with the commit "
+                        "(benchmarks/results/demo.json: the demo's figures in docs/results.md)")
     args = parser.parse_args(argv)
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
-    summary = {}
+    summary, stages = {}, Stages()
 
-    stage(1, "scripted stir-fry in StirFry-v1 (every content type)")
+    stages.start(1, "scripted", "scripted stir-fry in StirFry-v1 (every content type)")
     summary["scripted"] = scripted_stage(out, args.cycles, args.seed)
 
-    stage(2, "demonstrations -> LeRobot dataset (paper splits: train 0.5-1.5, val 0.65/0.75, test 0.85)")
+    stages.start(2, "dataset", "demonstrations -> LeRobot dataset (paper splits: train 0.5-1.5, val 0.65/0.75, test 0.85)")
     dataset = out / "dataset"
     sh(BIN / "stirfry-data", "generate", "--root", dataset, "--demos", "1", "--cycles", args.cycles,
-       "--seed", args.seed, "--overwrite")
+       "--seed", args.seed, "--workers", 2, "--overwrite")
     from stirfry_datasets.record import read_splits
 
     train_eps = read_splits(dataset)["splits"]["train"]
 
-    stage(3, f"lerobot-train --policy.type=structured_transformer ({args.train_steps} steps, train split)")
+    stages.start(3, "train", f"lerobot-train --policy.type=structured_transformer ({args.train_steps} steps, train split, "
+                 "the demo's small follower)")
     train_dir = fresh(out / "train")
     sh(BIN / "lerobot-train", "--policy.type=structured_transformer", "--dataset.repo_id=local/stirfry",
        f"--dataset.root={dataset}", f"--dataset.episodes={json.dumps(train_eps).replace(' ', '')}",
        f"--steps={args.train_steps}", "--batch_size=8", f"--output_dir={train_dir}", "--policy.device=cpu",
        "--wandb.enable=false", "--num_workers=0", f"--save_freq={args.train_steps}", "--log_freq=100",
-       f"--seed={args.seed}")
+       f"--seed={args.seed}", *DEMO_FOLLOWER)
     model = train_dir / "checkpoints" / "last" / "pretrained_model"
 
-    stage(4, "coordination on the test split (spatula fully generated from the wok motion)")
+    stages.start(4, "coordination", "coordination on the test split (spatula fully generated from the wok motion)")
     summary["coordination"] = coordination_stage(dataset, model, out)
-    print(f"  test nDTW {summary['coordination']['test_ndtw']} (paper 0.003)")
+    c = summary["coordination"]
+    print(f"  test nDTW {c['test_ndtw']} (paper 0.003); on a {c['unseen_hz']} Hz wok motion outside the training "
+          f"set: {'in phase' if c['unseen_in_phase'] else 'NOT in phase'} (correlation {c['unseen_correlation']}, "
+          f"lag {c['unseen_lag_ms']} ms)")
 
-    stage(5, f"lerobot-eval --env.type=stirfry ({args.eval_episodes} episodes, videos)")
+    stages.start(5, "lerobot_eval", f"lerobot-eval --env.type=stirfry ({args.eval_episodes} episodes, videos)")
     eval_dir = fresh(out / "eval")
     sh(BIN / "lerobot-eval", f"--policy.path={model}", "--env.type=stirfry", "--env.episode_length=250",
        f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_episodes}", "--policy.device=cpu",
        f"--output_dir={eval_dir}", f"--seed={args.seed}")
     summary["lerobot_eval"] = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
 
-    stage(6, f"stirfry-eval: closed loop vs open loop vs demo replay on {args.contents} randomised contents")
+    stages.start(6, "stirfry_eval", f"stirfry-eval: closed loop vs open loop vs demo replay on {args.contents} randomised contents")
     loop_dir = fresh(out / "closed_loop")
     sh(BIN / "stirfry-eval", f"--policy={model}", f"--dataset={dataset}", f"--contents={args.contents}",
-       "--methods=closed_loop,open_loop,replay", f"--seed={args.seed}", f"--out={loop_dir}", "--videos=1")
+       "--methods=closed_loop,open_loop,replay", f"--seed={args.seed}", f"--out={loop_dir}", "--videos=1", "--workers=2")
     summary["closed_loop"] = json.loads((loop_dir / "results.json").read_text())["methods"]
+    stages.finish()
+    summary["stage_seconds"] = stages.seconds
     summary["minutes"] = round((time.time() - start) / 60, 1)
     save_json(summary, out / "metrics.json")
+    if args.results is not None:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).parent).stdout.strip()
+        save_json({**summary, "command": "python -m stirfry_eval.demo " + " ".join(argv if argv is not None else sys.argv[1:]),
+                   "commit": commit}, args.results)
+        for plot in ("test_follower.png", "unseen_follower.png"):  # beside it, for the results document
+            shutil.copyfile(out / plot, args.results.with_name(f"{args.results.stem}_{plot}"))
 
     print("[demo] summary")
     for kind, m in summary["scripted"].items():
         print(f"  scripted {kind:<11} cycle max delta {m['cycle_max_displacement']}  spill {m['spilled_particles']}")
     c, e = summary["coordination"], summary["lerobot_eval"]
-    print(f"  follower on test split: nDTW {c['test_ndtw']}, aligned RMSE {c['rmse_mm']} mm / {c['rmse_deg']} deg")
+    print(f"  follower on test split: nDTW {c['test_ndtw']}, aligned RMSE {c['rmse_mm']} mm / {c['rmse_deg']} deg; "
+          f"{c['unseen_hz']} Hz unseen wok motion: correlation {c['unseen_correlation']}, lag {c['unseen_lag_ms']} ms")
     print(f"  lerobot-eval: {e['n_episodes']} episodes, success {e['pc_success']} %, videos in {eval_dir}/videos")
     for method, m in summary["closed_loop"].items():
         print(f"  stirfry-eval {method:<11} success {m['success_pc']} % (within 3 rounds {m['success_within_3_rounds_pc']} %), "
               f"|delta - target| {m['final_abs_error']}, spill episodes {m['spill_episodes']}, nDTW {m['coordination_ndtw']}")
+    print("  stages [s]: " + ", ".join(f"{k} {v}" for k, v in stages.seconds.items()))
     print(f"[demo] done in {summary['minutes']} min; outputs in {out}/ (metrics.json, *.png, *.mp4)")
     return 0
 

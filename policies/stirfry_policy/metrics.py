@@ -51,6 +51,17 @@ def unwarped_rmse(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(position), float(np.degrees(np.sqrt((relative.magnitude() ** 2).mean())))
 
 
+def phase_correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """The correlation of a with b at the same instants, over the dimensions in which b moves: each (T, D)
+    trajectory mean-removed and scaled by b's per-dimension spread, then sum(a b) / sqrt(sum(a^2) sum(b^2)).
+    +1 in phase, -1 in anti-phase, 0 unrelated."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    scale = b.std(0)
+    keep = scale > 1e-9
+    za, zb = (a[:, keep] - a[:, keep].mean(0)) / scale[keep], (b[:, keep] - b[:, keep].mean(0)) / scale[keep]
+    return float((za * zb).sum() / np.sqrt((za**2).sum() * (zb**2).sum() + 1e-300))
+
+
 def lag_s(a: np.ndarray, b: np.ndarray, dt: float, max_lag_s: float = 0.5) -> float:
     """How far a runs behind b [s] (negative: ahead): the shift within +-max_lag_s that maximises the
     cross-correlation of their mean-removed, per-dimension standardised (T, D) trajectories, summed over D."""

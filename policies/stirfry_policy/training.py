@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from .metrics import ndtw
 from .normalise import PoseNormaliser
+from .structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
 from .structured_transformer.features import FOLLOWER, LEADER
 from .structured_transformer.network import follower_loss
 
@@ -45,7 +46,7 @@ class TrainConfig:
     warmup_epochs: int = 5
     gamma: float = 0.1
     mse_weight: float = 0.0
-    teacher_noise: float = 0.3  # see StructuredTransformerConfig.teacher_noise
+    teacher_noise: float = StructuredTransformerConfig.teacher_noise  # the policy's default (see there)
     seed: int = 0
 
 

@@ -14,6 +14,9 @@ from stirfry_tasks.spec import CAMERA_HZ
 from .features import ACTION, POSE_DIM, POSES, STATE
 
 
+TOKEN_LAYOUTS = ("mixed", "per_feature")
+
+
 @PreTrainedConfig.register_subclass("structured_transformer")
 @dataclass
 class StructuredTransformerConfig(PreTrainedConfig):
@@ -38,14 +41,19 @@ class StructuredTransformerConfig(PreTrainedConfig):
     feedforward_dim: int = 420      # 2h; the paper gives no width (the choice: docs/design.md)
     dropout: float = 0.1
     use_graph: bool = True          # False: a vanilla Transformer (encoder-decoder attention on the encoder)
+    # "mixed": the paper's layout, every block mixes the six 35-wide feature slots; "per_feature": the slots stay
+    # per feature up to the graph (block-diagonal maps, one attention head per feature, sparse graph edges;
+    # network.py). The comparison: docs/results.md, "Coordination"
+    token_layout: str = "mixed"
     context: int = 64               # window length in control steps (training chunk and inference context)
     # loss
     soft_dtw_gamma: float = 0.1
     mse_weight: float = 0.0         # 0: pure DTW loss as in the paper
     # Gaussian noise (normalised units) on the teacher-forced decoder inputs. At 50 Hz consecutive spatula
     # poses are nearly equal, so a clean teacher-forced decoder learns to copy its last input and drifts when
-    # auto-regressive; corrupted inputs make it read the wok stream instead. 0 = the paper's plain forcing.
-    teacher_noise: float = 0.3
+    # auto-regressive; inputs corrupted by about their own spread (1 std) make it read the wok stream instead.
+    # 0 = the paper's plain forcing; 0.3 the former default (docs/results.md, "Coordination")
+    teacher_noise: float = 1.0
     # leader
     dmp_basis: int = 40
     plan_cycles: int = 12           # cycles the leader plans after a reset
@@ -90,6 +98,10 @@ class StructuredTransformerConfig(PreTrainedConfig):
             raise ValueError(f"hidden_dim={self.hidden_dim} must be a multiple of {POSE_DIM} (one slot per pose feature)")
         if self.hidden_dim % self.n_heads:
             raise ValueError(f"hidden_dim={self.hidden_dim} must be divisible by n_heads={self.n_heads}")
+        if self.token_layout not in TOKEN_LAYOUTS:
+            raise ValueError(f"token_layout={self.token_layout!r}: choose one of {', '.join(TOKEN_LAYOUTS)}")
+        if self.token_layout == "per_feature" and not self.use_graph:
+            raise ValueError("token_layout='per_feature' keeps the features apart until the graph: it needs use_graph=True")
         if self.context < 2:
             raise ValueError("context must be >= 2 control steps")
         if not 0.0 <= self.spatula_clearance <= 0.1:

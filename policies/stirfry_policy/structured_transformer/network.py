@@ -10,6 +10,11 @@ incremental (inference.py).
       attention with Q = K = V = the graph embedding (causal), then a feed-forward block
   -> linear head -> next right pose.                      (use_graph=False: vanilla encoder-decoder attention)
 
+token_layout="per_feature" keeps the six pose features apart up to the graph: every linear map is
+block-diagonal over the six 35-wide slots (`SlotLinear`), layer norms are per slot, and attention has one head
+per feature, so slot i *is* feature i in every block. Features meet only in the graph, whose edges are sparse
+(`per_feature_edges`), and in the linear head.
+
 "left" is the leader (the wok), "right" the follower (the spatula). Everything works on mean/std-normalised
 poses (normalise.PoseNormaliser). Training: `follower_loss`, teacher forcing with a soft-DTW loss.
 """
@@ -26,6 +31,34 @@ from torch import Tensor, nn
 from ..soft_dtw import soft_dtw
 from .configuration_structured_transformer import StructuredTransformerConfig
 from .features import POSE_DIM
+
+
+class SlotLinear(nn.Module):
+    """One linear map per pose feature: (..., 6 * i) -> (..., 6 * o), block-diagonal (no mixing across features)."""
+
+    def __init__(self, inputs: int, outputs: int):
+        super().__init__()
+        i, o = inputs // POSE_DIM, outputs // POSE_DIM
+        self.weight = nn.Parameter(torch.empty(POSE_DIM, i, o).uniform_(-i**-0.5, i**-0.5))  # nn.Linear's init
+        self.bias = nn.Parameter(torch.empty(POSE_DIM, o).uniform_(-i**-0.5, i**-0.5))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return (torch.einsum("...gi,gio->...go", x.unflatten(-1, (POSE_DIM, -1)), self.weight) + self.bias).flatten(-2)
+
+
+class SlotNorm(nn.LayerNorm):
+    """Layer norm over each feature's slot: (..., 6 * slot)."""
+
+    def __init__(self, hidden: int):
+        super().__init__(hidden // POSE_DIM)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return super().forward(x.unflatten(-1, (POSE_DIM, -1))).flatten(-2)
+
+
+def dense(layer: nn.Module, x: Tensor) -> Tensor:
+    """A linear layer applied functionally (see FeedForward), or a SlotLinear."""
+    return F.linear(x, layer.weight, layer.bias) if isinstance(layer, nn.Linear) else layer(x)
 
 
 class FeatureEmbedding(nn.Module):
@@ -58,16 +91,22 @@ class CausalAttention(nn.Module):
     """Multi-head causal attention. Incremental decoding passes `cache` (a dict) and `at`, the window steps
     of the new inputs: their keys/values join the window's in the cache (`write_window`)."""
 
-    def __init__(self, hidden: int, heads: int, dropout: float, window: int):
+    def __init__(self, hidden: int, heads: int, dropout: float, window: int, per_feature: bool = False):
         super().__init__()
+        heads = POSE_DIM if per_feature else heads  # per feature: head i attends over feature i's slot
         self.heads, self.head_dim, self.dropout, self.window = heads, hidden // heads, dropout, window
-        self.qkv = nn.Linear(hidden, 3 * hidden)
-        self.out = nn.Linear(hidden, hidden)
+        self.per_feature = per_feature
+        linear = SlotLinear if per_feature else nn.Linear
+        self.qkv = linear(hidden, 3 * hidden)
+        self.out = linear(hidden, hidden)
 
     def forward(self, x: Tensor, cache: dict | None = None, at: Steps | None = None) -> Tensor:
         b, t, h = x.shape
-        qkv = F.linear(x, self.qkv.weight, self.qkv.bias)  # functional: see FeedForward
-        q, k, v = qkv.view(b, t, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        qkv = dense(self.qkv, x)
+        if self.per_feature:  # (b, t, feature, [q k v], slot)
+            q, k, v = qkv.view(b, t, self.heads, 3, self.head_dim).permute(3, 0, 2, 1, 4)
+        else:
+            q, k, v = qkv.view(b, t, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
         dropout = self.dropout if self.training else 0.0
         if cache is None:
             y = F.scaled_dot_product_attention(q, k, v, is_causal=True, dropout_p=dropout)
@@ -75,7 +114,7 @@ class CausalAttention(nn.Module):
             k = write_window(cache, "k", k, at.index, self.window, 2)
             v = write_window(cache, "v", v, at.index, self.window, 2)
             y = F.scaled_dot_product_attention(q, k, v, attn_mask=at.mask, dropout_p=dropout)
-        return F.linear(y.transpose(1, 2).reshape(b, t, h), self.out.weight, self.out.bias)
+        return dense(self.out, y.transpose(1, 2).reshape(b, t, h))
 
 
 def write_window(cache: dict, key: str, new: Tensor, at: Tensor, window: int, dim: int) -> Tensor:
@@ -90,25 +129,31 @@ def write_window(cache: dict, key: str, new: Tensor, at: Tensor, window: int, di
 
 
 class FeedForward(nn.Sequential):
-    """Linear, GELU, Linear, Dropout. Applied functionally: a follower step is some hundred tiny ops at batch
-    1, so the per-module call overhead is a sizeable share of it (benchmarks/follower_latency.py)."""
+    """Linear, GELU, Linear, Dropout (per feature: SlotLinear). Applied functionally: a follower step is some
+    hundred tiny ops at batch 1, so the per-module call overhead is a sizeable share of it
+    (benchmarks/follower_latency.py)."""
 
-    def __init__(self, hidden: int, inner: int, dropout: float, out: int | None = None):
-        super().__init__(nn.Linear(hidden, inner), nn.GELU(), nn.Linear(inner, out or hidden), nn.Dropout(dropout))
+    def __init__(self, hidden: int, inner: int, dropout: float, out: int | None = None, per_feature: bool = False):
+        linear = SlotLinear if per_feature else nn.Linear
+        super().__init__(linear(hidden, inner), nn.GELU(), linear(inner, out or hidden), nn.Dropout(dropout))
 
     def forward(self, x: Tensor) -> Tensor:
         first, _, second, drop = self
-        x = F.linear(F.gelu(F.linear(x, first.weight, first.bias)), second.weight, second.bias)
+        x = dense(second, F.gelu(dense(first, x)))
         return F.dropout(x, drop.p, training=True) if self.training else x
+
+
+def layer_norm(cfg: StructuredTransformerConfig) -> nn.LayerNorm:
+    return SlotNorm(cfg.hidden_dim) if cfg.token_layout == "per_feature" else nn.LayerNorm(cfg.hidden_dim)
 
 
 class EncoderBlock(nn.Module):
     def __init__(self, cfg: StructuredTransformerConfig):
         super().__init__()
-        h = cfg.hidden_dim
-        self.ln1, self.ln2 = nn.LayerNorm(h), nn.LayerNorm(h)
-        self.attn = CausalAttention(h, cfg.n_heads, cfg.dropout, cfg.context)
-        self.ffn = FeedForward(h, cfg.feedforward_dim, cfg.dropout)
+        h, per_feature = cfg.hidden_dim, cfg.token_layout == "per_feature"
+        self.ln1, self.ln2 = layer_norm(cfg), layer_norm(cfg)
+        self.attn = CausalAttention(h, cfg.n_heads, cfg.dropout, cfg.context, per_feature)
+        self.ffn = FeedForward(h, cfg.feedforward_dim, cfg.dropout, per_feature=per_feature)
         self.drop = nn.Dropout(cfg.dropout)
 
     def forward(self, x: Tensor, cache: dict | None = None, at: Steps | None = None) -> Tensor:
@@ -116,35 +161,53 @@ class EncoderBlock(nn.Module):
         return x + self.ffn(self.ln2(x))
 
 
-class GraphFusion(nn.Module):
-    """One GCN layer over the 12-node left/right feature graph of each time step, then a graph embedding."""
+ROTATION = (3, 4, 5)  # roll, pitch, yaw in the pose vector
 
-    def __init__(self, hidden: int, dropout: float):
+
+def per_feature_edges() -> torch.Tensor:
+    """(6, 6) left_i -> right_j edges of the per-feature graph, from the kinematics of a tool held relative to
+    another (p_r = p_l + R_l p_local, R_r = R_l R_local): each right feature reads the same left feature and
+    the left rotation. 21 of the 36 pairs."""
+    edges = torch.eye(POSE_DIM)
+    edges[list(ROTATION), :] = 1.0
+    return edges
+
+
+class GraphFusion(nn.Module):
+    """One GCN layer over the 12-node left/right feature graph of each time step, then a graph embedding.
+    Mixed layout: every left_i <-> right_j edge, and the read-out mixes all nodes. Per feature: the sparse
+    `per_feature_edges`, and feature j's read-out reads nodes left_j and right_j only."""
+
+    def __init__(self, hidden: int, dropout: float, per_feature: bool = False):
         super().__init__()
         slot = hidden // POSE_DIM
         adjacency = torch.eye(2 * POSE_DIM)
-        adjacency[:POSE_DIM, POSE_DIM:] = adjacency[POSE_DIM:, :POSE_DIM] = 1.0  # left_i <-> right_j, self-loops
+        edges = per_feature_edges() if per_feature else torch.ones(POSE_DIM, POSE_DIM)
+        adjacency[:POSE_DIM, POSE_DIM:], adjacency[POSE_DIM:, :POSE_DIM] = edges, edges.T  # undirected, self-loops
         degree = adjacency.sum(1).rsqrt()
         self.register_buffer("norm_adjacency", degree[:, None] * adjacency * degree[None], persistent=False)
+        self.per_feature = per_feature
         self.gcn = nn.Linear(slot, slot)
-        self.readout = FeedForward(2 * hidden, hidden, dropout, out=hidden)
+        self.readout = FeedForward(2 * hidden, hidden, dropout, out=hidden, per_feature=per_feature)
 
     def forward(self, left: Tensor, right: Tensor) -> Tensor:
         nodes = torch.cat([left.unflatten(-1, (POSE_DIM, -1)), right.unflatten(-1, (POSE_DIM, -1))], -2)
         nodes = F.gelu(self.norm_adjacency @ self.gcn(nodes))  # (..., 12, slot)
-        return self.readout(nodes.flatten(-2))
+        if self.per_feature:  # (..., [left, right], 6, slot) -> (..., 6, [left_j, right_j] * slot)
+            nodes = nodes.unflatten(-2, (2, POSE_DIM)).transpose(-3, -2)
+        return self.readout(nodes.flatten(-3 if self.per_feature else -2))
 
 
 class DecoderBlock(nn.Module):
     def __init__(self, cfg: StructuredTransformerConfig):
         super().__init__()
-        h = cfg.hidden_dim
-        self.ln1, self.ln2, self.ln3 = nn.LayerNorm(h), nn.LayerNorm(h), nn.LayerNorm(h)
-        self.self_attn = CausalAttention(h, cfg.n_heads, cfg.dropout, cfg.context)
-        self.graph = GraphFusion(h, cfg.dropout) if cfg.use_graph else None
-        self.cross = CausalAttention(h, cfg.n_heads, cfg.dropout, cfg.context) if cfg.use_graph else \
+        h, per_feature = cfg.hidden_dim, cfg.token_layout == "per_feature"
+        self.ln1, self.ln2, self.ln3 = layer_norm(cfg), layer_norm(cfg), layer_norm(cfg)
+        self.self_attn = CausalAttention(h, cfg.n_heads, cfg.dropout, cfg.context, per_feature)
+        self.graph = GraphFusion(h, cfg.dropout, per_feature) if cfg.use_graph else None
+        self.cross = CausalAttention(h, cfg.n_heads, cfg.dropout, cfg.context, per_feature) if cfg.use_graph else \
             nn.MultiheadAttention(h, cfg.n_heads, dropout=cfg.dropout, batch_first=True)
-        self.ffn = FeedForward(h, cfg.feedforward_dim, cfg.dropout)
+        self.ffn = FeedForward(h, cfg.feedforward_dim, cfg.dropout, per_feature=per_feature)
         self.drop = nn.Dropout(cfg.dropout)
 
     def forward(self, y: Tensor, memory: Tensor, cache: dict | None = None, at: Steps | None = None) -> Tensor:
@@ -169,7 +232,7 @@ class StructuredTransformer(nn.Module):
         self.left_embed, self.right_embed = FeatureEmbedding(h), FeatureEmbedding(h)
         self.encoder = nn.ModuleList(EncoderBlock(cfg) for _ in range(cfg.n_encoder_layers))
         self.decoder = nn.ModuleList(DecoderBlock(cfg) for _ in range(cfg.n_decoder_layers))
-        self.ln_enc, self.ln_dec = nn.LayerNorm(h), nn.LayerNorm(h)
+        self.ln_enc, self.ln_dec = layer_norm(cfg), layer_norm(cfg)
         self.head = nn.Linear(h, POSE_DIM)
         # one row per window position, looked up per step instead of recomputed: the position encodings, and
         # the additive causal masks (0 on the position itself and earlier slots, -inf after)
