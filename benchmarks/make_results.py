@@ -62,6 +62,12 @@ def ci(pair) -> str:
 
 
 # ------------------------------------------------------------------------------------------ per benchmark
+def contact_by_phase(s: dict) -> str | None:
+    """The spatula-wok contact share in each phase of the executed wok motion, as one cell."""
+    shares = [s.get(f"spatula_contact_share_{p}") for p in "abcd"]
+    return None if all(x is None for x in shares) else " / ".join("–" if x is None else f"{x:.2f}" for x in shares)
+
+
 def closed_loop(name: str, title: str) -> str:
     d = load(name)
     rows = []
@@ -72,11 +78,12 @@ def closed_loop(name: str, title: str) -> str:
                      s["mean_rounds_to_success"], s["final_abs_error"],
                      f"{s['spill_episodes']} / {s['spilled_particles']}", s["max_spatula_wok_force_N"],
                      s["coordination_ndtw"], s["vision_mae"], s.get("unreached_steps"), s.get("spatula_contact_share"),
-                     s.get("heat_exposure_cv"), s.get("heat_longest_contact_s"), s.get("mixing_index"),
+                     contact_by_phase(s), s.get("heat_exposure_cv"), s.get("heat_longest_contact_s"), s.get("mixing_index"),
                      ", ".join(f"{k} {v:.0f} %" for k, v in s["success_pc_by_content"].items())])
     body = table(["method", "success (95 % CI)", "within ≤ 3 rounds", "rounds to success", "final \\|δ − target\\|",
                   "spill (episodes / particles)", "max spatula–wok force [N]", "nDTW commanded vs achieved spatula",
-                  "camera MAE", "unreached steps", "spatula–wok contact share", "heat exposure CV",
+                  "camera MAE", "unreached steps", "spatula–wok contact share", "contact share a / b / c / d",
+                  "heat exposure CV",
                   "longest wok contact [s]", "mixing index", "success by content"], rows)
     setup = (f"{d['contents']} contents (seed {d['seed']}, portions {d['portion'][0]}–{d['portion'][1]} rice grains' "
              f"volume), {d['episode_length']} control steps each; target δ {d['target_displacement']} ± {d['tolerance']} "

@@ -30,6 +30,21 @@ class CycleShape:
         return CycleShape(self.push, self.lift, self.tilt, tuple(d / speed for d in self.durations), self.static)
 
 
+def phases_of_wok_motion(wok: np.ndarray, dt: float, speed: float = 0.03, pitch_rate: float = 0.15,
+                         smooth: int = 5) -> np.ndarray:
+    """(T,) phase index (into PHASES) of each step of a (T, 6) wok trajectory, read from the motion itself, so
+    that any method's executed wok can be split by phase: c while the front edge rises (pitch falling faster
+    than `pitch_rate` rad/s), else b moving forward faster than `speed` m/s, d moving back or the pitch
+    returning, a otherwise. Rates are taken after a `smooth`-step moving average (tremor)."""
+    wok = np.asarray(wok, dtype=np.float64)
+    kernel = np.ones(smooth) / smooth
+    pad = smooth // 2
+    x, pitch = (np.convolve(np.pad(wok[:, d], pad, mode="edge"), kernel, mode="valid")[:len(wok)] for d in (0, 4))
+    vx, wp = np.gradient(x, dt), np.gradient(pitch, dt)
+    return np.select([wp < -pitch_rate, vx > speed, (vx < -speed) | (wp > pitch_rate)],
+                     [PHASES.index("c"), PHASES.index("b"), PHASES.index("d")], PHASES.index("a"))
+
+
 def min_jerk(s: np.ndarray) -> np.ndarray:
     return s**3 * (10 - 15 * s + 6 * s**2)
 

@@ -201,8 +201,11 @@ def test_stirfry_eval_scores_an_episode_and_counts_unreached_steps():
 
     steps = 20
     spatula = np.zeros((steps, 6))
+    wok = np.zeros((steps, 6))
+    wok[10:, 0] = 0.002 * np.arange(10)  # at rest for 10 steps, then forward at 0.1 m/s (phase b)
     series = dict(displacement=[0.4] * steps, vision=[0.41, np.nan], frame_displacement=[0.4, 0.4],
-                  commanded_spatula=list(spatula), achieved_spatula=list(spatula), force=[0.0] * 15 + [4.0] * 5,
+                  commanded_spatula=list(spatula), achieved_spatula=list(spatula), achieved_wok=list(wok),
+                  force=[0.0] * 15 + [4.0] * 5,
                   success=[False] * 10 + [True] * 10, spill=[0] * steps, cycle=[3] * steps,
                   unreached=[False] * 17 + [True] * 3)
     quality = dict(heat_exposure_cv=0.5, heat_touched_recent=0.8, heat_longest_contact_s=2.0, mixing_index=0.3)
@@ -210,6 +213,9 @@ def test_stirfry_eval_scores_an_episode_and_counts_unreached_steps():
     row = score(ep, target=0.4, pose_range=(np.zeros(6) - 1, np.ones(6)))
     assert row["success"] and row["rounds_to_success"] == 0 and row["unreached_steps"] == 3
     assert row["spatula_contact_share"] == 0.25 and row["max_spatula_wok_force_N"] == 4.0 and row["mixing_index"] == 0.3
+    # by phase: no contact at rest, contact in 5 of the push's steps (the smoothing blurs the start by 2 steps)
+    assert row["spatula_contact_share_a"] == 0.0 and row["spatula_contact_share_b"] == pytest.approx(5 / 12, abs=0.1)
+    assert row["spatula_contact_share_c"] is None and row["spatula_contact_share_d"] is None
     assert row["final_abs_error"] == pytest.approx(0.015) and row["vision_mae"] == pytest.approx(0.01)
     summary = summarise([row, {**row, "success": False, "unreached_steps": 0}])
     assert summary["success_pc"] == 50.0 and summary["unreached_steps"] == 3

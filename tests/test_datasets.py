@@ -89,6 +89,17 @@ def test_periodic_wok_motion_pushes_then_tilts_at_its_frequency():
     assert (np.gradient(left[:, 4])[tilting] < 0).all()  # c: the front edge rises (pitch goes negative)
 
 
+def test_phases_read_from_the_wok_motion_agree_with_the_demonstrators_labels():
+    from stirfry_tasks.motions import phases_of_wok_motion
+
+    for seed in range(3):
+        demo = demonstrator.sample_demo(seed)
+        phase = phases_of_wok_motion(demo.left, 0.02)
+        assert (phase == demo.phase).mean() > 0.9  # they differ at the boundaries, by a step or two
+        for p in range(4):
+            assert (phase[demo.phase == p] == p).mean() > 0.8
+
+
 def test_validate_actions_names_the_row():
     good = demonstrator.sample_demo(0, n_cycles=1).actions
     with pytest.raises(ValueError, match="row 7 contains NaN"):

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from stirfry_tasks.rollout import TaskRollout
-from stirfry_tasks.spec import SPATULA
+from stirfry_tasks.spec import SPATULA, WOK
 
 from .cases import EvalCase
 from .lerobot_env import lerobot_observation
@@ -48,7 +48,7 @@ class EpisodeRun:
     quality: dict[str, float] = field(default_factory=dict)  # the task's cooking-quality measures at the end
 
 
-SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "achieved_spatula", "force",
+SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "achieved_spatula", "achieved_wok", "force",
           "success", "spill", "cycle", "unreached")
 
 
@@ -90,6 +90,7 @@ def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool
             series["displacement"].append(info.displacement)
             series["commanded_spatula"].append(np.asarray(action[SPATULA], np.float64))
             series["achieved_spatula"].append(obs.tool_poses[SPATULA].astype(np.float64))
+            series["achieved_wok"].append(obs.tool_poses[WOK].astype(np.float64))
             series["force"].append(info.spatula_wok_force)
             series["success"].append(info.success)
             series["spill"].append(info.spill_count)

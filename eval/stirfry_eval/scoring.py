@@ -5,7 +5,8 @@ An episode succeeds when its last two completed cycles each peak within the env'
 demonstrations' displacement (the policy's learned target, simulator measure) and nothing spilled; rounds
 to success counts the closed loop's push changes before the first step the env reports success.
 Coordination: nDTW (stirfry_policy.metrics) of the commanded vs the achieved spatula poses, with the train
-split's range. Unreached steps: control steps whose commanded pose an arm could not reach (the IK failed, or
+split's range. Spatula contact: the share of control steps with a spatula-wok force, overall and per phase
+of the executed wok motion (`motions.phases_of_wok_motion`, so every method is split alike). Unreached steps: control steps whose commanded pose an arm could not reach (the IK failed, or
 the action was clipped to the action space).
 """
 
@@ -15,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from stirfry_tasks.spec import ACTION, QUALITY_KEYS, SPATULA
+from stirfry_tasks.motions import PHASES, phases_of_wok_motion
+from stirfry_tasks.spec import ACTION, CONTROL_FREQ, QUALITY_KEYS, SPATULA
 
 from .cases import MATERIALS
 from .running import EpisodeRun
@@ -53,11 +55,24 @@ def score(ep: EpisodeRun, target: float, pose_range) -> dict:
         first_spill_cycle=int(s["cycle"][spilled[0]]) if len(spilled) else None,
         max_spatula_wok_force_N=round(float(max(s["force"])), 2),
         spatula_contact_share=round(float(np.mean(np.asarray(s["force"]) > 0)), 4),
+        **contact_by_phase(np.asarray(s["force"]) > 0, s.get("achieved_wok")),
         **ep.quality,
         coordination_ndtw=round(ndtw(commanded, achieved, *pose_range), 5),
         vision_mae=round(float(np.abs(vision[seen] - privileged[seen]).mean()), 4) if seen.any() else None,
         unreached_steps=int(np.sum(s["unreached"])),
         feedback_rounds=[dict(cycle=r.cycle, measured=r.measured, push=r.push, changed=r.changed) for r in ep.rounds])
+
+
+PHASE_CONTACT_KEYS = tuple(f"spatula_contact_share_{p}" for p in PHASES)
+
+
+def contact_by_phase(contact: np.ndarray, wok: list | None) -> dict:
+    """The share of each phase's control steps with spatula-wok contact (None for a phase the wok never ran)."""
+    if not wok:
+        return {}
+    phase = phases_of_wok_motion(np.stack(wok), 1 / CONTROL_FREQ)
+    return {key: round(float(contact[phase == i].mean()), 4) if (phase == i).any() else None
+            for i, key in enumerate(PHASE_CONTACT_KEYS)}
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -79,6 +94,7 @@ def summarise(rows: list[dict]) -> dict:
                 max_spatula_wok_force_N=mean("max_spatula_wok_force_N"), coordination_ndtw=mean("coordination_ndtw"),
                 peak_spatula_wok_force_N=max((r["max_spatula_wok_force_N"] for r in rows), default=None),
                 spatula_contact_share=mean("spatula_contact_share"),
+                **{k: mean(k) for k in PHASE_CONTACT_KEYS if any(k in r for r in rows)},
                 **{k: mean(k) for k in QUALITY_KEYS if all(k in r for r in rows)},
                 vision_mae=mean("vision_mae"), unreached_steps=sum(r.get("unreached_steps", 0) for r in rows),
                 success_pc_by_content={k: round(100 * np.mean([r["success"] for r in rows if r["content"] == k]), 1)
