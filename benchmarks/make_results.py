@@ -158,7 +158,19 @@ def coordination() -> str:
             goal = f"≤ {v['goal']}" if key in names else f"best baseline {v['goal']}"
             goal_rows.append([COORDINATION_MODELS.get(model, model), label, v["value"], goal, "yes" if v["met"] else "**no**"])
     goal_table = ("\n\nGoals\n\n" + table(["model", "goal", "value", "needed", "met"], goal_rows)) if goal_rows else ""
-    note = "![Test rollouts, one episode per test set](../benchmarks/results/coordination_test_rollout.png)"
+    best = []
+    for test_set, t in d["test_sets"].items():
+        for key, what in (("ndtw", "nDTW"), ("unwarped_rmse_mm", "unwarped RMSE")):
+            name, m = min(t["models"].items(), key=lambda item: item[1][key])
+            best.append(f"{test_set} {what}: {COORDINATION_MODELS.get(name, name)} ({m[key]})")
+    noise = [f"{test_set} {t['models']['structured_transformer_noise_0.3']['ndtw'] / t['models']['structured_transformer']['ndtw']:.1f}×"
+             for test_set, t in d["test_sets"].items()
+             if {"structured_transformer", "structured_transformer_noise_0.3"} <= set(t["models"])]
+    note = ("Best per test set: " + "; ".join(best) + "."
+            + (" Teacher-forcing noise 1.0 (the default) against 0.3: the Structured-Transformer's nDTW is lower by "
+               + ", ".join(noise) + "." if noise else "")
+            + " Train seconds are wall-clock time on a shared 2-core machine.\n\n"
+            "![Test rollouts, one episode per test set](../benchmarks/results/coordination_test_rollout.png)")
     return section("Coordination (follower)", d["command"], d["commit"],
                    setup + "\n\n" + "\n\n".join(tables) + goal_table, note)
 
@@ -358,7 +370,7 @@ def headline() -> str:
     if (RESULTS / "closed_loop_retrained.json").exists():
         r = load("closed_loop_retrained")
         rerun = ("\n\nThe table's dataset and checkpoint were kept from earlier sessions. The whole recipe rerun from "
-                 "scratch (docs/results.md, \"from scratch\"): " + "; ".join(
+                 f"scratch at {r['commit']} with the current defaults (docs/results.md, \"from scratch\"): " + "; ".join(
                      f"{m.replace('_', ' ')} {s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])}), {s['spill_episodes']} "
                      f"spill episodes, final error {s['final_abs_error']:.3f}" for m, s in r["methods"].items()) + ".")
     return loop + "\n\n" + follower + rerun + "\n"
