@@ -21,8 +21,8 @@ from bench_common import save_result
 
 import stirfry_tasks  # noqa: F401  registers StirFry-v1
 from stirfry_datasets import demonstrator
-from stirfry_tasks.agents import SPATULA, WOK, WOK_REST_POSITION, PandaSpatula
-from stirfry_tasks.motions import rest_poses
+from stirfry_tasks.agents import PandaSpatula
+from stirfry_tasks.motions import press_into_bowl
 
 RESULTS = Path(__file__).parent / "results" / "compliant_spatula.json"
 SETTINGS = {  # name -> (control mode, feed-forward on)
@@ -60,17 +60,10 @@ def follow(env, feedforward: bool, actions: np.ndarray, skip: int) -> dict:
 
 def press(env, feedforward: bool, depth: float = 0.01) -> dict:
     reset(env, 1, feedforward)
-    rest = np.concatenate(rest_poses())
-    x, y = 0.0, -0.06  # blade centre in the wok frame, clear of the content at the bottom centre
-    corners = [(x + sx * SPATULA.blade_width / 2, y + sy * SPATULA.blade_length / 2) for sx in (-1, 1) for sy in (-1, 1)]
-    surface = max(WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius ** 2 - cx ** 2 - cy ** 2) for cx, cy in corners)
-    meet = WOK_REST_POSITION[2] + surface + SPATULA.blade_thickness / 2
-    target = rest.copy()
-    target[6:8] = WOK_REST_POSITION[:2] + [x, y]
+    actions, meet = press_into_bowl(depth)
     forces = []
-    for t in range(150):
-        target[8] = rest[8] + (meet - depth - rest[8]) * min(1.0, t / 60)
-        *_, info = env.step(target)
+    for action in actions:
+        *_, info = env.step(action)
         forces.append(info["spatula_wok_force"].item())
     return dict(resting_force_N=round(float(np.mean(forces[-20:])), 1), peak_force_N=round(float(max(forces)), 1),
                 below_first_contact_mm=round(float((meet - info["tool_poses"][0, 8].item()) * 1000), 1))

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .agents import SPATULA_REST_POSITION, WOK_REST_POSITION
+from .agents import SPATULA, SPATULA_REST_POSITION, WOK, WOK_REST_POSITION
 
 PHASES = ("a", "b", "c", "d")  # static, push forward, rotate/tilt, pull back
 DEMO_TEMPO_RANGE = (0.8, 1.25)  # speed factors the demonstrator draws from; 1.25 is the fastest demo
@@ -43,6 +43,22 @@ def phases_of_wok_motion(wok: np.ndarray, dt: float, speed: float = 0.03, pitch_
     vx, wp = np.gradient(x, dt), np.gradient(pitch, dt)
     return np.select([wp < -pitch_rate, vx > speed, (vx < -speed) | (wp > pitch_rate)],
                      [PHASES.index("c"), PHASES.index("b"), PHASES.index("d")], PHASES.index("a"))
+
+
+def press_into_bowl(depth: float = 0.01, steps: int = 150, ramp: int = 60,
+                    spot: tuple[float, float] = (0.0, -0.06)) -> tuple[np.ndarray, float]:
+    """A still wok and the blade lowered over `ramp` steps (then held) to `depth` below the height where it
+    first meets the bowl, at `spot` (blade centre in the wok frame, clear of the content at the bottom centre).
+    -> (actions[steps, 12], that first-contact height of the blade centre [m, world])."""
+    x, y = spot
+    corners = [(x + sx * SPATULA.blade_width / 2, y + sy * SPATULA.blade_length / 2) for sx in (-1, 1) for sy in (-1, 1)]
+    surface = max(WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - cx**2 - cy**2) for cx, cy in corners)
+    meet = WOK_REST_POSITION[2] + surface + SPATULA.blade_thickness / 2
+    rest = np.concatenate(rest_poses())
+    actions = np.repeat(rest[None], steps, 0)
+    actions[:, 6:8] = WOK_REST_POSITION[:2] + [x, y]
+    actions[:, 8] = rest[8] + (meet - depth - rest[8]) * np.minimum(1.0, np.arange(steps) / ramp)
+    return actions, float(meet)
 
 
 def min_jerk(s: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
 from stirfry_tasks.agents import WOK
 from stirfry_tasks.spec import CAMERA_SIZE, CONTROL_FREQ
-from stirfry_tasks.motions import DEMO_TEMPO_RANGE, rest_poses, scripted_stir_fry
+from stirfry_tasks.motions import DEMO_TEMPO_RANGE, press_into_bowl, rest_poses, scripted_stir_fry
 
 from conftest import requires_cuda
 
@@ -350,20 +350,11 @@ def test_scripted_motion_stays_within_the_committed_task_physics_table():
 def _press_into_the_bowl(env, depth: float = 0.01) -> tuple[float, float]:
     """Still wok; the blade lowered beside the content until `depth` below where it first meets the bowl.
     -> (mean spatula-wok force over the last 20 steps [N], blade height relative to that first contact [m])."""
-    from stirfry_tasks.agents import SPATULA, WOK_REST_POSITION
-
     env.reset(seed=1)
-    rest = np.concatenate(rest_poses())
-    x, y = 0.0, -0.06  # blade centre in the wok frame, clear of the content at the bottom centre
-    corners = [(x + sx * SPATULA.blade_width / 2, y + sy * SPATULA.blade_length / 2) for sx in (-1, 1) for sy in (-1, 1)]
-    surface = max(WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - cx**2 - cy**2) for cx, cy in corners)
-    meet = WOK_REST_POSITION[2] + surface + SPATULA.blade_thickness / 2
-    target = rest.copy()
-    target[6:8] = WOK_REST_POSITION[:2] + [x, y]
+    actions, meet = press_into_bowl(depth)
     forces = []
-    for t in range(150):
-        target[8] = rest[8] + (meet - depth - rest[8]) * min(1.0, t / 60)
-        *_, info = env.step(target)
+    for action in actions:
+        *_, info = env.step(action)
         forces.append(info["spatula_wok_force"].item())
     return float(np.mean(forces[-20:])), float(info["tool_poses"][0, 8]) - meet
 
