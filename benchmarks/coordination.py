@@ -115,10 +115,9 @@ def paper_set(demos: int, cycles: int, seed: int, stride: int) -> TrainingSet:
         for name, scale in PAPER_SPLITS:
             s = demonstrator.scale_demo(demo, scale)
             split[name].append(Episode(s.left, s.right))
-        # the floor at the test scale: the same wok motion, a second spatula sample, both scaled alike
-        wok_rng, _ = (np.random.default_rng(s) for s in np.random.SeedSequence(seed + d).spawn(2))
-        left, phase, cycle = demonstrator.wok_motion(wok_rng, cycles, DT)
-        a, b = (demonstrator.scale_demo(demonstrator.Demo(left, r, phase, cycle), 0.85).right for r in two_samples(left, phase))
+        # the floor at the test scale: the demo's wok motion, two spatula samples, both scaled alike
+        a, b = (demonstrator.scale_demo(demonstrator.Demo(demo.left, r, demo.phase, demo.cycle), 0.85).right
+                for r in two_samples(demo.left, demo.phase))
         floor_a.append(a)
         floor_b.append(b)
     return TrainingSet("paper", split["train"], split["val"], {"paper": split["test"]}, {"paper": (floor_a, floor_b)},

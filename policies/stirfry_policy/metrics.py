@@ -51,24 +51,26 @@ def unwarped_rmse(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(position), float(np.degrees(np.sqrt((relative.magnitude() ** 2).mean())))
 
 
+def _standardised(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """a and b over the dimensions in which b moves, each mean-removed and divided by b's per-dimension std."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    scale = b.std(0)
+    keep = scale > 1e-9
+    return (a[:, keep] - a[:, keep].mean(0)) / scale[keep], (b[:, keep] - b[:, keep].mean(0)) / scale[keep]
+
+
 def phase_correlation(a: np.ndarray, b: np.ndarray) -> float:
     """The correlation of a with b at the same instants, over the dimensions in which b moves: each (T, D)
     trajectory mean-removed and scaled by b's per-dimension spread, then sum(a b) / sqrt(sum(a^2) sum(b^2)).
     +1 in phase, -1 in anti-phase, 0 unrelated."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    scale = b.std(0)
-    keep = scale > 1e-9
-    za, zb = (a[:, keep] - a[:, keep].mean(0)) / scale[keep], (b[:, keep] - b[:, keep].mean(0)) / scale[keep]
+    za, zb = _standardised(a, b)
     return float((za * zb).sum() / np.sqrt((za**2).sum() * (zb**2).sum() + 1e-300))
 
 
 def lag_s(a: np.ndarray, b: np.ndarray, dt: float, max_lag_s: float = 0.5) -> float:
     """How far a runs behind b [s] (negative: ahead): the shift within +-max_lag_s that maximises the
     cross-correlation of their mean-removed, per-dimension standardised (T, D) trajectories, summed over D."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    scale = b.std(0)
-    keep = scale > 1e-9
-    za, zb = (a[:, keep] - a[:, keep].mean(0)) / scale[keep], (b[:, keep] - b[:, keep].mean(0)) / scale[keep]
+    za, zb = _standardised(a, b)
     best, best_shift = -np.inf, 0
     for shift in range(-int(round(max_lag_s / dt)), int(round(max_lag_s / dt)) + 1):
         x, y = (za[shift:], zb[:len(zb) - shift]) if shift >= 0 else (za[:shift], zb[-shift:])
