@@ -68,6 +68,12 @@ def contact_by_phase(s: dict) -> str | None:
     return None if all(x is None for x in shares) else " / ".join("–" if x is None else f"{x:.2f}" for x in shares)
 
 
+def spill_sides(s: dict) -> str | None:
+    """Spilled particles by the quarter of the rim they left by, as one cell."""
+    sides = s.get("spilled_by_side")
+    return None if sides is None else " / ".join(str(sides[k]) for k in ("front", "spatula_side", "back", "far_side"))
+
+
 def closed_loop(name: str, title: str) -> str:
     d = load(name)
     rows = []
@@ -76,12 +82,13 @@ def closed_loop(name: str, title: str) -> str:
         rows.append([method + (f" (kept from {', '.join(sorted(kept))})" if kept else ""),
                      f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})", f"{s['success_within_3_rounds_pc']} %",
                      s["mean_rounds_to_success"], s["final_abs_error"],
-                     f"{s['spill_episodes']} / {s['spilled_particles']}", s["max_spatula_wok_force_N"],
+                     f"{s['spill_episodes']} / {s['spilled_particles']}", spill_sides(s), s["max_spatula_wok_force_N"],
                      s["coordination_ndtw"], s["vision_mae"], s.get("unreached_steps"), s.get("spatula_contact_share"),
                      contact_by_phase(s), s.get("heat_exposure_cv"), s.get("heat_longest_contact_s"), s.get("mixing_index"),
                      ", ".join(f"{k} {v:.0f} %" for k, v in s["success_pc_by_content"].items())])
     body = table(["method", "success (95 % CI)", "within ≤ 3 rounds", "rounds to success", "final \\|δ − target\\|",
-                  "spill (episodes / particles)", "max spatula–wok force [N]", "nDTW commanded vs achieved spatula",
+                  "spill (episodes / particles)", "spilled by side (front / spatula / back / far)",
+                  "max spatula–wok force [N]", "nDTW commanded vs achieved spatula",
                   "camera MAE", "unreached steps", "spatula–wok contact share", "contact share a / b / c / d",
                   "heat exposure CV",
                   "longest wok contact [s]", "mixing index", "success by content"], rows)
@@ -94,6 +101,39 @@ def closed_loop(name: str, title: str) -> str:
         figures.append(f"![{name} feedback](../benchmarks/results/{name}_feedback.png)")
     note = "\n\n".join(x for x in (NOTES.get(name, ""), "\n".join(figures)) if x)
     return section(title, "\n".join(d["commands"]), d["commit"], setup + "\n\n" + body, note)
+
+
+SEED_SETS = ("closed_loop", *(f"closed_loop_seed{k}" for k in range(1, 5)))  # the five development sets
+
+
+def closed_loop_pooled() -> str:
+    """The methods run on all five development sets with one checkpoint, their episodes pooled (100 contents):
+    the rates and means by stirfry-eval's own summary."""
+    from stirfry_eval.scoring import summarise
+
+    if not all((RESULTS / f"{n}.json").exists() for n in SEED_SETS):
+        return ""
+    sets = [load(n) for n in SEED_SETS]
+    if len({d["target_displacement"] for d in sets}) != 1:
+        return ""  # different checkpoints: nothing to pool
+    methods = [m for m in sets[0]["methods"] if all(m in d["episodes"] for d in sets)]
+    rows = []
+    for m in methods:
+        s = summarise([r for d in sets for r in d["episodes"][m]])
+        rows.append([m, s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})", f"{s['success_within_3_rounds_pc']} %",
+                     s["mean_rounds_to_success"], s["final_abs_error"], f"{s['spill_episodes']} / {s['spilled_particles']}",
+                     spill_sides(s),
+                     s["spatula_contact_share"], contact_by_phase(s), s["peak_spatula_wok_force_N"], s["max_spatula_wok_force_N"],
+                     s.get("heat_exposure_cv"), s.get("heat_touched_recent"), s.get("heat_longest_contact_s"),
+                     s.get("mixing_index"), s["vision_mae"]])
+    body = table(["method", "episodes", "success (95 % CI)", "within ≤ 3 rounds", "rounds to success", "final \\|δ − target\\|",
+                  "spill (episodes / particles)", "spilled by side (front / spatula / back / far)",
+                  "spatula–wok contact share", "contact share a / b / c / d",
+                  "peak spatula–wok force [N]", "mean of episode peaks [N]", "heat exposure CV", "heated in the last 4 cycles",
+                  "longest wok contact [s]", "mixing index", "camera MAE"], rows)
+    setup = (f"The five development sets (content seeds 0–4, 20 contents each) of the tables below, one checkpoint "
+             f"(target δ {sets[0]['target_displacement']}), pooled; commits {', '.join(sorted({d['commit'] for d in sets}))}.")
+    return f"## Closed loop, five development sets pooled\n\n{setup}\n\n{body}\n"
 
 
 def unwarped(m: dict) -> str | None:
@@ -340,7 +380,7 @@ def push_sensitivity() -> str:
 
 
 def render() -> str:
-    parts = [HEADER, closed_loop("closed_loop", "Closed loop, seed 0 (headline)")]
+    parts = [HEADER, closed_loop_pooled(), closed_loop("closed_loop", "Closed loop, seed 0 (headline)")]
     for seed in range(1, 5):
         if (RESULTS / f"closed_loop_seed{seed}.json").exists():
             parts.append(closed_loop(f"closed_loop_seed{seed}", f"Closed loop, seed {seed}"))
@@ -360,11 +400,16 @@ def render() -> str:
 def headline() -> str:
     """The README's results table: the seed-0 closed loop per method, and the follower on the paper's split."""
     d, c, lat = load("closed_loop"), load("coordination"), load("follower_latency")
-    names = dict(closed_loop="**closed loop (ours)**", open_loop="open loop (same policy, no feedback)",
-                 act="ACT (stock LeRobot, same dataset)", replay="demo replay")
+    names = dict(closed_loop="**closed loop (ours)**", closed_loop_clearance="closed loop, spatula 2 cm above (ablation)",
+                 closed_loop_parked="closed loop, spatula parked (ablation: the wok alone)",
+                 open_loop="open loop (same policy, no feedback)", act="ACT (stock LeRobot, same dataset)",
+                 replay="demo replay")
+    share = lambda x: "–" if x is None else f"{x:.2f}"  # noqa: E731
     rows = [[names.get(m, m), f"{s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])})", s["spill_episodes"],
-             f"{s['final_abs_error']:.3f}", f"{s['max_spatula_wok_force_N']:.0f}"] for m, s in d["methods"].items()]
-    loop = table(["method", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|", "peak spatula–wok force [N]"], rows)
+             f"{s['final_abs_error']:.3f}", share(s.get("spatula_contact_share")),
+             f"{s.get('peak_spatula_wok_force_N', s['max_spatula_wok_force_N']):.0f}"] for m, s in d["methods"].items()]
+    loop = table(["method", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|", "spatula–wok contact share",
+                  "peak spatula–wok force [N]"], rows)
     follower = follower_line(c) + f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads."
     rerun = ""
     if (RESULTS / "closed_loop_retrained.json").exists():

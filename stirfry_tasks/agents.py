@@ -12,7 +12,9 @@ a cache folder, written atomically so that parallel workers never read half a fi
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
+import itertools
 import os
 import re
 import tempfile
@@ -110,6 +112,15 @@ def _tool_urdf(tool: str, base: sapien.Pose, qpos: np.ndarray, tool_world: np.nd
   </link>
 </robot>
 """
+
+
+@functools.lru_cache(maxsize=1)
+def spatula_blade_corners() -> np.ndarray:
+    """(8, 3) corners of the spatula's blade box in the spatula frame, as the URDF builds it."""
+    flange_in_tool = (sapien.Pose(SPATULA_REST_POSITION).inv() * RIGHT_BASE * _flange_pose(RIGHT_REST_QPOS)).p
+    blade = next(b for b in SPATULA.boxes(flange_in_tool) if b.name == "blade")
+    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+    return Rotation.from_euler("xyz", blade.rpy).apply(signs * np.array(blade.size) / 2) + np.array(blade.xyz)
 
 
 def _beam(name: str, start: np.ndarray, end: np.ndarray, width: float, height: float):

@@ -65,6 +65,26 @@ def min_jerk(s: np.ndarray) -> np.ndarray:
     return s**3 * (10 - 15 * s + 6 * s**2)
 
 
+# Where a parked spatula waits (world frame, identity orientation): 14 cm above its rest height and beside the
+# wok's rim on the right arm's side, clear of the wok through its whole motion.
+SPATULA_PARKED_POSITION = np.array([0.42, -0.30, 0.30])
+
+
+def park_spatula(steps: int, dt: float, seconds: float = 0.8) -> np.ndarray:
+    """(steps, 6) spatula poses that take the blade out of the wok and keep it parked: straight up from its
+    rest pose over the first half of `seconds`, then sideways to SPATULA_PARKED_POSITION (minimum jerk each),
+    so it does not sweep through the food on its way out."""
+    _, rest = rest_poses()
+    above = rest.copy()
+    above[2] = SPATULA_PARKED_POSITION[2]
+    parked = np.concatenate([SPATULA_PARKED_POSITION, np.zeros(3)])
+    t = np.arange(1, steps + 1) * dt
+    half = seconds / 2
+    up = min_jerk(np.clip(t / half, 0, 1))[:, None]
+    out = min_jerk(np.clip((t - half) / half, 0, 1))[:, None]
+    return rest + up * (above - rest) + out * (parked - above)
+
+
 def rest_poses() -> tuple[np.ndarray, np.ndarray]:
     zero = np.zeros(3)
     return np.concatenate([WOK_REST_POSITION, zero]), np.concatenate([SPATULA_REST_POSITION, zero])

@@ -119,6 +119,10 @@ class TaskRollout:
         done = max(info.cycle - 1, 0)
         return self.task.completed_cycle_maxima()[0, :done].tolist()
 
+    def spill_exits(self) -> np.ndarray:
+        """(n_spilled, 3) wok-frame positions where the spilled particles left the wok (StirFryEnv.spill_exits)."""
+        return self.task.spill_exits()[0].cpu().numpy()
+
     def cooking_quality(self) -> dict[str, float]:
         """The task's cooking-quality measures now (StirFryEnv.cooking_quality; `StepInfo` has them as of the
         last cycle start)."""

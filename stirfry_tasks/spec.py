@@ -16,6 +16,11 @@ CONTROL_FREQ = 50   # Hz: demonstrations, datasets, policies and the env's contr
 CAMERA_HZ = 10      # Hz: the top camera (the paper's); held in between control steps
 CAMERA_SIZE = 96    # px, square: the top camera of the datasets, the policy and the evaluation
 
+# ---- control
+# The default control mode: 12-D world-frame tool poses, the spatula arm compliant (it tracks in free space and
+# yields against the wok and the food; stirfry_tasks.controllers). "pd_ee_pose" is the same with a stiff arm.
+DEFAULT_CONTROL_MODE = "pd_ee_pose_compliant"
+
 # ---- pose layout
 POSE_DIM = 6
 POSE_AXES = ("x", "y", "z", "roll", "pitch", "yaw")

@@ -209,7 +209,9 @@ def test_stirfry_eval_scores_an_episode_and_counts_unreached_steps():
                   success=[False] * 10 + [True] * 10, spill=[0] * steps, cycle=[3] * steps,
                   unreached=[False] * 17 + [True] * 3)
     quality = dict(heat_exposure_cv=0.5, heat_touched_recent=0.8, heat_longest_contact_s=2.0, mixing_index=0.3)
-    ep = EpisodeRun("open_loop", EvalCase(0, "rice", 200, 7), [0.39, 0.42], 0, [], series, quality=quality)
+    exits = np.array([[0.17, 0.01, -0.01], [0.02, -0.18, -0.01], [0.01, -0.17, 0.0]])  # front, spatula side twice
+    ep = EpisodeRun("open_loop", EvalCase(0, "rice", 200, 7), [0.39, 0.42], 0, [], series, quality=quality,
+                    spill_exits=exits)
     row = score(ep, target=0.4, pose_range=(np.zeros(6) - 1, np.ones(6)))
     assert row["success"] and row["rounds_to_success"] == 0 and row["unreached_steps"] == 3
     assert row["spatula_contact_share"] == 0.25 and row["max_spatula_wok_force_N"] == 4.0 and row["mixing_index"] == 0.3
@@ -220,3 +222,5 @@ def test_stirfry_eval_scores_an_episode_and_counts_unreached_steps():
     summary = summarise([row, {**row, "success": False, "unreached_steps": 0}])
     assert summary["success_pc"] == 50.0 and summary["unreached_steps"] == 3
     assert summary["spatula_contact_share"] == 0.25 and summary["heat_exposure_cv"] == 0.5
+    assert row["spilled_by_side"] == dict(front=1, spatula_side=2, back=0, far_side=0)
+    assert summary["spilled_by_side"] == dict(front=2, spatula_side=4, back=0, far_side=0)

@@ -100,6 +100,40 @@ def test_phases_read_from_the_wok_motion_agree_with_the_demonstrators_labels():
             assert (phase[demo.phase == p] == p).mean() > 0.8
 
 
+def _in_wok_frame(demo):
+    """The spatula's blade position and roll in the wok's frame, per step."""
+    from scipy.spatial.transform import Rotation
+
+    wok = Rotation.from_euler("xyz", demo.left[:, 3:])
+    local = wok.inv().apply(demo.right[:, :3] - demo.left[:, :3])
+    roll = (wok.inv() * Rotation.from_euler("xyz", demo.right[:, 3:])).as_euler("xyz")[:, 0]
+    return local, roll
+
+
+def test_demonstrators_spatula_stirs_turns_over_and_gathers():
+    """Each phase's job, read from the noise-free response: on the bowl while stirring (b) and gathering (d),
+    lifted with its tip rolled up while the wok tilts (c), and sweeping toward the centre through the pull-back."""
+    rng = np.random.default_rng(0)
+    left, phase, cycle = demonstrator.wok_motion(rng, 4, 0.02)
+    demo = demonstrator.Demo(left, demonstrator.follower(left, phase, 0.02, None, noise=False), phase, cycle)
+    local, roll = _in_wok_frame(demo)
+    on_bowl = local[:, 2] - np.array([demonstrator._resting_height(x, y, _blade(demo, t))
+                                      for t, (x, y) in enumerate(local[:, :2])])
+    b, c, d = ((phase == PHASES.index(p)) & (cycle >= 2) for p in "bcd")
+    assert np.median(on_bowl[b]) < 0.0 and np.median(on_bowl[d]) < 0.003  # pressed on the bowl (press 4 mm, arm lag)
+    assert on_bowl[c].max() > 0.01 and roll[c].max() > 0.1                # lifted off, tip rolled up
+    assert abs(np.median(roll[b])) < 0.05
+    for k in range(2, 5):                                                 # each pull-back sweeps toward the centre
+        x = local[(phase == PHASES.index("d")) & (cycle == k), 0]
+        assert x[-1] - x[0] > 0.02
+
+
+def _blade(demo, t):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("xyz", demo.left[t, 3:]).inv() * Rotation.from_euler("xyz", demo.right[t, 3:])
+
+
 def test_validate_actions_names_the_row():
     good = demonstrator.sample_demo(0, n_cycles=1).actions
     with pytest.raises(ValueError, match="row 7 contains NaN"):

@@ -83,18 +83,19 @@ def test_lerobot_train_learns_the_displacement_target_from_the_demonstration_vid
 
 def test_stirfry_eval_scores_every_method_and_writes_its_table(trained, dataset, tmp_path):
     run([BIN / "stirfry-eval", f"--policy={trained}", f"--dataset={dataset}", "--contents=2", "--episode-length=80",
-         "--portion", "40", "40", "--videos=1", f"--out={tmp_path}", "--methods=closed_loop,open_loop,replay"])
+         "--portion", "40", "40", "--videos=1", f"--out={tmp_path}", "--methods=closed_loop,closed_loop_parked,open_loop,replay"])
     table = json.loads((tmp_path / "results.json").read_text())
-    assert list(table["methods"]) == ["closed_loop", "open_loop", "replay"]
+    assert list(table["methods"]) == ["closed_loop", "closed_loop_parked", "open_loop", "replay"]
     for method, rows in table["episodes"].items():
         assert [r["content"] for r in rows] == ["rice", "vegetables"]
         for r in rows:
             assert 0 <= r["coordination_ndtw"] < 1 and r["max_spatula_wok_force_N"] >= 0
             assert r["vision_mae"] is not None and r["vision_mae"] < 0.15
     assert table["episodes"]["open_loop"][0]["feedback_rounds"] == []
+    assert all(r["spatula_contact_share"] == 0 for r in table["episodes"]["closed_loop_parked"])
     assert (tmp_path / "feedback_overlays.png").exists() and (tmp_path / "cycle_maxima.png").exists()
-    assert len(list(tmp_path.glob("*.mp4"))) == 4  # closed and open loop, first content: rollout and segmentation
-    assert len(list(tmp_path.glob("*_segmentation.mp4"))) == 2
+    assert len(list(tmp_path.glob("*.mp4"))) == 6  # the policy's three methods, first content: rollout and segmentation
+    assert len(list(tmp_path.glob("*_segmentation.mp4"))) == 3
 
 
 def test_act_baseline_trains_and_evaluates_on_stirfry(dataset, tmp_path):

@@ -32,6 +32,21 @@ def test_gymnasium_env_checker_passes_through_cpu_gym_wrapper(make_env):
     assert env.action_space.shape == (12,)
 
 
+def test_a_parked_spatula_leaves_the_wok_without_touching_it_and_stays_out_of_its_way(make_env):
+    from stirfry_tasks.motions import park_spatula
+
+    actions, _, _ = scripted_stir_fry(n_cycles=2)
+    actions[:, 6:] = park_spatula(len(actions), 1 / CONTROL_FREQ)
+    env = make_env(num_particles=20)
+    env.reset(seed=0)
+    for t, a in enumerate(actions):
+        *_, info = env.step(a)
+        assert info["spatula_wok_force"].item() == 0.0 and not info["ik_failed"].item()
+        if t >= 50:  # parked: beside the rim and above it, wherever the wok is
+            blade, wok = info["tool_poses"][0, 6:9].numpy(), info["tool_poses"][0, :3].numpy()
+            assert np.linalg.norm(blade[:2] - wok[:2]) > 0.16 + 0.05 and blade[2] > wok[2] + 0.05
+
+
 @pytest.mark.parametrize("argument, message", [
     (dict(top_camera_size=-5), "top_camera_size=-5 must be an integer number of pixels in 16..1024"),
     (dict(top_camera_size=96.5), "top_camera_size=96.5 must be an integer"),
@@ -164,6 +179,22 @@ def test_success_needs_target_cycles_and_no_spill(make_env):
     infos = run_actions(env, actions)
     assert not any(i["success"].item() for i in infos if i["cycle"].item() < 3)
     assert infos[-1]["target_displacement"].item() == pytest.approx(0.95)
+
+
+def test_a_spilled_particle_is_counted_with_where_it_left_the_wok(make_env):
+    env = make_env(num_particles=20)
+    env.reset(seed=0)
+    u = env.unwrapped
+    rest = np.concatenate(rest_poses())
+    env.step(rest)
+    p = u.particles.positions_np().copy()
+    p[0] = [0.50 - 0.25, 0.0, 0.16]  # behind the wok (wok frame -x), below the rim: over the back
+    p[1] = [0.50, 0.25, 0.16]         # beside it, on the far side (+y)
+    u.particles.set_positions(torch.as_tensor(p[None], dtype=torch.float32))
+    *_, info = env.step(rest)
+    assert info["spill_count"].item() == 2
+    exits = u.spill_exits()[0].numpy()
+    assert len(exits) == 2 and exits[0][0] < -0.2 and exits[1][1] > 0.2
 
 
 def test_joint_position_control(make_env):
@@ -372,8 +403,10 @@ def test_compliant_spatula_tracks_in_free_space_and_rests_on_the_wok_with_a_boun
         if t >= 60:
             errors.append(np.linalg.norm(info["tool_poses"][0, 6:9].numpy() - a[6:9]))
     assert np.sqrt(np.mean(np.square(errors))) < 0.003
-    compliant_force, compliant_height = _press_into_the_bowl(make_env(num_particles=1, control_mode="pd_ee_pose_compliant"))
-    stiff_force, _ = _press_into_the_bowl(make_env(num_particles=1))
+    default = make_env(num_particles=1)  # the compliant spatula is the default
+    assert default.unwrapped.control_mode_name == "pd_ee_pose_compliant"
+    compliant_force, compliant_height = _press_into_the_bowl(default)
+    stiff_force, _ = _press_into_the_bowl(make_env(num_particles=1, control_mode="pd_ee_pose"))
     assert 1.0 < compliant_force <= 15.0 and compliant_height > -0.003  # rests on the bowl, does not push through
     assert stiff_force > 3 * compliant_force
     softer, _ = _press_into_the_bowl(make_env(num_particles=1, control_mode="pd_ee_pose_compliant", spatula_stiffness=300.0))
@@ -383,7 +416,7 @@ def test_compliant_spatula_tracks_in_free_space_and_rests_on_the_wok_with_a_boun
 @pytest.mark.parametrize("argument, message", [
     (dict(control_mode="pd_ee_soft"), "control_mode='pd_ee_soft' must be one of"),
     (dict(spatula_stiffness=0.0, control_mode="pd_ee_pose_compliant"), "spatula_stiffness=0.0 must be"),
-    (dict(spatula_stiffness=500.0), "pass control_mode='pd_ee_pose_compliant' with it")])
+    (dict(spatula_stiffness=500.0, control_mode="pd_ee_pose"), "control_mode='pd_ee_pose' does not have")])
 def test_a_control_mode_that_does_not_exist_or_a_stiffness_of_zero_gets_one_clear_error(argument, message):
     with pytest.raises(ValueError, match=message):
         gym.make("StirFry-v1", render_backend="cpu", num_particles=10, **argument)

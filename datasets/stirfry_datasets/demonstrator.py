@@ -7,20 +7,27 @@ amplitudes (±15 %), the static phase (0.4-0.8 s), per-cycle phase durations (±
 and tremor: band-limited noise (1 mm, 0.3 deg RMS) from white noise through a 4 Hz low-pass.
 
 **Spatula (follower, right arm).** The spatula works *in the wok's frame* and its motion depends on the
-wok's history, nonlinearly and with lag, so it is not a function of the current wok pose:
+wok's history, nonlinearly and with lag, so it is not a function of the current wok pose. It does a cook's
+three jobs, one per moving phase, and alternates contact with free motion:
 
 1. Memory: an exponentially filtered forward speed of the wok, e(t) (time constant 0.25 s), and the wok's
    pitch rate.
-2. Agitation relative to the wok: the blade lags the wok's travel and strokes the content,
-   dx = -A_x tanh(e / v0), a sideways sweep that grows with |e|, and a blade pitch stroke
-   k_p tanh(pitch rate / w0).
-3. Contact and free motion alternate: while the wok translates (phases b, d) the blade scrapes the bowl
-   (held at `clearance` above the inner surface at its current spot); while the wok tilts (phase c) it lifts
-   off by up to `lift` to let the content flip, and comes back down smoothly.
-4. The resulting target (wok pose composed with the local blade pose) passes through a critically damped
+2. *Stir* (push forward b, and the static phase a): the blade rests on the bowl and trails the wok's travel,
+   dx = -A_x tanh(e / v0), with a sideways sweep that grows with |e| and a blade pitch stroke
+   k_p tanh(pitch rate / w0): it follows the content up the back wall and keeps the bottom layer moving.
+3. *Turn over* (tilt c): the blade lifts off by up to `lift` and rolls its tip up by up to `flip` (a half-sine
+   stroke over the phase), so what lies on it is lifted and turned as the wok throws the content; it is
+   back down on the bowl as the tilt ends.
+4. *Gather* (pull back d): back on the bowl, the blade sweeps from the back wall toward the centre (a stroke
+   of `gather` in the wok's x, on top of the trailing term), pushing what rode up the wall back into the pile.
+5. Contact is a resting height, not a fixed offset: on the bowl, the blade's lowest corner (of the blade box
+   the URDF builds, at its current orientation) sits `press` below the bowl's inner surface at that corner,
+   which the compliant arm turns into a light, bounded contact force. The heights are blended (80 ms), so
+   the blade sets down and lifts off smoothly.
+6. The resulting target (wok pose composed with the local blade pose) passes through a critically damped
    second-order filter (natural frequency `omega`), a human arm's low-pass: the spatula lags the wok by
    roughly 2/omega.
-5. Tremor as for the wok, drawn independently.
+7. Tremor as for the wok, drawn independently.
 
 The demonstrator's own randomness for the spatula (tremor and ±10 % jitter of the coupling gains) is drawn
 from its own generator, so two samples for the same wok motion give the *floor* of what any model can
@@ -37,10 +44,10 @@ import numpy as np
 from scipy.signal import butter, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
-from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK, WOK_REST_POSITION
+from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK, WOK_REST_POSITION, spatula_blade_corners
 from stirfry_tasks.motions import DEMO_TEMPO_RANGE, PHASES, CycleShape, connection_points, min_jerk
 
-TILT = PHASES.index("c")
+TILT, PULL_BACK = PHASES.index("c"), PHASES.index("d")
 
 
 @dataclass(frozen=True)
@@ -50,8 +57,10 @@ class Coupling:
     v0: float = 0.25             # speed scale of the tanh [m/s]
     pitch_stroke: float = 0.25   # blade pitch stroke [rad]
     w0: float = 1.5              # pitch-rate scale [rad/s]
-    clearance: float = 0.035     # blade centre above the inner surface while scraping [m]
+    press: float = 0.004         # the blade's lowest corner below the inner surface while on the bowl [m]
     lift: float = 0.04           # extra height in the tilt phase [m]
+    flip: float = 0.35           # roll of the blade (tip up) while lifted in the tilt phase [rad]
+    gather: float = 0.03         # the pull-back stroke from the back wall toward the centre [m]
     omega: float = 18.0          # arm low-pass natural frequency [rad/s]
     memory: float = 0.25         # time constant of e(t) [s]
 
@@ -121,10 +130,21 @@ def periodic_wok_motion(frequency: float, seconds: float, dt: float, static: flo
     return left, phase
 
 
-def _inner_surface_z(x: float, y: float) -> float:
-    """Height of the bowl's inner surface below the rim plane at (x, y) in the wok frame."""
-    r2 = min(x * x + y * y, WOK.rim_radius**2)
-    return WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - r2)
+def _resting_height(x: float, y: float, blade: Rotation) -> float:
+    """Blade-centre height (wok frame) at which the blade, centred over (x, y) and turned by `blade` in the wok
+    frame, first meets the bowl's inner sphere as it comes down: the highest of its corners' meeting heights."""
+    corners = blade.apply(spatula_blade_corners())
+    r2 = np.minimum((x + corners[:, 0])**2 + (y + corners[:, 1])**2, WOK.rim_radius**2)
+    return float(np.max(WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - r2) - corners[:, 2]))
+
+
+def _phase_progress(phase: np.ndarray) -> np.ndarray:
+    """(T,) 0 -> 1 through each run of equal phase labels."""
+    out = np.zeros(len(phase))
+    starts = np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]])
+    for a, b in zip(starts, np.r_[starts[1:], len(phase)]):
+        out[a:b] = np.arange(1, b - a + 1) / (b - a)
+    return out
 
 
 def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Generator | None,
@@ -137,19 +157,24 @@ def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Gene
     home = SPATULA_REST_POSITION - WOK_REST_POSITION  # blade position in the wok frame at rest
     vel = np.gradient(left[:, 0], dt)
     pitch_rate = np.gradient(left[:, 4], dt)
-    alpha = dt / (c.memory + dt)
-    e, height, targets = 0.0, 0.0, []
+    progress = _phase_progress(phase)
+    alpha, blend = dt / (c.memory + dt), dt / 0.08
+    e, height, roll, targets = 0.0, 0.0, 0.0, []
     for t in range(len(left)):
         e += alpha * (vel[t] - e)
         drive = np.tanh(e / c.v0)
         local = home + np.array([-c.lag_speed * drive, c.sweep * drive * abs(drive), 0.0])
-        # contact (b, d, a) vs free (c) motion, blended so the height is continuous
-        height += (dt / 0.08) * ((c.lift if phase[t] == TILT else 0.0) - height)
-        local[2] = _inner_surface_z(local[0], local[1]) + c.clearance + height
-        blade_rpy = np.array([0.0, c.pitch_stroke * np.tanh(pitch_rate[t] / c.w0), 0.0])
+        if phase[t] == PULL_BACK:  # gather: from the back wall toward the centre
+            local[0] -= c.gather * (1.0 - min_jerk(progress[t]))
+        # turn over: off the bowl and the tip rolled up, and back down, within the tilt; stir, gather: on the bowl
+        stroke = np.sin(np.pi * progress[t]) if phase[t] == TILT else 0.0
+        height += blend * (c.lift * stroke - height)
+        roll += blend * (c.flip * stroke - roll)
+        blade = Rotation.from_euler("xyz", [roll, c.pitch_stroke * np.tanh(pitch_rate[t] / c.w0), 0.0])
+        local[2] = _resting_height(local[0], local[1], blade) - c.press + height
         wok_rot = Rotation.from_euler("xyz", left[t, 3:6])
         world_p = left[t, :3] + wok_rot.apply(local)
-        world_rpy = (wok_rot * Rotation.from_euler("xyz", blade_rpy)).as_euler("xyz")
+        world_rpy = (wok_rot * blade).as_euler("xyz")
         targets.append(np.concatenate([world_p, world_rpy]))
     targets = np.array(targets)
     # critically damped second-order low-pass (semi-implicit Euler), starting at rest on the first target

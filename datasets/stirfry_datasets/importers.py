@@ -16,7 +16,7 @@ is resampled to the control rate (linear in position, slerp in rotation), valida
 reachability, each error naming file and row), labelled with phases/cycles from the wok's motion, and then
 executed in StirFry-v1.
 
-**ManiSkill trajectories.** `RecordEpisode` .h5 + .json of StirFry-v1 with `pd_ee_pose` control: each
+**ManiSkill trajectories.** `RecordEpisode` .h5 + .json of StirFry-v1 in its default control mode (`pd_ee_pose_compliant`): each
 episode's actions are re-executed from its recorded reset seed (physx_cpu is deterministic), so images and
 content state are regenerated exactly.
 """
@@ -33,7 +33,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 import stirfry_tasks
 from stirfry_tasks.motions import CycleShape, rest_poses
-from stirfry_tasks.spec import WOK
+from stirfry_tasks.spec import DEFAULT_CONTROL_MODE, WOK
 
 from .record import EpisodeSpec, validate_actions
 
@@ -259,7 +259,7 @@ def hands_to_episode(path: Path, mapping: HandMapping, content: str, env_seed: i
 
 
 def maniskill_episodes(h5_path: Path) -> tuple[list[EpisodeSpec], dict]:
-    """(episodes, env kwargs) of a ManiSkill RecordEpisode file pair (.h5 + .json) of StirFry-v1 in pd_ee_pose."""
+    """(episodes, env kwargs) of a ManiSkill RecordEpisode file pair (.h5 + .json) of StirFry-v1 in its default control mode."""
     import h5py
 
     h5_path = Path(h5_path)
@@ -271,8 +271,9 @@ def maniskill_episodes(h5_path: Path) -> tuple[list[EpisodeSpec], dict]:
     if str(env_info.get("env_id")).split(":")[-1] != "StirFry-v1":  # RecordEpisode writes stirfry_tasks:StirFry-v1
         raise ValueError(f"{meta_path}: env_id is {env_info.get('env_id')!r}, only StirFry-v1 trajectories import")
     kwargs = env_info.get("env_kwargs", {})
-    if kwargs.get("control_mode", "pd_ee_pose") != "pd_ee_pose":
-        raise ValueError(f"{meta_path}: control_mode {kwargs['control_mode']!r}; record with pd_ee_pose")
+    if kwargs.get("control_mode") not in (None, DEFAULT_CONTROL_MODE):  # re-executed in the default mode
+        raise ValueError(f"{meta_path}: control_mode {kwargs['control_mode']!r}; the import re-executes the actions in "
+                         f"StirFry-v1's default {DEFAULT_CONTROL_MODE!r}, so record with that one (or leave it unset)")
     specs = []
     with h5py.File(h5_path, "r") as f:
         for ep in meta["episodes"]:

@@ -1,6 +1,6 @@
 """`stirfry-eval`: the displacement-success evaluation of Liu et al. sec. VI over randomised contents.
 
-Every method (closed_loop, open_loop, act, replay: stirfry_eval.methods) runs the same N contents (material
+Every method (closed_loop, its two spatula ablations, open_loop, act, replay: stirfry_eval.methods) runs the same N contents (material
 in turn rice / vegetables / sauce, portion drawn in --portion, the material's physical properties drawn by
 the env from its seed) for one long episode each, and is scored as stirfry_eval.scoring describes.
 
@@ -27,7 +27,7 @@ from stirfry_tasks.rollout import one_torch_thread
 from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
 
 from .cases import sample_cases
-from .methods import METHODS, POLICY_METHODS, load_policy
+from .methods import METHODS, load_policy
 from .plots import plot_cycles, plot_feedback, save_video
 from .results import previous_rows, print_table, save_json
 from .running import VIDEO_EVERY, RunSettings, run_episode
@@ -66,7 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how far below the target the closed loop aims (default: the checkpoint's; 0 = the paper's rule)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a numeric field of the checkpoint's config, e.g. --set initial_push=-0.03 (repeatable)")
-    p.add_argument("--methods", default=",".join(METHODS))
+    p.add_argument("--methods", default=",".join(METHODS),
+                   help=f"comma-separated (default: all), from {', '.join(METHODS)} (stirfry_eval.methods)")
     p.add_argument("--contents", type=int, default=20)
     p.add_argument("--portion", type=int, nargs=2, default=(150, 250),
                    help="portion range, in rice grains' volume (default: 150-250, the datasets' 200 in the middle)")
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
                            length=args.episode_length, target=target,
                            image_size=policy.config.input_features[IMAGE].shape[-1], overrides=overrides)
     cases = sample_cases(args.contents, args.seed, tuple(args.portion))
-    jobs = [(m, c, settings, c.index < args.videos and m in POLICY_METHODS) for m in methods for c in cases]
+    jobs = [(m, c, settings, c.index < args.videos and METHODS[m].checkpoint == "policy") for m in methods for c in cases]
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()

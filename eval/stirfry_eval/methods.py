@@ -1,13 +1,17 @@
 """The methods `stirfry-eval` compares, and how each chooses its actions:
 
-  closed_loop   the structured_transformer policy with visual feedback (adjusts its push every round)
-  open_loop     the same checkpoint with feedback off (the demonstrated motion, unadjusted)
-  act           LeRobot's ACT, trained with stock lerobot-train on the same dataset
-  replay        the first scale-1 training demonstration's commanded motion, its cycles repeated
+  closed_loop           the structured_transformer policy with visual feedback (adjusts its push every round),
+                        the spatula at the demonstrated height (the checkpoint's `spatula_clearance`, 0 by default)
+  closed_loop_clearance the same, the spatula commanded 2 cm above the follower (out of contact: an ablation)
+  closed_loop_parked    the same loop with the spatula parked beside the wok (the wok alone: an ablation)
+  open_loop             the same checkpoint with feedback off (the demonstrated motion, unadjusted)
+  act                   LeRobot's ACT, trained with stock lerobot-train on the same dataset
+  replay                the first scale-1 training demonstration's commanded motion, its cycles repeated
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -15,8 +19,27 @@ import numpy as np
 
 from stirfry_tasks.spec import ACTION
 
-METHODS = ("closed_loop", "open_loop", "act", "replay")
-POLICY_METHODS = ("closed_loop", "open_loop")  # the structured_transformer checkpoint under evaluation
+
+@dataclass(frozen=True)
+class Method:
+    """How one method acts: which checkpoint ("policy": the structured_transformer under evaluation, "act", or
+    "replay" of a demonstration), with feedback or not, config overrides, and whether the spatula is parked."""
+
+    checkpoint: str
+    feedback: bool | None = None
+    overrides: tuple[tuple[str, float], ...] = ()
+    parked_spatula: bool = False
+
+
+CLEARANCE_ABLATION = 0.02  # [m] the spatula_clearance of the closed_loop_clearance ablation
+METHODS = {
+    "closed_loop": Method("policy", feedback=True),
+    "closed_loop_clearance": Method("policy", feedback=True, overrides=(("spatula_clearance", CLEARANCE_ABLATION),)),
+    "closed_loop_parked": Method("policy", feedback=True, parked_spatula=True),
+    "open_loop": Method("policy", feedback=False),
+    "act": Method("act"),
+    "replay": Method("replay"),
+}
 
 
 @lru_cache(maxsize=4)

@@ -28,11 +28,11 @@ def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> tuple[d
 def print_table(table: dict) -> None:
     print(f"[stirfry-eval] {table['contents']} contents, target delta {table['target_displacement']} "
           f"+- {table['tolerance']} (camera {table['target_displacement_camera']}), {table['minutes']} min")
-    print(f"  {'method':<12} {'success':>8} {'95% CI':>11} {'<=3 rnds':>8} {'rounds':>6} {'|d-t|':>6} {'spill':>5} "
+    print(f"  {'method':<22} {'success':>8} {'95% CI':>11} {'<=3 rnds':>8} {'rounds':>6} {'|d-t|':>6} {'spill':>5} "
           f"{'force N':>7} {'nDTW':>7} {'unreached':>9} {'contact':>7} {'heat CV':>7} {'mixing':>6}")
     for m, s in table["methods"].items():
         ci = "{:.0f}-{:.0f}%".format(*s["success_pc_ci95"])
-        print(f"  {m:<12} {s['success_pc']:>7}% {ci:>11} {s['success_within_3_rounds_pc']:>7}% {str(s['mean_rounds_to_success']):>6} "
+        print(f"  {m:<22} {s['success_pc']:>7}% {ci:>11} {s['success_within_3_rounds_pc']:>7}% {str(s['mean_rounds_to_success']):>6} "
               f"{str(s['final_abs_error']):>6} {s['spill_episodes']:>5} {str(s['max_spatula_wok_force_N']):>7} "
               f"{str(s['coordination_ndtw']):>7} {s.get('unreached_steps', 0):>9} {str(s.get('spatula_contact_share')):>7} "
               f"{str(s.get('heat_exposure_cv')):>7} {str(s.get('mixing_index')):>6}")

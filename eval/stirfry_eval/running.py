@@ -8,12 +8,13 @@ from pathlib import Path
 
 import numpy as np
 
+from stirfry_tasks.motions import park_spatula
 from stirfry_tasks.rollout import TaskRollout
-from stirfry_tasks.spec import SPATULA, WOK
+from stirfry_tasks.spec import CONTROL_FREQ, SPATULA, WOK
 
 from .cases import EvalCase
 from .lerobot_env import lerobot_observation
-from .methods import POLICY_METHODS, load_policy, policy_action, replay_actions
+from .methods import METHODS, load_policy, policy_action, replay_actions
 
 VIDEO_EVERY = 2  # render every 2nd control step: 25 fps videos
 RENDER_SIZE = 256
@@ -46,6 +47,7 @@ class EpisodeRun:
     frames: list[np.ndarray] = field(default_factory=list)
     overlays: list[np.ndarray] = field(default_factory=list)
     quality: dict[str, float] = field(default_factory=dict)  # the task's cooking-quality measures at the end
+    spill_exits: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # wok-frame, where particles left
 
 
 SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "achieved_spatula", "achieved_wok", "force",
@@ -59,13 +61,15 @@ def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool
     from stirfry_datasets.record import task_string
     from stirfry_policy.vision import measure, overlay
 
+    how = METHODS[method]
     policy = None
-    if method in POLICY_METHODS:
-        policy, pre, post = load_policy(settings.policy, method == "closed_loop", settings.overrides)
-    elif method == "act":
+    if how.checkpoint == "policy":
+        policy, pre, post = load_policy(settings.policy, how.feedback, settings.overrides + how.overrides)
+    elif how.checkpoint == "act":
         policy, pre, post = load_policy(settings.act, None)
     else:
         actions = replay_actions(Path(settings.dataset), settings.length)
+    parked = park_spatula(settings.length, 1 / CONTROL_FREQ) if how.parked_spatula else None
     task = task_string(case.material)
     series = {k: [] for k in SERIES}
     frames, overlays = [], []
@@ -80,6 +84,9 @@ def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool
                 action = policy_action(policy, pre, post, lerobot_observation(obs), task)
             else:
                 action = actions[t]
+            if parked is not None:
+                action = action.copy()
+                action[SPATULA] = parked[t]
             if obs.new_frame:  # the vision measure beside the simulator's
                 m = measure(obs.image)
                 series["vision"].append(np.nan if m is None else m.displacement)
@@ -100,5 +107,6 @@ def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool
                 frames.append(rollout.render())
         cycle_maxima = rollout.completed_cycle_maxima(info)
         quality = {k: round(v, 4) for k, v in rollout.cooking_quality().items()}
-    rounds = list(policy.feedback_rounds(0)) if method == "closed_loop" else []
-    return EpisodeRun(method, case, cycle_maxima, info.spill_count, rounds, series, frames, overlays, quality)
+        spill_exits = rollout.spill_exits()
+    rounds = list(policy.feedback_rounds(0)) if how.feedback else []
+    return EpisodeRun(method, case, cycle_maxima, info.spill_count, rounds, series, frames, overlays, quality, spill_exits)

@@ -6,7 +6,8 @@ demonstrations' displacement (the policy's learned target, simulator measure) an
 to success counts the closed loop's push changes before the first step the env reports success.
 Coordination: nDTW (stirfry_policy.metrics) of the commanded vs the achieved spatula poses, with the train
 split's range. Spatula contact: the share of control steps with a spatula-wok force, overall and per phase
-of the executed wok motion (`motions.phases_of_wok_motion`, so every method is split alike). Unreached steps: control steps whose commanded pose an arm could not reach (the IK failed, or
+of the executed wok motion (`motions.phases_of_wok_motion`, so every method is split alike). Spill sides: the
+spilled particles by the quarter of the rim they left by (front = the push direction, spatula side = -y). Unreached steps: control steps whose commanded pose an arm could not reach (the IK failed, or
 the action was clipped to the action space).
 """
 
@@ -53,6 +54,7 @@ def score(ep: EpisodeRun, target: float, pose_range) -> dict:
         final_abs_error=round(float(np.abs(last - target).mean()), 4) if len(last) else None,
         cycle_maxima=[round(x, 3) for x in ep.cycle_maxima], spilled_particles=int(ep.spill),
         first_spill_cycle=int(s["cycle"][spilled[0]]) if len(spilled) else None,
+        spilled_by_side=spill_sides(ep.spill_exits),
         max_spatula_wok_force_N=round(float(max(s["force"])), 2),
         spatula_contact_share=round(float(np.mean(np.asarray(s["force"]) > 0)), 4),
         **contact_by_phase(np.asarray(s["force"]) > 0, s.get("achieved_wok")),
@@ -61,6 +63,17 @@ def score(ep: EpisodeRun, target: float, pose_range) -> dict:
         vision_mae=round(float(np.abs(vision[seen] - privileged[seen]).mean()), 4) if seen.any() else None,
         unreached_steps=int(np.sum(s["unreached"])),
         feedback_rounds=[dict(cycle=r.cycle, measured=r.measured, push=r.push, changed=r.changed) for r in ep.rounds])
+
+
+SPILL_SIDES = ("front", "spatula_side", "back", "far_side")  # wok frame: +x (the push), -y (the spatula arm), -x, +y
+
+
+def spill_sides(exits: np.ndarray) -> dict[str, int]:
+    """Spilled particles counted by the quarter of the rim they left by (wok frame, seen from above)."""
+    angle = np.degrees(np.arctan2(exits[:, 1], exits[:, 0])) if len(exits) else np.zeros(0)
+    quarter = np.round(angle / 90).astype(int) % 4  # 0: front (+x), 1: +y, 2: back, 3: -y
+    names = {0: "front", 1: "far_side", 2: "back", 3: "spatula_side"}
+    return {side: int(sum(names[q] == side for q in quarter)) for side in SPILL_SIDES}
 
 
 PHASE_CONTACT_KEYS = tuple(f"spatula_contact_share_{p}" for p in PHASES)
@@ -91,6 +104,7 @@ def summarise(rows: list[dict]) -> dict:
                 mean_rounds_to_success=round(float(np.mean(rounds)), 2) if rounds else None,
                 final_abs_error=mean("final_abs_error"), spill_episodes=sum(r["spilled_particles"] > 0 for r in rows),
                 spilled_particles=sum(r["spilled_particles"] for r in rows),
+                spilled_by_side={k: sum(r["spilled_by_side"][k] for r in rows if "spilled_by_side" in r) for k in SPILL_SIDES},
                 max_spatula_wok_force_N=mean("max_spatula_wok_force_N"), coordination_ndtw=mean("coordination_ndtw"),
                 peak_spatula_wok_force_N=max((r["max_spatula_wok_force_N"] for r in rows), default=None),
                 spatula_contact_share=mean("spatula_contact_share"),

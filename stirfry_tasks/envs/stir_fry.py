@@ -21,7 +21,7 @@ from ..agents import LEFT_BASE, LEFT_REST_QPOS, RIGHT_BASE, RIGHT_REST_QPOS, WOK
 from ..contact import BoxSet, boxes_may_touch
 from ..content import CONTENT_TYPES, ContentParams, Particles
 from ..poses import pose_to_xyzrpy, pose_to_xyzrpy_np, world_to_root_action, world_to_root_action_np
-from ..spec import (CAMERA_SIZE, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, ENV_STATE_NAMES, QUALITY_KEYS, SIM_FREQ,
+from ..spec import (CAMERA_SIZE, CONTROL_FREQ, DEFAULT_CONTROL_MODE, DISPLACEMENT_TOLERANCE, ENV_STATE_NAMES, QUALITY_KEYS, SIM_FREQ,
                     SUCCESS_CYCLES, TARGET_DISPLACEMENT)
 
 TOP_CAMERA_EYE = (0.50, 0.0, 1.30)  # the paper's camera, looking straight down
@@ -41,11 +41,11 @@ class StirFryEnv(BaseEnv):
     maximum relative displacement delta = |c_content - c_wok| / R_wok (in the wok frame, seen from above) must
     reach the target, without spilling.
 
-    Actions (default `pd_ee_pose`): 12-D absolute tool poses in the world frame, [left | right] each
-    (x, y, z, roll, pitch, yaw), R = Rz(yaw) Ry(pitch) Rx(roll), tracked through ManiSkill's IK + joint PD.
-    `pd_ee_pose_compliant`: the same actions, with the spatula arm soft (joint stiffness `spatula_stiffness`,
-    velocity and inertial feed-forward, torques capped; `stirfry_tasks.controllers`): it tracks in free space
-    and yields against the wok and the food. `pd_joint_pos`: 14-D joint targets [left 7 | right 7].
+    Actions (default `pd_ee_pose_compliant`): 12-D absolute tool poses in the world frame, [left | right] each
+    (x, y, z, roll, pitch, yaw), R = Rz(yaw) Ry(pitch) Rx(roll), tracked through ManiSkill's IK + joint PD,
+    the spatula arm soft (joint stiffness `spatula_stiffness`, velocity and inertial feed-forward, torques
+    capped; `stirfry_tasks.controllers`): it tracks in free space and yields against the wok and the food.
+    `pd_ee_pose`: the same actions with a stiff spatula arm. `pd_joint_pos`: 14-D joint targets [left 7 | right 7].
     Sim 100 Hz, control 50 Hz. An action outside the action space is clipped to it (angles wrapped into
     [-pi, pi]) and flagged in `info["action_clipped"]`; a pose the IK cannot reach leaves that arm where it is
     and is flagged in `info["ik_failed"]`.
@@ -116,14 +116,15 @@ class StirFryEnv(BaseEnv):
         self.lighting_randomization = lighting_randomization
         self.spatula_stiffness = spatula_stiffness
         if kwargs.get("control_mode") is None:  # ManiSkill's tools pass None for "the default"
-            kwargs["control_mode"] = "pd_ee_pose"
+            kwargs["control_mode"] = DEFAULT_CONTROL_MODE
         if kwargs["control_mode"] not in CONTROL_MODES:
             raise ValueError(f"StirFry-v1: control_mode={kwargs['control_mode']!r} must be one of {list(CONTROL_MODES)} "
-                             "(default pd_ee_pose; pd_ee_pose_compliant: the same 12-D poses with a spatula arm that "
-                             "yields to contact)")
+                             f"(default {DEFAULT_CONTROL_MODE}: 12-D tool poses with a spatula arm that yields to "
+                             "contact; pd_ee_pose: the same with a stiff arm)")
         if spatula_stiffness is not None and kwargs["control_mode"] != "pd_ee_pose_compliant":
-            raise ValueError(f"StirFry-v1: spatula_stiffness={spatula_stiffness!r} sets the compliant spatula arm; pass "
-                             f"control_mode='pd_ee_pose_compliant' with it (got control_mode={kwargs['control_mode']!r})")
+            raise ValueError(f"StirFry-v1: spatula_stiffness={spatula_stiffness!r} sets the compliant spatula arm, which "
+                             f"control_mode={kwargs['control_mode']!r} does not have; drop it, or use "
+                             "control_mode='pd_ee_pose_compliant' (the default)")
         kwargs.setdefault("enhanced_determinism", True)  # unseeded resets draw from the seeded episode RNG too
         if kwargs.get("num_envs", 1) == 1:
             kwargs.setdefault("reconfiguration_freq", 1)  # resample particle radius/friction every episode
@@ -273,6 +274,7 @@ class StirFryEnv(BaseEnv):
             self.cycle_max, self.cohesion, self.viscosity, self.target = z(), z(), z(), z()
             self.cycle_history = torch.zeros(n, self.max_cycles, device=self.device)
             self.spilled = torch.zeros(n, self.num_particles, dtype=torch.bool, device=self.device)
+            self.spill_exit = torch.zeros(n, self.num_particles, 3, device=self.device)  # wok frame, when it spilled
             self._tracked_step = torch.full((n,), -1, dtype=torch.int32, device=self.device)
             self._ik_failed, self._action_clipped = z(torch.bool), z(torch.bool)  # of the last step
             per_particle = lambda dtype: torch.zeros(n, self.num_particles, dtype=dtype, device=self.device)  # noqa: E731
@@ -430,7 +432,11 @@ class StirFryEnv(BaseEnv):
         if not fresh.any():
             return
         self._tracked_step = torch.where(fresh, step, self._tracked_step)
-        self.spilled |= state["spilled_now"] & fresh[:, None]
+        newly = state["spilled_now"] & fresh[:, None] & ~self.spilled
+        if newly.any():  # where, in the wok's frame, each particle left it
+            self.spill_exit = torch.where(newly[..., None], torch.as_tensor(state["local"], device=self.device),
+                                          self.spill_exit)
+        self.spilled |= newly
         touching = state["on_wok"]
         run = (self.heat_run + 1) * touching
         if not fresh.all():  # evaluate() at a partial reset (GPU): only the reset envs advance
@@ -501,6 +507,11 @@ class StirFryEnv(BaseEnv):
     HEAT_CONTACT_GAP = 0.001  # m: a particle this close to the bowl's inner surface counts as on the hot wok
     RECENT_CYCLES = 4
     MIXING_CELLS = 4  # per side of the wok-frame xy grid the mixing index samples
+
+    def spill_exits(self) -> list[torch.Tensor]:
+        """Per env, (n_spilled, 3) wok-frame positions of the spilled particles at the step each was found
+        spilled: which side of the wok the content left by."""
+        return [self.spill_exit[i][self.spilled[i]] for i in range(self.num_envs)]
 
     def cooking_quality(self, in_wok: torch.Tensor | None = None, local: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """How well the content is being stir-fried, beside displacement, now (each (num_envs,), over the

@@ -76,9 +76,9 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # tolerance, because the spill hazard rises with the displacement; 0 = the paper's rule
     target_margin: float = 0.03
     # [m] the commanded spatula rides this far above the follower's pose (world z; the follower's own history
-    # is not lifted), because the blade resting in the content during the push spills it in StirFry-v1
-    # (docs/results.md, "Spill hazard"). 0 = the demonstrated height
-    spatula_clearance: float = 0.02
+    # is not lifted). 0, the default: the demonstrated height, the blade on the bowl and in the food, held
+    # there by the compliant spatula arm. 0.02 is the ablation of a spatula kept out of contact
+    spatula_clearance: float = 0.0
     # optimisation (paper: Adam, 5-epoch linear warm-up then decay; here in optimizer steps)
     optimizer_lr: float = 3e-4
     warmup_steps: int = 100
