@@ -35,10 +35,12 @@ NOTES = {  # what a reader needs beside a table; no figures here, they come from
         "--workers 2`, then `lerobot-train --policy.type=structured_transformer` on the train split as in the README "
         "(3000 steps, batch 16), then the command above. ACT was not retrained on these demonstrations: it has no row."),
 }
+STALE_COMMITS = ("6c78e55",)  # compliant_spatula.json's commit before the demonstrator's spatula jobs
 STALE = {  # benchmarks whose committed file predates the compliant default and the demonstrator's spatula jobs
     "coordination": "the demonstrator before its spatula stirs, turns over and gathers (before 390fba0)",
     "demo": "the demonstrator before its spatula stirs, turns over and gathers, and the stiff spatula arm (before 390fba0)",
     "spill_hazard": "the stiff spatula arm (`pd_ee_pose`, the default before 390fba0)",
+    "compliant_spatula": "the demonstrator before its spatula stirs, turns over and gathers (its in-food rows; before 390fba0)",
 }
 
 
@@ -109,33 +111,35 @@ SEED_SETS = ("closed_loop", *(f"closed_loop_seed{k}" for k in range(1, 5)))  # t
 
 
 def closed_loop_pooled() -> str:
-    """The methods run on all five development sets with one checkpoint, their episodes pooled (100 contents):
-    the rates and means by stirfry-eval's own summary."""
+    """Each method's episodes over the development sets it ran on with one checkpoint, pooled: the rates and
+    means by stirfry-eval's own summary."""
     from stirfry_eval.scoring import summarise
 
-    if not all((RESULTS / f"{n}.json").exists() for n in SEED_SETS):
-        return ""
-    sets = [load(n) for n in SEED_SETS]
-    if len({d["target_displacement"] for d in sets}) != 1:
-        return ""  # different checkpoints: nothing to pool
-    methods = [m for m in sets[0]["methods"] if all(m in d["episodes"] for d in sets)]
+    sets = [load(n) for n in SEED_SETS if (RESULTS / f"{n}.json").exists()]
+    if len(sets) < 2 or len({d["target_displacement"] for d in sets}) != 1:
+        return ""  # one set, or different checkpoints: nothing to pool
+    methods = list(dict.fromkeys(m for d in sets for m in d["episodes"]))
     rows = []
     for m in methods:
-        s = summarise([r for d in sets for r in d["episodes"][m]])
-        rows.append([m, s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})", f"{s['success_within_3_rounds_pc']} %",
-                     s["mean_rounds_to_success"], s["final_abs_error"], f"{s['spill_episodes']} / {s['spilled_particles']}",
-                     spill_sides(s),
-                     s["spatula_contact_share"], contact_by_phase(s), s["peak_spatula_wok_force_N"], s["max_spatula_wok_force_N"],
+        seeds = [d["seed"] for d in sets if m in d["episodes"]]
+        if len(seeds) < 2:
+            continue
+        s = summarise([r for d in sets if m in d["episodes"] for r in d["episodes"][m]])
+        rows.append([m, " ".join(map(str, seeds)), s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})",
+                     f"{s['success_within_3_rounds_pc']} %", s["mean_rounds_to_success"], s["final_abs_error"],
+                     f"{s['spill_episodes']} / {s['spilled_particles']}", spill_sides(s), s["spatula_contact_share"],
+                     contact_by_phase(s), s["peak_spatula_wok_force_N"], s["max_spatula_wok_force_N"],
                      s.get("heat_exposure_cv"), s.get("heat_touched_recent"), s.get("heat_longest_contact_s"),
                      s.get("mixing_index"), s["vision_mae"]])
-    body = table(["method", "episodes", "success (95 % CI)", "within ≤ 3 rounds", "rounds to success", "final \\|δ − target\\|",
-                  "spill (episodes / particles)", "spilled by side (front / spatula / back / far)",
-                  "spatula–wok contact share", "contact share a / b / c / d",
-                  "peak spatula–wok force [N]", "mean of episode peaks [N]", "heat exposure CV", "heated in the last 4 cycles",
-                  "longest wok contact [s]", "mixing index", "camera MAE"], rows)
-    setup = (f"The five development sets (content seeds 0–4, 20 contents each) of the tables below, one checkpoint "
-             f"(target δ {sets[0]['target_displacement']}), pooled; commits {', '.join(sorted({d['commit'] for d in sets}))}.")
-    return f"## Closed loop, five development sets pooled\n\n{setup}\n\n{body}\n"
+    body = table(["method", "content seeds", "episodes", "success (95 % CI)", "within ≤ 3 rounds", "rounds to success",
+                  "final \\|δ − target\\|", "spill (episodes / particles)", "spilled by side (front / spatula / back / far)",
+                  "spatula–wok contact share", "contact share a / b / c / d", "peak spatula–wok force [N]",
+                  "mean of episode peaks [N]", "heat exposure CV", "heated in the last 4 cycles", "longest wok contact [s]",
+                  "mixing index", "camera MAE"], rows)
+    setup = (f"The development sets (content seeds 0–4, 20 contents each) of the tables below, one checkpoint "
+             f"(target δ {sets[0]['target_displacement']}), each method's episodes pooled over the sets it ran on; "
+             f"commits {', '.join(sorted({d['commit'] for d in sets}))}.")
+    return f"## Closed loop, development sets pooled\n\n{setup}\n\n{body}\n"
 
 
 def unwarped(m: dict) -> str | None:
@@ -290,7 +294,7 @@ def compliant_spatula() -> str:
                    "resting on the bowl.\n\n" + table(
                        ["arm", "free space: tracking RMS / max [mm]", "blade commanded 1 cm into the bowl: force [N]",
                         "sinks below first contact [mm]", "in the food: spatula–wok contact share", "peak force [N]"],
-                       rows))
+                       rows), stale="compliant_spatula" if d["commit"] in STALE_COMMITS else "")
 
 
 def throughput() -> str:
@@ -400,7 +404,8 @@ def render() -> str:
 
 
 def headline() -> str:
-    """The README's results table: the seed-0 closed loop per method, and the follower on the paper's split."""
+    """The README's results table: the seed-0 closed loop per method, the closed loop pooled over the development
+    sets, and the follower on the held-out sets."""
     d, c, lat = load("closed_loop"), load("coordination"), load("follower_latency")
     names = dict(closed_loop="**closed loop (ours)**", closed_loop_clearance="closed loop, spatula 2 cm above (ablation)",
                  closed_loop_parked="closed loop, spatula parked (ablation: the wok alone)",
@@ -409,18 +414,22 @@ def headline() -> str:
     share = lambda x: "–" if x is None else f"{x:.2f}"  # noqa: E731
     rows = [[names.get(m, m), f"{s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])})", s["spill_episodes"],
              f"{s['final_abs_error']:.3f}", share(s.get("spatula_contact_share")),
-             f"{s.get('peak_spatula_wok_force_N', s['max_spatula_wok_force_N']):.0f}"] for m, s in d["methods"].items()]
+             f"{s.get('peak_spatula_wok_force_N', s['max_spatula_wok_force_N']):.0f}", share(s.get("mixing_index")),
+             share(s.get("heat_exposure_cv"))] for m, s in d["methods"].items()]
     loop = table(["method", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|", "spatula–wok contact share",
-                  "peak spatula–wok force [N]"], rows)
+                  "peak spatula–wok force [N]", "mixing index (Lacey)", "heat exposure CV"], rows)
     follower = follower_line(c) + f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads."
-    rerun = ""
-    if (RESULTS / "closed_loop_retrained.json").exists():
-        r = load("closed_loop_retrained")
-        rerun = ("\n\nThe table's dataset and checkpoint were kept from earlier sessions. The whole recipe rerun from "
-                 f"scratch at {r['commit']} with the current defaults (docs/results.md, \"from scratch\"): " + "; ".join(
-                     f"{m.replace('_', ' ')} {s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])}), {s['spill_episodes']} "
-                     f"spill episodes, final error {s['final_abs_error']:.3f}" for m, s in r["methods"].items()) + ".")
-    return loop + "\n\n" + follower + rerun + "\n"
+    sets = [load(n) for n in SEED_SETS if (RESULTS / f"{n}.json").exists()]
+    same = [x for x in sets if x["target_displacement"] == d["target_displacement"] and "closed_loop" in x["methods"]]
+    pooled = ""
+    if len(same) > 1:
+        from stirfry_eval.scoring import summarise
+
+        s = summarise([r for x in same for r in x["episodes"]["closed_loop"]])
+        pooled = (f"\n\nClosed loop over the content seeds {', '.join(str(x['seed']) for x in same)} pooled: "
+                  f"{s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])}) of {s['episodes']}, {s['spill_episodes']} spill "
+                  f"episodes, contact share {s['spatula_contact_share']:.2f}, peak force {s['peak_spatula_wok_force_N']:.0f} N.")
+    return loop + pooled + "\n\n" + follower + "\n"
 
 
 def follower_line(c: dict) -> str:

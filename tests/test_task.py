@@ -210,7 +210,9 @@ def test_joint_position_control(make_env):
 
 
 def test_pose_control_tracks_the_scripted_motion(make_env):
-    env = make_env(num_particles=50)
+    """The stiff arms track the scripted motion, contact included (the compliant spatula yields instead:
+    its free-space tracking is tested below)."""
+    env = make_env(num_particles=50, control_mode="pd_ee_pose")
     env.reset(seed=0)
     actions, *_ = scripted_stir_fry(n_cycles=1)
     infos = run_actions(env, actions)
