@@ -35,12 +35,10 @@ NOTES = {  # what a reader needs beside a table; no figures here, they come from
         "--workers 2`, then `lerobot-train --policy.type=structured_transformer` on the train split as in the README "
         "(3000 steps, batch 16), then the command above. ACT was not retrained on these demonstrations: it has no row."),
 }
-STALE_COMMITS = ("6c78e55",)  # compliant_spatula.json's commit before the demonstrator's spatula jobs
 STALE = {  # benchmarks whose committed file predates the compliant default and the demonstrator's spatula jobs
     "coordination": "the demonstrator before its spatula stirs, turns over and gathers (before 390fba0)",
     "demo": "the demonstrator before its spatula stirs, turns over and gathers, and the stiff spatula arm (before 390fba0)",
     "spill_hazard": "the stiff spatula arm (`pd_ee_pose`, the default before 390fba0)",
-    "compliant_spatula": "the demonstrator before its spatula stirs, turns over and gathers (its in-food rows; before 390fba0)",
 }
 
 
@@ -294,7 +292,7 @@ def compliant_spatula() -> str:
                    "resting on the bowl.\n\n" + table(
                        ["arm", "free space: tracking RMS / max [mm]", "blade commanded 1 cm into the bowl: force [N]",
                         "sinks below first contact [mm]", "in the food: spatula–wok contact share", "peak force [N]"],
-                       rows), stale="compliant_spatula" if d["commit"] in STALE_COMMITS else "")
+                       rows))
 
 
 def throughput() -> str:
