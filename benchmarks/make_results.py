@@ -27,7 +27,7 @@ Wilson interval. The closed loop's content seeds 0-4 are its development sets; s
 """
 
 VARIANTS = {  # closed-loop results files beside the five development sets: what each changes
-    "fresh": "a fresh test set (content seed 5, chosen before any of this checkpoint's results were seen)",
+    "fresh": "a fresh test set, chosen before any of this checkpoint's results were seen",
 }
 NOTES = {  # what a reader needs beside a table; no figures here, they come from the files
     "closed_loop": (
