@@ -108,35 +108,37 @@ def closed_loop(name: str, title: str) -> str:
 SEED_SETS = ("closed_loop", *(f"closed_loop_seed{k}" for k in range(1, 5)))  # the five development sets
 
 
-def closed_loop_pooled() -> str:
-    """Each method's episodes over the development sets it ran on with one checkpoint, pooled: the rates and
-    means by stirfry-eval's own summary."""
+def pooled_development_sets() -> dict[str, tuple[list[int], dict]]:
+    """Each method's episodes over the development sets it ran on with the checkpoint of the seed-0 set, pooled:
+    method -> (content seeds, stirfry-eval's own summary of the pooled episodes)."""
     from stirfry_eval.scoring import summarise
 
-    sets = [load(n) for n in SEED_SETS if (RESULTS / f"{n}.json").exists()]
-    if len(sets) < 2 or len({d["target_displacement"] for d in sets}) != 1:
-        return ""  # one set, or different checkpoints: nothing to pool
-    methods = list(dict.fromkeys(m for d in sets for m in d["episodes"]))
-    rows = []
-    for m in methods:
-        seeds = [d["seed"] for d in sets if m in d["episodes"]]
-        if len(seeds) < 2:
-            continue
-        s = summarise([r for d in sets if m in d["episodes"] for r in d["episodes"][m]])
-        rows.append([m, " ".join(map(str, seeds)), s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})",
-                     f"{s['success_within_3_rounds_pc']} %", s["mean_rounds_to_success"], s["final_abs_error"],
-                     f"{s['spill_episodes']} / {s['spilled_particles']}", spill_sides(s), s["spatula_contact_share"],
-                     contact_by_phase(s), s["peak_spatula_wok_force_N"], s["max_spatula_wok_force_N"],
-                     s.get("heat_exposure_cv"), s.get("heat_touched_recent"), s.get("heat_longest_contact_s"),
-                     s.get("mixing_index"), s["vision_mae"]])
+    target = load("closed_loop")["target_displacement"]
+    sets = [d for d in (load(n) for n in SEED_SETS if (RESULTS / f"{n}.json").exists()) if d["target_displacement"] == target]
+    methods = dict.fromkeys(m for d in sets for m in d["episodes"])
+    return {m: ([d["seed"] for d in sets if m in d["episodes"]],
+                summarise([r for d in sets if m in d["episodes"] for r in d["episodes"][m]])) for m in methods}
+
+
+def closed_loop_pooled() -> str:
+    """The pooled development sets, every measure stirfry-eval summarises."""
+    pooled = {m: v for m, v in pooled_development_sets().items() if len(v[0]) > 1}
+    if not pooled:
+        return ""  # one set: nothing to pool
+    rows = [[m, " ".join(map(str, seeds)), s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})",
+             f"{s['success_within_3_rounds_pc']} %", s["mean_rounds_to_success"], s["final_abs_error"],
+             f"{s['spill_episodes']} / {s['spilled_particles']}", spill_sides(s), s["spatula_contact_share"],
+             contact_by_phase(s), s["peak_spatula_wok_force_N"], s["max_spatula_wok_force_N"],
+             s.get("heat_exposure_cv"), s.get("heat_touched_recent"), s.get("heat_longest_contact_s"),
+             s.get("mixing_index"), s["vision_mae"]] for m, (seeds, s) in pooled.items()]
     body = table(["method", "content seeds", "episodes", "success (95 % CI)", "within ≤ 3 rounds", "rounds to success",
                   "final \\|δ − target\\|", "spill (episodes / particles)", "spilled by side (front / spatula / back / far)",
                   "spatula–wok contact share", "contact share a / b / c / d", "peak spatula–wok force [N]",
                   "mean of episode peaks [N]", "heat exposure CV", "heated in the last 4 cycles", "longest wok contact [s]",
                   "mixing index", "camera MAE"], rows)
+    d = load("closed_loop")
     setup = (f"The development sets (content seeds 0–4, 20 contents each) of the tables below, one checkpoint "
-             f"(target δ {sets[0]['target_displacement']}), each method's episodes pooled over the sets it ran on; "
-             f"commits {', '.join(sorted({d['commit'] for d in sets}))}.")
+             f"(target δ {d['target_displacement']}), each method's episodes pooled over the sets it ran on.")
     return f"## Closed loop, development sets pooled\n\n{setup}\n\n{body}\n"
 
 
@@ -402,32 +404,22 @@ def render() -> str:
 
 
 def headline() -> str:
-    """The README's results table: the seed-0 closed loop per method, the closed loop pooled over the development
-    sets, and the follower on the held-out sets."""
-    d, c, lat = load("closed_loop"), load("coordination"), load("follower_latency")
+    """The README's results table: each closed-loop method pooled over the development sets it ran on, and the
+    follower on the held-out sets."""
+    c, lat = load("coordination"), load("follower_latency")
     names = dict(closed_loop="**closed loop (ours)**", closed_loop_clearance="closed loop, spatula 2 cm above (ablation)",
                  closed_loop_parked="closed loop, spatula parked (ablation: the wok alone)",
                  open_loop="open loop (same policy, no feedback)", act="ACT (stock LeRobot, same dataset)",
                  replay="demo replay")
     share = lambda x: "–" if x is None else f"{x:.2f}"  # noqa: E731
-    rows = [[names.get(m, m), f"{s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])})", s["spill_episodes"],
-             f"{s['final_abs_error']:.3f}", share(s.get("spatula_contact_share")),
-             f"{s.get('peak_spatula_wok_force_N', s['max_spatula_wok_force_N']):.0f}", share(s.get("mixing_index")),
-             share(s.get("heat_exposure_cv"))] for m, s in d["methods"].items()]
-    loop = table(["method", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|", "spatula–wok contact share",
-                  "peak spatula–wok force [N]", "mixing index (Lacey)", "heat exposure CV"], rows)
+    rows = [[names.get(m, m), ", ".join(map(str, seeds)), f"{s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])})",
+             f"{s['spill_episodes']} of {s['episodes']}", f"{s['final_abs_error']:.3f}", share(s.get("spatula_contact_share")),
+             f"{s['peak_spatula_wok_force_N']:.0f}", share(s.get("mixing_index")), share(s.get("heat_exposure_cv"))]
+            for m, (seeds, s) in pooled_development_sets().items()]
+    loop = table(["method", "content seeds", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|",
+                  "spatula–wok contact share", "peak spatula–wok force [N]", "mixing index (Lacey)", "heat exposure CV"], rows)
     follower = follower_line(c) + f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads."
-    sets = [load(n) for n in SEED_SETS if (RESULTS / f"{n}.json").exists()]
-    same = [x for x in sets if x["target_displacement"] == d["target_displacement"] and "closed_loop" in x["methods"]]
-    pooled = ""
-    if len(same) > 1:
-        from stirfry_eval.scoring import summarise
-
-        s = summarise([r for x in same for r in x["episodes"]["closed_loop"]])
-        pooled = (f"\n\nClosed loop over the content seeds {', '.join(str(x['seed']) for x in same)} pooled: "
-                  f"{s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])}) of {s['episodes']}, {s['spill_episodes']} spill "
-                  f"episodes, contact share {s['spatula_contact_share']:.2f}, peak force {s['peak_spatula_wok_force_N']:.0f} N.")
-    return loop + pooled + "\n\n" + follower + "\n"
+    return loop + "\n\n" + follower + "\n"
 
 
 def follower_line(c: dict) -> str:

@@ -123,6 +123,14 @@ def spatula_blade_corners() -> np.ndarray:
     return Rotation.from_euler("xyz", blade.rpy).apply(signs * np.array(blade.size) / 2) + np.array(blade.xyz)
 
 
+def blade_resting_height(x: float, y: float, blade: Rotation) -> float:
+    """Blade-centre height (wok frame) at which the blade, centred over (x, y) and turned by `blade` in the wok
+    frame, first meets the bowl's inner sphere as it comes down: the highest of its corners' meeting heights."""
+    corners = blade.apply(spatula_blade_corners())
+    r2 = np.minimum((x + corners[:, 0])**2 + (y + corners[:, 1])**2, WOK.rim_radius**2)
+    return float(np.max(WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - r2) - corners[:, 2]))
+
+
 def _beam(name: str, start: np.ndarray, end: np.ndarray, width: float, height: float):
     """A box from `start` to `end` (used for the wok handle and its mounting arm)."""
     d = end - start

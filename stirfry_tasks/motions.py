@@ -11,8 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from .agents import SPATULA, SPATULA_REST_POSITION, WOK, WOK_REST_POSITION
+from .agents import SPATULA_REST_POSITION, WOK_REST_POSITION, blade_resting_height
 
 PHASES = ("a", "b", "c", "d")  # static, push forward, rotate/tilt, pull back
 DEMO_TEMPO_RANGE = (0.8, 1.25)  # speed factors the demonstrator draws from; 1.25 is the fastest demo
@@ -51,9 +52,7 @@ def press_into_bowl(depth: float = 0.01, steps: int = 150, ramp: int = 60,
     first meets the bowl, at `spot` (blade centre in the wok frame, clear of the content at the bottom centre).
     -> (actions[steps, 12], that first-contact height of the blade centre [m, world])."""
     x, y = spot
-    corners = [(x + sx * SPATULA.blade_width / 2, y + sy * SPATULA.blade_length / 2) for sx in (-1, 1) for sy in (-1, 1)]
-    surface = max(WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - cx**2 - cy**2) for cx, cy in corners)
-    meet = WOK_REST_POSITION[2] + surface + SPATULA.blade_thickness / 2
+    meet = WOK_REST_POSITION[2] + blade_resting_height(x, y, Rotation.identity())
     rest = np.concatenate(rest_poses())
     actions = np.repeat(rest[None], steps, 0)
     actions[:, 6:8] = WOK_REST_POSITION[:2] + [x, y]

@@ -15,6 +15,7 @@ from stirfry_datasets import demonstrator, importers
 from stirfry_datasets.cli import PAPER_SPLITS, TEST_SCALES, TRAIN_SCALES, VAL_SCALES, main
 from stirfry_datasets.record import (EpisodeSpec, execute, read_episodes, read_splits, remove_stale_staging,
                                      validate_actions, write_dataset)
+from stirfry_tasks.agents import blade_resting_height
 from stirfry_tasks.motions import PHASES
 
 BIN = Path(sys.executable).parent
@@ -112,20 +113,23 @@ def _in_wok_frame(demo):
 
 def test_demonstrators_spatula_stirs_turns_over_and_gathers():
     """Each phase's job, read from the noise-free response: on the bowl while stirring (b) and gathering (d),
-    lifted with its tip rolled up while the wok tilts (c), and sweeping toward the centre through the pull-back."""
+    lifted with its tip rolled up and carried forward while the wok tilts (c), and drawn back toward the centre
+    through the pull-back, against the content's forward surge."""
     rng = np.random.default_rng(0)
     left, phase, cycle = demonstrator.wok_motion(rng, 4, 0.02)
     demo = demonstrator.Demo(left, demonstrator.follower(left, phase, 0.02, None, noise=False), phase, cycle)
     local, roll = _in_wok_frame(demo)
-    on_bowl = local[:, 2] - np.array([demonstrator._resting_height(x, y, _blade(demo, t))
+    on_bowl = local[:, 2] - np.array([blade_resting_height(x, y, _blade(demo, t))
                                       for t, (x, y) in enumerate(local[:, :2])])
     b, c, d = ((phase == PHASES.index(p)) & (cycle >= 2) for p in "bcd")
-    assert np.median(on_bowl[b]) < 0.0 and np.median(on_bowl[d]) < 0.003  # pressed on the bowl (press 4 mm, arm lag)
-    assert on_bowl[c].max() > 0.01 and roll[c].max() > 0.1                # lifted off, tip rolled up
+    assert np.median(on_bowl[b]) < 0.0 and np.median(on_bowl[d]) < 0.003  # pressed on the bowl (press 6 mm, arm lag)
+    assert on_bowl[c].max() > 0.01 and roll[c].max() > 0.05               # lifted off, tip rolled up (flip 0.15, arm lag)
     assert abs(np.median(roll[b])) < 0.05
-    for k in range(2, 5):                                                 # each pull-back sweeps toward the centre
-        x = local[(phase == PHASES.index("d")) & (cycle == k), 0]
-        assert x[-1] - x[0] > 0.02
+    for k in range(2, 5):
+        tilt, pull = ((phase == PHASES.index(p)) & (cycle == k) for p in "cd")
+        assert local[tilt, 0][-1] - local[tilt, 0][0] > 0.01              # carried forward over the pile
+        assert local[pull, 0].max() - local[pull, 0][-1] > 0.005          # drawn back toward the centre,
+        assert local[pull, 0].max() - local[pull, 0][0] < 0.01            # not pushed into the front wall
 
 
 def _blade(demo, t):

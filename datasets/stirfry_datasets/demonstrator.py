@@ -12,22 +12,27 @@ three jobs, one per moving phase, and alternates contact with free motion:
 
 1. Memory: an exponentially filtered forward speed of the wok, e(t) (time constant 0.25 s), and the wok's
    pitch rate.
-2. *Stir* (push forward b, and the static phase a): the blade rests on the bowl and trails the wok's travel,
-   dx = -A_x tanh(e / v0), with a sideways sweep that grows with |e| and a blade pitch stroke
+2. *Stir* (push forward b, and the static phase a): the blade rests on the bowl and trails the wok's forward
+   travel, dx = -A_x tanh(max(e, 0) / v0), with a sideways sweep that grows with |e| and a blade pitch stroke
    k_p tanh(pitch rate / w0): it follows the content up the back wall and keeps the bottom layer moving.
-3. *Turn over* (tilt c): the blade lifts off by up to `lift` and rolls its tip up by up to `flip` (a half-sine
-   stroke over the phase), so what lies on it is lifted and turned as the wok throws the content; it is
-   back down on the bowl as the tilt ends.
-4. *Gather* (pull back d): back on the bowl, the blade sweeps from the back wall toward the centre (a stroke
-   of `gather` in the wok's x, on top of the trailing term), pushing what rode up the wall back into the pile.
+3. *Turn over* (tilt c): the blade lifts off by up to `lift`, rolls its tip up by up to `flip` (a sine-squared
+   stroke over the phase, so it leaves and sets down without speed) and is carried `gather` forward over the
+   pile, so what lies on it is lifted and turned as the wok throws the content forward; it is back down on
+   the bowl, in front of the centre, as the tilt ends.
+4. *Gather* (pull back d): on the bowl, the blade is drawn back by `gather` to the centre while the content
+   surges forward: it holds back what rides up the front wall, instead of pushing the pile into it.
 5. Contact is a resting height, not a fixed offset: on the bowl, the blade's lowest corner (of the blade box
    the URDF builds, at its current orientation) sits `press` below the bowl's inner surface at that corner,
    which the compliant arm turns into a light, bounded contact force. The heights are blended (80 ms), so
    the blade sets down and lifts off smoothly.
-6. The resulting target (wok pose composed with the local blade pose) passes through a critically damped
-   second-order filter (natural frequency `omega`), a human arm's low-pass: the spatula lags the wok by
-   roughly 2/omega.
-7. Tremor as for the wok, drawn independently.
+6. The blade's pose in the wok frame passes through a critically damped second-order filter (natural
+   frequency `omega`), a human arm's low-pass: the blade's strokes lag the wok's history by roughly 2/omega.
+   The filter acts in the wok's frame because the cook moves the spatula relative to the wok in the other
+   hand; filtered in the world frame, the wok's 0.9 m/s pull-back would swing the blade ~10 cm through the
+   bowl, into the pile and the front wall (the cause of the spill and of 40-60 N impacts).
+7. The strokes stay within what the compliant arm tracks: a faster or larger roll of the long tool (0.35 rad
+   was tried) leaves the arm 3-4 cm behind its target and the blade strikes the bowl as the tilt ends.
+8. Tremor as for the wok, drawn independently.
 
 The demonstrator's own randomness for the spatula (tremor and ±10 % jitter of the coupling gains) is drawn
 from its own generator, so two samples for the same wok motion give the *floor* of what any model can
@@ -44,7 +49,7 @@ import numpy as np
 from scipy.signal import butter, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
-from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK, WOK_REST_POSITION, spatula_blade_corners
+from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK_REST_POSITION, blade_resting_height
 from stirfry_tasks.motions import DEMO_TEMPO_RANGE, PHASES, CycleShape, connection_points, min_jerk
 
 TILT, PULL_BACK = PHASES.index("c"), PHASES.index("d")
@@ -57,10 +62,10 @@ class Coupling:
     v0: float = 0.25             # speed scale of the tanh [m/s]
     pitch_stroke: float = 0.25   # blade pitch stroke [rad]
     w0: float = 1.5              # pitch-rate scale [rad/s]
-    press: float = 0.004         # the blade's lowest corner below the inner surface while on the bowl [m]
+    press: float = 0.006         # the blade's lowest corner below the inner surface while on the bowl [m]
     lift: float = 0.04           # extra height in the tilt phase [m]
-    flip: float = 0.35           # roll of the blade (tip up) while lifted in the tilt phase [rad]
-    gather: float = 0.03         # the pull-back stroke from the back wall toward the centre [m]
+    flip: float = 0.15           # roll of the blade (tip up) while lifted in the tilt phase [rad]
+    gather: float = 0.02         # carried forward over the pile in the tilt, drawn back in the pull-back [m]
     omega: float = 18.0          # arm low-pass natural frequency [rad/s]
     memory: float = 0.25         # time constant of e(t) [s]
 
@@ -130,14 +135,6 @@ def periodic_wok_motion(frequency: float, seconds: float, dt: float, static: flo
     return left, phase
 
 
-def _resting_height(x: float, y: float, blade: Rotation) -> float:
-    """Blade-centre height (wok frame) at which the blade, centred over (x, y) and turned by `blade` in the wok
-    frame, first meets the bowl's inner sphere as it comes down: the highest of its corners' meeting heights."""
-    corners = blade.apply(spatula_blade_corners())
-    r2 = np.minimum((x + corners[:, 0])**2 + (y + corners[:, 1])**2, WOK.rim_radius**2)
-    return float(np.max(WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - r2) - corners[:, 2]))
-
-
 def _phase_progress(phase: np.ndarray) -> np.ndarray:
     """(T,) 0 -> 1 through each run of equal phase labels."""
     out = np.zeros(len(phase))
@@ -159,31 +156,38 @@ def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Gene
     pitch_rate = np.gradient(left[:, 4], dt)
     progress = _phase_progress(phase)
     alpha, blend = dt / (c.memory + dt), dt / 0.08
-    e, height, roll, targets = 0.0, 0.0, 0.0, []
+    e, height, roll, blades = 0.0, 0.0, 0.0, []
     for t in range(len(left)):
         e += alpha * (vel[t] - e)
         drive = np.tanh(e / c.v0)
-        local = home + np.array([-c.lag_speed * drive, c.sweep * drive * abs(drive), 0.0])
-        if phase[t] == PULL_BACK:  # gather: from the back wall toward the centre
-            local[0] -= c.gather * (1.0 - min_jerk(progress[t]))
-        # turn over: off the bowl and the tip rolled up, and back down, within the tilt; stir, gather: on the bowl
-        stroke = np.sin(np.pi * progress[t]) if phase[t] == TILT else 0.0
+        # stir (b): trail the wok's forward travel, back up the back wall; sideways with the wok's speed either way
+        local = home + np.array([-c.lag_speed * max(drive, 0.0), c.sweep * drive * abs(drive), 0.0])
+        # turn over (c): lifted, tip rolled up, carried forward over the pile by `gather`, set down at the front;
+        # gather (d): back on the bowl, drawn from there toward the centre as the content surges forward
+        if phase[t] == TILT:
+            local[0] += c.gather * min_jerk(progress[t])
+        elif phase[t] == PULL_BACK:
+            local[0] += c.gather * (1.0 - min_jerk(progress[t]))
+        stroke = np.sin(np.pi * progress[t])**2 if phase[t] == TILT else 0.0  # sets down with no speed
         height += blend * (c.lift * stroke - height)
         roll += blend * (c.flip * stroke - roll)
-        blade = Rotation.from_euler("xyz", [roll, c.pitch_stroke * np.tanh(pitch_rate[t] / c.w0), 0.0])
-        local[2] = _resting_height(local[0], local[1], blade) - c.press + height
-        wok_rot = Rotation.from_euler("xyz", left[t, 3:6])
-        world_p = left[t, :3] + wok_rot.apply(local)
-        world_rpy = (wok_rot * blade).as_euler("xyz")
-        targets.append(np.concatenate([world_p, world_rpy]))
-    targets = np.array(targets)
-    # critically damped second-order low-pass (semi-implicit Euler), starting at rest on the first target
-    y, v, out = targets[0].copy(), np.zeros(6), []
-    for target in targets:
+        rpy = np.array([roll, c.pitch_stroke * np.tanh(pitch_rate[t] / c.w0), 0.0])
+        local[2] = blade_resting_height(local[0], local[1], Rotation.from_euler("xyz", rpy)) - c.press + height
+        blades.append(np.concatenate([local, rpy]))
+    # the arm's low-pass acts on the blade's pose in the wok's frame: the cook moves the spatula relative to the
+    # wok in their other hand, so a fast wok does not swing the blade through the bowl (critically damped,
+    # semi-implicit Euler, starting at rest on the first target)
+    y, v, smoothed = blades[0].copy(), np.zeros(6), []
+    for target in blades:
         v += dt * (c.omega**2 * (target - y) - 2 * c.omega * v)
         y = y + dt * v
-        out.append(y.copy())
-    return np.array(out) + (tremor(rng, len(targets), dt) if noise else 0.0)
+        smoothed.append(y.copy())
+    wok_rot = Rotation.from_euler("xyz", left[:, 3:6])
+    blade = np.array(smoothed)
+    world_p = left[:, :3] + wok_rot.apply(blade[:, :3])
+    world_rpy = (wok_rot * Rotation.from_euler("xyz", blade[:, 3:6])).as_euler("xyz")
+    out = np.concatenate([world_p, world_rpy], axis=1)
+    return out + (tremor(rng, len(out), dt) if noise else 0.0)
 
 
 def sample_demo(seed: int, n_cycles: int = 4, dt: float = 0.02) -> Demo:
