@@ -33,11 +33,13 @@ NOTES = {  # what a reader needs beside a table; no figures here, they come from
     "closed_loop": (
         "The recipe from scratch: `stirfry-data generate --root outputs/bench_data --demos 3 --cycles 4 --seed 0 "
         "--workers 2`, then `lerobot-train --policy.type=structured_transformer` on the train split as in the README "
-        "(3000 steps, batch 16), then the command above. ACT was not retrained on these demonstrations: it has no row."),
+        "(3000 steps, batch 16), then the command above. ACT was not retrained on these demonstrations, and the open "
+        "loop and the demo replay were not rerun with this checkpoint: they have no row (their rows of the earlier "
+        "demonstrator are in history, 86d3549)."),
 }
-STALE = {  # benchmarks whose committed file predates the compliant default and the demonstrator's spatula jobs
-    "coordination": "the demonstrator before its spatula stirs, turns over and gathers (before 390fba0)",
-    "demo": "the demonstrator before its spatula stirs, turns over and gathers, and the stiff spatula arm (before 390fba0)",
+STALE = {  # benchmarks whose committed file predates the compliant default or the current demonstrator
+    "coordination": "an earlier demonstrator (before d119b13: the arm's low-pass in the world frame, the forward pull-back stroke)",
+    "demo": "an earlier demonstrator (before 390fba0) and the stiff spatula arm",
     "spill_hazard": "the stiff spatula arm (`pd_ee_pose`, the default before 390fba0)",
 }
 
@@ -386,7 +388,7 @@ def push_sensitivity() -> str:
 
 
 def render() -> str:
-    parts = [HEADER, closed_loop_pooled(), closed_loop("closed_loop", "Closed loop, seed 0 (headline)")]
+    parts = [HEADER, closed_loop_pooled(), closed_loop("closed_loop", "Closed loop, seed 0")]
     for seed in range(1, 5):
         if (RESULTS / f"closed_loop_seed{seed}.json").exists():
             parts.append(closed_loop(f"closed_loop_seed{seed}", f"Closed loop, seed {seed}"))

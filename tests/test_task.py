@@ -409,7 +409,9 @@ def test_compliant_spatula_tracks_in_free_space_and_rests_on_the_wok_with_a_boun
     assert default.unwrapped.control_mode_name == "pd_ee_pose_compliant"
     compliant_force, compliant_height = _press_into_the_bowl(default)
     stiff_force, _ = _press_into_the_bowl(make_env(num_particles=1, control_mode="pd_ee_pose"))
-    assert 1.0 < compliant_force <= 15.0 and compliant_height > -0.003  # rests on the bowl, does not push through
+    # commanded 10 mm below first contact with the bowl's sphere, it rests within 5 mm of it (the bowl's flat 6 cm
+    # facets lie up to ~2.4 mm outside the sphere between their tangent points): it does not push through
+    assert 1.0 < compliant_force <= 15.0 and compliant_height > -0.005
     assert stiff_force > 3 * compliant_force
     softer, _ = _press_into_the_bowl(make_env(num_particles=1, control_mode="pd_ee_pose_compliant", spatula_stiffness=300.0))
     assert softer < compliant_force

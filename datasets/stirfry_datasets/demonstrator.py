@@ -30,8 +30,8 @@ three jobs, one per moving phase, and alternates contact with free motion:
    The filter acts in the wok's frame because the cook moves the spatula relative to the wok in the other
    hand; filtered in the world frame, the wok's 0.9 m/s pull-back would swing the blade ~10 cm through the
    bowl, into the pile and the front wall (the cause of the spill and of 40-60 N impacts).
-7. The strokes stay within what the compliant arm tracks: a faster or larger roll of the long tool (0.35 rad
-   was tried) leaves the arm 3-4 cm behind its target and the blade strikes the bowl as the tilt ends.
+7. The strokes stay within what the compliant arm tracks: rolled 0.35 rad within the tilt, the long tool leaves
+   the arm 3-4 cm behind its target, and the blade strikes the bowl as the tilt ends.
 8. Tremor as for the wok, drawn independently.
 
 The demonstrator's own randomness for the spatula (tremor and ±10 % jitter of the coupling gains) is drawn
