@@ -410,6 +410,7 @@ def headline() -> str:
     follower on the held-out sets."""
     c, lat = load("coordination"), load("follower_latency")
     names = dict(closed_loop="**closed loop (ours)**", closed_loop_clearance="closed loop, spatula 2 cm above (ablation)",
+                 closed_loop_no_band="closed loop, no blade height band (ablation: the follower's pose as it is)",
                  closed_loop_parked="closed loop, spatula parked (ablation: the wok alone)",
                  open_loop="open loop (same policy, no feedback)", act="ACT (stock LeRobot, same dataset)",
                  replay="demo replay")

@@ -131,6 +131,31 @@ def blade_resting_height(x: float, y: float, blade: Rotation) -> float:
     return float(np.max(WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - r2) - corners[:, 2]))
 
 
+def _in_wok_frame(wok: np.ndarray, spatula: np.ndarray) -> tuple[Rotation, np.ndarray, Rotation]:
+    wok_rot = Rotation.from_euler("xyz", wok[3:6])
+    return wok_rot, wok_rot.inv().apply(spatula[:3] - wok[:3]), wok_rot.inv() * Rotation.from_euler("xyz", spatula[3:6])
+
+
+def blade_height_above_bowl(wok: np.ndarray, spatula: np.ndarray) -> float:
+    """How far the spatula pose (6,) sits above the height where its blade first meets the bowl, along the wok's
+    z axis, under the wok pose (6,) (both world frame; below the bowl's surface: negative)."""
+    _, local, turn = _in_wok_frame(wok, spatula)
+    return float(local[2] - blade_resting_height(local[0], local[1], turn))
+
+
+def blade_height_clipped(wok: np.ndarray, spatula: np.ndarray, low: float, high: float) -> np.ndarray:
+    """The spatula pose (6,), world frame, moved along the wok's z axis so that its blade's height above its first
+    contact with the bowl under the wok pose (6,) lies within [low, high]; unchanged where it does. The blade's
+    place and turn in the wok frame are kept."""
+    wok_rot, local, turn = _in_wok_frame(wok, spatula)
+    meet = blade_resting_height(local[0], local[1], turn)
+    z = float(np.clip(local[2], meet + low, meet + high))
+    if z == local[2]:
+        return spatula
+    local[2] = z
+    return np.concatenate([wok[:3] + wok_rot.apply(local), spatula[3:6]])
+
+
 def _beam(name: str, start: np.ndarray, end: np.ndarray, width: float, height: float):
     """A box from `start` to `end` (used for the wok handle and its mounting arm)."""
     d = end - start

@@ -46,6 +46,15 @@ def phases_of_wok_motion(wok: np.ndarray, dt: float, speed: float = 0.03, pitch_
                      [PHASES.index("c"), PHASES.index("b"), PHASES.index("d")], PHASES.index("a"))
 
 
+def phase_progress(phase: np.ndarray) -> np.ndarray:
+    """(T,) 0 -> 1 through each run of equal phase labels."""
+    out = np.zeros(len(phase))
+    starts = np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]])
+    for a, b in zip(starts, np.r_[starts[1:], len(phase)]):
+        out[a:b] = np.arange(1, b - a + 1) / (b - a)
+    return out
+
+
 def press_into_bowl(depth: float = 0.01, steps: int = 150, ramp: int = 60,
                     spot: tuple[float, float] = (0.0, -0.06)) -> tuple[np.ndarray, float]:
     """A still wok and the blade lowered over `ramp` steps (then held) to `depth` below the height where it

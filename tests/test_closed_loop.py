@@ -172,6 +172,47 @@ def test_spatula_clearance_raises_the_commanded_spatula_and_nothing_else():
         tiny_config(spatula_clearance=-0.01)
 
 
+def test_the_commanded_blade_height_is_kept_within_the_demonstrated_band_of_its_phase():
+    """A band of 8 to 4 mm below the bowl in every phase but the tilt (c), where the blade is lifted 1 to 2 cm:
+    a follower commanded 3 cm into the bowl, or 5 cm above it, is moved into the band of each step's phase in
+    the leader's plan; one inside it is left alone; with the band off the follower's pose goes out as it is."""
+    from stirfry_tasks.agents import blade_height_above_bowl
+    from stirfry_tasks.motions import PHASES
+
+    policy, demo = closed_loop_policy()
+    policy.config.feedback = False
+    band = np.tile([-0.008, -0.004], (len(PHASES), 10, 1))
+    band[PHASES.index("c")] = [0.01, 0.02]
+    policy.set_blade_band(band)
+    norm = policy.action_normaliser
+    state = torch.tensor((demo.actions[0] - policy.state_mean.numpy()) / policy.state_std.numpy(), dtype=torch.float32)[None]
+    policy.select_action({"observation.state": state})  # the episode's leader loop and its plan
+    loop = policy.closed_loops[0]
+    steps = range(min(len(demo.actions), len(loop.plan)))
+    phases = np.array([loop.phase_at(t)[0] for t in steps])
+    assert set(phases) == set(range(len(PHASES)))  # every phase is tried
+    spatula = demo.actions[:len(steps), FOLLOWER]
+
+    def commanded(poses: np.ndarray) -> np.ndarray:
+        out = []
+        for t, pose in zip(steps, poses):
+            policy._t = t
+            kept = policy.commanded_spatula(norm.normalise(torch.as_tensor(loop.pose(t))[None], LEADER),
+                                            norm.normalise(torch.as_tensor(pose)[None], FOLLOWER))
+            out.append(norm.unnormalise(kept.double(), FOLLOWER)[0].numpy())
+        return np.array(out)
+
+    heights = lambda poses: np.array([blade_height_above_bowl(loop.pose(t), s) for t, s in zip(steps, poses)])  # noqa: E731
+    for dz, edge in ((-0.03, 0), (0.05, 1)):
+        moved = commanded(spatula + [0, 0, dz, 0, 0, 0])
+        np.testing.assert_allclose(heights(moved), band[phases, 0, edge], atol=1e-6)  # onto the band's edge
+        np.testing.assert_allclose(moved[:, 3:], spatula[:, 3:], atol=1e-9)  # its turn kept
+    inside = commanded(spatula + [0, 0, -0.03, 0, 0, 0])
+    np.testing.assert_allclose(commanded(inside), inside, atol=1e-9)
+    policy.config.blade_band = False
+    assert heights(commanded(spatula + [0, 0, -0.03, 0, 0, 0])).max() < -0.01  # off: into the bowl as commanded
+
+
 def test_closed_loop_without_a_camera_says_how_to_run_open_loop():
     policy, demo = closed_loop_policy()
     with pytest.raises(ValueError, match="feedback=false"):

@@ -50,7 +50,7 @@ from scipy.signal import butter, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
 from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK_REST_POSITION, blade_resting_height
-from stirfry_tasks.motions import DEMO_TEMPO_RANGE, PHASES, CycleShape, connection_points, min_jerk
+from stirfry_tasks.motions import DEMO_TEMPO_RANGE, PHASES, CycleShape, connection_points, min_jerk, phase_progress
 
 TILT, PULL_BACK = PHASES.index("c"), PHASES.index("d")
 
@@ -135,15 +135,6 @@ def periodic_wok_motion(frequency: float, seconds: float, dt: float, static: flo
     return left, phase
 
 
-def _phase_progress(phase: np.ndarray) -> np.ndarray:
-    """(T,) 0 -> 1 through each run of equal phase labels."""
-    out = np.zeros(len(phase))
-    starts = np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]])
-    for a, b in zip(starts, np.r_[starts[1:], len(phase)]):
-        out[a:b] = np.arange(1, b - a + 1) / (b - a)
-    return out
-
-
 def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Generator | None,
              coupling: Coupling = Coupling(), noise: bool = True) -> np.ndarray:
     """(T, 6) spatula poses for a wok trajectory; see the module docstring for the model. `noise=False`: the
@@ -154,7 +145,7 @@ def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Gene
     home = SPATULA_REST_POSITION - WOK_REST_POSITION  # blade position in the wok frame at rest
     vel = np.gradient(left[:, 0], dt)
     pitch_rate = np.gradient(left[:, 4], dt)
-    progress = _phase_progress(phase)
+    progress = phase_progress(phase)
     alpha, blend = dt / (c.memory + dt), dt / 0.08
     e, height, roll, blades = 0.0, 0.0, 0.0, []
     for t in range(len(left)):

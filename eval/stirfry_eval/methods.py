@@ -3,6 +3,8 @@
   closed_loop           the structured_transformer policy with visual feedback (adjusts its push every round),
                         the spatula at the demonstrated height (the checkpoint's `spatula_clearance`, 0 by default)
   closed_loop_clearance the same, the spatula commanded 2 cm above the follower (out of contact: an ablation)
+  closed_loop_no_band   the same, the follower's spatula pose commanded as it is, its height not kept within the
+                        demonstrated band (`blade_band` off: an ablation)
   closed_loop_parked    the same loop with the spatula parked beside the wok (the wok alone: an ablation)
   open_loop             the same checkpoint with feedback off (the demonstrated motion, unadjusted)
   act                   LeRobot's ACT, trained with stock lerobot-train on the same dataset
@@ -27,7 +29,7 @@ class Method:
 
     checkpoint: str
     feedback: bool | None = None
-    overrides: tuple[tuple[str, float], ...] = ()
+    overrides: tuple[tuple[str, float | bool], ...] = ()
     parked_spatula: bool = False
 
 
@@ -35,6 +37,7 @@ CLEARANCE_ABLATION = 0.02  # [m] the spatula_clearance of the closed_loop_cleara
 METHODS = {
     "closed_loop": Method("policy", feedback=True),
     "closed_loop_clearance": Method("policy", feedback=True, overrides=(("spatula_clearance", CLEARANCE_ABLATION),)),
+    "closed_loop_no_band": Method("policy", feedback=True, overrides=(("blade_band", False),)),
     "closed_loop_parked": Method("policy", feedback=True, parked_spatula=True),
     "open_loop": Method("policy", feedback=False),
     "act": Method("act"),

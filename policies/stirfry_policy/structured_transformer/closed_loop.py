@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stirfry_tasks.motions import phase_progress
+
 from ..dmp import CycleAdjustment, StirFryLeader
 from ..feedback import PushController, cycle_windows
 from ..vision import DisplacementTracker
@@ -42,7 +44,7 @@ class LeaderLoop:
         cfg = config
         self.leader, self.start, self.cycles = leader, start, cfg.plan_cycles
         self.schedule = [CycleAdjustment(push=cfg.initial_push if cfg.feedback else 0.0)] * self.cycles
-        self.plan, _, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=start)
+        self.plan, self.phase, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=start)
         self.windows = cycle_windows(self.cycle)
         self.frame_every = max(1, round(1.0 / (self.leader.dt * cfg.feedback_hz)))
         self.seen = np.full(len(self.plan), np.nan)
@@ -59,6 +61,19 @@ class LeaderLoop:
 
     def pose(self, t: int) -> np.ndarray:
         return self.plan[min(t, len(self.plan) - 1)]
+
+    def phase_at(self, t: int) -> tuple[int, float]:
+        """(phase, progress 0 -> 1 through it) of the plan at step t."""
+        t = min(t, len(self.plan) - 1)
+        return int(self.phase[t]), float(self.progress[t])
+
+    @property
+    def phase(self) -> np.ndarray:
+        return self._phase
+
+    @phase.setter
+    def phase(self, phase: np.ndarray) -> None:
+        self._phase, self.progress = phase, phase_progress(phase)
 
     def observe(self, t: int, frame: np.ndarray) -> bool:
         """Measure the frame (every `frame_every` steps) and, at a cycle boundary, run a feedback round.
@@ -89,6 +104,6 @@ class LeaderLoop:
             return False
         first = int(self.cycle[t])  # the cycle starting now
         self.schedule = self.schedule[:first - 1] + [CycleAdjustment(push=push)] * (self.cycles - first + 1)
-        self.plan, _, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=self.start)
+        self.plan, self.phase, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=self.start)
         self.scored_from = first + 1
         return True

@@ -79,6 +79,13 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # is not lifted). 0, the default: the demonstrated height, the blade on the bowl and in the food, held
     # there by the compliant spatula arm. 0.02 is the ablation of a spatula kept out of contact
     spatula_clearance: float = 0.0
+    # the commanded blade's height above the bowl is kept within the band the demonstrations command it in at the
+    # same point of the cycle (learned from the dataset: leader_data.demonstrated_blade_band), the follower giving
+    # its place and turn in the planned wok's frame; the follower's own history is not changed. The follower's
+    # pose is 7-14 mm off the demonstrations', as much as their 6 mm press and 1 cm lift: where it dips into the
+    # bowl the compliant arm presses with its full torque, where it misses the lift the bowl tilts into the
+    # blade, and where it floats it never touches. False: the follower's pose as it is (closed_loop_no_band)
+    blade_band: bool = True
     # optimisation (paper: Adam, 5-epoch linear warm-up then decay; here in optimizer steps)
     optimizer_lr: float = 3e-4
     warmup_steps: int = 100

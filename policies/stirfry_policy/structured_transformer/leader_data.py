@@ -9,10 +9,16 @@ from pathlib import Path
 import numpy as np
 
 from stirfry_datasets.record import read_episodes
+from stirfry_tasks.agents import blade_height_above_bowl
+from stirfry_tasks.motions import PHASES, phase_progress
 
 from ..feedback import cycle_maxima
 from ..vision import measure
-from .features import ACTION, ENV_STATE, IMAGE, LEADER
+from .features import ACTION, ENV_STATE, FOLLOWER, IMAGE, LEADER
+
+BAND_BINS = 10                  # bins of phase progress (0 -> 1 through each phase) of the blade's height band
+BAND_PERCENTILES = (5.0, 95.0)  # the band: these percentiles of the demonstrated heights in a bin (not the
+                                # extremes, which tremor and the arm's lag set)
 
 
 def _chosen_episodes(root: Path, episodes: list[int], train_split_only: bool, demonstrated_only: bool = False) -> list[int]:
@@ -43,11 +49,40 @@ def load_wok_demonstrations(root: Path, train_split_only: bool = True) -> tuple[
             [episodes[e]["phase"][:, 0].astype(int) for e in chosen])
 
 
+def band_bin(progress: np.ndarray) -> np.ndarray:
+    """Bin of the blade's height band for a phase progress in (0, 1]."""
+    return np.minimum((np.asarray(progress) * BAND_BINS).astype(int), BAND_BINS - 1)
+
+
+def demonstrated_blade_band(root: Path, train_split_only: bool = True) -> np.ndarray:
+    """(phases, BAND_BINS, 2) [m]: the band of heights at which the demonstrations command the spatula's blade
+    above where it first meets the bowl under the commanded wok (`stirfry_tasks.agents.blade_resting_height`;
+    negative: pressed into it), per phase and bin of phase progress: the BAND_PERCENTILES of the scale-1
+    training episodes' heights. Pressed on the bowl while stirring (a, b) and gathering (late d), lifted off
+    where the demonstrator turns the food over (late c, early d). (-inf, inf) where a bin holds no step."""
+    episodes = read_episodes(root, (ACTION, "phase"))
+    heights: list[list[float]] = [[] for _ in range(len(PHASES) * BAND_BINS)]
+    for e in _chosen_episodes(root, list(episodes), train_split_only, demonstrated_only=True):
+        actions = episodes[e][ACTION].astype(np.float64)
+        phase = episodes[e]["phase"][:, 0].astype(int)
+        cells = phase * BAND_BINS + band_bin(phase_progress(phase))
+        for cell, wok, spatula in zip(cells, actions[:, LEADER], actions[:, FOLLOWER]):
+            heights[cell].append(blade_height_above_bowl(wok, spatula))
+    band = [np.percentile(h, BAND_PERCENTILES) if h else (-np.inf, np.inf) for h in heights]
+    return np.array(band, dtype=np.float64).reshape(len(PHASES), BAND_BINS, 2)
+
+
 def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = True) -> tuple[float, float]:
-    """(vision target, simulator target): the mean over the demonstrations' cycles of the per-cycle maximum
-    displacement, measured by the vision pipeline on the top-camera video (what the closed loop compares
-    with), and by the simulator's privileged delta (`observation.environment_state` displacement, for reporting and for
-    the env's success threshold)."""
+    """(camera target, simulator target) of the closed loop, from the demonstrations (the train split's
+    scale-1 episodes).
+
+    The simulator target is the mean over the demonstrated cycles of the per-cycle maximum of the privileged
+    delta (`observation.environment_state` displacement): what the env's success compares with. The camera
+    target is the same displacement in the camera's units: the simulator target plus the camera's mean bias
+    against the simulator over every demonstrated frame the vision pipeline measured. The camera's own
+    per-cycle maxima are not used: at the peak the demonstrated blade, held in front through the pull back,
+    hides the front of the content, and those maxima read 0.04-0.06 below the simulator's, while over all
+    frames the camera is unbiased within 0.01 (docs/design.md, "The closed loop's target")."""
     from lerobot.datasets import LeRobotDatasetMetadata
     from lerobot.datasets.video_utils import decode_video_frames
 
@@ -56,7 +91,7 @@ def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = Tru
     if IMAGE not in meta.video_keys:
         raise ValueError(f"{root}: no `{IMAGE}` video; the closed loop learns its target from the top camera "
                          "(record with stirfry-data, or set --policy.feedback=false)")
-    vision, privileged = [], []
+    peaks, bias = [], []
     for e in _chosen_episodes(root, list(episodes), train_split_only, demonstrated_only=True):
         cols = episodes[e]
         cycle = cols["cycle"][:, 0].astype(int)
@@ -67,8 +102,10 @@ def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = Tru
                                      return_uint8=True)
         measured = [measure(f.permute(1, 2, 0).numpy()) for f in frames]
         seen = np.array([np.nan if m is None else m.displacement for m in measured])
-        vision += list(cycle_maxima(seen, cycle).values())
-        privileged += list(cycle_maxima(cols[ENV_STATE][:, 0], cycle).values())
-    if not vision:
+        simulated = cols[ENV_STATE][:, 0].astype(np.float64)
+        bias += list((seen - simulated)[np.isfinite(seen)])
+        peaks += list(cycle_maxima(simulated, cycle).values())
+    if not peaks or not bias:
         raise ValueError(f"{root}: no complete demonstrated cycle in which the vision pipeline saw the wok")
-    return float(np.mean(vision)), float(np.mean(privileged))
+    simulator = float(np.mean(peaks))
+    return simulator + float(np.mean(bias)), simulator

@@ -16,12 +16,16 @@ from torch import Tensor
 
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+from stirfry_tasks.agents import blade_height_clipped
+from stirfry_tasks.motions import PHASES
+
 from ..dmp import StirFryLeader
 from ..normalise import PoseNormaliser
 from .closed_loop import FeedbackRound, LeaderLoop
 from .configuration_structured_transformer import StructuredTransformerConfig
 from .features import ACTION, FOLLOWER, IMAGE, LEADER, POSE_DIM, POSES, STATE
 from .inference import IncrementalFollower
+from .leader_data import BAND_BINS, band_bin
 from .network import StructuredTransformer, follower_loss
 
 
@@ -33,8 +37,8 @@ class DisplacementTarget(NamedTuple):
 
 
 class StructuredTransformerPolicy(PreTrainedPolicy):
-    """`select_action` returns [leader from the DMP plan | follower from the Structured-Transformer, raised by
-    `spatula_clearance`], normalised (LeRobot's post-processor unnormalises). The leader and the displacement
+    """`select_action` returns [leader from the DMP plan | follower from the Structured-Transformer, kept within
+    the demonstrated band of blade heights (`blade_band`) and raised by `spatula_clearance`], normalised (LeRobot's post-processor unnormalises). The leader and the displacement
     target are learned from the training data when the policy is built with `dataset_meta` (lerobot-train:
     `learn_from_dataset`) and kept in buffers, so `from_pretrained` restores them exactly.
 
@@ -59,6 +63,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
                                 action_mean=(POSES,), action_std=(POSES,), state_mean=(POSES,), state_std=(POSES,),
                                 leader_fitted=(1,), displacement_target=(len(DisplacementTarget._fields),)).items():
             self.register_buffer(name, torch.zeros(shape, dtype=torch.float64))
+        # [m] (low, high) per phase and bin of phase progress; (-inf, inf) until learned (`set_blade_band`)
+        band = torch.tensor([-torch.inf, torch.inf], dtype=torch.float64).repeat(len(PHASES), BAND_BINS, 1)
+        self.register_buffer("blade_band", band)
         for key, prefix in ((ACTION, "action"), (STATE, "state")):
             if dataset_stats is not None and key in dataset_stats:
                 for stat in ("mean", "std"):
@@ -72,12 +79,18 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
     def learn_from_dataset(self, root: Path, fps: int, repo_id: str) -> None:
         """Fit the DMP leader to the demonstrations' wok poses, and (with feedback) learn the displacement target
         from their top-camera video. lerobot-train gets here through `dataset_meta`."""
-        from .leader_data import demonstration_targets, load_wok_demonstrations
+        from .leader_data import demonstrated_blade_band, demonstration_targets, load_wok_demonstrations
 
         trajectories, phases = load_wok_demonstrations(root, self.config.train_split_only)
         self.set_leader(StirFryLeader.fit(trajectories, phases, 1.0 / fps, self.config.dmp_basis))
+        self.set_blade_band(demonstrated_blade_band(root, self.config.train_split_only))
         if self.config.feedback:
             self.set_target(*demonstration_targets(root, repo_id, self.config.train_split_only))
+
+    def set_blade_band(self, band: np.ndarray) -> None:
+        """(phases, BAND_BINS, 2) [m] the lowest and highest the commanded blade may sit above its first contact
+        with the bowl, per phase and bin of phase progress."""
+        self.blade_band.copy_(torch.as_tensor(np.asarray(band), dtype=torch.float64))
 
     def set_target(self, camera: float, simulator: float) -> None:
         """The closed loop's target (camera measure) and the same demonstrations' privileged delta."""
@@ -152,9 +165,24 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
             if any([loop.observe(self._t, frame) for loop, frame in zip(self.closed_loops, frames)]):  # every loop observes
                 self._follower.replanned()
         leader = self.planned_leader(self._t, self._t + 1)[:, 0]
-        follower = self._follower.step(leader)
+        follower = self.commanded_spatula(leader, self._follower.step(leader))
         self._t += 1
         return torch.cat([leader, follower + self._lift], -1).to(state.dtype)
+
+    def commanded_spatula(self, leader: Tensor, follower: Tensor) -> Tensor:
+        """(B, 6) normalised: the follower's spatula poses of step `self._t`, each moved into the blade's height
+        band of its env's planned phase and progress, under the leader's wok poses of the step."""
+        if not self.config.blade_band:
+            return follower
+        norm = self.action_normaliser
+        wok = norm.unnormalise(leader.to(torch.float64), LEADER).cpu().numpy()
+        spatula = norm.unnormalise(follower.to(torch.float64), FOLLOWER).cpu().numpy()
+        band = self.blade_band.cpu().numpy()
+        kept = []
+        for loop, w, s in zip(self.closed_loops, wok, spatula):
+            phase, progress = loop.phase_at(self._t)
+            kept.append(blade_height_clipped(w, s, *band[phase, band_bin(progress)]))
+        return norm.normalise(torch.as_tensor(np.stack(kept), device=follower.device), FOLLOWER).to(follower.dtype)
 
     def _start_episode(self, state: Tensor) -> None:
         """At an episode's first step: each env's leader loop starts from its observed wok pose, the follower
