@@ -82,7 +82,7 @@ def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = Tru
     against the simulator over every demonstrated frame the vision pipeline measured. The camera's own
     per-cycle maxima are not used: at the peak the demonstrated blade, held in front through the pull back,
     hides the front of the content, and those maxima read 0.04-0.06 below the simulator's, while over all
-    frames the camera is unbiased within 0.01 (docs/design.md, "The closed loop's target")."""
+    frames the camera is unbiased within 0.01 (docs/design.md, "Closed loop")."""
     from lerobot.datasets import LeRobotDatasetMetadata
     from lerobot.datasets.video_utils import decode_video_frames
 

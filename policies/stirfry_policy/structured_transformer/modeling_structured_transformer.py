@@ -38,8 +38,9 @@ class DisplacementTarget(NamedTuple):
 
 class StructuredTransformerPolicy(PreTrainedPolicy):
     """`select_action` returns [leader from the DMP plan | follower from the Structured-Transformer, kept within
-    the demonstrated band of blade heights (`blade_band`) and raised by `spatula_clearance`], normalised (LeRobot's post-processor unnormalises). The leader and the displacement
-    target are learned from the training data when the policy is built with `dataset_meta` (lerobot-train:
+    the demonstrated band of blade heights (`blade_band`) and raised by `spatula_clearance`], normalised
+    (LeRobot's post-processor unnormalises). The leader, the displacement target and the blade's height band
+    are learned from the training data when the policy is built with `dataset_meta` (lerobot-train:
     `learn_from_dataset`) and kept in buffers, so `from_pretrained` restores them exactly.
 
     During an episode: `closed_loops` holds each env's `LeaderLoop`, and `feedback_rounds(i)` env i's feedback
@@ -77,8 +78,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
 
     # ---- what is learned from the dataset besides the follower
     def learn_from_dataset(self, root: Path, fps: int, repo_id: str) -> None:
-        """Fit the DMP leader to the demonstrations' wok poses, and (with feedback) learn the displacement target
-        from their top-camera video. lerobot-train gets here through `dataset_meta`."""
+        """Fit the DMP leader to the demonstrations' wok poses, learn the blade's height band from their
+        commanded poses and (with feedback) the displacement target from their top-camera video and simulator
+        state. lerobot-train gets here through `dataset_meta`."""
         from .leader_data import demonstrated_blade_band, demonstration_targets, load_wok_demonstrations
 
         trajectories, phases = load_wok_demonstrations(root, self.config.train_split_only)
