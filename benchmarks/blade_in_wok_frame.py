@@ -1,7 +1,7 @@
 """How the commanded blade moves over the bowl: the policy's against the demonstrator's, in the wok's frame.
 
-The trained structured_transformer runs open loop (no simulator: the commanded poses only) on its DMP leader's
-plan at three pushes across the closed loop's range; the demonstrator's noise-free response to the same wok
+The trained structured_transformer runs without a simulator (the commanded poses only) on its DMP leader's plan,
+held at three pushes across the closed loop's range (a blank camera: no feedback round moves it); the demonstrator's noise-free response to the same wok
 plan (`demonstrator.follower(noise=False)`) is the reference. Per phase of the plan: the blade's speed relative
 to the wok (median, 95th percentile, maximum), its height above where it first meets the bowl, and the RMS
 distance between the two blades, with the blade's height band on (the policy's default) and off. A blade that
@@ -23,7 +23,6 @@ from scipy.spatial.transform import Rotation
 from bench_common import save_result
 from stirfry_datasets.demonstrator import follower
 from stirfry_eval.methods import load_policy
-from stirfry_policy.dmp import CycleAdjustment
 from stirfry_tasks.agents import blade_height_above_bowl
 from stirfry_tasks.motions import PHASES, rest_poses
 
@@ -33,18 +32,17 @@ CYCLES = 8
 
 
 def commanded(policy, push: float) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 12) world poses the policy commands open loop on its leader's plan run with `push` (the plan replanned
-    at the first step, as a feedback round would), and the plan's phases."""
+    """(T, 12) world poses the policy commands on its leader's plan held at `push`, and the plan's phases. The
+    closed loop runs with `push` as its first push and a blank camera, so no round changes it."""
+    policy.config.initial_push, policy.config.plan_cycles = push, CYCLES
     policy.reset()
-    policy.config.plan_cycles = CYCLES
     rest = np.concatenate(rest_poses())
-    state = policy.state_normaliser.normalise(torch.as_tensor(rest), slice(None)).float()[None]
-    first = policy.select_action({"observation.state": state})  # t = 0: the static phase, the same at every push
+    batch = {"observation.state": policy.state_normaliser.normalise(torch.as_tensor(rest), slice(None)).float()[None],
+             "observation.images.top": torch.zeros(1, 3, 96, 96)}
+    first = policy.select_action(batch)
     loop = policy.closed_loops[0]
-    loop.schedule = [CycleAdjustment(push=push)] * CYCLES
-    loop.plan, loop.phase, loop.cycle = policy.leader.rollout(CYCLES, loop.schedule, start=loop.start)
-    policy._follower.replanned()
-    actions = [first] + [policy.select_action({"observation.state": state}) for _ in range(len(loop.plan) - 1)]
+    actions = [first] + [policy.select_action(batch) for _ in range(len(loop.plan) - 1)]
+    assert not any(r.changed for r in loop.rounds)
     poses = policy.action_normaliser.unnormalise(torch.cat(actions).double(), slice(None)).numpy()
     return poses, loop.phase
 
@@ -66,7 +64,7 @@ def main() -> None:
     height_stats = dict(p5=lambda x: np.percentile(x, 5), median=np.median, p95=lambda x: np.percentile(x, 95))
     rows = {}
     for band in (True, False):
-        policy, _, _ = load_policy(args.policy, False, (("blade_band", band),))
+        policy, _, _ = load_policy(args.policy, True, (("blade_band", band),))
         for push in PUSHES:
             poses, phase = commanded(policy, push)
             wok, spatula = poses[:, :6], poses[:, 6:]

@@ -404,7 +404,7 @@ def blade_in_wok_frame() -> str:
                   "RMS to the demonstrator a / b / c / d [mm]"], rows)
     return section("Blade over the bowl: the policy against the demonstrator, in the wok's frame",
                    f"python benchmarks/blade_in_wok_frame.py --policy {d['policy']}", d["commit"],
-                   f"Open loop on the leader's plan, {d['cycles']} cycles; the demonstrator's noise-free response to the "
+                   f"The commanded poses only (no simulator), on the leader's plan held at each push, {d['cycles']} cycles; the demonstrator's noise-free response to the "
                    "same plan in brackets.\n\n" + body)
 
 

@@ -196,9 +196,8 @@ def test_the_commanded_blade_height_is_kept_within_the_demonstrated_band_of_its_
     def commanded(poses: np.ndarray) -> np.ndarray:
         out = []
         for t, pose in zip(steps, poses):
-            policy._t = t
             kept = policy.commanded_spatula(norm.normalise(torch.as_tensor(loop.pose(t))[None], LEADER),
-                                            norm.normalise(torch.as_tensor(pose)[None], FOLLOWER))
+                                            norm.normalise(torch.as_tensor(pose)[None], FOLLOWER), t)
             out.append(norm.unnormalise(kept.double(), FOLLOWER)[0].numpy())
         return np.array(out)
 

@@ -167,13 +167,13 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
             if any([loop.observe(self._t, frame) for loop, frame in zip(self.closed_loops, frames)]):  # every loop observes
                 self._follower.replanned()
         leader = self.planned_leader(self._t, self._t + 1)[:, 0]
-        follower = self.commanded_spatula(leader, self._follower.step(leader))
+        follower = self.commanded_spatula(leader, self._follower.step(leader), self._t)
         self._t += 1
         return torch.cat([leader, follower + self._lift], -1).to(state.dtype)
 
-    def commanded_spatula(self, leader: Tensor, follower: Tensor) -> Tensor:
-        """(B, 6) normalised: the follower's spatula poses of step `self._t`, each moved into the blade's height
-        band of its env's planned phase and progress, under the leader's wok poses of the step."""
+    def commanded_spatula(self, leader: Tensor, follower: Tensor, t: int) -> Tensor:
+        """(B, 6) normalised: the follower's spatula poses of step t of the episode, each moved into the blade's
+        height band of its env's planned phase and progress at t, under the leader's wok poses of the step."""
         if not self.config.blade_band:
             return follower
         norm = self.action_normaliser
@@ -182,7 +182,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         band = self.blade_band.cpu().numpy()
         kept = []
         for loop, w, s in zip(self.closed_loops, wok, spatula):
-            phase, progress = loop.phase_at(self._t)
+            phase, progress = loop.phase_at(t)
             kept.append(blade_height_clipped(w, s, *band[phase, band_bin(progress)]))
         return norm.normalise(torch.as_tensor(np.stack(kept), device=follower.device), FOLLOWER).to(follower.dtype)
 
