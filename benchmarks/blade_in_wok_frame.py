@@ -4,11 +4,12 @@ The trained structured_transformer runs without a simulator (the commanded poses
 held at three pushes across the closed loop's range (a blank camera: no feedback round moves it); the demonstrator's noise-free response to the same wok
 plan (`demonstrator.follower(noise=False)`) is the reference. Per phase of the plan: the blade's speed relative
 to the wok (median, 95th percentile, maximum), its height above where it first meets the bowl, and the RMS
-distance between the two blades, with the blade's height band on (the policy's default) and off. A blade that
-moves fast over the bowl while resting on it strikes the bowl's facets: this is where the closed loop's
-spatula-wok force peaks come from (docs/design.md, "Closed loop").
+distance between the two blades, with the blade's height band on (the policy's default) and off, for each
+checkpoint given (a follower in the wok's frame against one in the world frame). A blade that moves fast over
+the bowl while resting on it strikes the bowl's facets: this is where the closed loop's spatula-wok force peaks
+come from (docs/design.md, "Follower").
 Writes benchmarks/results/blade_in_wok_frame.json.
-Usage: python benchmarks/blade_in_wok_frame.py --policy outputs/bench_train_st/checkpoints/last/pretrained_model
+Usage: python benchmarks/blade_in_wok_frame.py --policy outputs/bench_train_st/checkpoints/last/pretrained_model [more]
 """
 
 from __future__ import annotations
@@ -18,13 +19,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 
 from bench_common import save_result
 from stirfry_datasets.demonstrator import follower
 from stirfry_eval.methods import load_policy
 from stirfry_tasks.agents import blade_height_above_bowl
 from stirfry_tasks.motions import PHASES, rest_poses
+from stirfry_tasks.poses import pose_in_frame
 
 RESULTS = Path(__file__).parent / "results" / "blade_in_wok_frame.json"
 PUSHES = (-0.03, 0.0, 0.03)  # [m] the leader's push adjustment: the closed loop's first push, none, a raised one
@@ -47,41 +48,38 @@ def commanded(policy, push: float) -> tuple[np.ndarray, np.ndarray]:
     return poses, loop.phase
 
 
-def in_wok_frame(wok: np.ndarray, spatula: np.ndarray) -> np.ndarray:
-    rot = Rotation.from_euler("xyz", wok[:, 3:6])
-    return rot.inv().apply(spatula[:, :3] - wok[:, :3])
-
-
 def by_phase(values: np.ndarray, phase: np.ndarray, stats) -> dict:
     return {p: {k: round(float(f(values[phase == i])), 4) for k, f in stats.items()} for i, p in enumerate(PHASES)}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--policy", required=True, help="a structured_transformer checkpoint (pretrained_model folder)")
+    parser.add_argument("--policy", required=True, nargs="+",
+                        help="structured_transformer checkpoints (pretrained_model folders)")
     args = parser.parse_args()
     speed_stats = dict(median=np.median, p95=lambda x: np.percentile(x, 95), max=np.max)
     height_stats = dict(p5=lambda x: np.percentile(x, 5), median=np.median, p95=lambda x: np.percentile(x, 95))
     rows = {}
-    for band in (True, False):
-        policy, _, _ = load_policy(args.policy, True, (("blade_band", band),))
+    for path, band in ((path, band) for path in args.policy for band in (True, False)):
+        policy, _, _ = load_policy(path, True, (("blade_band", band),))
         for push in PUSHES:
             poses, phase = commanded(policy, push)
             wok, spatula = poses[:, :6], poses[:, 6:]
             reference = follower(wok, phase, policy.leader.dt, None, noise=False)
-            blade, ref = in_wok_frame(wok, spatula), in_wok_frame(wok, reference)
+            blade, ref = pose_in_frame(wok, spatula)[:, :3], pose_in_frame(wok, reference)[:, :3]
             speed = np.r_[0.0, np.linalg.norm(np.diff(blade, axis=0), axis=1) / policy.leader.dt]
             ref_speed = np.r_[0.0, np.linalg.norm(np.diff(ref, axis=0), axis=1) / policy.leader.dt]
             height = np.array([blade_height_above_bowl(w, s) for w, s in zip(wok, spatula)]) * 1000
             ref_height = np.array([blade_height_above_bowl(w, s) for w, s in zip(wok, reference)]) * 1000
             rms = {p: round(float(1000 * np.sqrt(np.mean(np.sum((blade - ref)[phase == i] ** 2, 1)))), 1)
                    for i, p in enumerate(PHASES)}
-            rows[f"band {'on' if band else 'off'}, push {push:+.2f}"] = dict(
-                blade_band=band, push_m=push, speed_m_s=by_phase(speed, phase, speed_stats),
+            frame = policy.config.follower_frame
+            rows[f"follower in the {frame} frame, band {'on' if band else 'off'}, push {push:+.2f}"] = dict(
+                policy=path, follower_frame=frame, blade_band=band, push_m=push, speed_m_s=by_phase(speed, phase, speed_stats),
                 demonstrator_speed_m_s=by_phase(ref_speed, phase, speed_stats),
                 height_mm=by_phase(height, phase, height_stats), demonstrator_height_mm=by_phase(ref_height, phase, height_stats),
                 rms_to_demonstrator_mm=rms)
-    save_result(RESULTS, dict(policy=args.policy, cycles=CYCLES, pushes=list(PUSHES), rows=rows))
+    save_result(RESULTS, dict(policies=args.policy, cycles=CYCLES, pushes=list(PUSHES), rows=rows))
 
 
 if __name__ == "__main__":

@@ -16,21 +16,22 @@ from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs.pose import Pose
 
 
-def rpy_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
-    """(..., 3) roll, pitch, yaw -> (..., 3, 3) R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = torch.cos(rpy[..., 0]), torch.sin(rpy[..., 0])
-    cp, sp = torch.cos(rpy[..., 1]), torch.sin(rpy[..., 1])
-    cy, sy = torch.cos(rpy[..., 2]), torch.sin(rpy[..., 2])
-    return torch.stack([
-        torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-        torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-        torch.stack([-sp, cp * sr, cp * cr], -1),
-    ], -2)
-
-
 def _library(m):
     """numpy or torch, whichever `m` comes from: the conversions below are written once for both."""
     return torch if torch.is_tensor(m) else np
+
+
+def rpy_to_matrix(rpy):
+    """(..., 3) roll, pitch, yaw (torch or numpy) -> (..., 3, 3) R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    xp = _library(rpy)
+    cr, sr = xp.cos(rpy[..., 0]), xp.sin(rpy[..., 0])
+    cp, sp = xp.cos(rpy[..., 1]), xp.sin(rpy[..., 1])
+    cy, sy = xp.cos(rpy[..., 2]), xp.sin(rpy[..., 2])
+    return xp.stack([
+        xp.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+        xp.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+        xp.stack([-sp, cp * sr, cp * cr], -1),
+    ], -2)
 
 
 def matrix_to_rpy(m):
@@ -49,6 +50,21 @@ def matrix_to_intrinsic_xyz(m):
     b = xp.arcsin(xp.clip(m[..., 0, 2], -1.0, 1.0))
     c = xp.arctan2(-m[..., 0, 1], m[..., 0, 0])
     return xp.stack([a, b, c], -1)
+
+
+def pose_in_frame(frame, pose):
+    """(..., 6) world poses -> the same poses in the frame of the (..., 6) world pose `frame` (torch or numpy):
+    position relative to the frame's origin in its axes, and the roll, pitch, yaw of R_frame^T R_pose."""
+    rot_t = rpy_to_matrix(frame[..., 3:6]).swapaxes(-1, -2)
+    position = (rot_t @ (pose[..., :3] - frame[..., :3])[..., None])[..., 0]
+    return _library(pose).concatenate([position, matrix_to_rpy(rot_t @ rpy_to_matrix(pose[..., 3:6]))], -1)
+
+
+def pose_from_frame(frame, local):
+    """The inverse of pose_in_frame: (..., 6) poses in the frame of the (..., 6) world pose `frame` -> world."""
+    rot = rpy_to_matrix(frame[..., 3:6])
+    position = frame[..., :3] + (rot @ local[..., :3, None])[..., 0]
+    return _library(local).concatenate([position, matrix_to_rpy(rot @ rpy_to_matrix(local[..., 3:6]))], -1)
 
 
 def pose_to_xyzrpy(pose: Pose) -> torch.Tensor:

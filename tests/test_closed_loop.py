@@ -7,6 +7,7 @@ import torch
 from stirfry_policy.dmp import CycleAdjustment, StirFryLeader
 from stirfry_policy.feedback import PushController, cycle_maxima, cycle_windows
 from stirfry_policy.structured_transformer.features import FOLLOWER, LEADER
+from stirfry_policy.structured_transformer.leader_data import Demonstrations, spatula_in_wok_frame_stats
 from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
 from stirfry_datasets.demonstrator import sample_demo
 from test_coordination import DT, tiny_config
@@ -72,6 +73,7 @@ def closed_loop_policy(target=0.4, margin=0.0):
     policy = StructuredTransformerPolicy(tiny_config(plan_cycles=12, target_margin=margin),
                                          dataset_stats={"action": stats, "observation.state": stats})
     policy.set_leader(StirFryLeader.fit([demo.left], [demo.phase], DT))
+    policy.set_wok_frame_stats(*spatula_in_wok_frame_stats(Demonstrations([demo.actions], [demo.phase], [True])))
     policy.set_target(target, target)
     return policy, demo
 
@@ -184,7 +186,6 @@ def test_the_commanded_blade_height_is_kept_within_the_demonstrated_band_of_its_
     band = np.tile([-0.008, -0.004], (len(PHASES), 10, 1))
     band[PHASES.index("c")] = [0.01, 0.02]
     policy.set_blade_band(band)
-    norm = policy.action_normaliser
     state = torch.tensor((demo.actions[0] - policy.state_mean.numpy()) / policy.state_std.numpy(), dtype=torch.float32)[None]
     policy.select_action({"observation.state": state})  # the episode's leader loop and its plan
     loop = policy.closed_loops[0]
@@ -196,9 +197,8 @@ def test_the_commanded_blade_height_is_kept_within_the_demonstrated_band_of_its_
     def commanded(poses: np.ndarray) -> np.ndarray:
         out = []
         for t, pose in zip(steps, poses):
-            kept = policy.commanded_spatula(norm.normalise(torch.as_tensor(loop.pose(t))[None], LEADER),
-                                            norm.normalise(torch.as_tensor(pose)[None], FOLLOWER), t)
-            out.append(norm.unnormalise(kept.double(), FOLLOWER)[0].numpy())
+            kept = policy.commanded_spatula(torch.as_tensor(loop.pose(t))[None], torch.as_tensor(pose)[None], t)
+            out.append(kept[0].numpy())
         return np.array(out)
 
     heights = lambda poses: np.array([blade_height_above_bowl(loop.pose(t), s) for t, s in zip(steps, poses)])  # noqa: E731
@@ -264,3 +264,25 @@ def test_stirfry_eval_scores_an_episode_and_counts_unreached_steps():
     assert summary["spatula_contact_share"] == 0.25 and summary["heat_exposure_cv"] == 0.5
     assert row["spilled_by_side"] == dict(front=1, spatula_side=2, back=0, far_side=0)
     assert summary["spilled_by_side"] == dict(front=2, spatula_side=4, back=0, far_side=0)
+
+
+def test_stirfry_eval_keeps_rows_of_other_methods_only_from_the_same_checkpoint(tmp_path):
+    import json
+
+    from stirfry_eval.methods import checkpoint_fingerprint
+    from stirfry_eval.results import previous_rows
+
+    for name, tag in (("a", b"1"), ("b", b"2")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.json").write_text("{}")
+        (tmp_path / name / "model.safetensors").write_bytes(tag)
+    first, second = checkpoint_fingerprint(tmp_path / "a"), checkpoint_fingerprint(tmp_path / "b")
+    assert first != second and len(first) == 12
+    setup = dict(seed=0, contents=2, policy_sha256=first)
+    path = tmp_path / "closed_loop.json"
+    path.write_text(json.dumps(dict(setup, commit="c0", commands=["stirfry-eval --methods closed_loop_parked"],
+                                    episodes={"closed_loop": [{"success": False}], "closed_loop_parked": [{"success": True}]})))
+    kept, commands = previous_rows(path, setup, ["closed_loop"])
+    assert kept == {"closed_loop_parked": [{"success": True, "from_commit": "c0"}]}
+    assert commands == ["stirfry-eval --methods closed_loop_parked"]
+    assert previous_rows(path, {**setup, "policy_sha256": second}, ["closed_loop"]) == ({}, [])

@@ -10,6 +10,7 @@ from stirfry_policy.metrics import aligned_rmse, ndtw
 from stirfry_policy.soft_dtw import soft_dtw
 from stirfry_policy.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
 from stirfry_policy.structured_transformer.inference import IncrementalFollower
+from stirfry_policy.structured_transformer.leader_data import Demonstrations, spatula_in_wok_frame_stats
 from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
 from stirfry_policy.structured_transformer.network import StructuredTransformer, write_window
 from stirfry_datasets.demonstrator import sample_demo
@@ -247,6 +248,7 @@ def test_training_step_reduces_the_loss_and_rollout_follower_api():
         "action": {"mean": demo.actions.mean(0), "std": demo.actions.std(0)},
         "observation.state": {"mean": demo.actions.mean(0), "std": demo.actions.std(0)}})
     policy.set_leader(StirFryLeader.fit([demo.left], [demo.phase], DT))
+    policy.set_wok_frame_stats(*spatula_in_wok_frame_stats(Demonstrations([demo.actions], [demo.phase], [True])))
     norm = (demo.actions - demo.actions.mean(0)) / demo.actions.std(0)
     starts = np.arange(0, len(norm) - cfg.context - 1, 4)
     batch = torch.tensor(np.stack([norm[s:s + cfg.context + 1] for s in starts]), dtype=torch.float32)
@@ -264,6 +266,43 @@ def test_training_step_reduces_the_loss_and_rollout_follower_api():
     policy.config.feedback = False  # open loop: no camera here (the closed loop has tests/test_closed_loop.py)
     action = policy.select_action({"observation.state": torch.zeros(1, 12)})
     assert action.shape == (1, 12)
+
+
+def test_the_follower_predicts_the_spatula_in_the_woks_frame_and_it_moves_with_the_wok():
+    """pose_in_frame / pose_from_frame match scipy and invert each other; the policy's follower units map the
+    spatula into the wok's frame and back, so one network output under a moved and turned wok is the same
+    spatula carried rigidly with it; with follower_frame="world" it stays put. Without the frame's units, or
+    with an unknown frame, one clear error."""
+    from scipy.spatial.transform import Rotation
+    from stirfry_tasks.poses import pose_from_frame, pose_in_frame
+
+    rng = np.random.default_rng(0)
+    frame, pose = rng.normal(size=(2, 5, 6)) * 0.5
+    local = pose_in_frame(frame, pose)
+    rot = Rotation.from_euler("xyz", frame[:, 3:])
+    np.testing.assert_allclose(local[:, :3], rot.inv().apply(pose[:, :3] - frame[:, :3]), atol=1e-12)
+    np.testing.assert_allclose(local[:, 3:], (rot.inv() * Rotation.from_euler("xyz", pose[:, 3:])).as_euler("xyz"), atol=1e-12)
+    np.testing.assert_allclose(pose_from_frame(frame, local), pose, atol=1e-12)
+    torch.testing.assert_close(pose_in_frame(torch.tensor(frame), torch.tensor(pose)), torch.tensor(local))
+
+    demo = sample_demo(0)
+    stats = {"mean": demo.actions.mean(0), "std": demo.actions.std(0)}
+    policy = StructuredTransformerPolicy(tiny_config(), dataset_stats={"action": stats, "observation.state": stats})
+    with pytest.raises(RuntimeError, match="set_wok_frame_stats"):
+        policy.follower_normaliser
+    policy.set_wok_frame_stats(*spatula_in_wok_frame_stats(Demonstrations([demo.actions], [demo.phase], [True])))
+    wok, spatula = (torch.tensor(demo.actions[100:110, arm]) for arm in (slice(0, 6), slice(6, 12)))
+    units = policy.follower_units(wok, spatula)
+    assert units.abs().max() < 5  # normalised by the frame's own spread
+    torch.testing.assert_close(policy.spatula_pose(wok, units), spatula)
+    moved = wok + torch.tensor([0.05, -0.02, 0.03, 0.1, -0.2, 0.05], dtype=torch.float64)
+    carried = policy.spatula_pose(moved, units)
+    torch.testing.assert_close(pose_in_frame(moved, carried), pose_in_frame(wok, spatula))
+    assert (carried[:, :3] - spatula[:, :3]).norm(dim=-1).min() > 0.02
+    policy.config.follower_frame = "world"
+    torch.testing.assert_close(policy.spatula_pose(moved, policy.follower_units(wok, spatula)), spatula)
+    with pytest.raises(ValueError, match="follower_frame='table'"):
+        tiny_config(follower_frame="table")
 
 
 def test_unwarped_rmse_and_lag_measure_offset_rotation_and_delay():

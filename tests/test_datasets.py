@@ -103,12 +103,10 @@ def test_phases_read_from_the_wok_motion_agree_with_the_demonstrators_labels():
 
 def _in_wok_frame(demo):
     """The spatula's blade position and roll in the wok's frame, per step."""
-    from scipy.spatial.transform import Rotation
+    from stirfry_tasks.poses import pose_in_frame
 
-    wok = Rotation.from_euler("xyz", demo.left[:, 3:])
-    local = wok.inv().apply(demo.right[:, :3] - demo.left[:, :3])
-    roll = (wok.inv() * Rotation.from_euler("xyz", demo.right[:, 3:])).as_euler("xyz")[:, 0]
-    return local, roll
+    local = pose_in_frame(demo.left, demo.right)
+    return local[:, :3], local[:, 3]
 
 
 def test_demonstrators_spatula_stirs_turns_over_and_gathers():

@@ -45,16 +45,19 @@ def trained(dataset, tmp_path_factory):
 
 
 def test_lerobot_train_saves_leader_and_follower_and_from_pretrained_restores_them(trained, dataset):
-    from stirfry_policy.structured_transformer.leader_data import load_wok_demonstrations
+    from stirfry_policy.structured_transformer.leader_data import load_demonstrations, spatula_in_wok_frame_stats
     from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
     from stirfry_policy.dmp import StirFryLeader
 
     policy = StructuredTransformerPolicy.from_pretrained(trained)
     assert policy.leader_fitted.item() == 1.0
-    trajectories, phases = load_wok_demonstrations(dataset)
-    assert len(trajectories) == 2  # the train split only
-    expected = StirFryLeader.fit(trajectories, phases, 1 / 50, n_basis=20)
+    demos = load_demonstrations(dataset)
+    assert len(demos.wok) == 2  # the train split only
+    expected = StirFryLeader.fit(demos.wok, demos.phases, 1 / 50, n_basis=20)
     np.testing.assert_allclose(policy.leader.rollout(1)[0], expected.rollout(1)[0], atol=1e-9)
+    mean, std = spatula_in_wok_frame_stats(demos)  # the follower's units in the wok's frame
+    np.testing.assert_allclose(policy.wok_frame_mean.numpy(), mean)
+    np.testing.assert_allclose(policy.wok_frame_std.numpy(), std)
     from safetensors.torch import load_file
 
     saved = load_file(trained / "model.safetensors")

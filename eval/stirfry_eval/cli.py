@@ -27,7 +27,7 @@ from stirfry_tasks.rollout import one_torch_thread
 from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
 
 from .cases import sample_cases
-from .methods import METHODS, load_policy
+from .methods import METHODS, checkpoint_fingerprint, load_policy
 from .plots import plot_cycles, plot_feedback, save_video
 from .results import previous_rows, print_table, save_json
 from .running import VIDEO_EVERY, RunSettings, run_episode
@@ -135,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         pool.shutdown()
     rows = {m: [score(ep, target, pose_range) for ep in eps] for m, eps in episodes.items()}
     setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
-                 target_displacement=round(target, 4), target_displacement_camera=round(target_camera, 4), tolerance=tol)
+                 target_displacement=round(target, 4), target_displacement_camera=round(target_camera, 4), tolerance=tol,
+                 policy_sha256=checkpoint_fingerprint(args.policy))
     kept, kept_commands = previous_rows(args.results, setup, methods)
     rows = {m: kept.get(m) or rows[m] for m in METHODS if m in kept or m in rows}
     command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -46,6 +47,15 @@ METHODS = {
 
 
 @lru_cache(maxsize=4)
+def checkpoint_fingerprint(path: str | Path) -> str:
+    """The first 12 hex digits of the SHA-256 of a checkpoint's config.json and model.safetensors: which
+    checkpoint a results table was made with, so that rows of two checkpoints are never merged into one."""
+    digest = hashlib.sha256()
+    for name in ("config.json", "model.safetensors"):
+        digest.update((Path(path) / name).read_bytes())
+    return digest.hexdigest()[:12]
+
+
 def load_policy(path: str, feedback: bool | None, overrides: tuple[tuple[str, float], ...] = ()):
     """(policy, preprocessor, postprocessor) from a lerobot-train checkpoint, as lerobot-eval builds them;
     `feedback` (when given) and `overrides`, (config field, value) pairs, override the checkpoint's config."""

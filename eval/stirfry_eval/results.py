@@ -14,7 +14,8 @@ def save_json(obj, path: Path) -> None:
 
 def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> tuple[dict[str, list[dict]], list[str]]:
     """Rows of the methods this run did not evaluate, and the commands that made them, from an earlier
-    results file with the same setup (so `--methods act` adds ACT to a table without rerunning the others)."""
+    results file with the same setup: the same checkpoint (`policy_sha256`), contents and target (so `--methods act`
+    adds ACT to a table without rerunning the others)."""
     if path is None or not path.exists():
         return {}, []
     old = json.loads(path.read_text())

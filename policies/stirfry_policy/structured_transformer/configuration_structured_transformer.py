@@ -15,6 +15,7 @@ from .features import ACTION, POSE_DIM, POSES, STATE
 
 
 TOKEN_LAYOUTS = ("mixed", "per_feature")
+FOLLOWER_FRAMES = ("wok", "world")
 
 
 @PreTrainedConfig.register_subclass("structured_transformer")
@@ -45,6 +46,11 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # per feature up to the graph (block-diagonal maps, one attention head per feature, sparse graph edges;
     # network.py). The comparison: docs/results.md, "Coordination"
     token_layout: str = "mixed"
+    # the frame the follower reads and predicts the spatula in. "wok": its pose relative to the wok's (position
+    # in the wok's axes, turn relative to the wok's), as the demonstrator holds it; then a follower that trails
+    # the wok by a step or two still holds the blade where it was on the bowl. "world": the spatula's world pose,
+    # as the paper; a lag then slides the bowl under the blade at the wok's speed (docs/design.md, "Follower")
+    follower_frame: str = "wok"
     context: int = 64               # window length in control steps (training chunk and inference context)
     # loss
     soft_dtw_gamma: float = 0.1
@@ -109,6 +115,8 @@ class StructuredTransformerConfig(PreTrainedConfig):
             raise ValueError(f"token_layout={self.token_layout!r}: choose one of {', '.join(TOKEN_LAYOUTS)}")
         if self.token_layout == "per_feature" and not self.use_graph:
             raise ValueError("token_layout='per_feature' keeps the features apart until the graph: it needs use_graph=True")
+        if self.follower_frame not in FOLLOWER_FRAMES:
+            raise ValueError(f"follower_frame={self.follower_frame!r}: choose one of {', '.join(FOLLOWER_FRAMES)}")
         if self.context < 2:
             raise ValueError("context must be >= 2 control steps")
         if not 0.0 <= self.spatula_clearance <= 0.1:

@@ -1,9 +1,11 @@
-"""What the policy learns from a stirfry LeRobot dataset besides the follower: the wok demonstrations the DMP
-leader is fitted to, and the displacement target of the closed loop."""
+"""What the policy learns from a stirfry LeRobot dataset besides the follower's weights: the wok demonstrations
+the DMP leader is fitted to, the blade's height band, the follower's units in the wok's frame, and the
+displacement target of the closed loop."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -11,14 +13,17 @@ import numpy as np
 from stirfry_datasets.record import read_episodes
 from stirfry_tasks.agents import blade_height_above_bowl
 from stirfry_tasks.motions import PHASES, phase_progress
+from stirfry_tasks.poses import pose_in_frame
 
 from ..feedback import cycle_maxima
 from ..vision import measure
 from .features import ACTION, ENV_STATE, FOLLOWER, IMAGE, LEADER
 
 BAND_BINS = 10                  # bins of phase progress (0 -> 1 through each phase) of the blade's height band
-BAND_PERCENTILES = (5.0, 95.0)  # the band: these percentiles of the demonstrated heights in a bin (not the
-                                # extremes, which tremor and the arm's lag set)
+# the band: the interquartile range of the demonstrated heights in a bin, the demonstrator's steady press and
+# lift; its tails are tremor and the arm's lag (docs/design.md, "Closed loop": 5-95 % left the blade 1-2 mm
+# shallow in the stir and low in the tilt)
+BAND_PERCENTILES = (25.0, 75.0)
 
 
 def _chosen_episodes(root: Path, episodes: list[int], train_split_only: bool, demonstrated_only: bool = False) -> list[int]:
@@ -37,16 +42,30 @@ def _chosen_episodes(root: Path, episodes: list[int], train_split_only: bool, de
     return chosen
 
 
-def load_wok_demonstrations(root: Path, train_split_only: bool = True) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """([(T, 6) commanded wok poses], [(T,) phases]) per episode (the train split's, when the dataset has one)."""
+@dataclass
+class Demonstrations:
+    """The commanded poses and phase labels of a dataset's episodes (the train split's, when it has one)."""
+
+    actions: list[np.ndarray]  # (T, 12) commanded [wok | spatula] poses, world frame, per episode
+    phases: list[np.ndarray]   # (T,) phase labels
+    demonstrated: list[bool]   # a scale-1 episode (a demonstration itself, not a scaled augmentation)
+
+    @property
+    def wok(self) -> list[np.ndarray]:
+        return [a[:, LEADER] for a in self.actions]
+
+
+def load_demonstrations(root: Path, train_split_only: bool = True) -> Demonstrations:
+    """The dataset's commanded poses and phases, read once for all that is learned from them."""
     try:
         episodes = read_episodes(root, (ACTION, "phase"))
     except ValueError as exc:
         raise ValueError(f"{exc}; structured_transformer fits its DMP leader from phase-labelled demonstrations "
                          "(make them with stirfry-data)") from None
     chosen = _chosen_episodes(root, list(episodes), train_split_only)
-    return ([episodes[e][ACTION][:, LEADER].astype(np.float64) for e in chosen],
-            [episodes[e]["phase"][:, 0].astype(int) for e in chosen])
+    demonstrated = set(_chosen_episodes(root, chosen, train_split_only, demonstrated_only=True))
+    return Demonstrations([episodes[e][ACTION].astype(np.float64) for e in chosen],
+                          [episodes[e]["phase"][:, 0].astype(int) for e in chosen], [e in demonstrated for e in chosen])
 
 
 def band_bin(progress: np.ndarray) -> np.ndarray:
@@ -54,22 +73,28 @@ def band_bin(progress: np.ndarray) -> np.ndarray:
     return np.minimum((np.asarray(progress) * BAND_BINS).astype(int), BAND_BINS - 1)
 
 
-def demonstrated_blade_band(root: Path, train_split_only: bool = True) -> np.ndarray:
+def demonstrated_blade_band(demos: Demonstrations) -> np.ndarray:
     """(phases, BAND_BINS, 2) [m]: the band of heights at which the demonstrations command the spatula's blade
     above where it first meets the bowl under the commanded wok (`stirfry_tasks.agents.blade_resting_height`;
     negative: pressed into it), per phase and bin of phase progress: the BAND_PERCENTILES of the scale-1
-    training episodes' heights. Pressed on the bowl while stirring (a, b) and gathering (late d), lifted off
-    where the demonstrator turns the food over (late c, early d). (-inf, inf) where a bin holds no step."""
-    episodes = read_episodes(root, (ACTION, "phase"))
+    episodes' heights. Pressed on the bowl while stirring (a, b) and gathering (late d), lifted off where the
+    demonstrator turns the food over (late c, early d). (-inf, inf) where a bin holds no step."""
     heights: list[list[float]] = [[] for _ in range(len(PHASES) * BAND_BINS)]
-    for e in _chosen_episodes(root, list(episodes), train_split_only, demonstrated_only=True):
-        actions = episodes[e][ACTION].astype(np.float64)
-        phase = episodes[e]["phase"][:, 0].astype(int)
+    for actions, phase, demonstrated in zip(demos.actions, demos.phases, demos.demonstrated):
+        if not demonstrated:
+            continue
         cells = phase * BAND_BINS + band_bin(phase_progress(phase))
         for cell, wok, spatula in zip(cells, actions[:, LEADER], actions[:, FOLLOWER]):
             heights[cell].append(blade_height_above_bowl(wok, spatula))
     band = [np.percentile(h, BAND_PERCENTILES) if h else (-np.inf, np.inf) for h in heights]
     return np.array(band, dtype=np.float64).reshape(len(PHASES), BAND_BINS, 2)
+
+
+def spatula_in_wok_frame_stats(demos: Demonstrations) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, std), each (6,): the commanded spatula pose in the commanded wok's frame over every step, the
+    follower's units when it predicts in the wok's frame (`follower_frame="wok"`)."""
+    local = np.concatenate([pose_in_frame(a[:, LEADER], a[:, FOLLOWER]) for a in demos.actions])
+    return local.mean(0), local.std(0)
 
 
 def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = True) -> tuple[float, float]:

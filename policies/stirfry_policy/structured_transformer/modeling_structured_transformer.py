@@ -18,6 +18,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 
 from stirfry_tasks.agents import blade_height_clipped
 from stirfry_tasks.motions import PHASES
+from stirfry_tasks.poses import pose_from_frame, pose_in_frame
 
 from ..dmp import StirFryLeader
 from ..normalise import PoseNormaliser
@@ -39,9 +40,11 @@ class DisplacementTarget(NamedTuple):
 class StructuredTransformerPolicy(PreTrainedPolicy):
     """`select_action` returns [leader from the DMP plan | follower from the Structured-Transformer, kept within
     the demonstrated band of blade heights (`blade_band`) and raised by `spatula_clearance`], normalised
-    (LeRobot's post-processor unnormalises). The leader, the displacement target and the blade's height band
-    are learned from the training data when the policy is built with `dataset_meta` (lerobot-train:
-    `learn_from_dataset`) and kept in buffers, so `from_pretrained` restores them exactly.
+    (LeRobot's post-processor unnormalises). The follower reads and predicts the spatula in the wok's frame
+    (`follower_frame`; `follower_units` and `spatula_pose` map it, written once). The leader, the displacement
+    target, the blade's height band and the follower's units in the wok's frame are learned from the training
+    data when the policy is built with `dataset_meta` (lerobot-train: `learn_from_dataset`) and kept in buffers,
+    so `from_pretrained` restores them exactly.
 
     During an episode: `closed_loops` holds each env's `LeaderLoop`, and `feedback_rounds(i)` env i's feedback
     rounds so far."""
@@ -62,7 +65,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         for name, shape in dict(dmp_weights=(3, POSE_DIM, n), dmp_y0=(3, POSE_DIM), dmp_goal=(3, POSE_DIM),
                                 dmp_meta=(len(StirFryLeader.META_FIELDS),), dmp_points=(4, POSE_DIM),
                                 action_mean=(POSES,), action_std=(POSES,), state_mean=(POSES,), state_std=(POSES,),
-                                leader_fitted=(1,), displacement_target=(len(DisplacementTarget._fields),)).items():
+                                leader_fitted=(1,), displacement_target=(len(DisplacementTarget._fields),),
+                                wok_frame_mean=(POSE_DIM,), wok_frame_std=(POSE_DIM,)).items():
             self.register_buffer(name, torch.zeros(shape, dtype=torch.float64))
         # [m] (low, high) per phase and bin of phase progress; (-inf, inf) until learned (`set_blade_band`)
         band = torch.tensor([-torch.inf, torch.inf], dtype=torch.float64).repeat(len(PHASES), BAND_BINS, 1)
@@ -78,14 +82,16 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
 
     # ---- what is learned from the dataset besides the follower
     def learn_from_dataset(self, root: Path, fps: int, repo_id: str) -> None:
-        """Fit the DMP leader to the demonstrations' wok poses, learn the blade's height band from their
-        commanded poses and (with feedback) the displacement target from their top-camera video and simulator
-        state. lerobot-train gets here through `dataset_meta`."""
-        from .leader_data import demonstrated_blade_band, demonstration_targets, load_wok_demonstrations
+        """Fit the DMP leader to the demonstrations' wok poses, learn the blade's height band and the spatula's
+        units in the wok's frame from their commanded poses and (with feedback) the displacement target from
+        their top-camera video and simulator state. lerobot-train gets here through `dataset_meta`."""
+        from .leader_data import (demonstrated_blade_band, demonstration_targets, load_demonstrations,
+                                  spatula_in_wok_frame_stats)
 
-        trajectories, phases = load_wok_demonstrations(root, self.config.train_split_only)
-        self.set_leader(StirFryLeader.fit(trajectories, phases, 1.0 / fps, self.config.dmp_basis))
-        self.set_blade_band(demonstrated_blade_band(root, self.config.train_split_only))
+        demos = load_demonstrations(root, self.config.train_split_only)
+        self.set_leader(StirFryLeader.fit(demos.wok, demos.phases, 1.0 / fps, self.config.dmp_basis))
+        self.set_blade_band(demonstrated_blade_band(demos))
+        self.set_wok_frame_stats(*spatula_in_wok_frame_stats(demos))
         if self.config.feedback:
             self.set_target(*demonstration_targets(root, repo_id, self.config.train_split_only))
 
@@ -93,6 +99,11 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         """(phases, BAND_BINS, 2) [m] the lowest and highest the commanded blade may sit above its first contact
         with the bowl, per phase and bin of phase progress."""
         self.blade_band.copy_(torch.as_tensor(np.asarray(band), dtype=torch.float64))
+
+    def set_wok_frame_stats(self, mean: np.ndarray, std: np.ndarray) -> None:
+        """(6,) mean and std of the spatula pose in the wok's frame: the follower's units (`follower_frame="wok"`)."""
+        self.wok_frame_mean.copy_(torch.as_tensor(np.asarray(mean), dtype=torch.float64))
+        self.wok_frame_std.copy_(torch.as_tensor(np.asarray(std), dtype=torch.float64))
 
     def set_target(self, camera: float, simulator: float) -> None:
         """The closed loop's target (camera measure) and the same demonstrations' privileged delta."""
@@ -129,13 +140,35 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         """`observation.state` as the pre-processor normalised it <-> world poses."""
         return PoseNormaliser.from_stats(self.state_mean, self.state_std)
 
+    @property
+    def follower_normaliser(self) -> PoseNormaliser:
+        """The spatula pose in the follower's frame (`follower_frame`) <-> the network's units (6-D)."""
+        if self.config.follower_frame == "world":
+            return PoseNormaliser.from_stats(self.action_mean[FOLLOWER], self.action_std[FOLLOWER])
+        if not bool((self.wok_frame_std > 0).all()):
+            raise RuntimeError("this structured_transformer predicts the spatula in the wok's frame but has not learned "
+                               "that frame's units: train it with lerobot-train on a stirfry dataset, call "
+                               "set_wok_frame_stats(), or set follower_frame='world'")
+        return PoseNormaliser.from_stats(self.wok_frame_mean, self.wok_frame_std)
+
+    def follower_units(self, wok: Tensor, spatula: Tensor) -> Tensor:
+        """(..., 6) world wok and spatula poses (float64) -> the spatula in the follower network's units."""
+        local = spatula if self.config.follower_frame == "world" else pose_in_frame(wok, spatula)
+        return self.follower_normaliser.normalise(local, slice(None))
+
+    def spatula_pose(self, wok: Tensor, follower: Tensor) -> Tensor:
+        """The inverse of `follower_units`: the network's output under (..., 6) world wok poses (float64) -> world
+        spatula poses."""
+        local = self.follower_normaliser.unnormalise(follower.to(wok.dtype), slice(None))
+        return local if self.config.follower_frame == "world" else pose_from_frame(wok, local)
+
     # ---- LeRobot API
     def get_optim_params(self):
         return self.model.parameters()
 
     def reset(self):
         self.closed_loops: list[LeaderLoop] | None = None  # one per env of the batch, made at the first step
-        self._t, self._follower, self._lift = 0, None, None
+        self._t, self._follower = 0, None
 
     def feedback_rounds(self, env: int = 0) -> list[FeedbackRound]:
         """Env `env`'s feedback rounds in the current episode (empty before the first step and open loop)."""
@@ -146,7 +179,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         if actions.ndim != 3 or actions.shape[-1] != POSES:
             raise ValueError(f"expected action windows (B, {self.config.context + 1}, {POSES}), got {tuple(actions.shape)}")
         cfg = self.config
-        return follower_loss(self.model, actions[:, 1:, LEADER], actions[:, 1:, FOLLOWER], actions[:, 0, FOLLOWER],
+        world = self.action_normaliser.unnormalise(actions.to(torch.float64), slice(None))
+        follower = self.follower_units(world[..., LEADER], world[..., FOLLOWER]).to(actions.dtype)
+        return follower_loss(self.model, actions[:, 1:, LEADER], follower[:, 1:], follower[:, 0],
                              cfg.soft_dtw_gamma, cfg.mse_weight, cfg.teacher_noise)
 
     @torch.no_grad()
@@ -167,24 +202,24 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
             if any([loop.observe(self._t, frame) for loop, frame in zip(self.closed_loops, frames)]):  # every loop observes
                 self._follower.replanned()
         leader = self.planned_leader(self._t, self._t + 1)[:, 0]
-        follower = self.commanded_spatula(leader, self._follower.step(leader), self._t)
+        wok = self.action_normaliser.unnormalise(leader.to(torch.float64), LEADER)
+        spatula = self.commanded_spatula(wok, self.spatula_pose(wok, self._follower.step(leader)), self._t)
+        spatula[:, 2] += self.config.spatula_clearance  # world z; the follower's own history is not lifted
         self._t += 1
-        return torch.cat([leader, follower + self._lift], -1).to(state.dtype)
+        follower = self.action_normaliser.normalise(spatula, FOLLOWER)
+        return torch.cat([leader, follower.to(leader.dtype)], -1).to(state.dtype)
 
-    def commanded_spatula(self, leader: Tensor, follower: Tensor, t: int) -> Tensor:
-        """(B, 6) normalised: the follower's spatula poses of step t of the episode, each moved into the blade's
-        height band of its env's planned phase and progress at t, under the leader's wok poses of the step."""
+    def commanded_spatula(self, wok: Tensor, spatula: Tensor, t: int) -> Tensor:
+        """(B, 6) world spatula poses of step t of the episode, each moved into the blade's height band of its env's
+        planned phase and progress at t, under the (B, 6) world wok poses of the step (a new tensor)."""
         if not self.config.blade_band:
-            return follower
-        norm = self.action_normaliser
-        wok = norm.unnormalise(leader.to(torch.float64), LEADER).cpu().numpy()
-        spatula = norm.unnormalise(follower.to(torch.float64), FOLLOWER).cpu().numpy()
+            return spatula.clone()
         band = self.blade_band.cpu().numpy()
         kept = []
-        for loop, w, s in zip(self.closed_loops, wok, spatula):
+        for loop, w, s in zip(self.closed_loops, wok.cpu().numpy(), spatula.cpu().numpy()):
             phase, progress = loop.phase_at(t)
             kept.append(blade_height_clipped(w, s, *band[phase, band_bin(progress)]))
-        return norm.normalise(torch.as_tensor(np.stack(kept), device=follower.device), FOLLOWER).to(follower.dtype)
+        return torch.as_tensor(np.stack(kept), dtype=spatula.dtype, device=spatula.device)
 
     def _start_episode(self, state: Tensor) -> None:
         """At an episode's first step: each env's leader loop starts from its observed wok pose, the follower
@@ -194,10 +229,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         self.closed_loops = [LeaderLoop(self.leader, self.config, target, o[LEADER].cpu().numpy()) for o in observed]
         dtype = self.model.head.weight.dtype
         self._follower = IncrementalFollower(self.model, plan=self.planned_leader)
-        self._follower.reset(self.action_normaliser.normalise(observed[:, FOLLOWER], FOLLOWER).to(dtype))
-        # spatula_clearance in normalised units (world z), added to every commanded spatula pose of the episode
-        self._lift = torch.zeros(POSE_DIM, dtype=dtype, device=self.action_mean.device)
-        self._lift[2] = self.config.spatula_clearance / self.action_normaliser.std[FOLLOWER][2]
+        self._follower.reset(self.follower_units(observed[:, LEADER], observed[:, FOLLOWER]).to(dtype))
 
     def planned_leader(self, first: int, end: int) -> Tensor:
         """(B, end - first, 6) the leaders' planned wok poses of those steps, normalised as the follower reads them."""
@@ -207,11 +239,10 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
 
     def rollout_follower(self, left_poses: np.ndarray, right_init: np.ndarray) -> np.ndarray:
         """World-frame API: (T, 6) wok poses and the spatula pose before t=0 -> (T, 6) generated spatula poses."""
-        norm = self.action_normaliser
         device, dtype = self.action_mean.device, self.model.head.weight.dtype
-        leader = torch.as_tensor(np.asarray(left_poses), dtype=torch.float64, device=device)
-        follower0 = torch.as_tensor(np.asarray(right_init), dtype=torch.float64, device=device)
+        wok = torch.as_tensor(np.asarray(left_poses), dtype=torch.float64, device=device)
+        spatula0 = torch.as_tensor(np.asarray(right_init), dtype=torch.float64, device=device)
         self.eval()
-        out = self.model.rollout(norm.normalise(leader, LEADER)[None].to(dtype),
-                                 norm.normalise(follower0, FOLLOWER)[None].to(dtype))
-        return norm.unnormalise(out[0].to(torch.float64), FOLLOWER).cpu().numpy()
+        out = self.model.rollout(self.action_normaliser.normalise(wok, LEADER)[None].to(dtype),
+                                 self.follower_units(wok[0], spatula0)[None].to(dtype))
+        return self.spatula_pose(wok, out[0]).cpu().numpy()
