@@ -36,12 +36,16 @@ NOTES = {  # what a reader needs beside a table; no figures here, they come from
     "closed_loop": (
         "The recipe from scratch: `stirfry-data generate --root outputs/bench_data --demos 3 --cycles 4 --seed 0 "
         "--workers 2`, then `lerobot-train --policy.type=structured_transformer` on the train split as in the README "
-        "(3000 steps, batch 16; the follower in the wok's frame, the default), then the command above. ACT was not "
-        "retrained on these demonstrations: it has no row (its row of the earlier demonstrator is in history, 86d3549)."),
+        "(3000 steps, batch 16; the follower in the wok's frame, the default), then the command above. The checkpoint "
+        "is that run's at 289bee3 but for its blade band, which lerobot-train learns from the dataset beside the "
+        "follower and which does not enter the follower's training: the run learned the 5th-95th percentile band, "
+        "and the interquartile band of 289bee3 was learned from the same dataset and written into it. Seeds 0 and 1 "
+        "ran on 289bee3's code before it was committed (their files name 3fd6588). ACT was not retrained on these "
+        "demonstrations: it has no row (its row of the earlier demonstrator is in history, 86d3549)."),
     "closed_loop_world_follower": (
-        "The checkpoint of the previous tables (3fd6588): the same recipe with the follower in the world frame, its "
-        "follower trained at ada2492, its camera target and blade band relearned with the code of a0068f2 and written "
-        "into it, and `follower_frame` set to `world` in its config.json; run with this code on the same contents."),
+        "The checkpoint of the tables before 289bee3: the same recipe with the follower in the world frame (its "
+        "follower trained at ada2492), `follower_frame` set to `world` in its config.json, and the interquartile "
+        "blade band of 289bee3 written into it, so that it differs from the checkpoint above in the follower alone."),
 }
 STALE = {  # benchmarks whose committed file predates the compliant default or the current demonstrator
     "coordination": "an earlier demonstrator (before d119b13: the arm's low-pass in the world frame, the forward pull-back stroke)",
@@ -442,21 +446,44 @@ def headline() -> str:
                  open_loop="open loop (same policy, no feedback)", act="ACT (stock LeRobot, same dataset)",
                  replay="demo replay")
     share = lambda x: "–" if x is None else f"{x:.2f}"  # noqa: E731
-    rows = [[names.get(m, m), ", ".join(map(str, seeds)), f"{s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])})",
-             f"{s['spill_episodes']} of {s['episodes']}", f"{s['final_abs_error']:.3f}", share(s.get("spatula_contact_share")),
-             f"{s['peak_spatula_wok_force_N']:.0f}", share(s.get("mixing_index")), share(s.get("heat_exposure_cv"))]
-            for m, (seeds, s) in pooled_development_sets().items()]
+
+    def row(name: str, seeds: list[int], s: dict) -> list[str]:
+        return [name, ", ".join(map(str, seeds)), f"{s['success_pc']:.0f} % ({ci(s['success_pc_ci95'])})",
+                f"{s['spill_episodes']} of {s['episodes']}", f"{s['final_abs_error']:.3f}",
+                share(s.get("spatula_contact_share")), f"{s['peak_spatula_wok_force_N']:.0f}",
+                share(s.get("mixing_index")), share(s.get("heat_exposure_cv"))]
+
+    rows = [row(names.get(m, m), seeds, s) for m, (seeds, s) in pooled_development_sets().items()]
+    checkpoint = load("closed_loop").get("policy_sha256")
+    for path in sorted(RESULTS.glob("closed_loop_fresh_seed*.json")):  # the fresh sets of the same checkpoint
+        d = load(path.stem)
+        if d.get("policy_sha256") == checkpoint:
+            rows.append(row("closed loop (ours), fresh test set", [d["seed"]], d["methods"]["closed_loop"]))
+    if (RESULTS / "closed_loop_world_follower.json").exists():  # the follower's frame: another checkpoint's set
+        d = load("closed_loop_world_follower")
+        rows.append(row("closed loop, follower in the world frame (ablation: the paper's frame)", [d["seed"]],
+                        d["methods"]["closed_loop"]))
     loop = table(["method", "content seeds", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|",
                   "spatula–wok contact share", "peak spatula–wok force [N]", "mixing index (Lacey)", "heat exposure CV"], rows)
-    follower = follower_line(c) + f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads."
+    follower = follower_line(c) + blade_line() + f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads."
     return loop + "\n\n" + follower + "\n"
+
+
+def blade_line() -> str:
+    """The policy's commanded blade on its leader's plan (the plain push, band on), per follower frame."""
+    rows = [r for r in load("blade_in_wok_frame")["rows"].values()
+            if "follower_frame" in r and r["blade_band"] and r["push_m"] == 0.0]
+    parts = [f"in the {r['follower_frame']} frame {max(r['rms_to_demonstrator_mm'].values()):.1f} mm RMS to the "
+             f"demonstrator's blade at worst over the phases, {max(v['max'] for v in r['speed_m_s'].values()):.2f} m/s "
+             "at most over the bowl" for r in rows]
+    return (" The policy's follower on its leader's plan (\"Blade over the bowl\"): " + "; ".join(parts) + ".") if parts else ""
 
 
 def follower_line(c: dict) -> str:
     """The follower on demonstrations it never saw and on adjusted wok motions, against the best baseline."""
     held, adjusted = c["test_sets"]["held_out"], c["test_sets"]["adjusted_leader"]
     st, hst, r = adjusted["models"]["structured_transformer"], held["models"]["structured_transformer"], adjusted["models"]["relative_frame_ridge"]
-    return (f"Follower on held-out demonstrations: Structured-Transformer nDTW {hst['ndtw']:.4f} against the "
+    return (f"Follower in the world frame, as the paper's (`benchmarks/coordination.py`), on held-out demonstrations: Structured-Transformer nDTW {hst['ndtw']:.4f} against the "
             f"demonstrator's floor {held['floor']['ndtw']:.4f}; relative-frame ridge "
             f"({c['training']['held_out']['models']['relative_frame_ridge']['params']} parameters) "
             f"{held['models']['relative_frame_ridge']['ndtw']:.4f}. On wok motions adjusted across the closed loop's range, "

@@ -24,7 +24,8 @@ class StructuredTransformerConfig(PreTrainedConfig):
     """Leader (wok, left arm): three DMPs per cycle fitted from the training episodes' commanded wok poses and
     phase labels when the policy is built by lerobot-train (stored in buffers, restored by from_pretrained).
     Follower (spatula, right arm): the Structured-Transformer, trained on windows of `context` commanded
-    poses with teacher forcing and a soft-DTW loss; at run time it is auto-regressive and incremental.
+    poses with teacher forcing and a soft-DTW loss, the spatula in the wok's frame (`follower_frame`); at run
+    time it is auto-regressive and incremental.
 
     Closed loop (`feedback`): the top camera (`observation.images.top`) is measured at `feedback_hz`; after each
     cycle its maximum displacement is compared with the target learned from the demonstrations' video and the
