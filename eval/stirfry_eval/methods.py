@@ -46,7 +46,6 @@ METHODS = {
 }
 
 
-@lru_cache(maxsize=4)
 def checkpoint_fingerprint(path: str | Path) -> str:
     """The first 12 hex digits of the SHA-256 of a checkpoint's config.json and model.safetensors: which
     checkpoint a results table was made with, so that rows of two checkpoints are never merged into one."""
@@ -56,6 +55,7 @@ def checkpoint_fingerprint(path: str | Path) -> str:
     return digest.hexdigest()[:12]
 
 
+@lru_cache(maxsize=4)
 def load_policy(path: str, feedback: bool | None, overrides: tuple[tuple[str, float], ...] = ()):
     """(policy, preprocessor, postprocessor) from a lerobot-train checkpoint, as lerobot-eval builds them;
     `feedback` (when given) and `overrides`, (config field, value) pairs, override the checkpoint's config."""
