@@ -148,7 +148,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         if not bool((self.wok_frame_std > 0).all()):
             raise RuntimeError("this structured_transformer predicts the spatula in the wok's frame but has not learned "
                                "that frame's units: train it with lerobot-train on a stirfry dataset, call "
-                               "set_wok_frame_stats(), or set follower_frame='world'")
+                               "set_wok_frame_stats(), or set follower_frame='world' (a checkpoint saved before "
+                               "follower_frame existed predicts in the world frame: set \"follower_frame\": \"world\" "
+                               "in its config.json)")
         return PoseNormaliser.from_stats(self.wok_frame_mean, self.wok_frame_std)
 
     def follower_units(self, wok: Tensor, spatula: Tensor) -> Tensor:
