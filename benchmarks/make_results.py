@@ -40,8 +40,12 @@ NOTES = {  # what a reader needs beside a table; no figures here, they come from
         "is that run's at 289bee3 but for its blade band, which lerobot-train learns from the dataset beside the "
         "follower and which does not enter the follower's training: the run learned the 5th-95th percentile band, "
         "and the interquartile band of 289bee3 was learned from the same dataset and written into it. Seeds 0 and 1 "
-        "ran on 289bee3's code before it was committed (their files name 3fd6588). ACT was not retrained on these "
-        "demonstrations: it has no row (its row of the earlier demonstrator is in history, 86d3549)."),
+        "ran on 289bee3's code before it was committed (their files name 3fd6588). ACT is stock `lerobot-train "
+        "--policy.type=act --policy.pretrained_backbone_weights=null` on the same train split and dataset (3000 steps, "
+        "batch 8, its other settings LeRobot's defaults: it sees the top camera, the tool poses and the privileged "
+        "environment state, δ among it, and acts in chunks of 100 steps), evaluated with `--act` on the same contents. "
+        "3000 steps are 3.7 epochs of the train split and 3 % of LeRobot's default 100 000, the budget of a 2-core CPU "
+        "(101 min): its row is that run's, not ACT at its best."),
     "closed_loop_world_follower": (
         "The checkpoint of the tables before 289bee3: the same recipe with the follower in the world frame (its "
         "follower trained at ada2492), `follower_frame` set to `world` in its config.json, and the interquartile "
