@@ -128,3 +128,44 @@ def box_urdf(boxes: list[Box], indent: str = "    ") -> str:
         if b.collide:
             out.append(f'{indent}<collision name="{b.name}">{origin}{geom}</collision>')
     return "\n".join(out)
+
+
+@dataclass(frozen=True)
+class PlateGeometry:
+    """A dinner plate: a flat base and a low, flared rim (a real plate: 24 cm across, 2 cm high). Plate frame:
+    origin at the centre of the base's underside, on the table, z up."""
+
+    radius: float = 0.12          # outer radius of the rim's top edge [m]
+    base_radius: float = 0.09     # the flat well [m]
+    base_thickness: float = 0.008
+    rim_height: float = 0.02      # the rim's top edge above the table [m]
+    rim_thickness: float = 0.012  # more than a particle's diameter, so nothing tunnels through it
+    segments: int = 32
+
+    @property
+    def rim_slope(self) -> float:
+        """The rim's angle from the horizontal [rad]."""
+        return math.atan2(self.rim_height - self.base_thickness, self.radius - self.base_radius)
+
+    def boxes(self) -> list[Box]:
+        """The well as one flat polygon of boxes and the rim as `segments` tilted boxes, overlapping at the seams."""
+        white = (0.93, 0.93, 0.90, 1.0)
+        # the well: three squares turned by 30 degrees, a 12-gon of inradius base_radius (their corners end under
+        # the rim)
+        side = 2 * self.base_radius
+        boxes = [Box(f"well{k}", (0.0, 0.0, self.base_thickness / 2), (0.0, 0.0, k * math.pi / 6),
+                     (side, side, self.base_thickness), white) for k in range(3)]
+        slope = self.rim_slope
+        run = self.radius - self.base_radius
+        length = math.hypot(run, self.rim_height - self.base_thickness) * 1.1
+        mid_r = self.base_radius + run / 2
+        width = 2 * self.radius * math.tan(math.pi / self.segments) * 1.15
+        for s in range(self.segments):
+            phi = 2 * math.pi * s / self.segments
+            # the box's local x runs up the rim (radially outward and up), local z is the rim's inner normal
+            rot = Rotation.from_euler("yz", [-slope, phi])  # R = Rz(phi) Ry(-slope)
+            centre = (np.array([mid_r * math.cos(phi), mid_r * math.sin(phi), (self.base_thickness + self.rim_height) / 2])
+                      - rot.apply([0.0, 0.0, self.rim_thickness / 2]))
+            boxes.append(Box(f"rim{s}", tuple(centre), tuple(rot.as_euler("xyz")),
+                             (length, width, self.rim_thickness), white))
+        return boxes

@@ -136,3 +136,62 @@ def scripted_stir_fry(n_cycles: int = 3, dt: float = 0.02, speed: float = 1.0, s
     """12-D world-frame actions [left 6 | right 6] for the sanity motion, with phase and cycle labels."""
     left, phase, cycle = wok_trajectory(shape.scaled(speed), n_cycles, dt)
     return np.concatenate([left, follow(left, dt)], axis=1), phase, cycle
+
+
+# ---- serving (WokServe-v1)
+SERVE_PHASES = ("static", "lift", "pour", "scrape", "return")
+WOK_LIP = np.array([0.168, 0.0, -0.004])  # the front lip's middle in the wok frame (rim + half the lip, lip height)
+
+
+@dataclass(frozen=True)
+class ServeShape:
+    """The nominal serve: lift the wok with its front lip over the plate, tilt it front edge down about the lip,
+    hold it tilted while the spatula scrapes, bring it back."""
+
+    lift_height: float = 0.30     # rim centre height once lifted [m]
+    lip_height: float = 0.07      # the lip's height above the plate while pouring [m] (5 cm above its rim)
+    lip_ahead: float = -0.04      # the lip's x relative to the plate centre while pouring [m] (the arm's reach)
+    tilt: float = 1.15            # pitch of the pour, front edge down [rad] (66 deg; the wok arm reaches 1.2)
+    durations: tuple[float, float, float, float] = (1.2, 1.2, 2.4, 1.4)  # lift, pour, scrape, return [s]
+    static: float = 0.4           # at rest before the lift [s]
+
+
+def wok_pose_about_lip(lip: np.ndarray, pitch: float) -> np.ndarray:
+    """(6,) the wok pose whose front lip is at `lip` (world) when pitched by `pitch` (front edge down > 0)."""
+    rot = Rotation.from_euler("xyz", [0.0, pitch, 0.0])
+    return np.concatenate([lip - rot.apply(WOK_LIP), [0.0, pitch, 0.0]])
+
+
+def serve_connection_points(shape: ServeShape, plate: np.ndarray) -> np.ndarray:
+    """(3, 6) wok poses: at rest, lifted with the lip over the plate, tilted about the lip."""
+    rest, _ = rest_poses()
+    lip_over = np.array([plate[0] + shape.lip_ahead, plate[1], shape.lift_height + WOK_LIP[2]])
+    lifted = wok_pose_about_lip(lip_over, 0.0)
+    tilted = wok_pose_about_lip(np.array([lip_over[0], lip_over[1], plate[2] + shape.lip_height]), shape.tilt)
+    return np.stack([rest, lifted, tilted])
+
+
+def serve_wok_trajectory(shape: ServeShape, plate: np.ndarray, dt: float, total: int | None = None):
+    """(left[T, 6], phase[T] index into SERVE_PHASES): static, lift, pour (the tilt turns about the lip, which
+    descends toward the plate), scrape (held tilted), return (the way back), then at rest until `total` steps."""
+    rest, lifted, tilted = serve_connection_points(shape, plate)
+    lip_up = lifted[:3] + WOK_LIP
+    lip_down = tilted[:3] + Rotation.from_euler("xyz", tilted[3:]).apply(WOK_LIP)
+    n_static = int(round(shape.static / dt))
+    poses, phases = [np.repeat(rest[None], n_static, 0)], [np.zeros(n_static, int)]
+    n = [max(2, int(round(d / dt))) for d in shape.durations]
+    s = [min_jerk(np.arange(1, k + 1) / k)[:, None] for k in n]
+    poses.append(rest + s[0] * (lifted - rest))
+    pour = [wok_pose_about_lip(lip_up + u * (lip_down - lip_up), u * shape.tilt) for u in s[1][:, 0]]
+    poses.append(np.array(pour))
+    poses.append(np.repeat(tilted[None], n[2], 0))
+    back = np.concatenate([np.array(pour[::-1]), lifted + s[0] * (rest - lifted)])  # untilt, then down
+    idx = np.linspace(0, len(back) - 1, n[3]).round().astype(int)
+    poses.append(back[idx])
+    for p, k in enumerate(n, start=1):
+        phases.append(np.full(k, p))
+    left, phase = np.concatenate(poses), np.concatenate(phases)
+    if total is not None and total > len(left):
+        left = np.concatenate([left, np.repeat(left[-1:], total - len(left), 0)])
+        phase = np.concatenate([phase, np.full(total - len(phase), SERVE_PHASES.index("return"))])
+    return left, phase

@@ -1,7 +1,7 @@
-"""The one loop that runs StirFry-v1 for every caller: dataset recording, the LeRobot env adapter,
+"""The one loop that runs the suite's tasks (StirFry-v1 by default) for every caller: dataset recording, the LeRobot env adapter,
 `stirfry-eval`, `make demo` and the benchmarks.
 
-`TaskRollout` makes the env, resets it with a seed (and optionally a target), steps it with 12-D world-frame
+`TaskRollout` makes the task's env (`task=`, one of `stirfry_tasks.TASKS`), resets it with a seed (and optionally a target), steps it with 12-D world-frame
 tool poses and reads back one `Observation` and one `StepInfo` per control step, as numpy, for one env. The
 top camera is rendered only at `camera_hz` and held in between (what a 10 Hz camera gives a 50 Hz
 controller); `camera_hz=None` renders none. `run_actions` executes a fixed action sequence with it and keeps
@@ -36,14 +36,18 @@ class StepInfo:
     content_reach: float            # outermost particle's radial distance / rim radius
     spill_count: int                # particles spilled so far
     spatula_wok_force: float        # [N] contact force between spatula and wok over the last physics step
-    cycle: int                      # stir-fry cycle in progress (0: static phase)
-    success: bool
+    cycle: int                      # stir-fry cycle in progress (0: static phase; always 0 in tasks without cycles)
+    success: bool                   # the task's condition holds now (the episode's success: at its last step)
     ik_failed: bool = False         # an arm could not reach its commanded pose and held its posture
     heat_exposure_cv: float = 0.0   # StirFryEnv.cooking_quality, as of the last cycle start: evenness of the pieces' time on the hot wok
     heat_touched_recent: float = 0.0  # share of pieces on the wok within the last 4 cycles
     heat_longest_contact_s: float = 0.0  # longest unbroken stay of a piece on the wok (burn risk)
     mixing_index: float = 0.0       # Lacey's index of the pile's two starting halves
     action_clipped: bool = False    # the action was outside the action space and was clipped to it
+    plate_share: float | None = None     # WokServe-v1: particles on the plate
+    plate_share_at_rest: float | None = None  # ... and at rest there
+    residue_share: float | None = None   # ... still in the wok's bowl
+    spilled_share: float | None = None   # ... fallen outside the wok and the plate
     reward: float = 0.0
     terminated: bool = False
     truncated: bool = False
@@ -53,19 +57,23 @@ class StepInfo:
         item = lambda x: x[0].item() if x is not None else None  # noqa: E731  env 0 of the batch
         return cls(displacement=float(item(info["displacement"])), content_reach=float(item(info["content_reach"])),
                    spill_count=int(item(info["spill_count"])), spatula_wok_force=float(item(info["spatula_wok_force"])),
-                   cycle=int(item(info["cycle"])), success=bool(item(info["success"])),
+                   cycle=int(item(info["cycle"])) if "cycle" in info else 0, success=bool(item(info["success"])),
                    ik_failed=bool(item(info["ik_failed"])), action_clipped=bool(item(info["action_clipped"])),
                    **{k: float(item(info[k])) for k in spec.QUALITY_KEYS},
+                   **{k: float(item(info[k])) for k in SERVING_KEYS if k in info},
                    reward=float(item(reward)) if reward is not None else 0.0,
                    terminated=bool(item(terminated)) if terminated is not None else False,
                    truncated=bool(item(truncated)) if truncated is not None else False)
 
 
+SERVING_KEYS = ("plate_share", "plate_share_at_rest", "residue_share", "spilled_share")
+
+
 class TaskRollout:
-    """One StirFry-v1 env (CPU, state observations) stepped by its caller. The env is made on first `reset`,
+    """One env of the suite's task `task` (CPU, state observations) stepped by its caller. The env is made on first `reset`,
     so the object can be built in one process and used in another (LeRobot's forkserver workers)."""
 
-    def __init__(self, *, content: str = "rice", num_particles: int = 200, camera_size: int = spec.CAMERA_SIZE,
+    def __init__(self, *, task: str = "StirFry-v1", content: str = "rice", num_particles: int = 200, camera_size: int = spec.CAMERA_SIZE,
                  camera_hz: int | None = spec.CAMERA_HZ, max_episode_steps: int = spec.EPISODE_LENGTH,
                  render_size: int | None = None, **env_kwargs):
         if camera_hz is not None and not 0 < camera_hz <= spec.CONTROL_FREQ:
@@ -74,6 +82,7 @@ class TaskRollout:
                            max_episode_steps=max_episode_steps, render_backend="cpu", obs_mode="state", **env_kwargs)
         if render_size is not None:  # the human-view camera behind render()
             self.kwargs.update(render_mode="rgb_array", human_render_camera_configs=dict(width=render_size, height=render_size))
+        self.task_id = task
         self.hold = None if camera_hz is None else max(1, round(spec.CONTROL_FREQ / camera_hz))
         self.env = None
         self.steps = 0
@@ -81,14 +90,15 @@ class TaskRollout:
 
     @property
     def task(self):
-        """The StirFry-v1 task itself (`StirFryEnv`), for what the loop does not carry."""
+        """The task's env itself (e.g. `StirFryEnv`), for what the loop does not carry."""
         return self.env.unwrapped
 
     def reset(self, seed: int | None = None, target_displacement: float | None = None) -> tuple[Observation, StepInfo]:
         if self.env is None:
-            import stirfry_tasks  # noqa: F401  registers StirFry-v1 (loads SAPIEN)
+            import stirfry_tasks  # registers the suite's tasks (loads SAPIEN)
 
-            self.env = gym.make("StirFry-v1", **self.kwargs)
+            stirfry_tasks.task_class(self.task_id)  # an unknown task: one error that lists the tasks
+            self.env = gym.make(self.task_id, **self.kwargs)
         options = None if target_displacement is None else {"target_displacement": target_displacement}
         self.env.reset(seed=seed, options=options)
         self.steps = 0
@@ -156,7 +166,8 @@ class RolloutSeries:
 
     @property
     def success(self) -> bool:
-        return any(i.success for i in self.infos)
+        """The episode's success (spec.SUCCESS_RULE): the task's condition at the last step."""
+        return bool(self.infos) and self.infos[-1].success
 
     def metrics(self) -> dict:
         return dict(
@@ -165,7 +176,7 @@ class RolloutSeries:
             cycle_max_displacement=[round(x, 4) for x in self.cycle_maxima],
             max_displacement=round(float(self.series("displacement").max()), 4),
             spilled_particles=int(self.infos[-1].spill_count),
-            max_spatula_wok_force_N=round(float(self.series("spatula_wok_force").max()), 2),
+            peak_spatula_wok_force_N=round(float(self.series("spatula_wok_force").max()), 2),
             success=self.success,
         )
 

@@ -37,10 +37,18 @@ ENV_STATE = "observation.environment_state"
 ENV_STATE_NAMES = ("displacement", "centroid_x", "centroid_y", "centroid_z", "spill_fraction")
 
 # ---- episodes and success
-EPISODE_LENGTH = 650          # control steps: the static phase and 12 cycles, room for several feedback rounds
+# Every task's episode success, one rule: the task's condition holds at the episode's last step (reached and
+# held until the end, as a cook's dish is). `terminated` is only the task's `fail` (the goal became
+# unreachable); the time limit ends an episode. RolloutSeries, stirfry-eval and lerobot-eval all read it so.
+SUCCESS_RULE = "the task's success condition holds at the episode's last control step"
+EPISODE_LENGTH = 650          # StirFry-v1's control steps: the static phase and 12 cycles, room for several feedback rounds
 TARGET_DISPLACEMENT = 0.35    # the env's default target when none is given
 DISPLACEMENT_TOLERANCE = 0.08  # a cycle's peak counts as on target within this
 SUCCESS_CYCLES = 2             # the last this many completed cycles must be on target
+
+# ---- phase labelling of a wok motion (the env's cycle tracker, motions.cycles_of_wok_motion and the importers)
+CYCLE_START = 0.015   # [m] a cycle starts when the wok passes this far forward of its rest position ...
+CYCLE_REARM = 0.0075  # [m] ... having come back within this of it since the last start
 
 # The task's cooking-quality measures beside displacement (StirFryEnv.cooking_quality), as info and results keys.
 QUALITY_KEYS = ("heat_exposure_cv", "heat_touched_recent", "heat_longest_contact_s", "mixing_index")

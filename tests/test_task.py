@@ -8,7 +8,7 @@ from gymnasium.utils.env_checker import check_env
 from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
 from stirfry_tasks.agents import WOK
-from stirfry_tasks.spec import CAMERA_SIZE, CONTROL_FREQ
+from stirfry_tasks.spec import CAMERA_SIZE, CONTROL_FREQ, EPISODE_LENGTH
 from stirfry_tasks.motions import DEMO_TEMPO_RANGE, press_into_bowl, rest_poses, scripted_stir_fry
 
 from conftest import requires_cuda
@@ -67,7 +67,7 @@ def test_max_episode_steps_truncates(make_env):
     rest = np.concatenate(rest_poses())
     truncated = [bool(env.step(rest)[3]) for _ in range(3)]
     assert truncated == [False, False, True]
-    assert gym.spec("StirFry-v1").max_episode_steps == 500
+    assert gym.spec("StirFry-v1").max_episode_steps == EPISODE_LENGTH  # the task file's episode length
 
 
 def test_same_seed_same_first_50_observations_and_different_seeds_differ(make_env):
@@ -449,3 +449,22 @@ def test_cooking_quality_separates_a_resting_pile_from_a_monolayer_and_from_the_
     assert layer.heat_longest_contact_s == pytest.approx(100 / CONTROL_FREQ, abs=0.03)  # never lifted: burn risk
     assert pile.heat_exposure_cv > 0.5 and pile.heat_touched_recent < 0.8
     assert stirred.mixing_index > pile.mixing_index + 0.1 and stirred.spill_count == 0
+
+
+# SHA-256 of tests/data/stirfry_fingerprint.py's rollouts at 58aa540, before the wok scene was split out of
+# StirFry-v1 (WokSceneEnv): the split must leave every step bit-identical, and so every committed table valid.
+STIRFRY_FINGERPRINTS = {
+    ("rice", 3): "172 3 True 0 e600128af399e7ae9983434b433dd9f1f0992eb0a4275b0f81970af2305d879d",
+    ("sauce", 3): "172 3 False 0 6a339069e8f018634bf2ac8e65d94568526b02bd5bfa571e53973aca72b8f0c3",
+}
+
+
+@pytest.mark.parametrize("content, seed", list(STIRFRY_FINGERPRINTS))
+def test_stirfry_rollout_is_bit_identical_to_the_one_before_the_shared_wok_scene(content, seed):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).parent / "data" / "stirfry_fingerprint.py"
+    out = subprocess.run([sys.executable, str(script), content, str(seed)], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == STIRFRY_FINGERPRINTS[content, seed]

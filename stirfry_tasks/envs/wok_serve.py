@@ -1,0 +1,155 @@
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import sapien
+import torch
+
+from mani_skill.utils.registration import register_env
+
+from ..agents import WOK
+from ..geometry import PlateGeometry
+from .wok_scene import WokSceneEnv
+
+PLATE = PlateGeometry()
+# The plate's centre on the table: in front of the wok, under the lip of the wok tilted forward over it. Both arms
+# reach it: 0.72 m from either arm's base (a Panda reaches 0.855 m).
+PLATE_POSITION = np.array([0.66, 0.0, 0.0])
+SERVE_EPISODE_LENGTH = 450   # control steps (9 s): lift, pour, three scrapes, return, and the content at rest
+SERVED_SHARE = 0.95          # success: at least this share of the particles at rest on the plate ...
+SPILL_LIMIT = 0.02           # ... and at most this share anywhere outside the wok and the plate
+AT_REST_SPEED = 0.05         # [m/s] a particle slower than this is at rest
+
+
+@register_env("WokServe-v1", max_episode_steps=SERVE_EPISODE_LENGTH)
+class WokServeEnv(WokSceneEnv):
+    """
+    **Task Description:**
+    Serve the stir-fry onto a plate. The scene is StirFry-v1's (`WokSceneEnv`: the wok arm on the left, the
+    spatula arm on the right, 12-D world-frame tool poses, the compliant spatula arm, sim 100 Hz, control 50 Hz)
+    with a plate on the table in front of the wok: 24 cm across (`PLATE.radius` 0.12 m), a flat well of 9 cm
+    radius and a low flared rim 2 cm high, its centre at `PLATE_POSITION` (0.66, 0, 0) m, 0.72 m from either arm's base: within reach
+    of both (a Panda reaches 0.855 m). The episode starts as StirFry-v1's does, the
+    content at rest in the wok. A serve: the wok is lifted, carried forward and tilted front edge down over the
+    plate, so the content slides out over its lip; the spatula scrapes the bowl toward the lip and pushes out
+    what sticks; the wok returns. Rice and sauce cohere (`stirfry_tasks.content`), so part of a portion sticks
+    to itself and to the bowl (benchmarks/serve_residue.py measures how much the wok alone leaves).
+
+    **Randomizations:**
+    - the content as in StirFry-v1 (type, particle properties, cohesion and viscosity, a jittered pack)
+    - the plate's centre: uniform within +-`plate_jitter` (default 1 cm) of `PLATE_POSITION` in x and y
+
+    **Success Conditions:**
+    - at the episode's last step (the suite's rule, `spec.SUCCESS_RULE`): at least `SERVED_SHARE` (95 %) of
+      the particles lie at rest (slower than 5 cm/s) on the plate, and at most `SPILL_LIMIT` (2 %) have fallen
+      anywhere outside the wok and the plate. `fail` (and `terminated`): more than 2 % spilled.
+
+    `info` adds `plate_share` (particles on the plate), `plate_share_at_rest`, `residue_share` (still in the
+    wok's bowl) and `spilled_share` (fallen onto the table or the floor, counted once and for good) to the
+    scene's contact force and cooking-quality measures (as of the moment most of the content left the wok).
+    Episode length `SERVE_EPISODE_LENGTH` (450 control steps, 9 s).
+    """
+
+    TASK_ID = "WokServe-v1"
+
+    def __init__(self, *args, plate_jitter: float = 0.01, **kwargs):
+        checks = (("plate_jitter", plate_jitter, 0.0 <= plate_jitter <= 0.03, "in [0, 0.03] m (default 0.01)"),)
+        self.plate_jitter = plate_jitter
+        super().__init__(*args, task_checks=checks, **kwargs)
+
+    # ------------------------------------------------------------------ configuration
+    def _load_task_scene(self, options: dict):
+        builder = self.scene.create_actor_builder()
+        material = sapien.pysapien.physx.PhysxMaterial(0.5, 0.5, 0.05)  # glazed ceramic
+        for box in PLATE.boxes():
+            pose = sapien.Pose(box.xyz, _quat(box.rpy))
+            builder.add_box_collision(pose, half_size=[s / 2 for s in box.size], material=material)
+            builder.add_box_visual(pose, half_size=[s / 2 for s in box.size],
+                                   material=sapien.render.RenderMaterial(base_color=list(box.rgba), roughness=0.3))
+        builder.initial_pose = sapien.Pose(PLATE_POSITION)
+        self.plate = builder.build_kinematic(name="plate")
+
+    # ------------------------------------------------------------------ episode
+    def _init_task_state(self, env_idx, options):
+        n = self.num_envs
+        if not hasattr(self, "plate_position") or self.plate_position.shape[0] != n:
+            self.plate_position = torch.as_tensor(np.tile(PLATE_POSITION, (n, 1)), dtype=torch.float32, device=self.device)
+            self.served = torch.zeros(n, dtype=torch.bool, device=self.device)  # most content has left the wok
+        with torch.device(self.device):
+            shift = (torch.rand((len(env_idx), 2)) * 2 - 1) * self.plate_jitter
+        self.plate_position[env_idx] = torch.as_tensor(PLATE_POSITION, dtype=torch.float32, device=self.device)
+        self.plate_position[env_idx, :2] += shift.to(self.device)
+        self.plate.set_pose(sapien.Pose(self.plate_position[0].cpu().numpy()) if not self.gpu_sim_enabled
+                            else _poses(self.plate_position))
+        self.served[env_idx] = False
+
+    # ------------------------------------------------------------------ task state
+    def serving_state(self, state) -> dict[str, torch.Tensor]:
+        """(num_envs, N) where each particle is: on the plate, at rest, in the wok's bowl."""
+        r = self.content_params.radius
+        world = self.particles.positions().to(self.device)
+        on_plate_xy = (world[..., :2] - self.plate_position[:, None, :2]).norm(dim=-1) < PLATE.radius
+        height = world[..., 2] - self.plate_position[:, None, 2]
+        on_plate = on_plate_xy & (height > -0.005) & (height < PLATE.rim_height + 4 * r)
+        at_rest = self.particles.velocities().to(self.device).norm(dim=-1) < AT_REST_SPEED
+        local = torch.as_tensor(state["local"], device=self.device)
+        above_centre = local[..., 2] - WOK.sphere_centre_z
+        from_centre = (local[..., :2].square().sum(-1) + above_centre.square()).sqrt()
+        in_bowl = (from_centre < WOK.sphere_radius + r) & (local[..., 2] < 3 * r)
+        return dict(on_plate=on_plate, at_rest=at_rest, in_bowl=in_bowl, height=height)
+
+    def _spilled_now(self, state) -> torch.Tensor:
+        """Fallen outside the wok and the plate: off the plate and down at the table's height, or below it."""
+        s = self._serving = self.serving_state(state)
+        r = self.content_params.radius
+        return ~s["on_plate"] & ~s["in_bowl"] & (s["height"] < PLATE.rim_height + 2 * r)
+
+    def _track_task(self, state, fresh, step):
+        residue = self._serving["in_bowl"].float().mean(-1)
+        newly_served = fresh & ~self.served & (residue < 0.5)
+        if newly_served.any():  # the dish's cooking quality: as it was when most of it left the wok
+            self._refresh_quality(newly_served, state)
+        self.served |= newly_served
+
+    def evaluate(self):
+        state = self.content_state()
+        self._serving = self.serving_state(state)
+        self._track(state)
+        info = self.scene_info(state)
+        s = self._serving
+        n = float(self.num_particles)
+        plate_at_rest = (s["on_plate"] & s["at_rest"]).sum(-1) / n
+        spilled = self.spilled.sum(-1) / n
+        return dict(
+            success=(plate_at_rest >= SERVED_SHARE) & (spilled <= SPILL_LIMIT),
+            fail=spilled > SPILL_LIMIT,
+            plate_share=s["on_plate"].sum(-1) / n,
+            plate_share_at_rest=plate_at_rest,
+            residue_share=s["in_bowl"].sum(-1) / n,
+            spilled_share=spilled,
+            plate_position=self.plate_position.clone(),
+            **info,
+        )
+
+    def _get_obs_extra(self, info: dict):
+        return dict(tool_poses=info["tool_poses"], plate_position=info["plate_position"],
+                    residue_share=info["residue_share"][:, None], plate_share=info["plate_share"][:, None])
+
+    def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return info["plate_share_at_rest"] - 5 * info["spilled_share"] - info["residue_share"] + 2 * info["success"].float()
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return self.compute_dense_reward(obs, action, info) / 3
+
+
+def _quat(rpy) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("xyz", rpy).as_quat(scalar_first=True)
+
+
+def _poses(positions: torch.Tensor):
+    from mani_skill.utils.structs.pose import Pose
+
+    return Pose.create_from_pq(p=positions)
