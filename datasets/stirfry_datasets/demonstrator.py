@@ -135,6 +135,17 @@ def periodic_wok_motion(frequency: float, seconds: float, dt: float, static: flo
     return left, phase
 
 
+def arm_lowpass(targets: list[np.ndarray], dt: float, omega: float) -> np.ndarray:
+    """(T, 6) a human arm's low-pass of (T, 6) pose targets: critically damped at natural frequency `omega`,
+    semi-implicit Euler, starting at rest on the first target."""
+    y, v, smoothed = targets[0].copy(), np.zeros(6), []
+    for target in targets:
+        v += dt * (omega**2 * (target - y) - 2 * omega * v)
+        y = y + dt * v
+        smoothed.append(y.copy())
+    return np.array(smoothed)
+
+
 def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Generator | None,
              coupling: Coupling = Coupling(), noise: bool = True) -> np.ndarray:
     """(T, 6) spatula poses for a wok trajectory; see the module docstring for the model. `noise=False`: the
@@ -168,13 +179,8 @@ def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Gene
     # the arm's low-pass acts on the blade's pose in the wok's frame: the cook moves the spatula relative to the
     # wok in their other hand, so a fast wok does not swing the blade through the bowl (critically damped,
     # semi-implicit Euler, starting at rest on the first target)
-    y, v, smoothed = blades[0].copy(), np.zeros(6), []
-    for target in blades:
-        v += dt * (c.omega**2 * (target - y) - 2 * c.omega * v)
-        y = y + dt * v
-        smoothed.append(y.copy())
+    blade = arm_lowpass(blades, dt, c.omega)
     wok_rot = Rotation.from_euler("xyz", left[:, 3:6])
-    blade = np.array(smoothed)
     world_p = left[:, :3] + wok_rot.apply(blade[:, :3])
     world_rpy = (wok_rot * Rotation.from_euler("xyz", blade[:, 3:6])).as_euler("xyz")
     out = np.concatenate([world_p, world_rpy], axis=1)

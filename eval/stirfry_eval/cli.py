@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import shutil
-import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -23,6 +22,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from stirfry_tasks.provenance import commit_stamp
 from stirfry_tasks.rollout import one_torch_thread
 from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
 
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = commit_stamp()
     episodes = {m: [] for m in methods}
     pool = ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"),
                                initializer=one_torch_thread) if args.workers > 1 else None

@@ -194,8 +194,9 @@ def main(argv: list[str] | None = None) -> int:
     summary["minutes"] = round((time.time() - start) / 60, 1)
     save_json(summary, out / "metrics.json")
     if args.results is not None:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent).stdout.strip()
+        from stirfry_tasks.provenance import commit_stamp
+
+        commit = commit_stamp()
         save_json({**summary, "command": "python -m stirfry_eval.demo " + " ".join(argv if argv is not None else sys.argv[1:]),
                    "commit": commit}, args.results)
         for plot in ("test_follower.png", "unseen_follower.png"):  # beside it, for the results document

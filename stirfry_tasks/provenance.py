@@ -1,0 +1,20 @@
+"""The commit stamp every results file carries, defined once: the short hash of HEAD, with "+dirty" when the
+working tree has uncommitted changes to tracked files (a table made so is not the code of the commit it names)."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def commit_stamp(repo: Path = REPO) -> str:
+    """"abc1234", "abc1234+dirty", or "unknown" outside a git checkout."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=repo).stdout.strip()
+
+    head = git("rev-parse", "--short", "HEAD")
+    if not head:
+        return "unknown"
+    return head + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
