@@ -59,6 +59,10 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
 
 
 def load(name: str) -> dict:
+    if name.startswith("closed_loop"):  # stirfry-eval's files: read under the current field names
+        from stirfry_eval.results import read_table
+
+        return read_table(RESULTS / f"{name}.json")
     return json.loads((RESULTS / f"{name}.json").read_text())
 
 
@@ -100,7 +104,7 @@ def closed_loop(name: str, title: str) -> str:
         rows.append([method + (f" (kept from {', '.join(sorted(kept))})" if kept else ""),
                      f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})", f"{s['success_within_3_rounds_pc']} %",
                      s["mean_rounds_to_success"], s["final_abs_error"],
-                     f"{s['spill_episodes']} / {s['spilled_particles']}", spill_sides(s), s["max_spatula_wok_force_N"],
+                     f"{s['spill_episodes']} / {s['spilled_particles']}", spill_sides(s), s["mean_episode_peak_spatula_wok_force_N"],
                      s["coordination_ndtw"], s["vision_mae"], s.get("unreached_steps"), s.get("spatula_contact_share"),
                      contact_by_phase(s), s.get("heat_exposure_cv"), s.get("heat_longest_contact_s"), s.get("mixing_index"),
                      ", ".join(f"{k} {v:.0f} %" for k, v in s["success_pc_by_content"].items())])
@@ -146,7 +150,7 @@ def closed_loop_pooled() -> str:
     rows = [[m, " ".join(map(str, seeds)), s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})",
              f"{s['success_within_3_rounds_pc']} %", s["mean_rounds_to_success"], s["final_abs_error"],
              f"{s['spill_episodes']} / {s['spilled_particles']}", spill_sides(s), s["spatula_contact_share"],
-             contact_by_phase(s), s["peak_spatula_wok_force_N"], s["max_spatula_wok_force_N"],
+             contact_by_phase(s), s["peak_spatula_wok_force_N"], s["mean_episode_peak_spatula_wok_force_N"],
              s.get("heat_exposure_cv"), s.get("heat_touched_recent"), s.get("heat_longest_contact_s"),
              s.get("mixing_index"), s["vision_mae"]] for m, (seeds, s) in pooled.items()]
     body = table(["method", "content seeds", "episodes", "success (95 % CI)", "within ≤ 3 rounds", "rounds to success",

@@ -5,6 +5,8 @@ grains' volume), two rows in the same run:
   demonstrator  the serve demonstrator's commanded motion (stirfry_datasets.serve_demonstrator), wok and spatula
   wok_alone     the same wok motion, the spatula parked beside it (motions.park_spatula): the residue the
                 spatula removes
+  wok_alone_shaken  the wok alone, shaken 2 cm forward and back at 2.5 Hz while held tilted (ServeShape.shake):
+                whether a cook's shake does the spatula's job
 Per episode: the shares of particles on the plate (at rest), left in the wok (residue) and spilled, success
 (WokServe-v1's rule at the last step), peak spatula-wok force and contact share. Rates with 95 % Wilson
 intervals.  Usage: python benchmarks/serve.py [--contents 20 --seeds 0 1 2 --workers 2]
@@ -24,7 +26,8 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_common import save_result  # noqa: E402
 
-METHODS = ("demonstrator", "wok_alone")
+METHODS = ("demonstrator", "wok_alone", "wok_alone_shaken")
+SHAKE = 0.02  # [m] the wok_alone_shaken row's ServeShape.shake
 OUT = Path(__file__).parent / "results" / "serve_demonstrator.json"
 
 
@@ -35,8 +38,8 @@ def run(job) -> dict:
     from stirfry_tasks.spec import CONTROL_FREQ, SPATULA
 
     method, case = job
-    actions = sample_serve_demo(case.seed).actions
-    if method == "wok_alone":
+    actions = sample_serve_demo(case.seed, shake=SHAKE if method == "wok_alone_shaken" else 0.0).actions
+    if method != "demonstrator":
         actions[:, SPATULA] = park_spatula(len(actions), 1 / CONTROL_FREQ)
     force = []
     with TaskRollout(task="WokServe-v1", content=case.material, num_particles=case.particles, camera_hz=None,

@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .agents import SPATULA_REST_POSITION, WOK_REST_POSITION, blade_resting_height
+from .spec import CYCLE_REARM, CYCLE_START
 
 PHASES = ("a", "b", "c", "d")  # static, push forward, rotate/tilt, pull back
 DEMO_TEMPO_RANGE = (0.8, 1.25)  # speed factors the demonstrator draws from; 1.25 is the fastest demo
@@ -149,11 +150,15 @@ class ServeShape:
     hold it tilted while the spatula scrapes, bring it back."""
 
     lift_height: float = 0.30     # rim centre height once lifted [m]
-    lip_height: float = 0.07      # the lip's height above the plate while pouring [m] (5 cm above its rim)
+    lip_height: float = 0.05      # the lip's height above the plate while pouring [m] (3 cm above its rim)
     lip_ahead: float = -0.04      # the lip's x relative to the plate centre while pouring [m] (the arm's reach)
     tilt: float = 1.15            # pitch of the pour, front edge down [rad] (66 deg; the wok arm reaches 1.2)
-    durations: tuple[float, float, float, float] = (1.2, 1.2, 2.4, 1.4)  # lift, pour, scrape, return [s]
+    durations: tuple[float, float, float, float] = (1.2, 1.6, 2.4, 1.4)  # lift, pour, scrape, return [s]
     static: float = 0.4           # at rest before the lift [s]
+    shake: float = 0.0            # while scraping, the wok may be shaken forward and back by this much [m] ...
+    shake_hz: float = 2.5         # ... at this rate: at 66 deg the bowl's front wall meets the lip nearly level
+                                  # (7 deg downhill), where sticky pieces rest, and 2 cm jolts slide them off
+                                  # without the spatula (benchmarks/serve.py, row wok_alone_shaken)
 
 
 def wok_pose_about_lip(lip: np.ndarray, pitch: float) -> np.ndarray:
@@ -173,7 +178,7 @@ def serve_connection_points(shape: ServeShape, plate: np.ndarray) -> np.ndarray:
 
 def serve_wok_trajectory(shape: ServeShape, plate: np.ndarray, dt: float, total: int | None = None):
     """(left[T, 6], phase[T] index into SERVE_PHASES): static, lift, pour (the tilt turns about the lip, which
-    descends toward the plate), scrape (held tilted), return (the way back), then at rest until `total` steps."""
+    descends toward the plate), scrape (held tilted and shaken), return (the way back), then at rest until `total` steps."""
     rest, lifted, tilted = serve_connection_points(shape, plate)
     lip_up = lifted[:3] + WOK_LIP
     lip_down = tilted[:3] + Rotation.from_euler("xyz", tilted[3:]).apply(WOK_LIP)
@@ -184,7 +189,11 @@ def serve_wok_trajectory(shape: ServeShape, plate: np.ndarray, dt: float, total:
     poses.append(rest + s[0] * (lifted - rest))
     pour = [wok_pose_about_lip(lip_up + u * (lip_down - lip_up), u * shape.tilt) for u in s[1][:, 0]]
     poses.append(np.array(pour))
-    poses.append(np.repeat(tilted[None], n[2], 0))
+    held = np.repeat(tilted[None], n[2], 0)
+    t = np.arange(n[2]) * dt
+    window = np.sin(np.pi * np.arange(1, n[2] + 1) / n[2]) ** 2  # the shake fades in and out
+    held[:, 0] += shape.shake * window * np.sin(2 * np.pi * shape.shake_hz * t)
+    poses.append(held)
     back = np.concatenate([np.array(pour[::-1]), lifted + s[0] * (rest - lifted)])  # untilt, then down
     idx = np.linspace(0, len(back) - 1, n[3]).round().astype(int)
     poses.append(back[idx])
@@ -195,3 +204,58 @@ def serve_wok_trajectory(shape: ServeShape, plate: np.ndarray, dt: float, total:
         left = np.concatenate([left, np.repeat(left[-1:], total - len(left), 0)])
         phase = np.concatenate([phase, np.full(total - len(phase), SERVE_PHASES.index("return"))])
     return left, phase
+
+
+def label_stir_fry(left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(phase[T] into PHASES, cycle[T]) of a recorded (T, 6) stir-fry wok motion: cycles by StirFry-v1's own rule
+    (a cycle starts when the wok passes spec.CYCLE_START forward of where it started, having come back within
+    spec.CYCLE_REARM), a until the first; in each cycle b up to the most forward point, c until the strongest
+    tilt after it, d to the next cycle start."""
+    forward = left[:, 0] - left[0, 0]
+    starts, armed = [], True
+    for i, f in enumerate(forward):
+        if armed and f > CYCLE_START:
+            starts.append(i)
+            armed = False
+        elif f < CYCLE_REARM:
+            armed = True
+    phase, cycle = np.zeros(len(left), int), np.zeros(len(left), int)
+    bounds = starts + [len(left)]
+    for k, (s, e) in enumerate(zip(bounds[:-1], bounds[1:]), start=1):
+        cycle[s:e] = k
+        peak = s + int(np.argmax(forward[s:e]))
+        tilt = peak + int(np.argmax(np.abs(left[peak:e, 4])))
+        phase[s:peak], phase[peak:tilt], phase[tilt:e] = 1, 2, 3
+    return phase, cycle
+
+
+def label_serve(left: np.ndarray, rise: float = 0.005, tilt: float = 0.03, held: float = 0.98) -> tuple[np.ndarray, np.ndarray]:
+    """(phase[T] into SERVE_PHASES, cycle[T] = 0) of a recorded (T, 6) serve of the wok: static until it has
+    risen `rise` above where it started, lift until it tilts front edge down (pitch > `tilt`), pour until the
+    pitch reaches `held` of its largest, scrape while it stays there, return after. (The thresholds sit a few
+    times above a human's tremor: 1 mm, 0.3 deg RMS.)"""
+    pitch, up = left[:, 4], left[:, 2] - left[0, 2]
+    phase = np.zeros(len(left), int)
+    lifted = np.flatnonzero(up > rise)
+    if not len(lifted):
+        return phase, np.zeros(len(left), int)
+    tilting = np.flatnonzero(pitch > tilt)
+    top = held * pitch.max()
+    at_top = np.flatnonzero(pitch >= top)
+    t_lift = lifted[0]
+    t_pour = tilting[0] if len(tilting) else len(left)
+    t_scrape = at_top[0] if len(at_top) and pitch.max() > tilt else len(left)
+    t_return = at_top[-1] + 1 if len(at_top) and pitch.max() > tilt else len(left)
+    phase[t_lift:] = SERVE_PHASES.index("lift")
+    phase[t_pour:] = SERVE_PHASES.index("pour")
+    phase[t_scrape:] = SERVE_PHASES.index("scrape")
+    phase[t_return:] = SERVE_PHASES.index("return")
+    return phase, np.zeros(len(left), int)
+
+
+def label_wok_motion(left: np.ndarray, task: str = "StirFry-v1") -> tuple[np.ndarray, np.ndarray]:
+    """The suite's one phase labelling of a recorded wok motion (T, 6), per task: (phase[T], cycle[T])."""
+    labellers = {"StirFry-v1": label_stir_fry, "WokServe-v1": label_serve}
+    if task not in labellers:
+        raise ValueError(f"no phase labelling for task {task!r}; the suite's tasks are {', '.join(labellers)}")
+    return labellers[task](np.asarray(left, dtype=np.float64))

@@ -254,7 +254,7 @@ def test_stirfry_eval_scores_an_episode_and_counts_unreached_steps():
                     spill_exits=exits)
     row = score(ep, target=0.4, pose_range=(np.zeros(6) - 1, np.ones(6)))
     assert row["success"] and row["rounds_to_success"] == 0 and row["unreached_steps"] == 3
-    assert row["spatula_contact_share"] == 0.25 and row["max_spatula_wok_force_N"] == 4.0 and row["mixing_index"] == 0.3
+    assert row["spatula_contact_share"] == 0.25 and row["peak_spatula_wok_force_N"] == 4.0 and row["mixing_index"] == 0.3
     # by phase: no contact at rest, contact in 5 of the push's steps (the smoothing blurs the start by 2 steps)
     assert row["spatula_contact_share_a"] == 0.0 and row["spatula_contact_share_b"] == pytest.approx(5 / 12, abs=0.1)
     assert row["spatula_contact_share_c"] is None and row["spatula_contact_share_d"] is None
@@ -286,3 +286,21 @@ def test_stirfry_eval_keeps_rows_of_other_methods_only_from_the_same_checkpoint(
     assert kept == {"closed_loop_parked": [{"success": True, "from_commit": "c0"}]}
     assert commands == ["stirfry-eval --methods closed_loop_parked"]
     assert previous_rows(path, {**setup, "policy_sha256": second}, ["closed_loop"]) == ({}, [])
+
+
+def test_old_results_files_read_under_the_new_field_names(tmp_path):
+    """A results file written before the rename: an episode's `max_spatula_wok_force_N` is its peak, a summary's
+    the mean of its episodes' peaks; both read under the names that say so, and a new name is never overwritten."""
+    import json
+
+    from stirfry_eval.results import read_table
+
+    old = dict(methods={"closed_loop": {"max_spatula_wok_force_N": 9.6, "peak_spatula_wok_force_N": 11.6}},
+               episodes={"closed_loop": [{"max_spatula_wok_force_N": 11.6}, {"peak_spatula_wok_force_N": 3.0,
+                                                                             "max_spatula_wok_force_N": 99.0}]})
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(old))
+    table = read_table(path)
+    assert table["methods"]["closed_loop"] == {"mean_episode_peak_spatula_wok_force_N": 9.6,
+                                               "peak_spatula_wok_force_N": 11.6}
+    assert table["episodes"]["closed_loop"] == [{"peak_spatula_wok_force_N": 11.6}, {"peak_spatula_wok_force_N": 3.0}]

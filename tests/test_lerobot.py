@@ -95,7 +95,7 @@ def test_stirfry_eval_scores_every_method_and_writes_its_table(trained, dataset,
             # commanded vs achieved: the compliant blade rests on the bowl above a pose commanded into it, and
             # a parked one leaves the demonstrations' range, so only the measure's sanity is checked here
             assert np.isfinite(r["coordination_ndtw"]) and r["coordination_ndtw"] >= 0
-            assert r["max_spatula_wok_force_N"] >= 0
+            assert r["peak_spatula_wok_force_N"] >= 0
             assert r["vision_mae"] is not None and r["vision_mae"] < 0.15
     assert table["episodes"]["open_loop"][0]["feedback_rounds"] == []
     assert all(r["spatula_contact_share"] == 0 for r in table["episodes"]["closed_loop_parked"])

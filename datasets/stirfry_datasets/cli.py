@@ -1,6 +1,6 @@
 """`stirfry-data`: stir-fry demonstrations -> LeRobot v3 datasets.
 
-  stirfry-data generate --root DIR            demonstrator demos x the paper's scales, executed in StirFry-v1
+  stirfry-data generate --root DIR [--task T]  demonstrator demos (StirFry-v1: x the paper's scales) in task T
   stirfry-data import hands FILE... --root DIR   two-hand IMU recordings (CSV / .npy)
   stirfry-data import maniskill FILE.h5 --root DIR   ManiSkill RecordEpisode trajectories of StirFry-v1
   stirfry-data augment --source DIR --root DIR   re-execute a dataset's episodes at the paper's scales
@@ -19,7 +19,7 @@ import numpy as np
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.spec import SPATULA, WOK
 
-from . import demonstrator, importers
+from . import demonstrator, importers, serve_demonstrator
 from .record import EpisodeSpec, read_episodes, read_splits, write_dataset
 
 TRAIN_SCALES = tuple(round(0.5 + 0.1 * i, 2) for i in range(11))  # 0.5 .. 1.5 step 0.1
@@ -38,7 +38,7 @@ def scaled_specs(base: list[EpisodeSpec], splits, contents: list[str]) -> list[E
             out.append(EpisodeSpec(scaled.actions, spec.phase, spec.cycle,
                                    content=contents[(b * len(splits) + k) % len(contents)],
                                    env_seed=spec.env_seed * 1000 + k, scale=scale, split=split,
-                                   source=spec.source, extra=spec.extra))
+                                   source=spec.source, extra=spec.extra, task=spec.task))
     return out
 
 
@@ -81,33 +81,55 @@ def write(args, specs: list[EpisodeSpec], card: str) -> None:
     print(f"wrote {len(specs)} episodes to {root}")
 
 
+def task_arg(value: str) -> str:
+    """A task of the suite (stirfry_tasks.TASKS, read without loading the simulator's scenes)."""
+    from stirfry_tasks import task_class
+
+    try:
+        task_class(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return value
+
+
 def cmd_generate(args) -> None:
+    splits_choice = args.splits or ("paper" if args.task == "StirFry-v1" else "none")
+    if args.task == "WokServe-v1" and splits_choice == "paper":
+        raise ValueError("--splits paper scales each demonstration about its mean pose, which carries a serve's pour "
+                         "off the plate; WokServe-v1 takes --splits none (every demo at scale 1)")
     base = []
     for i in range(args.demos):
-        demo = demonstrator.sample_demo(args.seed + i, n_cycles=args.cycles)
-        base.append(EpisodeSpec(demo.actions, demo.phase, demo.cycle, env_seed=args.seed + i,
+        if args.task == "WokServe-v1":
+            demo, model = serve_demonstrator.sample_serve_demo(args.seed + i), "stirfry_datasets.serve_demonstrator"
+        else:
+            demo, model = demonstrator.sample_demo(args.seed + i, n_cycles=args.cycles), "stirfry_datasets.demonstrator"
+        base.append(EpisodeSpec(demo.actions, demo.phase, demo.cycle, env_seed=args.seed + i, task=args.task,
                                 source="demonstrator", extra=dict(demo_seed=args.seed + i)))
-    splits = PAPER_SPLITS if args.splits == "paper" else [("train", 1.0)]
+    splits = PAPER_SPLITS if splits_choice == "paper" else [("train", 1.0)]
     specs = scaled_specs(base, splits, args.content)
-    card = (f"`stirfry-data generate --demos {args.demos} --cycles {args.cycles} --seed {args.seed} "
-            f"--splits {args.splits}`: the stochastic demonstrator of `stirfry_datasets.demonstrator` (module "
-            "docstring: the wok and spatula models), each demo at every scale of its split.\n")
+    cycles = f" --cycles {args.cycles}" if args.task == "StirFry-v1" else ""
+    card = (f"`stirfry-data generate --task {args.task} --demos {args.demos}{cycles} --seed {args.seed} "
+            f"--splits {splits_choice}`: the stochastic demonstrator of `{model}` (module docstring: the wok and "
+            "spatula models), each demo at every scale of its split.\n")
     write(args, specs, card)
 
 
 def cmd_import(args) -> None:
     if args.kind == "hands":
         mapping = importers.HandMapping(scale=args.scale, rotation_rpy=tuple(args.rotation))
-        base = [importers.hands_to_episode(f, mapping, args.content[0], env_seed=args.seed + i, time_unit=args.time_unit)
-                for i, f in enumerate(args.files)]
+        base = [importers.hands_to_episode(f, mapping, args.content[0], env_seed=args.seed + i, time_unit=args.time_unit,
+                                           task=args.task) for i, f in enumerate(args.files)]
         card = f"Imported from two-hand recordings {[Path(f).name for f in args.files]} with {mapping}.\n"
     else:
         base = []
         for f in args.files:
-            specs, kwargs = importers.maniskill_episodes(f)
+            specs, kwargs = importers.maniskill_episodes(f, args.task)
             base += specs
             args.particles = kwargs.get("num_particles", args.particles)
         card = f"Imported from ManiSkill RecordEpisode files {[Path(f).name for f in args.files]}, re-executed.\n"
+    if args.task == "WokServe-v1" and args.splits == "paper":
+        raise ValueError("--splits paper scales each recording about its mean pose, which carries a serve's pour off "
+                         "the plate; WokServe-v1 takes --splits none")
     specs = scaled_specs(base, PAPER_SPLITS, args.content) if args.splits == "paper" else base
     write(args, specs, card)
 
@@ -151,13 +173,15 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    g = sub.add_parser("generate", help="demonstrator demos at the paper's scales, executed in StirFry-v1")
+    g = sub.add_parser("generate", help="demonstrator demos (StirFry-v1: at the paper's scales), executed in the task")
     add_writer_args(g)
+    g.add_argument("--task", type=task_arg, default="StirFry-v1", help="the suite's task: StirFry-v1 | WokServe-v1")
     g.add_argument("--demos", type=int, default=1, help="base demonstrations (each is executed at every scale)")
     g.add_argument("--cycles", type=int, default=4, help="stir-fry cycles per demonstration")
     g.add_argument("--content", type=contents_arg, default=["rice"], help="rice | vegetables | sauce | a,b | mixed")
-    g.add_argument("--splits", choices=["paper", "none"], default="paper",
-                   help="paper: train 0.5-1.5 step 0.1, val 0.65/0.75, test 0.85; none: scale 1 only")
+    g.add_argument("--splits", choices=["paper", "none"], default=None,
+                   help="paper (StirFry-v1's default): train 0.5-1.5 step 0.1, val 0.65/0.75, test 0.85; none "
+                        "(WokServe-v1's): scale 1 only")
     g.add_argument("--seed", type=int, default=0)
     g.set_defaults(func=cmd_generate)
 
@@ -165,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("kind", choices=["hands", "maniskill"])
     i.add_argument("files", nargs="+", type=Path)
     add_writer_args(i)
+    i.add_argument("--task", type=task_arg, default="StirFry-v1",
+                   help="the suite's task the recordings are executed in and labelled for (StirFry-v1 | WokServe-v1)")
     i.add_argument("--scale", type=float, default=None, help="hands: human->robot scale (default: fitted)")
     i.add_argument("--rotation", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("ROLL", "PITCH", "YAW"),
                    help="hands: recording frame -> world rotation")

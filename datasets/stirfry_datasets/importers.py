@@ -32,7 +32,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 import stirfry_tasks
-from stirfry_tasks.motions import CycleShape, rest_poses
+from stirfry_tasks.motions import CycleShape, label_wok_motion, rest_poses
 from stirfry_tasks.spec import DEFAULT_CONTROL_MODE, WOK
 
 from .record import EpisodeSpec, validate_actions
@@ -225,41 +225,21 @@ def resample(t: np.ndarray, poses: np.ndarray, fps: int) -> np.ndarray:
     return np.concatenate([pos, rot], 1)
 
 
-def label_phases(left: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Phase/cycle labels from the wok's motion: a until it first moves forward; in each cycle b up to the
-    most forward point, c until the strongest tilt after it, d to the next cycle start (the env's rule)."""
-    forward = left[:, 0] - left[0, 0]
-    starts, armed = [], True
-    for i, f in enumerate(forward):
-        if armed and f > stirfry_tasks.StirFryEnv.cycle_start:
-            starts.append(i)
-            armed = False
-        elif f < stirfry_tasks.StirFryEnv.cycle_rearm:
-            armed = True
-    phase, cycle = np.zeros(len(left), int), np.zeros(len(left), int)
-    bounds = starts + [len(left)]
-    for k, (s, e) in enumerate(zip(bounds[:-1], bounds[1:]), start=1):
-        cycle[s:e] = k
-        peak = s + int(np.argmax(forward[s:e]))
-        tilt = peak + int(np.argmax(np.abs(left[peak:e, 4])))
-        phase[s:peak], phase[peak:tilt], phase[tilt:e] = 1, 2, 3
-    return phase, cycle
-
-
 def hands_to_episode(path: Path, mapping: HandMapping, content: str, env_seed: int,
-                     time_unit: str = "s") -> EpisodeSpec:
+                     time_unit: str = "s", task: str = "StirFry-v1") -> EpisodeSpec:
     t, hands = read_hands(path, time_unit)
     mapped = mapping.apply(hands)
     fps = stirfry_tasks.CONTROL_FREQ
     left, right = (resample(t, mapped[h], fps) for h in ("left", "right"))
     actions = np.concatenate([left, right], 1)
     validate_actions(actions, str(path))
-    phase, cycle = label_phases(left, 1.0 / fps)
-    return EpisodeSpec(actions, phase, cycle, content=content, env_seed=env_seed, source=f"hands:{Path(path).name}")
+    phase, cycle = label_wok_motion(left, task)
+    return EpisodeSpec(actions, phase, cycle, content=content, env_seed=env_seed, source=f"hands:{Path(path).name}",
+                       task=task)
 
 
-def maniskill_episodes(h5_path: Path) -> tuple[list[EpisodeSpec], dict]:
-    """(episodes, env kwargs) of a ManiSkill RecordEpisode file pair (.h5 + .json) of StirFry-v1 in its default control mode."""
+def maniskill_episodes(h5_path: Path, task: str = "StirFry-v1") -> tuple[list[EpisodeSpec], dict]:
+    """(episodes, env kwargs) of a ManiSkill RecordEpisode file pair (.h5 + .json) of `task` in its default control mode."""
     import h5py
 
     h5_path = Path(h5_path)
@@ -268,12 +248,13 @@ def maniskill_episodes(h5_path: Path) -> tuple[list[EpisodeSpec], dict]:
         raise FileNotFoundError(f"{meta_path}: RecordEpisode writes a .json beside the .h5; both are needed")
     meta = json.loads(meta_path.read_text())
     env_info = meta.get("env_info", {})
-    if str(env_info.get("env_id")).split(":")[-1] != "StirFry-v1":  # RecordEpisode writes stirfry_tasks:StirFry-v1
-        raise ValueError(f"{meta_path}: env_id is {env_info.get('env_id')!r}, only StirFry-v1 trajectories import")
+    if str(env_info.get("env_id")).split(":")[-1] != task:  # RecordEpisode writes stirfry_tasks:<task>
+        raise ValueError(f"{meta_path}: env_id is {env_info.get('env_id')!r}, not the --task {task}: pass "
+                         f"--task {str(env_info.get('env_id')).split(':')[-1]} if it is one of the suite's tasks")
     kwargs = env_info.get("env_kwargs", {})
     if kwargs.get("control_mode") not in (None, DEFAULT_CONTROL_MODE):  # re-executed in the default mode
         raise ValueError(f"{meta_path}: control_mode {kwargs['control_mode']!r}; the import re-executes the actions in "
-                         f"StirFry-v1's default {DEFAULT_CONTROL_MODE!r}, so record with that one (or leave it unset)")
+                         f"{task}'s default {DEFAULT_CONTROL_MODE!r}, so record with that one (or leave it unset)")
     specs = []
     with h5py.File(h5_path, "r") as f:
         for ep in meta["episodes"]:
@@ -284,7 +265,7 @@ def maniskill_episodes(h5_path: Path) -> tuple[list[EpisodeSpec], dict]:
             validate_actions(actions, f"{h5_path}:{key}")
             seed = ep.get("reset_kwargs", {}).get("seed", ep.get("episode_seed", 0))
             seed = int(np.atleast_1d(seed)[0])
-            phase, cycle = label_phases(actions[:, WOK], 1.0 / stirfry_tasks.CONTROL_FREQ)
+            phase, cycle = label_wok_motion(actions[:, WOK], task)
             specs.append(EpisodeSpec(actions, phase, cycle, content=kwargs.get("content", "rice"), env_seed=seed,
-                                     source=f"maniskill:{h5_path.name}:{key}"))
+                                     source=f"maniskill:{h5_path.name}:{key}", task=task))
     return specs, kwargs

@@ -1,4 +1,4 @@
-"""Execute bimanual trajectories in StirFry-v1 and write them as LeRobot v3 datasets (LeRobot's own API).
+"""Execute bimanual trajectories in a task of the suite (StirFry-v1, WokServe-v1) and write them as LeRobot v3 datasets (LeRobot's own API).
 
 One episode = one trajectory of commanded 12-D tool poses executed from a reset. Each frame t holds the
 observation before action t (achieved tool poses, joint state, top image, content state) and action t.
@@ -33,7 +33,7 @@ from typing import Iterable, Iterator
 import numpy as np
 from tqdm import tqdm
 
-from stirfry_tasks.motions import PHASES
+from stirfry_tasks.motions import PHASES, SERVE_PHASES
 from stirfry_tasks.rollout import TaskRollout, one_torch_thread
 from stirfry_tasks.spec import (ACTION, ARM_OF_TOOL, CONTROL_FREQ, ENV_STATE, ENV_STATE_NAMES, IMAGE, POSE_NAMES, SIM_FREQ, SPATULA,
                                 STATE, WOK)
@@ -71,10 +71,14 @@ class EpisodeSpec:
     split: str = "train"
     source: str = "demonstrator"
     extra: dict = field(default_factory=dict)
+    task: str = "StirFry-v1"     # the suite's task it is executed in (stirfry_tasks.TASKS)
 
     def meta(self) -> dict:
         return dict(content=self.content, env_seed=self.env_seed, scale=self.scale, split=self.split,
-                    source=self.source, frames=len(self.actions), **self.extra)
+                    source=self.source, frames=len(self.actions), task=self.task, **self.extra)
+
+
+TASK_PHASES = {"StirFry-v1": PHASES, "WokServe-v1": SERVE_PHASES}  # what a dataset's `phase` indexes, per task
 
 
 def validate_actions(actions: np.ndarray, where: str) -> None:
@@ -99,8 +103,8 @@ def validate_actions(actions: np.ndarray, where: str) -> None:
 
 
 def execute(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: int) -> Iterator[dict]:
-    """Run one episode in StirFry-v1 and yield LeRobot frames: the observation before action t, and action t."""
-    rollout = TaskRollout(content=spec.content, num_particles=num_particles, camera_size=image_size,
+    """Run one episode in its task and yield LeRobot frames: the observation before action t, and action t."""
+    rollout = TaskRollout(task=spec.task, content=spec.content, num_particles=num_particles, camera_size=image_size,
                           camera_hz=image_hz, max_episode_steps=len(spec.actions) + 1)
     with rollout:
         obs, _ = rollout.reset(seed=spec.env_seed)
@@ -116,7 +120,7 @@ def execute(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: in
                 "phase": np.array([spec.phase[t]], dtype=np.int64),
                 "cycle": np.array([spec.cycle[t]], dtype=np.int64),
                 "scale": np.array([spec.scale], dtype=np.float32),
-                "task": task_string(spec.content),
+                "task": task_string(spec.content, spec.task),
             }
             obs, _ = rollout.step(action)
 
@@ -126,9 +130,9 @@ def execute_all(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles
     return list(execute(spec, image_size, image_hz, num_particles))
 
 
-def task_string(content: str) -> str:
+def task_string(content: str, task: str = "StirFry-v1") -> str:
     """The language task of an episode (LeRobot's `task`), the same in datasets and the LeRobot env."""
-    return f"stir-fry {content}"
+    return {"StirFry-v1": f"stir-fry {content}", "WokServe-v1": f"serve the {content} onto the plate"}[task]
 
 
 def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
@@ -157,6 +161,9 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
                                        root=tmp_root, robot_type=ROBOT_TYPE, use_videos=True)
             records = []
             specs = list(episodes)
+            tasks = sorted({spec.task for spec in specs})
+            if len(tasks) > 1:
+                raise ValueError(f"one dataset holds one task; these episodes are of {tasks}: write one dataset each")
             for index, spec in enumerate(specs):  # all checked before any simulation
                 validate_actions(spec.actions, f"episode {index} ({spec.source})")
             run = partial(execute_all, image_size=image_size, image_hz=image_hz, num_particles=num_particles)
@@ -175,8 +182,8 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
             if images.exists() and not any(p.is_file() for p in images.rglob("*")):
                 shutil.rmtree(images)
             splits = {s: [r["episode_index"] for r in records if r["split"] == s] for s in ("train", "val", "test")}
-            (tmp_root / SPLITS_FILE).write_text(json.dumps(dict(splits=splits, episodes=records), indent=2) + "\n")
-            (tmp_root / "README.md").write_text(dataset_card(repo_id, records, image_size, image_hz, num_particles, card))
+            (tmp_root / SPLITS_FILE).write_text(json.dumps(dict(task=tasks[0], splits=splits, episodes=records), indent=2) + "\n")
+            dataset_card(repo_id, tasks[0], records, image_size, image_hz, num_particles, card).save(tmp_root / "README.md")
             if root.exists():
                 root.rename(staging / "replaced")
             tmp_root.rename(root)
@@ -286,29 +293,47 @@ def read_splits(root: Path) -> dict:
     return json.loads(path.read_text())
 
 
-def dataset_card(repo_id: str, records: list[dict], image_size: int, image_hz: int, num_particles: int, extra: str) -> str:
+def dataset_task(root: Path) -> str:
+    """The suite's task a stirfry dataset was executed in (datasets written before the suite had more than one
+    task are StirFry-v1's)."""
+    return read_splits(root).get("task", "StirFry-v1")
+
+
+def require_task(root: Path, task: str, what: str) -> None:
+    """One clear error when the dataset at `root` is of another task than `task` (`what` names the asker)."""
+    found = dataset_task(root)
+    if found != task:
+        raise ValueError(f"{root} holds {found} demonstrations, but {what} is for {task}: give a {task} dataset "
+                         f"(stirfry-data generate --task {task}) or pass --task {found}")
+
+
+def dataset_card(repo_id: str, task: str, records: list[dict], image_size: int, image_hz: int, num_particles: int,
+                 extra: str):
+    """The dataset's card (huggingface_hub.DatasetCard): front matter from its DatasetCardData, the body below."""
+    from huggingface_hub import DatasetCard, DatasetCardData
+
     frames = sum(r["frames"] for r in records)
     rows = "\n".join(f"| {r['episode_index']} | {r['split']} | {r['scale']:.2f} | {r['content']} | {r['source']} | "
                      f"{r['env_seed']} | {r['frames']} |" for r in records)
-    return f"""---
-tags: [LeRobot, robotics, stir-fry, bimanual, maniskill]
----
-# {repo_id}
+    phases = TASK_PHASES[task]
+    data = DatasetCardData(license="apache-2.0", task_categories=["robotics"],
+                           tags=["LeRobot", "robotics", "stir-fry", "bimanual", "maniskill", task])
+    body = f"""# {repo_id}
 
-Bimanual robot stir-fry demonstrations (Liu et al., RA-L 2022) executed in the ManiSkill task `StirFry-v1`
+Bimanual robot cooking demonstrations (after Liu et al., RA-L 2022) executed in the ManiSkill task `{task}`
 (package `stirfry`): a Franka Panda holding a wok (left) and one holding a spatula (right), semi-fluid content
 of {num_particles} particles. LeRobot v3 format, {CONTROL_FREQ} fps, robot type `{ROBOT_TYPE}`.
 
 ## How it was made
 {extra}
-Every episode was executed from a seeded reset of `StirFry-v1` (sim {SIM_FREQ} Hz, control
+Every episode was executed from a seeded reset of `{task}` (sim {SIM_FREQ} Hz, control
 {CONTROL_FREQ} Hz). `action` is the commanded 12-D world-frame tool pose [left | right]
 (x, y, z, roll, pitch, yaw; R = Rz(yaw) Ry(pitch) Rx(roll)); `observation.state` the achieved one before the
 action. `observation.images.top`: the top-down camera at (0.5, 0, 1.3) m, {image_size}x{image_size},
 rendered at {image_hz} Hz and held in between. `observation.environment_state`: {", ".join(ENV_STATE_NAMES)}
-(privileged, from the simulator). `phase`: index into {list(PHASES)} (static, push, tilt, pull back);
-`cycle`: 0 in the static phase, then 1..K. `scale`: the augmentation scale (each pose dimension of both arms
-scaled about that arm's time-averaged pose, time kept, then re-executed). Splits and per-episode metadata:
+(privileged, from the simulator). `phase`: index into {list(phases)}; `cycle`: 0 in the static phase, then
+1..K (always 0 in a serve). `scale`: the augmentation scale (each pose dimension of both arms scaled about that
+arm's time-averaged pose, time kept, then re-executed). Task, splits and per-episode metadata:
 `{SPLITS_FILE}`.
 
 ## Episodes ({len(records)}, {frames} frames)
@@ -316,3 +341,4 @@ scaled about that arm's time-averaged pose, time kept, then re-executed). Splits
 | --- | --- | --- | --- | --- | --- | --- |
 {rows}
 """
+    return DatasetCard(f"---\n{data.to_yaml()}\n---\n{body}")

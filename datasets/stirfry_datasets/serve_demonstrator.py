@@ -4,7 +4,8 @@
 carried over the plate), *pour* (tilted front edge down about the lip, which descends toward the plate, so the
 content slides out over it), held tilted while the spatula *scrapes*, *return* the way it came. A human's
 variation per demo: tempo (x0.85-1.15 on every phase), tilt (1.05-1.2 rad; the wok arm reaches 1.2), the lip's
-height over the plate (+-1 cm), the rest before the lift (0.3-0.6 s), and tremor (1 mm, 0.3 deg RMS, 4 Hz).
+height over the plate (+-1 cm around 5 cm), the rest before the lift (0.3-0.6 s), and tremor (1 mm, 0.3 deg RMS,
+4 Hz).
 
 **Spatula (follower, right arm).** It works in the wok's frame, as a cook moves the spatula relative to the wok
 in the other hand:
@@ -35,13 +36,13 @@ from .demonstrator import Demo, arm_lowpass, tremor
 LIFT, POUR, SCRAPE, RETURN = (SERVE_PHASES.index(p) for p in ("lift", "pour", "scrape", "return"))
 
 
-def serve_wok_motion(rng: np.random.Generator, dt: float, total: int = SERVE_EPISODE_LENGTH):
-    """A human-like serve of the wok: (left[T, 6], phase[T])."""
+def serve_wok_motion(rng: np.random.Generator, dt: float, total: int = SERVE_EPISODE_LENGTH, shake: float = 0.0):
+    """A human-like serve of the wok: (left[T, 6], phase[T]); `shake` [m]: ServeShape.shake."""
     base = ServeShape()
     tempo = rng.uniform(0.85, 1.15)
     shape = ServeShape(lift_height=base.lift_height, lip_height=base.lip_height + rng.uniform(-0.01, 0.01),
                        lip_ahead=base.lip_ahead, tilt=rng.uniform(1.05, 1.2),
-                       durations=tuple(d / tempo for d in base.durations), static=rng.uniform(0.3, 0.6))
+                       durations=tuple(d / tempo for d in base.durations), static=rng.uniform(0.3, 0.6), shake=shake)
     left, phase = serve_wok_trajectory(shape, PLATE_POSITION, dt, total)
     return left + tremor(rng, len(left), dt), phase
 
@@ -99,9 +100,9 @@ def serve_follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.rando
     return out + (tremor(rng, len(out), dt) if noise else 0.0)
 
 
-def sample_serve_demo(seed: int, dt: float = 0.02, total: int = SERVE_EPISODE_LENGTH) -> Demo:
+def sample_serve_demo(seed: int, dt: float = 0.02, total: int = SERVE_EPISODE_LENGTH, shake: float = 0.0) -> Demo:
     """One serve demonstration; the wok and the spatula draw from independent streams of `seed`. `cycle` is 0
-    throughout (a serve has no cycles)."""
+    throughout (a serve has no cycles). `shake` [m]: the wok shaken while the spatula scrapes (an ablation)."""
     wok_rng, spatula_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    left, phase = serve_wok_motion(wok_rng, dt, total)
+    left, phase = serve_wok_motion(wok_rng, dt, total, shake)
     return Demo(left, serve_follower(left, phase, dt, spatula_rng), phase, np.zeros(len(left), int))

@@ -1,4 +1,5 @@
-"""StirFry-v1 behind LeRobot: the `stirfry` EnvConfig (`lerobot-eval --env.type=stirfry`) and its gym env.
+"""The suite's tasks behind LeRobot: the `stirfry` EnvConfig (`lerobot-eval --env.type=stirfry
+[--env.task=WokServe-v1]`) and its gym env.
 
 LeRobot's evaluation wants numpy dict observations {"pixels": {"top": HWC uint8}, "agent_pos",
 "environment_state"}, `info["is_success"]` and `metadata["render_fps"]`; `StirFryLeRobotEnv` adapts the
@@ -33,26 +34,30 @@ def lerobot_observation(obs: Observation) -> dict:
 
 
 def lerobot_info(info: StepInfo) -> dict:
-    """LeRobot reads `is_success`; the rest is what stirfry-eval scores."""
-    return {"is_success": info.success, "displacement": info.displacement, "spill_count": info.spill_count,
+    """LeRobot reads `is_success`; the rest is what stirfry-eval scores. The suite's success rule
+    (spec.SUCCESS_RULE) is the task's condition at the episode's last step, so `is_success` is reported only
+    there: lerobot-eval counts an episode a success if any step reports one, and an earlier success would end a
+    cook's dish two cycles in."""
+    ended = info.terminated or info.truncated
+    return {"is_success": info.success and ended, "displacement": info.displacement, "spill_count": info.spill_count,
             "cycle": info.cycle, "spatula_wok_force": info.spatula_wok_force, "ik_failed": info.ik_failed,
             "action_clipped": info.action_clipped}
 
 
 class StirFryLeRobotEnv(gym.Env):
-    """One StirFry-v1 (a `TaskRollout`) as a LeRobot gym env: numpy dict observations, `info["is_success"]`,
+    """One env of the suite's task `task` (a `TaskRollout`) as a LeRobot gym env: numpy dict observations, `info["is_success"]`,
     `metadata["render_fps"]`. The simulator is made on the first reset."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": spec.CONTROL_FREQ}
 
     def __init__(self, content: str = "rice", num_particles: int = 200, image_size: int = spec.CAMERA_SIZE,
                  episode_length: int = spec.EPISODE_LENGTH, target_displacement: float = spec.TARGET_DISPLACEMENT,
-                 render_size: int = 256, image_hz: int = spec.CAMERA_HZ):
-        self.rollout = TaskRollout(content=content, num_particles=num_particles, camera_size=image_size,
+                 render_size: int = 256, image_hz: int = spec.CAMERA_HZ, task: str = "StirFry-v1"):
+        self.rollout = TaskRollout(task=task, content=content, num_particles=num_particles, camera_size=image_size,
                                    camera_hz=image_hz, max_episode_steps=episode_length, render_size=render_size)
-        self.target = target_displacement
+        self.target = target_displacement if task == "StirFry-v1" else None  # only StirFry-v1 takes a target
         self._max_episode_steps = episode_length  # lerobot_eval.rollout reads this
-        self.task_description = self.task = task_string(content)  # the dataset's task string; read by rollout
+        self.task_description = self.task = task_string(content, task)  # the dataset's task string; read by rollout
         self.render_mode = "rgb_array"
         self.observation_space = gym.spaces.Dict({
             "pixels": gym.spaces.Dict({"top": gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)}),
@@ -80,11 +85,12 @@ class StirFryLeRobotEnv(gym.Env):
 @EnvConfig.register_subclass("stirfry")
 @dataclass
 class StirFryEnvConfig(EnvConfig):
-    """`lerobot-eval --env.type=stirfry [--env.content=sauce --env.num_particles=300 ...]`."""
+    """`lerobot-eval --env.type=stirfry [--env.task=WokServe-v1 --env.content=sauce --env.num_particles=300 ...]`.
+    `episode_length` defaults to the task's own (the length it registers with)."""
 
     task: str | None = "StirFry-v1"
     fps: int = spec.CONTROL_FREQ
-    episode_length: int = spec.EPISODE_LENGTH
+    episode_length: int | None = None
     content: str = "rice"
     num_particles: int = 200
     image_size: int = spec.CAMERA_SIZE
@@ -96,6 +102,13 @@ class StirFryEnvConfig(EnvConfig):
         "action": spec.ACTION, "agent_pos": spec.STATE, "environment_state": spec.ENV_STATE, "pixels/top": spec.IMAGE})
 
     def __post_init__(self):
+        import gymnasium
+
+        import stirfry_tasks
+
+        stirfry_tasks.task_class(self.task)  # an unknown task: one error that lists the suite's tasks
+        if self.episode_length is None:
+            self.episode_length = gymnasium.spec(self.task).max_episode_steps
         self.features = {
             "action": PolicyFeature(type=FeatureType.ACTION, shape=(POSES,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(POSES,)),
@@ -107,7 +120,7 @@ class StirFryEnvConfig(EnvConfig):
     def gym_kwargs(self) -> dict:
         return dict(content=self.content, num_particles=self.num_particles, image_size=self.image_size,
                     episode_length=self.episode_length, target_displacement=self.target_displacement,
-                    render_size=self.render_size, image_hz=self.image_hz)
+                    render_size=self.render_size, image_hz=self.image_hz, task=self.task)
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
         make = partial(StirFryLeRobotEnv, **self.gym_kwargs)

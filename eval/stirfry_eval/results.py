@@ -7,6 +7,34 @@ import json
 from pathlib import Path
 
 
+# Field names of results files before they said what they hold (the old keys stay readable):
+# an episode's `max_spatula_wok_force_N` is its peak; a summary's is the mean of its episodes' peaks.
+OLD_EPISODE_KEYS = {"max_spatula_wok_force_N": "peak_spatula_wok_force_N"}
+OLD_SUMMARY_KEYS = {"max_spatula_wok_force_N": "mean_episode_peak_spatula_wok_force_N"}
+
+
+def upgraded(record: dict, renames: dict[str, str]) -> dict:
+    """`record` with its old keys under their new names (a record that has the new name keeps it)."""
+    out = {}
+    for key, value in record.items():
+        new = renames.get(key)
+        if new is None:
+            out[key] = value
+        elif new not in record:
+            out[new] = value
+    return out
+
+
+def read_table(path: Path) -> dict:
+    """A stirfry-eval results file, its summaries and episode rows under the current field names."""
+    table = json.loads(Path(path).read_text())
+    if "methods" in table:
+        table["methods"] = {m: upgraded(s, OLD_SUMMARY_KEYS) for m, s in table["methods"].items()}
+    if "episodes" in table:
+        table["episodes"] = {m: [upgraded(r, OLD_EPISODE_KEYS) for r in rows] for m, rows in table["episodes"].items()}
+    return table
+
+
 def save_json(obj, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(obj, indent=2) + "\n")
@@ -18,7 +46,7 @@ def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> tuple[d
     adds ACT to a table without rerunning the others)."""
     if path is None or not path.exists():
         return {}, []
-    old = json.loads(path.read_text())
+    old = read_table(path)
     if any(old.get(k) != v for k, v in setup.items()):
         return {}, []
     kept = {m: [{**r, "from_commit": r.get("from_commit", old["commit"])} for r in rows]
@@ -30,10 +58,10 @@ def print_table(table: dict) -> None:
     print(f"[stirfry-eval] {table['contents']} contents, target delta {table['target_displacement']} "
           f"+- {table['tolerance']} (camera {table['target_displacement_camera']}), {table['minutes']} min")
     print(f"  {'method':<22} {'success':>8} {'95% CI':>11} {'<=3 rnds':>8} {'rounds':>6} {'|d-t|':>6} {'spill':>5} "
-          f"{'force N':>7} {'nDTW':>7} {'unreached':>9} {'contact':>7} {'heat CV':>7} {'mixing':>6}")
+          f"{'peak N':>7} {'nDTW':>7} {'unreached':>9} {'contact':>7} {'heat CV':>7} {'mixing':>6}")
     for m, s in table["methods"].items():
         ci = "{:.0f}-{:.0f}%".format(*s["success_pc_ci95"])
         print(f"  {m:<22} {s['success_pc']:>7}% {ci:>11} {s['success_within_3_rounds_pc']:>7}% {str(s['mean_rounds_to_success']):>6} "
-              f"{str(s['final_abs_error']):>6} {s['spill_episodes']:>5} {str(s['max_spatula_wok_force_N']):>7} "
+              f"{str(s['final_abs_error']):>6} {s['spill_episodes']:>5} {str(s['mean_episode_peak_spatula_wok_force_N']):>7} "
               f"{str(s['coordination_ndtw']):>7} {s.get('unreached_steps', 0):>9} {str(s.get('spatula_contact_share')):>7} "
               f"{str(s.get('heat_exposure_cv')):>7} {str(s.get('mixing_index')):>6}")

@@ -46,8 +46,8 @@ class StirFryEnv(WokSceneEnv):
       `target_displacement` (reset option or constructor argument), and no particle has spilled, at the
       episode's last step (the suite's rule, `spec.SUCCESS_RULE`). `fail` (and `terminated`): a particle spilled.
     A cycle starts each time the wok moves more than `spec.CYCLE_START` (1.5 cm) forward of its rest position,
-    after having come back within `spec.CYCLE_REARM` (0.75 cm) of it (`motions.cycles_of_wok_motion`, the same
-    rule offline). Episode length: `spec.EPISODE_LENGTH` (650 control steps, 13 s).
+    after having come back within `spec.CYCLE_REARM` (0.75 cm) of it (`motions.label_stir_fry`, the same rule
+    offline). Episode length: `spec.EPISODE_LENGTH` (650 control steps, 13 s).
 
     **Cooking quality** (in `info`, as of the last cycle start; `cooking_quality()` for now): the evenness of
     the pieces' time on the hot wok, the share heated in the last cycles, the longest unbroken stay of a

@@ -1,0 +1,124 @@
+"""The suite's second task, WokServe-v1, and what the tasks share: the registry, the success rule, phase labels."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import stirfry_tasks
+from stirfry_tasks.agents import LEFT_BASE, RIGHT_BASE
+from stirfry_tasks.envs.wok_serve import PLATE, PLATE_POSITION, SERVE_EPISODE_LENGTH
+from stirfry_tasks.motions import SERVE_PHASES, ServeShape, label_wok_motion, park_spatula, scripted_stir_fry, serve_wok_trajectory
+from stirfry_tasks.rollout import TaskRollout
+from stirfry_tasks.spec import CONTROL_FREQ, SPATULA
+
+
+def test_the_suite_lists_its_tasks_and_an_unknown_one_gets_one_error_that_names_them():
+    assert list(stirfry_tasks.TASKS) == ["StirFry-v1", "WokServe-v1"]
+    assert gym.spec("WokServe-v1").max_episode_steps == SERVE_EPISODE_LENGTH
+    with pytest.raises(ValueError, match="unknown task 'WokFlip-v1'; the suite's tasks are StirFry-v1, WokServe-v1"):
+        stirfry_tasks.task_class("WokFlip-v1")
+    with pytest.raises(ValueError, match="the suite's tasks are"):
+        TaskRollout(task="StirFry-v2").reset(seed=0)
+
+
+def test_the_plate_is_a_real_plate_within_both_arms_reach():
+    assert 2 * PLATE.radius == pytest.approx(0.24) and PLATE.rim_height <= 0.025
+    for base in (LEFT_BASE, RIGHT_BASE):
+        assert np.linalg.norm(PLATE_POSITION[:2] - base.p[:2]) < 0.80  # a Panda reaches 0.855 m
+    boxes = PLATE.boxes()
+    assert max(np.hypot(*b.xyz[:2]) for b in boxes) < PLATE.radius  # nothing reaches past the rim
+
+
+def test_serve_phases_read_from_the_wok_motion_agree_with_the_nominal_labels():
+    left, phase = serve_wok_trajectory(ServeShape(), PLATE_POSITION, 1 / CONTROL_FREQ, SERVE_EPISODE_LENGTH)
+    labelled, cycle = label_wok_motion(left, "WokServe-v1")
+    assert (cycle == 0).all() and np.mean(labelled == phase) > 0.9
+    assert [SERVE_PHASES[p] for p in dict.fromkeys(labelled)] == list(SERVE_PHASES)
+
+
+def test_stir_fry_labels_count_the_cycles_the_env_counts():
+    actions, phase, cycle = scripted_stir_fry(n_cycles=3)
+    labelled_phase, labelled_cycle = label_wok_motion(actions[:, :6])
+    assert labelled_cycle.max() == cycle.max() == 3
+    assert np.mean(labelled_phase == phase) > 0.9
+    with pytest.raises(ValueError, match="no phase labelling for task 'Pour-v1'"):
+        label_wok_motion(actions[:, :6], "Pour-v1")
+
+
+def _serve(actions, content, seed, particles=120):
+    forces = []
+    with TaskRollout(task="WokServe-v1", content=content, num_particles=particles, camera_hz=None,
+                     max_episode_steps=len(actions) + 1) as rollout:
+        _, first = rollout.reset(seed=seed)
+        for a in actions:
+            _, info = rollout.step(a)
+            forces.append(info.spatula_wok_force)
+            assert not info.terminated or info.spilled_share > 0.02  # only a failure ends an episode
+    return first, info, max(forces)
+
+
+@pytest.mark.sim
+def test_the_serve_demonstrator_serves_rice_and_its_spatula_removes_what_the_wok_alone_leaves():
+    from stirfry_datasets.serve_demonstrator import sample_serve_demo
+
+    demo = sample_serve_demo(0)
+    assert demo.actions.shape == (SERVE_EPISODE_LENGTH, 12) and set(demo.phase) == set(range(len(SERVE_PHASES)))
+    first, served, peak = _serve(demo.actions, "rice", 0)
+    assert first.residue_share == 1.0 and first.plate_share == 0.0  # the episode starts as StirFry-v1's
+    alone = demo.actions.copy()
+    alone[:, SPATULA] = park_spatula(len(alone), 1 / CONTROL_FREQ)
+    _, left_alone, _ = _serve(alone, "rice", 0)
+    assert served.plate_share_at_rest >= 0.9 and served.spilled_share <= 0.02 and peak <= 15.0
+    assert left_alone.residue_share > served.residue_share + 0.02  # rice sticks: the wok alone leaves more behind
+
+
+@pytest.mark.sim
+def test_success_is_held_to_the_end_and_only_a_failure_terminates():
+    """StirFry-v1 with rice on the scripted motion succeeds before the episode ends without terminating it;
+    the success that counts is the last step's (RolloutSeries.success)."""
+    from stirfry_tasks.rollout import run_actions
+
+    actions, *_ = scripted_stir_fry(n_cycles=3)
+    series = run_actions(actions, seed=3, content="rice", num_particles=120)
+    flags = series.series("success")
+    assert flags.any() and not series.series("terminated").any()
+    assert series.success == bool(flags[-1])
+
+
+def test_the_lerobot_adapter_reports_success_only_at_the_episodes_end():
+    from stirfry_eval.lerobot_env import lerobot_info
+    from stirfry_tasks.rollout import StepInfo
+
+    holding = StepInfo(displacement=0.3, content_reach=0.5, spill_count=0, spatula_wok_force=0.0, cycle=5, success=True)
+    assert lerobot_info(holding)["is_success"] is False
+    holding.truncated = True
+    assert lerobot_info(holding)["is_success"] is True
+
+
+def test_the_lerobot_env_config_takes_the_task_and_its_episode_length():
+    from stirfry_eval.lerobot_env import StirFryEnvConfig
+
+    assert StirFryEnvConfig().episode_length == 650
+    assert StirFryEnvConfig(task="WokServe-v1").episode_length == SERVE_EPISODE_LENGTH
+    with pytest.raises(ValueError, match="the suite's tasks are"):
+        StirFryEnvConfig(task="Serve")
+
+
+@pytest.mark.sim
+def test_generate_writes_a_serve_dataset_with_its_task_in_the_metadata_and_card(tmp_path, capsys):
+    from huggingface_hub import DatasetCard
+
+    from stirfry_datasets.cli import main
+    from stirfry_datasets.record import dataset_task, read_episodes, require_task
+
+    root = tmp_path / "serve"
+    assert main(["generate", "--task", "WokServe-v1", "--root", str(root), "--splits", "paper"]) == 2
+    assert "WokServe-v1 takes --splits none" in capsys.readouterr().err and not root.exists()
+    assert main(["generate", "--task", "WokServe-v1", "--root", str(root), "--particles", "60", "--image-size", "32"]) == 0
+    assert dataset_task(root) == "WokServe-v1"
+    phase = read_episodes(root)[0]["phase"][:, 0]
+    assert set(phase) == set(range(len(SERVE_PHASES)))
+    card = DatasetCard.load(root / "README.md")
+    assert card.data.license == "apache-2.0" and "WokServe-v1" in card.data.tags and "## How it was made" in card.text
+    with pytest.raises(ValueError, match="holds WokServe-v1 demonstrations, but .* is for StirFry-v1"):
+        require_task(root, "StirFry-v1", "this policy")
