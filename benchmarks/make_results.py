@@ -17,6 +17,7 @@ RESULTS = Path(__file__).parent / "results"
 DOC = Path(__file__).parent.parent / "docs" / "results.md"
 README = Path(__file__).parent.parent / "README.md"
 HEADLINE = ("<!-- headline:start (written by benchmarks/make_results.py) -->\n", "<!-- headline:end -->\n")
+TASK_TABLE = ("<!-- tasks:start (written by benchmarks/make_results.py) -->\n", "<!-- tasks:end -->\n")
 
 HEADER = """# Results
 
@@ -438,7 +439,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [serve(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
@@ -477,6 +478,54 @@ def headline() -> str:
     return loop + "\n\n" + follower + "\n"
 
 
+SERVE_ROWS = dict(demonstrator="serve demonstrator (wok and spatula)", wok_alone="the wok alone (spatula parked)",
+                  wok_alone_shaken="the wok alone, shaken 2 cm at 2.5 Hz while tilted (ablation)")
+
+
+def serve() -> str:
+    """WokServe-v1 with its demonstrator: what the spatula adds."""
+    if not (RESULTS / "serve_demonstrator.json").exists():
+        return ""
+    d = load("serve_demonstrator")
+    pc = lambda x: f"{100 * x:.1f} %"  # noqa: E731
+    rows = [[SERVE_ROWS.get(m, m), s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})",
+             pc(s["plate_share_at_rest"]), f"{pc(s['residue_share'])} (max {pc(s['max_residue_share'])})",
+             " / ".join(pc(v) for v in s["residue_share_by_content"].values()), pc(s["spilled_share"]),
+             s["episodes_over_spill_limit"], f"{s['peak_spatula_wok_force_N']:.0f} / {s['mean_episode_peak_spatula_wok_force_N']:.1f}",
+             f"{s['spatula_contact_share']:.3f}"] for m, s in d["methods"].items()]
+    body = table(["row", "episodes", "success (95 % CI)", "on the plate at rest", "residue in the wok",
+                  "residue: rice / vegetables / sauce", "spilled", "episodes over 2 % spilled",
+                  "peak / mean of episode peaks, spatula-wok force [N]", "spatula-wok contact share"], rows)
+    seeds = "; ".join(f"seed {k}: " + ", ".join(f"{m} {v['success_pc']:.0f} %" for m, v in per.items())
+                      for k, per in d["per_seed"].items())
+    note = (f"{d['contents']} contents per seed (seeds {', '.join(map(str, d['seeds']))}: {seeds}), one "
+            "episode each, the demonstrator's commanded motion executed as it is. Success is WokServe-v1's: at the last "
+            "step at least 95 % of the particles at rest on the plate, at most 2 % fallen outside wok and plate.")
+    return section("WokServe-v1: the serve demonstrator", d["command"], d["commit"], body, note)
+
+
+def task_table() -> str:
+    """The README's table of the suite's tasks, with each one's best measured success so far."""
+    pooled = pooled_development_sets().get("closed_loop")
+    stir = f"closed loop {pooled[1]['success_pc']:.0f} % ({ci(pooled[1]['success_pc_ci95'])}), seeds 0–4" if pooled else "–"
+    serve_file = RESULTS / "serve_demonstrator.json"
+    served = load("serve_demonstrator")["methods"]["demonstrator"] if serve_file.exists() else None
+    serve_row = (f"no policy yet; its demonstrator {served['success_pc']:.0f} % ({ci(served['success_pc_ci95'])}), "
+                 f"{served['episodes']} contents" if served else "no policy yet")
+    import gymnasium as gym
+
+    import stirfry_tasks  # noqa: F401  registers the tasks, whose episode lengths the table gives
+
+    steps = lambda task: f"{gym.spec(task).max_episode_steps} ({gym.spec(task).max_episode_steps / 50:.0f} s)"  # noqa: E731
+    rows = [["`StirFry-v1`", "wok (left) leads, spatula (right) stirs, turns and gathers",
+             "toss the content as far as the demonstrations do (δ), spill nothing",
+             "the last 2 cycles each peak within 0.08 of the target δ, nothing spilled", steps("StirFry-v1"), stir],
+            ["`WokServe-v1`", "wok (left) lifts and pours, spatula (right) scrapes the bowl to the lip",
+             "serve the portion onto a 24 cm plate", "≥ 95 % of the particles at rest on the plate, ≤ 2 % elsewhere",
+             steps("WokServe-v1"), serve_row]]
+    return table(["task", "arms", "goal", "success (at the episode's last step)", "control steps", "best so far"], rows) + "\n"
+
+
 def blade_line() -> str:
     """The policy's commanded blade on its leader's plan (the plain push, band on), per follower frame."""
     rows = [r for r in load("blade_in_wok_frame")["rows"].values()
@@ -501,8 +550,11 @@ def follower_line(c: dict) -> str:
 
 
 def with_headline(readme: str) -> str:
-    start, end = readme.index(HEADLINE[0]) + len(HEADLINE[0]), readme.index(HEADLINE[1])
-    return readme[:start] + headline() + readme[end:]
+    """The README with its generated parts (the headline table, the suite's tasks) rewritten."""
+    for (open_mark, close_mark), make in ((HEADLINE, headline), (TASK_TABLE, task_table)):
+        start, end = readme.index(open_mark) + len(open_mark), readme.index(close_mark)
+        readme = readme[:start] + make() + readme[end:]
+    return readme
 
 
 def main() -> int:

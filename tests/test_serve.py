@@ -40,7 +40,9 @@ def test_stir_fry_labels_count_the_cycles_the_env_counts():
     actions, phase, cycle = scripted_stir_fry(n_cycles=3)
     labelled_phase, labelled_cycle = label_wok_motion(actions[:, :6])
     assert labelled_cycle.max() == cycle.max() == 3
-    assert np.mean(labelled_phase == phase) > 0.9
+    assert np.mean(labelled_phase == phase) > 0.8  # a cycle starts 1.5 cm into its push (the env's rule)
+    for k in (1, 2, 3):  # each cycle runs push, tilt, pull back in order
+        assert list(dict.fromkeys(labelled_phase[labelled_cycle == k])) == [1, 2, 3]
     with pytest.raises(ValueError, match="no phase labelling for task 'Pour-v1'"):
         label_wok_motion(actions[:, :6], "Pour-v1")
 
@@ -122,3 +124,16 @@ def test_generate_writes_a_serve_dataset_with_its_task_in_the_metadata_and_card(
     assert card.data.license == "apache-2.0" and "WokServe-v1" in card.data.tags and "## How it was made" in card.text
     with pytest.raises(ValueError, match="holds WokServe-v1 demonstrations, but .* is for StirFry-v1"):
         require_task(root, "StirFry-v1", "this policy")
+
+
+def test_stirfry_eval_refuses_a_task_its_policy_is_not_for_and_an_unknown_one(capsys):
+    from stirfry_eval.cli import main
+
+    for task, message in (("WokServe-v1", "is a StirFry-v1 policy .* WokServe-v1 has no policy yet"),
+                          ("Toss-v9", "unknown task 'Toss-v9'; the suite's tasks are")):
+        with pytest.raises(SystemExit) as exit_:
+            main(["--task", task, "--policy", "nowhere", "--dataset", "nowhere"])
+        assert exit_.value.code == 2
+        import re
+
+        assert re.search(message, capsys.readouterr().err)

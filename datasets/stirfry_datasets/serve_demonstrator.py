@@ -60,7 +60,7 @@ def _on_bowl(x: float, y: float, press: float, wok_pitch: float, along: float = 
 
 
 def serve_follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Generator | None,
-                   strokes: int = 3, press: float = 0.006, back: float = -0.02, lip: float = 0.12,
+                   strokes: int = 3, press: float = 0.006, back: float = -0.02, lip: float = 0.10,
                    omega: float = 18.0, noise: bool = True) -> np.ndarray:
     """(T, 6) spatula poses for a serve of the wok; see the module docstring."""
     if noise and rng is None:

@@ -59,6 +59,7 @@ def parse_overrides(parser: argparse.ArgumentParser, items: list[str]) -> tuple[
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="stirfry-eval", description=__doc__.splitlines()[0])
+    p.add_argument("--task", default="StirFry-v1", help="the suite's task (stirfry_tasks.TASKS); default StirFry-v1")
     p.add_argument("--policy", type=Path, required=True, help="structured_transformer checkpoint (pretrained_model)")
     p.add_argument("--dataset", type=Path, required=True, help="the stirfry dataset it was trained on")
     p.add_argument("--act", type=Path, default=None, help="ACT checkpoint trained on the same dataset")
@@ -91,11 +92,22 @@ def main(argv: list[str] | None = None) -> int:
     if "act" in methods and args.act is None:
         print("[stirfry-eval] no --act checkpoint: ACT is left out")
         methods.remove("act")
-    from stirfry_datasets.record import require_dataset
+    from stirfry_datasets.record import require_dataset, require_task
+    from stirfry_policy.structured_transformer.modeling_structured_transformer import TASK as POLICY_TASK
+    from stirfry_tasks import task_class
 
     try:
+        task_class(args.task)
+    except ValueError as exc:
+        p.error(f"--task: {exc}")
+    if args.task != POLICY_TASK:
+        p.error(f"--task {args.task}: the structured_transformer policy is a {POLICY_TASK} policy (its leader is three "
+                f"DMPs per stir-fry cycle) and {args.task} has no policy yet; benchmarks/serve.py evaluates its "
+                "demonstrator and the wok alone")
+    try:
         require_dataset(args.dataset)
-    except FileNotFoundError as exc:
+        require_task(args.dataset, args.task, f"stirfry-eval --task {args.task}")
+    except (FileNotFoundError, ValueError) as exc:
         p.error(f"--dataset {exc}")
     for flag, path in (("--policy", args.policy), ("--act", args.act)):
         if path is not None and not (path / "config.json").is_file():

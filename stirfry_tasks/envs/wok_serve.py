@@ -16,10 +16,13 @@ PLATE = PlateGeometry()
 # The plate's centre on the table: in front of the wok, under the lip of the wok tilted forward over it. Both arms
 # reach it: 0.72 m from either arm's base (a Panda reaches 0.855 m).
 PLATE_POSITION = np.array([0.66, 0.0, 0.0])
-SERVE_EPISODE_LENGTH = 450   # control steps (9 s): lift, pour, three scrapes, return, and the content at rest
+SERVE_EPISODE_LENGTH = 500   # control steps (10 s): lift, pour, three scrapes, return, and 1-2 s for the content to come to rest
 SERVED_SHARE = 0.95          # success: at least this share of the particles at rest on the plate ...
 SPILL_LIMIT = 0.02           # ... and at most this share anywhere outside the wok and the plate
-AT_REST_SPEED = 0.05         # [m/s] a particle slower than this is at rest
+REST_WINDOW = 25             # control steps (0.5 s) ...
+REST_TRAVEL = 0.01           # [m] ... a particle that moved less than this over the last REST_WINDOW steps is at
+                             # rest (an instantaneous speed would not do: on a sticky pile a few pieces jitter at
+                             # 5-7 cm/s for seconds without going anywhere)
 
 
 @register_env("WokServe-v1", max_episode_steps=SERVE_EPISODE_LENGTH)
@@ -42,13 +45,14 @@ class WokServeEnv(WokSceneEnv):
 
     **Success Conditions:**
     - at the episode's last step (the suite's rule, `spec.SUCCESS_RULE`): at least `SERVED_SHARE` (95 %) of
-      the particles lie at rest (slower than 5 cm/s) on the plate, and at most `SPILL_LIMIT` (2 %) have fallen
+      the particles lie at rest (moved less than 1 cm in the last 0.5 s) on the plate, and at most `SPILL_LIMIT`
+      (2 %) have fallen
       anywhere outside the wok and the plate. `fail` (and `terminated`): more than 2 % spilled.
 
     `info` adds `plate_share` (particles on the plate), `plate_share_at_rest`, `residue_share` (still in the
     wok's bowl) and `spilled_share` (fallen onto the table or the floor, counted once and for good) to the
     scene's contact force and cooking-quality measures (as of the moment most of the content left the wok).
-    Episode length `SERVE_EPISODE_LENGTH` (450 control steps, 9 s).
+    Episode length `SERVE_EPISODE_LENGTH` (500 control steps, 10 s).
     """
 
     TASK_ID = "WokServe-v1"
@@ -76,6 +80,9 @@ class WokServeEnv(WokSceneEnv):
         if not hasattr(self, "plate_position") or self.plate_position.shape[0] != n:
             self.plate_position = torch.as_tensor(np.tile(PLATE_POSITION, (n, 1)), dtype=torch.float32, device=self.device)
             self.served = torch.zeros(n, dtype=torch.bool, device=self.device)  # most content has left the wok
+            # the particles' world positions over the last REST_WINDOW control steps (a ring; -1: none yet)
+            self.position_history = torch.zeros(n, REST_WINDOW, self.num_particles, 3, device=self.device)
+            self.history_steps = torch.zeros(n, dtype=torch.long, device=self.device)
         with torch.device(self.device):
             shift = (torch.rand((len(env_idx), 2)) * 2 - 1) * self.plate_jitter
         self.plate_position[env_idx] = torch.as_tensor(PLATE_POSITION, dtype=torch.float32, device=self.device)
@@ -83,6 +90,7 @@ class WokServeEnv(WokSceneEnv):
         self.plate.set_pose(sapien.Pose(self.plate_position[0].cpu().numpy()) if not self.gpu_sim_enabled
                             else _poses(self.plate_position))
         self.served[env_idx] = False
+        self.history_steps[env_idx] = 0
 
     # ------------------------------------------------------------------ task state
     def serving_state(self, state) -> dict[str, torch.Tensor]:
@@ -92,12 +100,16 @@ class WokServeEnv(WokSceneEnv):
         on_plate_xy = (world[..., :2] - self.plate_position[:, None, :2]).norm(dim=-1) < PLATE.radius
         height = world[..., 2] - self.plate_position[:, None, 2]
         on_plate = on_plate_xy & (height > -0.005) & (height < PLATE.rim_height + 4 * r)
-        at_rest = self.particles.velocities().to(self.device).norm(dim=-1) < AT_REST_SPEED
+        # where each particle was REST_WINDOW steps ago (or at the oldest step kept, early in the episode)
+        oldest = (self.history_steps - REST_WINDOW).clamp_min(0) % REST_WINDOW
+        before = self.position_history[torch.arange(self.num_envs, device=self.device), oldest]
+        seen = (self.history_steps > 0)[:, None]
+        at_rest = seen & ((world - before).norm(dim=-1) < REST_TRAVEL)
         local = torch.as_tensor(state["local"], device=self.device)
         above_centre = local[..., 2] - WOK.sphere_centre_z
         from_centre = (local[..., :2].square().sum(-1) + above_centre.square()).sqrt()
         in_bowl = (from_centre < WOK.sphere_radius + r) & (local[..., 2] < 3 * r)
-        return dict(on_plate=on_plate, at_rest=at_rest, in_bowl=in_bowl, height=height)
+        return dict(on_plate=on_plate, at_rest=at_rest, in_bowl=in_bowl, height=height, world=world)
 
     def _spilled_now(self, state) -> torch.Tensor:
         """Fallen outside the wok and the plate: off the plate and down at the table's height, or below it."""
@@ -106,6 +118,10 @@ class WokServeEnv(WokSceneEnv):
         return ~s["on_plate"] & ~s["in_bowl"] & (s["height"] < PLATE.rim_height + 2 * r)
 
     def _track_task(self, state, fresh, step):
+        slot = self.history_steps % REST_WINDOW
+        envs = torch.nonzero(fresh).flatten()
+        self.position_history[envs, slot[envs]] = self._serving["world"][envs]
+        self.history_steps += fresh.long()
         residue = self._serving["in_bowl"].float().mean(-1)
         newly_served = fresh & ~self.served & (residue < 0.5)
         if newly_served.any():  # the dish's cooking quality: as it was when most of it left the wok

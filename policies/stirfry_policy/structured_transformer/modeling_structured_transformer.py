@@ -30,6 +30,10 @@ from .leader_data import BAND_BINS, band_bin
 from .network import StructuredTransformer, follower_loss
 
 
+TASK = "StirFry-v1"  # the suite's task this policy is for (datasets and evaluations of another are refused)
+STIR_FRY_TASK_PREFIX = "stir-fry "  # how StirFry-v1's language tasks begin (stirfry_datasets.record.task_string)
+
+
 class DisplacementTarget(NamedTuple):
     """The closed loop's target, learned from the demonstrations: the mean per-cycle maximum displacement."""
 
@@ -85,9 +89,13 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         """Fit the DMP leader to the demonstrations' wok poses, learn the blade's height band and the spatula's
         units in the wok's frame from their commanded poses and (with feedback) the displacement target from
         their top-camera video and simulator state. lerobot-train gets here through `dataset_meta`."""
+        from stirfry_datasets.record import require_task
+
         from .leader_data import (demonstrated_blade_band, demonstration_targets, load_demonstrations,
                                   spatula_in_wok_frame_stats)
 
+        # the leader is StirFry-v1's three DMPs per cycle and the loop its displacement feedback
+        require_task(root, TASK, "structured_transformer (a StirFry-v1 policy: its leader is three DMPs per cycle)")
         demos = load_demonstrations(root, self.config.train_split_only)
         self.set_leader(StirFryLeader.fit(demos.wok, demos.phases, 1.0 / fps, self.config.dmp_basis))
         self.set_blade_band(demonstrated_blade_band(demos))
@@ -195,6 +203,10 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         self.eval()
         state = batch[STATE]
         if self.closed_loops is None:
+            other = [t for t in batch.get("task") or [] if not t.startswith(STIR_FRY_TASK_PREFIX)]
+            if other:  # the env's language task (stirfry_datasets.record.task_string) is of another task
+                raise ValueError(f"this structured_transformer is a {TASK} policy, but the env asks to {other[0]!r}: "
+                                 f"evaluate it with --env.task={TASK} (the default)")
             self._start_episode(state)
         if self.config.feedback:
             if IMAGE not in batch:
