@@ -1,4 +1,4 @@
-"""What every benchmark does with its result: stamp the commit, write the committed JSON, print it."""
+"""What every benchmark does with its result: stamp the commit it started at, write the committed JSON, print it."""
 
 from __future__ import annotations
 
@@ -6,10 +6,13 @@ import json
 from pathlib import Path
 
 
-def save_result(path: Path, result: dict) -> None:
-    from stirfry_tasks.provenance import commit_stamp
+from stirfry_tasks.provenance import commit_stamp  # noqa: E402
 
-    result = {**result, "commit": commit_stamp()}
+STARTED_AT = commit_stamp()  # the code a benchmark runs is the tree it started from, not the one it ends at
+
+
+def save_result(path: Path, result: dict) -> None:
+    result = {**result, "commit": STARTED_AT}
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))

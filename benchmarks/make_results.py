@@ -483,10 +483,12 @@ SERVE_ROWS = dict(demonstrator="serve demonstrator (wok and spatula)", wok_alone
 
 
 def serve() -> str:
-    """WokServe-v1 with its demonstrator: what the spatula adds."""
-    if not (RESULTS / "serve_demonstrator.json").exists():
-        return ""
-    d = load("serve_demonstrator")
+    """WokServe-v1 with its demonstrator: what the spatula adds; the development seeds and the fresh set."""
+    return "\n".join(serve_section(path.stem) for path in sorted(RESULTS.glob("serve_demonstrator*.json")))
+
+
+def serve_section(name: str) -> str:
+    d = load(name)
     pc = lambda x: f"{100 * x:.1f} %"  # noqa: E731
     rows = [[SERVE_ROWS.get(m, m), s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})",
              pc(s["plate_share_at_rest"]), f"{pc(s['residue_share'])} (max {pc(s['max_residue_share'])})",
@@ -496,12 +498,19 @@ def serve() -> str:
     body = table(["row", "episodes", "success (95 % CI)", "on the plate at rest", "residue in the wok",
                   "residue: rice / vegetables / sauce", "spilled", "episodes over 2 % spilled",
                   "peak / mean of episode peaks, spatula-wok force [N]", "spatula-wok contact share"], rows)
+    figures = [f"![{name} {kind}](../benchmarks/results/{name}_{kind}.png)" for kind in ("shares", "filmstrip")
+               if (RESULTS / f"{name}_{kind}.png").exists()]
     seeds = "; ".join(f"seed {k}: " + ", ".join(f"{m} {v['success_pc']:.0f} %" for m, v in per.items())
                       for k, per in d["per_seed"].items())
-    note = (f"{d['contents']} contents per seed (seeds {', '.join(map(str, d['seeds']))}: {seeds}), one "
-            "episode each, the demonstrator's commanded motion executed as it is. Success is WokServe-v1's: at the last "
-            "step at least 95 % of the particles at rest on the plate, at most 2 % fallen outside wok and plate.")
-    return section("WokServe-v1: the serve demonstrator", d["command"], d["commit"], body, note)
+    fresh = "fresh" in name
+    note = (f"{d['contents']} contents per seed ({seeds}), one episode each, the demonstrator's commanded motion "
+            "executed as it is. Success is WokServe-v1's: at the last step at least 95 % of the particles at rest on "
+            "the plate, at most 2 % fallen outside wok and plate. "
+            + ("A fresh set, chosen before any of its results were seen. " if fresh else "Seeds 0-2 are the development sets. ")
+            + "The figures: the first content's shares over time, and its demonstrator (top) and still-wok (bottom) "
+            "episodes at 0, 2, 3.5, 5, 6.5 and 9.8 s.")
+    title = "WokServe-v1: the serve demonstrator" + (", fresh set" if fresh else "")
+    return section(title, d["command"], d["commit"], body + ("\n\n" + "\n".join(figures) if figures else ""), note)
 
 
 def task_table() -> str:

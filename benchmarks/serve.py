@@ -9,7 +9,9 @@ grains' volume), two rows in the same run:
                 whether a cook's shake does the spatula's job
 Per episode: the shares of particles on the plate (at rest), left in the wok (residue) and spilled, success
 (WokServe-v1's rule at the last step), peak spatula-wok force and contact share. Rates with 95 % Wilson
-intervals.  Usage: python benchmarks/serve.py [--contents 20 --seeds 0 1 2 --workers 2]
+intervals. Beside the JSON: the shares over time of the first content's episodes (`*_shares.png`), a filmstrip
+of its demonstrator and still-wok episodes (`*_filmstrip.png`), and their videos in outputs/serve/.
+  Usage: python benchmarks/serve.py [--contents 20 --seeds 0 1 2 --workers 2 --out FILE]
 """
 
 from __future__ import annotations
@@ -31,25 +33,32 @@ SHAKE = 0.02  # [m] the wok_alone_shaken row's ServeShape.shake
 OUT = Path(__file__).parent / "results" / "serve_demonstrator.json"
 
 
+VIDEO_EVERY = 2  # render every 2nd control step: 25 fps
+
+
 def run(job) -> dict:
     from stirfry_datasets.serve_demonstrator import sample_serve_demo
     from stirfry_tasks.motions import park_spatula
     from stirfry_tasks.rollout import TaskRollout
     from stirfry_tasks.spec import CONTROL_FREQ, SPATULA
 
-    method, case = job
+    method, case, record = job
     actions = sample_serve_demo(case.seed, shake=SHAKE if method == "wok_alone_shaken" else 0.0).actions
     if method != "demonstrator":
         actions[:, SPATULA] = park_spatula(len(actions), 1 / CONTROL_FREQ)
-    force = []
+    force, shares, frames = [], [], []
     with TaskRollout(task="WokServe-v1", content=case.material, num_particles=case.particles, camera_hz=None,
-                     max_episode_steps=len(actions) + 1) as rollout:
+                     max_episode_steps=len(actions) + 1, render_size=256 if record else None) as rollout:
         rollout.reset(seed=case.seed)
-        for a in actions:
+        for t, a in enumerate(actions):
             _, info = rollout.step(a)
             force.append(info.spatula_wok_force)
+            shares.append((info.plate_share, info.residue_share, info.spilled_share))
+            if record and t % VIDEO_EVERY == 0:
+                frames.append(rollout.render())
     force = np.array(force)
-    return dict(method=method, content=case.material, particles=case.particles, seed=case.seed, success=info.success,
+    series = dict(shares=np.array(shares), force=force, frames=frames) if record else None
+    return series, dict(method=method, content=case.material, particles=case.particles, seed=case.seed, success=info.success,
                 plate_share_at_rest=round(info.plate_share_at_rest, 4), plate_share=round(info.plate_share, 4),
                 residue_share=round(info.residue_share, 4), spilled_share=round(info.spilled_share, 4),
                 peak_spatula_wok_force_N=round(float(force.max()), 2),
@@ -74,6 +83,39 @@ def summarise(rows: list[dict]) -> dict:
                                           for k in ("rice", "vegetables", "sauce") if any(r["content"] == k for r in rows)})
 
 
+def plot_first_content(series: dict[str, dict], title: str, path: Path) -> None:
+    """The shares on the plate / in the wok / spilled over time, per row, for one content."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(series), figsize=(4.2 * len(series), 3.0), sharey=True, squeeze=False)
+    for ax, (method, s) in zip(axes[0], series.items()):
+        t = np.arange(len(s["shares"])) / 50
+        for k, (label, colour) in enumerate((("on the plate", "tab:green"), ("in the wok", "tab:red"), ("spilled", "k"))):
+            ax.plot(t, s["shares"][:, k], color=colour, label=label)
+        ax.set(title=method, xlabel="time [s]", ylim=(-0.02, 1.02))
+    axes[0, 0].set_ylabel("share of the particles")
+    axes[0, 0].legend(loc="center left", fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def filmstrip(series: dict[str, dict], path: Path, times=(0.0, 2.0, 3.5, 5.0, 6.5, 9.8)) -> None:
+    """Frames of the human-view camera at `times` [s], one row per method."""
+    import cv2
+
+    rows = []
+    for s in series.values():
+        frames = s["frames"]
+        picks = [frames[min(len(frames) - 1, int(round(t * 50 / VIDEO_EVERY)))] for t in times]
+        rows.append(np.concatenate(picks, axis=1))
+    cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(rows, axis=0), cv2.COLOR_RGB2BGR))
+
+
 def main(argv=None) -> int:
     from stirfry_eval.cases import sample_cases
     from stirfry_tasks.rollout import one_torch_thread
@@ -85,9 +127,20 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=OUT)
     args = p.parse_args(argv)
-    jobs = [(m, c) for s in args.seeds for c in sample_cases(args.contents, s, tuple(args.portion)) for m in METHODS]
+    cases = [c for s in args.seeds for c in sample_cases(args.contents, s, tuple(args.portion))]
+    jobs = [(m, c, k == 0) for k, c in enumerate(cases) for m in METHODS]  # the first content is recorded
     with ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"), initializer=one_torch_thread) as pool:
-        rows = list(tqdm(pool.map(run, jobs), total=len(jobs), desc="episodes", unit="ep"))
+        results = list(tqdm(pool.map(run, jobs), total=len(jobs), desc="episodes", unit="ep"))
+    rows = [row for _, row in results]
+    recorded = {row["method"]: series for series, row in results if series is not None}
+    from stirfry_eval.plots import save_video
+
+    first = cases[0]
+    plot_first_content(recorded, f"WokServe-v1, {first.material}, {first.particles} particles, env seed {first.seed}",
+                       args.out.with_name(args.out.stem + "_shares.png"))
+    filmstrip({m: s for m, s in recorded.items() if m != "wok_alone_shaken"}, args.out.with_name(args.out.stem + "_filmstrip.png"))
+    for method, s in recorded.items():
+        save_video(s["frames"], Path("outputs/serve") / f"{args.out.stem}_{method}.mp4", fps=50 // VIDEO_EVERY)
     per_seed = {str(s): {m: summarise([r for r in rows if r["method"] == m and r["seed"] // 1000 == s]) for m in METHODS}
                 for s in args.seeds}
     save_result(args.out, dict(command="python benchmarks/serve.py " + " ".join(argv if argv is not None else sys.argv[1:]),

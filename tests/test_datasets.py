@@ -412,8 +412,12 @@ def test_maniskill_record_episode_import_reexecutes_exactly(tmp_path):
     meta = json.loads((tmp_path / "traj.json").read_text())
     meta["env_info"]["env_id"] = "PickCube-v1"
     (tmp_path / "traj.json").write_text(json.dumps(meta))
-    with pytest.raises(ValueError, match="only StirFry-v1"):
+    with pytest.raises(ValueError, match="env_id is 'PickCube-v1', not the --task StirFry-v1"):
         importers.maniskill_episodes(tmp_path / "traj.h5")
+    meta["env_info"]["env_id"] = "stirfry_tasks:StirFry-v1"
+    (tmp_path / "traj.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="not the --task WokServe-v1: pass --task StirFry-v1"):
+        importers.maniskill_episodes(tmp_path / "traj.h5", task="WokServe-v1")
 
 
 @pytest.mark.sim

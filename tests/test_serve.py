@@ -137,3 +137,22 @@ def test_stirfry_eval_refuses_a_task_its_policy_is_not_for_and_an_unknown_one(ca
         import re
 
         assert re.search(message, capsys.readouterr().err)
+
+
+@pytest.mark.sim
+def test_wok_serve_passes_gymnasium_env_checker_and_reports_its_shares():
+    from gymnasium.utils.env_checker import check_env
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    env = gym.make("WokServe-v1", obs_mode="state", render_backend="cpu", num_particles=30)
+    try:
+        check_env(CPUGymWrapper(env), skip_render_check=True, skip_close_check=True)
+        _, info = env.reset(seed=1)
+        assert float(info["residue_share"][0]) == 1.0 and float(info["plate_share"][0]) == 0.0
+        assert not bool(info["success"][0]) and not bool(info["fail"][0])
+        plate = info["plate_position"][0].numpy()
+        assert np.abs(plate[:2] - PLATE_POSITION[:2]).max() <= 0.01 + 1e-6  # plate_jitter
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="WokServe-v1: plate_jitter=0.5 must be in"):
+        gym.make("WokServe-v1", obs_mode="state", render_backend="cpu", plate_jitter=0.5)
