@@ -503,12 +503,19 @@ def serve_section(name: str) -> str:
     seeds = "; ".join(f"seed {k}: " + ", ".join(f"{m} {v['success_pc']:.0f} %" for m, v in per.items())
                       for k, per in d["per_seed"].items())
     fresh = "fresh" in name
+    cam = d.get("camera_residue")
+    camera = (f" The top camera once the wok is back at rest (96 px; `vision.residue_coverage`, {cam['share_per_coverage']} "
+              f"of the particles per unit of covered rim interior, fitted on {'the development sets' if fresh else 'these episodes'}): "
+              f"mean absolute error {100 * cam['mean_abs_error']:.2f} points of residue, correlation {cam['correlation']} "
+              f"with the simulator's; of the {cam['episodes_over_goal']} episodes that left more than "
+              f"{100 * cam['goal']:.0f} %, it sees {cam['detected_over_goal']}, with {cam['false_alarms']} false alarms "
+              f"and {cam['frames_without_wok']} frames without a wok found.") if cam else ""
     note = (f"{d['contents']} contents per seed ({seeds}), one episode each, the demonstrator's commanded motion "
             "executed as it is. Success is WokServe-v1's: at the last step at least 95 % of the particles at rest on "
             "the plate, at most 2 % fallen outside wok and plate. "
             + ("A fresh set, chosen before any of its results were seen. " if fresh else "Seeds 0-2 are the development sets. ")
             + "The figures: the first content's shares over time, and its demonstrator (top) and still-wok (bottom) "
-            "episodes at 0, 2, 3.5, 5, 6.5 and 9.8 s.")
+            "episodes at 0, 2, 3.5, 5, 6.5 and 9.8 s." + camera)
     title = "WokServe-v1: the serve demonstrator" + (", fresh set" if fresh else "")
     return section(title, d["command"], d["commit"], body + ("\n\n" + "\n".join(figures) if figures else ""), note)
 

@@ -9,7 +9,9 @@ grains' volume), two rows in the same run:
                 whether a cook's shake does the spatula's job
 Per episode: the shares of particles on the plate (at rest), left in the wok (residue) and spilled, success
 (WokServe-v1's rule at the last step), peak spatula-wok force and contact share. Rates with 95 % Wilson
-intervals. Beside the JSON: the shares over time of the first content's episodes (`*_shares.png`), a filmstrip
+intervals. The top camera's view of the wok once it is back at rest (the last step, 96 px as the datasets
+record it) is measured too (`stirfry_policy.vision.residue_coverage`), against the simulator's residue: what a
+closed loop that repeats the scrape would read. Beside the JSON: the shares over time of the first content's episodes (`*_shares.png`), a filmstrip
 of its demonstrator and still-wok episodes (`*_filmstrip.png`), and their videos in outputs/serve/.
   Usage: python benchmarks/serve.py [--contents 20 --seeds 0 1 2 --workers 2 --out FILE]
 """
@@ -17,6 +19,7 @@ of its demonstrator and still-wok episodes (`*_filmstrip.png`), and their videos
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -38,6 +41,7 @@ VIDEO_EVERY = 2  # render every 2nd control step: 25 fps
 
 def run(job) -> dict:
     from stirfry_datasets.serve_demonstrator import sample_serve_demo
+    from stirfry_policy.vision import residue_coverage
     from stirfry_tasks.motions import park_spatula
     from stirfry_tasks.rollout import TaskRollout
     from stirfry_tasks.spec import CONTROL_FREQ, SPATULA
@@ -56,13 +60,15 @@ def run(job) -> dict:
             shares.append((info.plate_share, info.residue_share, info.spilled_share))
             if record and t % VIDEO_EVERY == 0:
                 frames.append(rollout.render())
+        coverage = residue_coverage(rollout.task.top_image()[0].cpu().numpy())
     force = np.array(force)
     series = dict(shares=np.array(shares), force=force, frames=frames) if record else None
     return series, dict(method=method, content=case.material, particles=case.particles, seed=case.seed, success=info.success,
                 plate_share_at_rest=round(info.plate_share_at_rest, 4), plate_share=round(info.plate_share, 4),
                 residue_share=round(info.residue_share, 4), spilled_share=round(info.spilled_share, 4),
                 peak_spatula_wok_force_N=round(float(force.max()), 2),
-                spatula_contact_share=round(float(np.mean(force > 0)), 4))
+                spatula_contact_share=round(float(np.mean(force > 0)), 4),
+                camera_residue_coverage=None if coverage is None else round(coverage, 5))
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -81,6 +87,27 @@ def summarise(rows: list[dict]) -> dict:
                 spatula_contact_share=mean("spatula_contact_share"),
                 residue_share_by_content={k: round(float(np.mean([r["residue_share"] for r in rows if r["content"] == k])), 4)
                                           for k in ("rice", "vegetables", "sauce") if any(r["content"] == k for r in rows)})
+
+
+RESIDUE_GOAL = 0.02  # the share left in the wok that a closed loop would scrape again above
+
+
+def camera_residue(rows: list[dict], fit_rows: list[dict]) -> dict:
+    """How well the camera's coverage reads the simulator's residue: the least-squares share per unit coverage
+    (through the origin) fitted on `fit_rows`, the error of the fitted share on `rows`, and, with the fitted
+    threshold (RESIDUE_GOAL's coverage), how often the camera agrees that more than RESIDUE_GOAL is left."""
+    seen = [r for r in rows if r["camera_residue_coverage"] is not None]
+    fit = [r for r in fit_rows if r["camera_residue_coverage"] is not None]
+    c, share = (np.array([r[k] for r in fit]) for k in ("camera_residue_coverage", "residue_share"))
+    per_coverage = float(c @ share / max(c @ c, 1e-12))
+    cam = np.array([r["camera_residue_coverage"] for r in seen]) * per_coverage
+    sim = np.array([r["residue_share"] for r in seen])
+    over, says_over = sim > RESIDUE_GOAL, cam > RESIDUE_GOAL
+    return dict(frames=len(seen), frames_without_wok=len(rows) - len(seen), share_per_coverage=round(per_coverage, 4),
+                mean_abs_error=round(float(np.abs(cam - sim).mean()), 4),
+                correlation=round(float(np.corrcoef(cam, sim)[0, 1]), 3) if sim.std() > 0 and cam.std() > 0 else None,
+                goal=RESIDUE_GOAL, episodes_over_goal=int(over.sum()), detected_over_goal=int((over & says_over).sum()),
+                false_alarms=int((~over & says_over).sum()))
 
 
 def plot_first_content(series: dict[str, dict], title: str, path: Path) -> None:
@@ -126,6 +153,9 @@ def main(argv=None) -> int:
     p.add_argument("--portion", type=int, nargs=2, default=(150, 250))
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--fit-camera", type=Path, default=None,
+                   help="fit the camera's share per unit coverage on this results file's episodes (the development "
+                        "sets'), not this run's: for a fresh set")
     args = p.parse_args(argv)
     cases = [c for s in args.seeds for c in sample_cases(args.contents, s, tuple(args.portion))]
     jobs = [(m, c, k == 0) for k, c in enumerate(cases) for m in METHODS]  # the first content is recorded
@@ -143,7 +173,9 @@ def main(argv=None) -> int:
         save_video(s["frames"], Path("outputs/serve") / f"{args.out.stem}_{method}.mp4", fps=50 // VIDEO_EVERY)
     per_seed = {str(s): {m: summarise([r for r in rows if r["method"] == m and r["seed"] // 1000 == s]) for m in METHODS}
                 for s in args.seeds}
+    fit_rows = rows if args.fit_camera is None else json.loads(args.fit_camera.read_text())["episodes"]
     save_result(args.out, dict(command="python benchmarks/serve.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+                               camera_residue=camera_residue(rows, fit_rows),
                                contents=args.contents, seeds=args.seeds, portion=list(args.portion),
                                methods={m: summarise([r for r in rows if r["method"] == m]) for m in METHODS},
                                per_seed=per_seed, episodes=rows))

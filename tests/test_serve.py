@@ -48,15 +48,20 @@ def test_stir_fry_labels_count_the_cycles_the_env_counts():
 
 
 def _serve(actions, content, seed, particles=120):
+    """-> (first StepInfo, last StepInfo, peak force, the camera's residue coverage at the start and the end)."""
+    from stirfry_policy.vision import residue_coverage
+
     forces = []
     with TaskRollout(task="WokServe-v1", content=content, num_particles=particles, camera_hz=None,
                      max_episode_steps=len(actions) + 1) as rollout:
         _, first = rollout.reset(seed=seed)
+        full = residue_coverage(rollout.task.top_image()[0].cpu().numpy())
         for a in actions:
             _, info = rollout.step(a)
             forces.append(info.spatula_wok_force)
             assert not info.terminated or info.spilled_share > 0.02  # only a failure ends an episode
-    return first, info, max(forces)
+        left = residue_coverage(rollout.task.top_image()[0].cpu().numpy())
+    return first, info, max(forces), (full, left)
 
 
 @pytest.mark.sim
@@ -65,13 +70,15 @@ def test_the_serve_demonstrator_serves_rice_and_its_spatula_removes_what_the_wok
 
     demo = sample_serve_demo(0)
     assert demo.actions.shape == (SERVE_EPISODE_LENGTH, 12) and set(demo.phase) == set(range(len(SERVE_PHASES)))
-    first, served, peak = _serve(demo.actions, "rice", 0)
+    first, served, peak, (full, left) = _serve(demo.actions, "rice", 0)
     assert first.residue_share == 1.0 and first.plate_share == 0.0  # the episode starts as StirFry-v1's
     alone = demo.actions.copy()
     alone[:, SPATULA] = park_spatula(len(alone), 1 / CONTROL_FREQ)
-    _, left_alone, _ = _serve(alone, "rice", 0)
+    _, left_alone, _, (_, left_by_wok) = _serve(alone, "rice", 0)
     assert served.plate_share_at_rest >= 0.9 and served.spilled_share <= 0.02 and peak <= 15.0
     assert left_alone.residue_share > served.residue_share  # rice sticks: the wok alone leaves more behind
+    # the top camera sees the full wok, and sees more left behind where more is left
+    assert full > 0.05 and full > 3 * left_by_wok and left_by_wok > left
 
 
 @pytest.mark.sim

@@ -128,6 +128,20 @@ def upsampled(rgb: np.ndarray) -> np.ndarray:
     return rgb if s == 1 else cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_LINEAR)
 
 
+def residue_coverage(rgb: np.ndarray) -> float | None:
+    """The share of the wok's rim interior that visible content covers in one top-camera frame (RGB uint8), or
+    None if no wok is seen: what a serve leaves in the wok, as the camera sees it once the wok is back at rest
+    (tilted over the plate, the camera sees the wok's outside). Pieces, not a pile: each covers its own disc."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"expected an (H, W, 3) RGB frame, got shape {rgb.shape}")
+    rgb = upsampled(np.ascontiguousarray(rgb, dtype=np.uint8))
+    wok = find_wok(rgb)
+    if wok is None:
+        return None
+    inside = rim_interior(rgb.shape, *wok)
+    return float(segment_content(rgb, inside).sum() / max(inside.sum(), 1))
+
+
 class DisplacementTracker:
     """Per-frame displacement with hold-last on undetectable frames."""
 
