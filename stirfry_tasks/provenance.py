@@ -1,5 +1,6 @@
 """The commit stamp every results file carries, defined once: the short hash of HEAD, with "+dirty" when the
-working tree has uncommitted changes to tracked files (a table made so is not the code of the commit it names)."""
+working tree has uncommitted changes to tracked files other than the results themselves (a table made so is not
+the code of the commit it names; a results file being rewritten is not code)."""
 
 from __future__ import annotations
 
@@ -17,4 +18,5 @@ def commit_stamp(repo: Path = REPO) -> str:
     head = git("rev-parse", "--short", "HEAD")
     if not head:
         return "unknown"
-    return head + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    changed = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results")
+    return head + ("+dirty" if changed else "")

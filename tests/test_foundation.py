@@ -37,3 +37,27 @@ def test_bootstrap_is_idempotent():
     out = run("bash", "scripts/bootstrap.sh")
     assert out.returncode == 0, out.stderr
     assert "up to date" in out.stderr and "installing" not in out.stderr
+
+
+def test_the_commit_stamp_names_the_commit_and_flags_uncommitted_code_but_not_rewritten_results(tmp_path):
+    import subprocess
+
+    from stirfry_tasks.provenance import commit_stamp
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path, check=True,
+                       capture_output=True)
+
+    assert commit_stamp(tmp_path) == "unknown"
+    git("init", "-q")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    (tmp_path / "benchmarks" / "results" / "t.json").write_text("{}\n")
+    git("add", "-A")
+    git("commit", "-qm", "c")
+    head = commit_stamp(tmp_path)
+    assert len(head) >= 7 and "+" not in head
+    (tmp_path / "benchmarks" / "results" / "t.json").unlink()  # a benchmark about to rewrite its table
+    assert commit_stamp(tmp_path) == head
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert commit_stamp(tmp_path) == head + "+dirty"

@@ -136,6 +136,10 @@ def cmd_import(args) -> None:
 
 def cmd_augment(args) -> None:
     source = read_splits(args.source)
+    task = source.get("task", "StirFry-v1")
+    if task != "StirFry-v1":
+        raise ValueError(f"{args.source} holds {task} demonstrations; scaled augmentation is StirFry-v1's (scaled "
+                         "about its mean pose, a serve's pour misses the plate)")
     columns = read_episodes(args.source)
     base = [EpisodeSpec(columns[r["episode_index"]]["action"].astype(np.float64), columns[r["episode_index"]]["phase"][:, 0],
                         columns[r["episode_index"]]["cycle"][:, 0], content=r["content"], env_seed=r["env_seed"],
@@ -152,8 +156,8 @@ def cmd_info(args) -> None:
 
     splits = read_splits(args.root)  # checks locally that it is a dataset before LeRobot reads it
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.root)
-    print(f"{args.root}: {meta.total_episodes} episodes, {meta.total_frames} frames at {meta.fps} fps, "
-          f"robot {meta.robot_type}")
+    print(f"{args.root}: {splits.get('task', 'StirFry-v1')}, {meta.total_episodes} episodes, {meta.total_frames} "
+          f"frames at {meta.fps} fps, robot {meta.robot_type}")
     for name, eps in splits["splits"].items():
         scales = sorted({splits["episodes"][e]["scale"] for e in eps})
         print(f"  {name:<5} {len(eps):>3} episodes, scales {scales}")

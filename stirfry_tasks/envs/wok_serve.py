@@ -80,7 +80,7 @@ class WokServeEnv(WokSceneEnv):
         if not hasattr(self, "plate_position") or self.plate_position.shape[0] != n:
             self.plate_position = torch.as_tensor(np.tile(PLATE_POSITION, (n, 1)), dtype=torch.float32, device=self.device)
             self.served = torch.zeros(n, dtype=torch.bool, device=self.device)  # most content has left the wok
-            # the particles' world positions over the last REST_WINDOW control steps (a ring; -1: none yet)
+            # the particles' world positions over the last REST_WINDOW control steps (a ring), and how many kept
             self.position_history = torch.zeros(n, REST_WINDOW, self.num_particles, 3, device=self.device)
             self.history_steps = torch.zeros(n, dtype=torch.long, device=self.device)
         with torch.device(self.device):
