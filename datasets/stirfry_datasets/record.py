@@ -293,16 +293,19 @@ def read_splits(root: Path) -> dict:
     return json.loads(path.read_text())
 
 
-def dataset_task(root: Path) -> str:
+def dataset_task(root: Path) -> str | None:
     """The suite's task a stirfry dataset was executed in (datasets written before the suite had more than one
-    task are StirFry-v1's)."""
+    task are StirFry-v1's); None for a LeRobot dataset stirfry-data did not write (no meta/stirfry_episodes.json)."""
+    if not (require_dataset(root) / SPLITS_FILE).exists():
+        return None
     return read_splits(root).get("task", "StirFry-v1")
 
 
 def require_task(root: Path, task: str, what: str) -> None:
-    """One clear error when the dataset at `root` is of another task than `task` (`what` names the asker)."""
+    """One clear error when the dataset at `root` is of another task than `task` (`what` names the asker). A
+    dataset without the suite's metadata passes: the reader that needs its features says what is missing."""
     found = dataset_task(root)
-    if found != task:
+    if found is not None and found != task:
         raise ValueError(f"{root} holds {found} demonstrations, but {what} is for {task}: give a {task} dataset "
                          f"(stirfry-data generate --task {task}) or pass --task {found}")
 
