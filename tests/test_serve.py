@@ -163,3 +163,40 @@ def test_wok_serve_passes_gymnasium_env_checker_and_reports_its_shares():
         env.close()
     with pytest.raises(ValueError, match="WokServe-v1: plate_jitter=0.5 must be in"):
         gym.make("WokServe-v1", obs_mode="state", render_backend="cpu", plate_jitter=0.5)
+
+
+def test_the_serve_leader_fits_the_demonstrated_wok_and_holds_the_tilt_for_more_scrapes():
+    from stirfry_datasets.serve_demonstrator import sample_serve_demo
+    from stirfry_policy.dmp import ServeLeader
+
+    demos = [sample_serve_demo(s) for s in range(6)]
+    leader = ServeLeader.fit([d.left for d in demos], [d.phase for d in demos], 1 / CONTROL_FREQ)
+    once, phase = leader.rollout(1)
+    assert list(dict.fromkeys(phase)) == [0, 1, 2, 3, 4]
+    tilted = once[phase == 3]
+    assert np.abs(tilted[:, 4].mean() - np.mean([d.left[d.phase == 3, 4].mean() for d in demos])) < 0.02  # pitch [rad]
+    assert np.linalg.norm(once[-1, :3] - demos[0].left[0, :3]) < 0.005  # back at rest
+    twice, phase2 = leader.rollout(2)
+    scrape = (phase == 3).sum()
+    assert len(twice) == len(once) + scrape and (phase2 == 3).sum() == 2 * scrape
+    assert np.abs(twice[phase2 == 3, 4] - tilted[:, 4].mean()).max() < 0.05  # held tilted throughout
+    with pytest.raises(ValueError, match="serve demonstrations need labelled phases"):
+        ServeLeader.fit([d.left for d in demos], [np.minimum(d.phase, 2) for d in demos], 1 / CONTROL_FREQ)
+
+
+@pytest.mark.sim
+def test_the_serve_leaders_wok_with_the_demonstrated_spatula_serves():
+    """The decoupling on the new task: the wok from the fitted DMPs, the spatula generated from that wok motion
+    (the demonstrator's coupling stands in for the follower until one is trained on serves)."""
+    from stirfry_datasets.serve_demonstrator import sample_serve_demo, serve_follower
+    from stirfry_policy.dmp import ServeLeader
+
+    demos = [sample_serve_demo(s) for s in range(6)]
+    leader = ServeLeader.fit([d.left for d in demos], [d.phase for d in demos], 1 / CONTROL_FREQ)
+    wok, phase = leader.rollout(1)  # the demonstrations label the rest after the return as return: so does it
+    wok, phase = wok[:SERVE_EPISODE_LENGTH], phase[:SERVE_EPISODE_LENGTH]
+    wok = np.concatenate([wok, np.repeat(wok[-1:], SERVE_EPISODE_LENGTH - len(wok), 0)])
+    phase = np.concatenate([phase, np.full(SERVE_EPISODE_LENGTH - len(phase), 4)])
+    spatula = serve_follower(wok, phase, 1 / CONTROL_FREQ, None, noise=False)
+    _, served, peak, _ = _serve(np.concatenate([wok, spatula], 1), "vegetables", 4)
+    assert served.plate_share_at_rest >= 0.9 and served.spilled_share <= 0.02 and peak <= 20.0

@@ -99,6 +99,69 @@ class DMP:
         return out, state[1] / tau
 
 
+def mean_phase_segments(trajectories: list[np.ndarray], phases: list[np.ndarray], wanted: tuple[int, ...], dt: float,
+                        missing: str) -> tuple[dict[int, np.ndarray], float]:
+    """({phase: (L, D) mean segment}, mean static duration [s]) of labelled demonstrations: every run of a wanted
+    phase (at least 3 samples, with the sample before it and the one after, so that a segment ends where the next
+    begins) time-normalised to the phase's mean length and averaged. `missing`: the error when a phase has none."""
+    segments = {p: [] for p in wanted}
+    statics = []
+    for traj, ph in zip(trajectories, phases):
+        statics.append((ph == 0).sum() * dt)
+        edges = np.flatnonzero(np.diff(ph) != 0) + 1
+        for s, e in zip(np.r_[0, edges], np.r_[edges, len(ph)]):
+            if ph[s] in segments and e - s >= 3:
+                segments[ph[s]].append(traj[s - 1 if s > 0 else s: min(e + 1, len(traj))])
+    if any(not segs for segs in segments.values()):
+        raise ValueError(missing)
+    means = {}
+    for p in wanted:
+        length = int(round(np.mean([len(s) for s in segments[p]])))
+        grid = np.linspace(0, 1, length)
+        resampled = [np.stack([np.interp(grid, np.linspace(0, 1, len(s)), s[:, d]) for d in range(s.shape[1])], 1)
+                     for s in segments[p]]
+        means[p] = np.mean(resampled, axis=0)
+    return means, float(np.mean(statics))
+
+
+class ServeLeader:
+    """The leader of WokServe-v1: a static phase and one DMP per serve phase (lift, pour, scrape, return) for the
+    6-D wok pose, fitted from labelled demonstrations (`motions.SERVE_PHASES`). `rollout(scrapes=k)` holds the
+    wok tilted for k scrapes: what a closed loop that sees residue after the serve asks of it."""
+
+    PHASES = (1, 2, 3, 4)  # lift, pour, scrape, return (0 = static)
+
+    def __init__(self, dmps: list[DMP], points: np.ndarray, static: float, dt: float):
+        self.dmps, self.points, self.static, self.dt = dmps, points, static, dt  # points: (5, 6) phase boundaries
+
+    @classmethod
+    def fit(cls, trajectories: list[np.ndarray], phases: list[np.ndarray], dt: float, n_basis: int = 40) -> "ServeLeader":
+        means, static = mean_phase_segments(trajectories, phases, cls.PHASES, dt,
+                                            "serve demonstrations need labelled phases lift, pour, scrape and return "
+                                            "(phase values 1, 2, 3, 4: motions.SERVE_PHASES)")
+        dmps = [DMP.fit(means[p], dt, n_basis) for p in cls.PHASES]
+        points = np.stack([means[1][0], means[2][0], means[3][0], means[4][0], means[4][-1]])
+        return cls(dmps, points, static, dt)
+
+    def rollout(self, scrapes: int = 1, start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(poses[T, 6], phase[T]) at the control rate: static, lift, pour, `scrapes` times the scrape, return."""
+        if scrapes < 1:
+            raise ValueError(f"scrapes={scrapes}: a serve scrapes at least once")
+        shift = 0.0 if start is None else np.asarray(start) - self.points[0]
+        points = self.points + shift
+        n = int(round(self.static / self.dt))
+        poses, phase = [np.repeat(points[:1], n, 0)], [np.zeros(n, int)]
+        y, v = points[0].copy(), np.zeros(6)
+        plan = [(0, points[1]), (1, points[2])] + [(2, points[3])] * scrapes + [(3, points[4])]
+        for i, goal in plan:
+            dmp = self.dmps[i]
+            seg, v = dmp.rollout(y, goal, v, dmp.duration, self.dt)
+            y = seg[-1]
+            poses.append(seg)
+            phase.append(np.full(len(seg), self.PHASES[i]))
+        return np.concatenate(poses), np.concatenate(phase)
+
+
 def _forcing_scale(y0: np.ndarray, goal: np.ndarray) -> np.ndarray:
     delta = goal - y0
     return np.where(np.abs(delta) < MOVING, 1.0, delta)
@@ -125,28 +188,11 @@ class StirFryLeader:
     def fit(cls, trajectories: list[np.ndarray], phases: list[np.ndarray], dt: float, n_basis: int = 40) -> "StirFryLeader":
         """trajectories: (T, 6) wok poses; phases: (T,) 0..3. Each phase's cycles are time-normalised to their
         mean length and averaged, then one DMP is fitted per phase."""
-        segments = {p: [] for p in cls.PHASES}
-        statics = []
-        for traj, ph in zip(trajectories, phases):
-            statics.append((ph == 0).sum() * dt)
-            edges = np.flatnonzero(np.diff(ph) != 0) + 1
-            for s, e in zip(np.r_[0, edges], np.r_[edges, len(ph)]):
-                if ph[s] in segments and e - s >= 3:
-                    # include the next sample so a segment ends where the next phase begins
-                    segments[ph[s]].append(traj[s - 1 if s > 0 else s: min(e + 1, len(traj))])
-        if any(not segs for segs in segments.values()):
-            raise ValueError("demonstrations need labelled phases b, c and d (phase values 1, 2, 3)")
-        dmps, means = [], []
-        for p in cls.PHASES:
-            length = int(round(np.mean([len(s) for s in segments[p]])))
-            grid = np.linspace(0, 1, length)
-            resampled = [np.stack([np.interp(grid, np.linspace(0, 1, len(s)), s[:, d]) for d in range(s.shape[1])], 1)
-                         for s in segments[p]]
-            mean = np.mean(resampled, axis=0)
-            means.append(mean)
-            dmps.append(DMP.fit(mean, dt, n_basis))
-        points = np.stack([means[0][0], means[1][0], means[2][0], means[2][-1]])
-        return cls(dmps, points, float(np.mean(statics)), dt)
+        means, static = mean_phase_segments(trajectories, phases, cls.PHASES, dt,
+                                            "demonstrations need labelled phases b, c and d (phase values 1, 2, 3)")
+        dmps = [DMP.fit(means[p], dt, n_basis) for p in cls.PHASES]
+        points = np.stack([means[1][0], means[2][0], means[3][0], means[3][-1]])
+        return cls(dmps, points, static, dt)
 
     def connection_points(self, adjust: CycleAdjustment = CycleAdjustment()) -> np.ndarray:
         """(4, 6) connection points after an adjustment (push moves b's goal and c's start and goal)."""
