@@ -54,7 +54,8 @@ NOTES = {  # what a reader needs beside a table; no figures here, they come from
 }
 STALE = {  # benchmarks whose committed file predates the compliant default or the current demonstrator
     "coordination": "an earlier demonstrator (before d119b13: the arm's low-pass in the world frame, the forward pull-back stroke)",
-    "demo": "an earlier demonstrator (before 390fba0) and the stiff spatula arm",
+    "demo": "an earlier demonstrator (before 390fba0), the stiff spatula arm, and before the suite's success rule "
+            "(lerobot-eval and the scripted runs then counted a success at any step, not at the last)",
     "spill_hazard": "the stiff spatula arm (`pd_ee_pose`, the default before 390fba0)",
 }
 
