@@ -33,7 +33,7 @@ from stirfry_tasks.spec import CONTROL_FREQ, SIM_FREQ
 
 RESULTS = Path(__file__).parent / "results" / "gpu_check.json"
 CONTENT = "rice"
-SETTLE_STEPS = inspect.signature(stirfry_tasks.StirFryEnv.__init__).parameters["settle_steps"].default
+SETTLE_STEPS = inspect.signature(stirfry_tasks.WokSceneEnv.__init__).parameters["settle_steps"].default
 
 
 def cycle_means(history: np.ndarray, completed: np.ndarray) -> np.ndarray:

@@ -64,3 +64,14 @@ def test_the_results_document_is_generated_from_the_committed_results():
 
 def test_the_readme_is_a_users_guide_of_about_200_lines():
     assert len((ROOT / "README.md").read_text().splitlines()) <= 200
+
+
+def test_every_benchmark_imports():
+    """A benchmark is run rarely (gpu_check only where a GPU is lent): its module must at least import."""
+    import subprocess
+    import sys
+
+    names = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py"))
+    code = "import importlib, sys; sys.path.insert(0, 'benchmarks'); [importlib.import_module(n) for n in sys.argv[1:]]"
+    out = subprocess.run([sys.executable, "-c", code, *names], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
