@@ -112,8 +112,9 @@ class WokServeEnv(WokSceneEnv):
         return dict(on_plate=on_plate, at_rest=at_rest, in_bowl=in_bowl, height=height, world=world)
 
     def _spilled_now(self, state) -> torch.Tensor:
-        """Fallen outside the wok and the plate: off the plate and down at the table's height, or below it."""
-        s = self._serving = self.serving_state(state)
+        """Fallen outside the wok and the plate: off the plate and down at the table's height, or below it
+        (from the serving state `evaluate()` computed for this step)."""
+        s = self._serving
         r = self.content_params.radius
         return ~s["on_plate"] & ~s["in_bowl"] & (s["height"] < PLATE.rim_height + 2 * r)
 
