@@ -5,8 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-
-from stirfry_tasks.provenance import commit_stamp  # noqa: E402
+from stirfry_tasks.provenance import commit_stamp
 
 STARTED_AT = commit_stamp()  # the code a benchmark runs is the tree it started from, not the one it ends at
 

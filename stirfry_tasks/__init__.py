@@ -8,10 +8,9 @@ from . import agents  # noqa: F401  registers the panda_wok / panda_spatula agen
 from .envs.stir_fry import StirFryEnv  # registers StirFry-v1
 from .envs.wok_scene import WokSceneEnv
 from .envs.wok_serve import WokServeEnv  # registers WokServe-v1
-from .spec import CONTROL_FREQ, SIM_FREQ
+from .spec import CONTROL_FREQ, DEFAULT_TASK, SIM_FREQ
 
 TASKS: dict[str, type[WokSceneEnv]] = {cls.TASK_ID: cls for cls in (StirFryEnv, WokServeEnv)}
-DEFAULT_TASK = "StirFry-v1"
 
 
 def task_class(name: str) -> type[WokSceneEnv]:

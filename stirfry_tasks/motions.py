@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .agents import SPATULA_REST_POSITION, WOK_REST_POSITION, blade_resting_height
-from .spec import CYCLE_REARM, CYCLE_START
+from .spec import CYCLE_REARM, CYCLE_START, DEFAULT_TASK
 
 PHASES = ("a", "b", "c", "d")  # static, push forward, rotate/tilt, pull back
 DEMO_TEMPO_RANGE = (0.8, 1.25)  # speed factors the demonstrator draws from; 1.25 is the fastest demo
@@ -253,7 +253,7 @@ def label_serve(left: np.ndarray, rise: float = 0.005, tilt: float = 0.03, held:
     return phase, np.zeros(len(left), int)
 
 
-def label_wok_motion(left: np.ndarray, task: str = "StirFry-v1") -> tuple[np.ndarray, np.ndarray]:
+def label_wok_motion(left: np.ndarray, task: str = DEFAULT_TASK) -> tuple[np.ndarray, np.ndarray]:
     """The suite's one phase labelling of a recorded wok motion (T, 6), per task: (phase[T], cycle[T])."""
     labellers = {"StirFry-v1": label_stir_fry, "WokServe-v1": label_serve}
     if task not in labellers:

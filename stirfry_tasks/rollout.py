@@ -73,7 +73,7 @@ class TaskRollout:
     """One env of the suite's task `task` (CPU, state observations) stepped by its caller. The env is made on first `reset`,
     so the object can be built in one process and used in another (LeRobot's forkserver workers)."""
 
-    def __init__(self, *, task: str = "StirFry-v1", content: str = "rice", num_particles: int = 200, camera_size: int = spec.CAMERA_SIZE,
+    def __init__(self, *, task: str = spec.DEFAULT_TASK, content: str = "rice", num_particles: int = 200, camera_size: int = spec.CAMERA_SIZE,
                  camera_hz: int | None = spec.CAMERA_HZ, max_episode_steps: int = spec.EPISODE_LENGTH,
                  render_size: int | None = None, **env_kwargs):
         if camera_hz is not None and not 0 < camera_hz <= spec.CONTROL_FREQ:

@@ -36,6 +36,9 @@ IMAGE = "observation.images.top"
 ENV_STATE = "observation.environment_state"
 ENV_STATE_NAMES = ("displacement", "centroid_x", "centroid_y", "centroid_z", "spill_fraction")
 
+# ---- the suite's tasks (stirfry_tasks.TASKS holds their classes)
+DEFAULT_TASK = "StirFry-v1"   # what every CLI and loop runs unless told otherwise
+
 # ---- episodes and success
 # Every task's episode success, one rule: the task's condition holds at the episode's last step (reached and
 # held until the end, as a cook's dish is). `terminated` is only the task's `fail` (the goal became

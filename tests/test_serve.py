@@ -200,3 +200,12 @@ def test_the_serve_leaders_wok_with_the_demonstrated_spatula_serves():
     spatula = serve_follower(wok, phase, 1 / CONTROL_FREQ, None, noise=False)
     _, served, peak, _ = _serve(np.concatenate([wok, spatula], 1), "vegetables", 4)
     assert served.plate_share_at_rest >= 0.9 and served.spilled_share <= 0.02 and peak <= 20.0
+
+
+def test_a_language_task_names_its_suite_task_and_only_that():
+    from stirfry_datasets.record import task_of_string, task_string
+
+    for task in stirfry_tasks.TASKS:
+        for content in ("rice", "vegetables", "sauce"):
+            assert task_of_string(task_string(content, task)) == task
+    assert task_of_string("pick the cube") is None and task_of_string("stir-fry rice please") is None

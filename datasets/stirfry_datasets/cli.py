@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from stirfry_tasks.content import CONTENT_TYPES
-from stirfry_tasks.spec import SPATULA, WOK
+from stirfry_tasks.spec import DEFAULT_TASK, SPATULA, WOK
 
 from . import demonstrator, importers, serve_demonstrator
-from .record import EpisodeSpec, read_episodes, read_splits, write_dataset
+from .record import EpisodeSpec, dataset_task, read_episodes, read_splits, write_dataset
 
 TRAIN_SCALES = tuple(round(0.5 + 0.1 * i, 2) for i in range(11))  # 0.5 .. 1.5 step 0.1
 VAL_SCALES = (0.65, 0.75)
@@ -92,11 +92,21 @@ def task_arg(value: str) -> str:
     return value
 
 
+SCALED_TASKS = ("StirFry-v1",)  # tasks whose demonstrations the paper's scaled augmentation applies to
+
+
+def refuse_scaling(task: str, what: str, fix: str = "takes --splits none (every demo at scale 1)") -> None:
+    """One clear error for scaled augmentation of a task it does not apply to: scaled about its mean pose, a
+    serve's pour misses the plate."""
+    if task not in SCALED_TASKS:
+        raise ValueError(f"{what} scales each demonstration about its mean pose, which carries a serve's pour off the "
+                         f"plate; {task} {fix}")
+
+
 def cmd_generate(args) -> None:
-    splits_choice = args.splits or ("paper" if args.task == "StirFry-v1" else "none")
-    if args.task == "WokServe-v1" and splits_choice == "paper":
-        raise ValueError("--splits paper scales each demonstration about its mean pose, which carries a serve's pour "
-                         "off the plate; WokServe-v1 takes --splits none (every demo at scale 1)")
+    splits_choice = args.splits or ("paper" if args.task in SCALED_TASKS else "none")
+    if splits_choice == "paper":
+        refuse_scaling(args.task, "--splits paper")
     base = []
     for i in range(args.demos):
         if args.task == "WokServe-v1":
@@ -107,7 +117,7 @@ def cmd_generate(args) -> None:
                                 source="demonstrator", extra=dict(demo_seed=args.seed + i)))
     splits = PAPER_SPLITS if splits_choice == "paper" else [("train", 1.0)]
     specs = scaled_specs(base, splits, args.content)
-    cycles = f" --cycles {args.cycles}" if args.task == "StirFry-v1" else ""
+    cycles = f" --cycles {args.cycles}" if args.task in SCALED_TASKS else ""
     card = (f"`stirfry-data generate --task {args.task} --demos {args.demos}{cycles} --seed {args.seed} "
             f"--splits {splits_choice}`: the stochastic demonstrator of `{model}` (module docstring: the wok and "
             "spatula models), each demo at every scale of its split.\n")
@@ -127,19 +137,15 @@ def cmd_import(args) -> None:
             base += specs
             args.particles = kwargs.get("num_particles", args.particles)
         card = f"Imported from ManiSkill RecordEpisode files {[Path(f).name for f in args.files]}, re-executed.\n"
-    if args.task == "WokServe-v1" and args.splits == "paper":
-        raise ValueError("--splits paper scales each recording about its mean pose, which carries a serve's pour off "
-                         "the plate; WokServe-v1 takes --splits none")
+    if args.splits == "paper":
+        refuse_scaling(args.task, "--splits paper")
     specs = scaled_specs(base, PAPER_SPLITS, args.content) if args.splits == "paper" else base
     write(args, specs, card)
 
 
 def cmd_augment(args) -> None:
     source = read_splits(args.source)
-    task = source.get("task", "StirFry-v1")
-    if task != "StirFry-v1":
-        raise ValueError(f"{args.source} holds {task} demonstrations; scaled augmentation is StirFry-v1's (scaled "
-                         "about its mean pose, a serve's pour misses the plate)")
+    refuse_scaling(dataset_task(args.source), f"augment of {args.source}", "is not augmented by scale: use its dataset as it is")
     columns = read_episodes(args.source)
     base = [EpisodeSpec(columns[r["episode_index"]]["action"].astype(np.float64), columns[r["episode_index"]]["phase"][:, 0],
                         columns[r["episode_index"]]["cycle"][:, 0], content=r["content"], env_seed=r["env_seed"],
@@ -179,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
 
     g = sub.add_parser("generate", help="demonstrator demos (StirFry-v1: at the paper's scales), executed in the task")
     add_writer_args(g)
-    g.add_argument("--task", type=task_arg, default="StirFry-v1", help="the suite's task: StirFry-v1 | WokServe-v1")
+    g.add_argument("--task", type=task_arg, default=DEFAULT_TASK, help="the suite's task: StirFry-v1 | WokServe-v1")
     g.add_argument("--demos", type=int, default=1, help="base demonstrations (each is executed at every scale)")
     g.add_argument("--cycles", type=int, default=4, help="stir-fry cycles per demonstration")
     g.add_argument("--content", type=contents_arg, default=["rice"], help="rice | vegetables | sauce | a,b | mixed")
@@ -193,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("kind", choices=["hands", "maniskill"])
     i.add_argument("files", nargs="+", type=Path)
     add_writer_args(i)
-    i.add_argument("--task", type=task_arg, default="StirFry-v1",
+    i.add_argument("--task", type=task_arg, default=DEFAULT_TASK,
                    help="the suite's task the recordings are executed in and labelled for (StirFry-v1 | WokServe-v1)")
     i.add_argument("--scale", type=float, default=None, help="hands: human->robot scale (default: fitted)")
     i.add_argument("--rotation", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("ROLL", "PITCH", "YAW"),

@@ -146,6 +146,14 @@ def arm_lowpass(targets: list[np.ndarray], dt: float, omega: float) -> np.ndarra
     return np.array(smoothed)
 
 
+def in_world(left: np.ndarray, blade: np.ndarray) -> np.ndarray:
+    """(T, 6) world-frame spatula poses of (T, 6) blade poses in the frame of the (T, 6) wok poses `left`."""
+    wok_rot = Rotation.from_euler("xyz", left[:, 3:6])
+    world_p = left[:, :3] + wok_rot.apply(blade[:, :3])
+    world_rpy = (wok_rot * Rotation.from_euler("xyz", blade[:, 3:6])).as_euler("xyz")
+    return np.concatenate([world_p, world_rpy], axis=1)
+
+
 def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Generator | None,
              coupling: Coupling = Coupling(), noise: bool = True) -> np.ndarray:
     """(T, 6) spatula poses for a wok trajectory; see the module docstring for the model. `noise=False`: the
@@ -179,11 +187,7 @@ def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Gene
     # the arm's low-pass acts on the blade's pose in the wok's frame: the cook moves the spatula relative to the
     # wok in their other hand, so a fast wok does not swing the blade through the bowl (critically damped,
     # semi-implicit Euler, starting at rest on the first target)
-    blade = arm_lowpass(blades, dt, c.omega)
-    wok_rot = Rotation.from_euler("xyz", left[:, 3:6])
-    world_p = left[:, :3] + wok_rot.apply(blade[:, :3])
-    world_rpy = (wok_rot * Rotation.from_euler("xyz", blade[:, 3:6])).as_euler("xyz")
-    out = np.concatenate([world_p, world_rpy], axis=1)
+    out = in_world(left, arm_lowpass(blades, dt, c.omega))
     return out + (tremor(rng, len(out), dt) if noise else 0.0)
 
 

@@ -33,7 +33,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 import stirfry_tasks
 from stirfry_tasks.motions import CycleShape, label_wok_motion, rest_poses
-from stirfry_tasks.spec import DEFAULT_CONTROL_MODE, WOK
+from stirfry_tasks.spec import DEFAULT_CONTROL_MODE, DEFAULT_TASK, WOK
 
 from .record import EpisodeSpec, validate_actions
 
@@ -226,7 +226,7 @@ def resample(t: np.ndarray, poses: np.ndarray, fps: int) -> np.ndarray:
 
 
 def hands_to_episode(path: Path, mapping: HandMapping, content: str, env_seed: int,
-                     time_unit: str = "s", task: str = "StirFry-v1") -> EpisodeSpec:
+                     time_unit: str = "s", task: str = DEFAULT_TASK) -> EpisodeSpec:
     t, hands = read_hands(path, time_unit)
     mapped = mapping.apply(hands)
     fps = stirfry_tasks.CONTROL_FREQ
@@ -238,7 +238,7 @@ def hands_to_episode(path: Path, mapping: HandMapping, content: str, env_seed: i
                        task=task)
 
 
-def maniskill_episodes(h5_path: Path, task: str = "StirFry-v1") -> tuple[list[EpisodeSpec], dict]:
+def maniskill_episodes(h5_path: Path, task: str = DEFAULT_TASK) -> tuple[list[EpisodeSpec], dict]:
     """(episodes, env kwargs) of a ManiSkill RecordEpisode file pair (.h5 + .json) of `task` in its default control mode."""
     import h5py
 

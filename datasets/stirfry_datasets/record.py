@@ -35,8 +35,8 @@ from tqdm import tqdm
 
 from stirfry_tasks.motions import PHASES, SERVE_PHASES
 from stirfry_tasks.rollout import TaskRollout, one_torch_thread
-from stirfry_tasks.spec import (ACTION, ARM_OF_TOOL, CONTROL_FREQ, ENV_STATE, ENV_STATE_NAMES, IMAGE, POSE_NAMES, SIM_FREQ, SPATULA,
-                                STATE, WOK)
+from stirfry_tasks.spec import (ACTION, ARM_OF_TOOL, CONTROL_FREQ, DEFAULT_TASK, ENV_STATE, ENV_STATE_NAMES, IMAGE,
+                                POSE_NAMES, SIM_FREQ, SPATULA, STATE, WOK)
 
 ROBOT_TYPE = "bimanual_panda_wok_spatula"
 JOINT_NAMES = [f"{arm}_joint{i}" for arm in ("left", "right") for i in range(1, 8)]
@@ -71,7 +71,7 @@ class EpisodeSpec:
     split: str = "train"
     source: str = "demonstrator"
     extra: dict = field(default_factory=dict)
-    task: str = "StirFry-v1"     # the suite's task it is executed in (stirfry_tasks.TASKS)
+    task: str = DEFAULT_TASK     # the suite's task it is executed in (stirfry_tasks.TASKS)
 
     def meta(self) -> dict:
         return dict(content=self.content, env_seed=self.env_seed, scale=self.scale, split=self.split,
@@ -130,9 +130,20 @@ def execute_all(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles
     return list(execute(spec, image_size, image_hz, num_particles))
 
 
-def task_string(content: str, task: str = "StirFry-v1") -> str:
+LANGUAGE_TASKS = {"StirFry-v1": "stir-fry {content}", "WokServe-v1": "serve the {content} onto the plate"}
+
+
+def task_string(content: str, task: str = DEFAULT_TASK) -> str:
     """The language task of an episode (LeRobot's `task`), the same in datasets and the LeRobot env."""
-    return {"StirFry-v1": f"stir-fry {content}", "WokServe-v1": f"serve the {content} onto the plate"}[task]
+    return LANGUAGE_TASKS[task].format(content=content)
+
+
+def task_of_string(language: str) -> str | None:
+    """The suite's task whose language task (`task_string`) this is, or None."""
+    import re
+
+    return next((task for task, template in LANGUAGE_TASKS.items()
+                 if re.fullmatch(re.escape(template).replace(re.escape("{content}"), r"\w+"), language)), None)
 
 
 def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
@@ -298,7 +309,7 @@ def dataset_task(root: Path) -> str | None:
     task are StirFry-v1's); None for a LeRobot dataset stirfry-data did not write (no meta/stirfry_episodes.json)."""
     if not (require_dataset(root) / SPLITS_FILE).exists():
         return None
-    return read_splits(root).get("task", "StirFry-v1")
+    return read_splits(root).get("task", "StirFry-v1")  # written before the suite had more than one task
 
 
 def require_task(root: Path, task: str, what: str) -> None:

@@ -31,7 +31,7 @@ from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK, WOK_REST_POSITION, 
 from stirfry_tasks.envs.wok_serve import PLATE_POSITION, SERVE_EPISODE_LENGTH
 from stirfry_tasks.motions import SERVE_PHASES, ServeShape, min_jerk, phase_progress, serve_wok_trajectory
 
-from .demonstrator import Demo, arm_lowpass, tremor
+from .demonstrator import Demo, arm_lowpass, in_world, tremor
 
 LIFT, POUR, SCRAPE, RETURN = (SERVE_PHASES.index(p) for p in ("lift", "pour", "scrape", "return"))
 
@@ -92,11 +92,7 @@ def serve_follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.rando
             lifted = 0.02 * (1 - min_jerk(np.clip(2 * progress[t] - 1, 0, 1))) if p == RETURN else 0.0
             local = np.array([home[0], home[1], home[2] + lifted, 0.0, 0.0, 0.0])
         targets.append(local)
-    blade = arm_lowpass(targets, dt, omega)
-    wok_rot = Rotation.from_euler("xyz", left[:, 3:6])
-    world_p = left[:, :3] + wok_rot.apply(blade[:, :3])
-    world_rpy = (wok_rot * Rotation.from_euler("xyz", blade[:, 3:6])).as_euler("xyz")
-    out = np.concatenate([world_p, world_rpy], axis=1)
+    out = in_world(left, arm_lowpass(targets, dt, omega))
     return out + (tremor(rng, len(out), dt) if noise else 0.0)
 
 

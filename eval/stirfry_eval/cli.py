@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from stirfry_tasks.provenance import commit_stamp
 from stirfry_tasks.rollout import one_torch_thread
-from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
+from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DEFAULT_TASK, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
 
 from .cases import sample_cases
 from .methods import METHODS, checkpoint_fingerprint, load_policy
@@ -59,7 +59,7 @@ def parse_overrides(parser: argparse.ArgumentParser, items: list[str]) -> tuple[
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="stirfry-eval", description=__doc__.splitlines()[0])
-    p.add_argument("--task", default="StirFry-v1", help="the suite's task (stirfry_tasks.TASKS); default StirFry-v1")
+    p.add_argument("--task", default=DEFAULT_TASK, help=f"the suite's task (stirfry_tasks.TASKS); default {DEFAULT_TASK}")
     p.add_argument("--policy", type=Path, required=True, help="structured_transformer checkpoint (pretrained_model)")
     p.add_argument("--dataset", type=Path, required=True, help="the stirfry dataset it was trained on")
     p.add_argument("--act", type=Path, default=None, help="ACT checkpoint trained on the same dataset")

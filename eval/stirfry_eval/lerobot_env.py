@@ -52,7 +52,7 @@ class StirFryLeRobotEnv(gym.Env):
 
     def __init__(self, content: str = "rice", num_particles: int = 200, image_size: int = spec.CAMERA_SIZE,
                  episode_length: int = spec.EPISODE_LENGTH, target_displacement: float = spec.TARGET_DISPLACEMENT,
-                 render_size: int = 256, image_hz: int = spec.CAMERA_HZ, task: str = "StirFry-v1"):
+                 render_size: int = 256, image_hz: int = spec.CAMERA_HZ, task: str = spec.DEFAULT_TASK):
         self.rollout = TaskRollout(task=task, content=content, num_particles=num_particles, camera_size=image_size,
                                    camera_hz=image_hz, max_episode_steps=episode_length, render_size=render_size)
         self.target = target_displacement if task == "StirFry-v1" else None  # only StirFry-v1 takes a target
@@ -88,7 +88,7 @@ class StirFryEnvConfig(EnvConfig):
     """`lerobot-eval --env.type=stirfry [--env.task=WokServe-v1 --env.content=sauce --env.num_particles=300 ...]`.
     `episode_length` defaults to the task's own (the length it registers with)."""
 
-    task: str | None = "StirFry-v1"
+    task: str | None = spec.DEFAULT_TASK
     fps: int = spec.CONTROL_FREQ
     episode_length: int | None = None
     content: str = "rice"

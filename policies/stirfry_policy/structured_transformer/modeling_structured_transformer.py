@@ -31,7 +31,6 @@ from .network import StructuredTransformer, follower_loss
 
 
 TASK = "StirFry-v1"  # the suite's task this policy is for (datasets and evaluations of another are refused)
-STIR_FRY_TASK_PREFIX = "stir-fry "  # how StirFry-v1's language tasks begin (stirfry_datasets.record.task_string)
 
 
 class DisplacementTarget(NamedTuple):
@@ -203,7 +202,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         self.eval()
         state = batch[STATE]
         if self.closed_loops is None:
-            other = [t for t in batch.get("task") or [] if not t.startswith(STIR_FRY_TASK_PREFIX)]
+            from stirfry_datasets.record import task_of_string
+
+            other = [t for t in batch.get("task") or [] if task_of_string(t) != TASK]
             if other:  # the env's language task (stirfry_datasets.record.task_string) is of another task
                 raise ValueError(f"this structured_transformer is a {TASK} policy, but the env asks to {other[0]!r}: "
                                  f"evaluate it with --env.task={TASK} (the default)")
