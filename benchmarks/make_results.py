@@ -57,6 +57,8 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
     "demo": "an earlier demonstrator (before 390fba0), the stiff spatula arm, and before the suite's success rule "
             "(lerobot-eval and the scripted runs then counted a success at any step, not at the last)",
     "spill_hazard": "the stiff spatula arm (`pd_ee_pose`, the default before 390fba0)",
+    "serve_demonstrator": "WokServe-v1's 500-step episodes and the serve's rest labelled `return` (before the "
+                          "800-step episode with room for a second serve)",
 }
 
 
@@ -440,7 +442,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [serve(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [serve_policy(), serve(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
@@ -516,19 +518,104 @@ def serve_section(name: str) -> str:
             "the plate, at most 2 % fallen outside wok and plate. "
             + ("A fresh set, chosen before any of its results were seen. " if fresh else "Seeds 0-2 are the development sets. ")
             + "The figures: the first content's shares over time, and its demonstrator (top) and still-wok (bottom) "
-            "episodes at 0, 2, 3.5, 5, 6.5 and 9.8 s." + camera)
+            f"episodes at {', '.join(f'{t:g}' for t in d.get('filmstrip_times', (0, 2, 3.5, 5, 6.5, 9.8)))} s." + camera)
     title = "WokServe-v1: the serve demonstrator" + (", fresh set" if fresh else "")
-    return section(title, d["command"], d["commit"], body + ("\n\n" + "\n".join(figures) if figures else ""), note)
+    stale = "serve_demonstrator" if d.get("episode_steps", 500) != serve_steps() else ""
+    return section(title, d["command"], d["commit"], body + ("\n\n" + "\n".join(figures) if figures else ""), note,
+                   stale=stale)
+
+
+def serve_steps() -> int:
+    import stirfry_tasks
+
+    return stirfry_tasks.episode_length("WokServe-v1")
+
+
+SERVE_POLICY_ROWS = dict(closed_loop="**closed loop (ours)**", open_loop="open loop (one serve, no look into the wok)",
+                         closed_loop_parked="closed loop, spatula parked (ablation: the wok alone)",
+                         act="ACT (stock LeRobot, same dataset)", replay="demo replay")
+
+
+def serve_policy_files() -> list[str]:
+    """stirfry-eval --task WokServe-v1's tables: the development sets (seed 0 first), then the fresh sets."""
+    names = [p.stem for p in RESULTS.glob("serve_closed_loop*.json")]
+    return sorted(names, key=lambda n: ("fresh" in n, n))
+
+
+def serve_policy_pooled() -> dict[str, tuple[list[int], dict]]:
+    """{method: (seeds, summary)} over the development sets of the seed-0 table's checkpoint."""
+    from stirfry_eval.serve import summarise
+
+    names = [n for n in serve_policy_files() if "fresh" not in n]
+    if not names:
+        return {}
+    checkpoint = load(names[0])["policy_sha256"]
+    rows: dict[str, list] = {}
+    seeds: dict[str, list] = {}
+    for n in names:
+        d = load(n)
+        if d["policy_sha256"] != checkpoint:
+            continue
+        for m, eps in d["episodes"].items():
+            rows.setdefault(m, []).extend(eps)
+            seeds.setdefault(m, []).append(d["seed"])
+    return {m: (seeds[m], summarise(r)) for m, r in rows.items()}
+
+
+def serve_policy_row(name: str, s: dict, seeds: str) -> list:
+    pc = lambda x: f"{100 * x:.1f} %"  # noqa: E731
+    return [name, seeds, s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})", pc(s["plate_share_at_rest"]),
+            f"{pc(s['residue_share'])} (max {pc(s['max_residue_share'])})",
+            f"{pc(s['spilled_share'])} (max {pc(s['max_spilled_share'])})", s["episodes_over_spill_limit"],
+            f"{s['peak_spatula_wok_force_N']:.0f} / {s['mean_episode_peak_spatula_wok_force_N']:.1f}",
+            f"{s['spatula_contact_share']:.3f}",
+            f"{s['mean_serves']:.2f} ({s['episodes_served_twice_or_more']})" if "mean_serves" in s else None]
+
+
+SERVE_POLICY_HEADER = ["method", "content seeds", "episodes", "success (95 % CI)", "on the plate at rest",
+                       "residue in the wok", "spilled", "episodes over 2 % spilled",
+                       "peak / mean of episode peaks, spatula-wok force [N]", "spatula-wok contact share",
+                       "serves per episode (episodes served twice)"]
+
+
+def serve_policy() -> str:
+    """WokServe-v1 with the decoupled policy: pooled over the development sets, then each table."""
+    files = serve_policy_files()
+    if not files:
+        return ""
+    pooled = serve_policy_pooled()
+    first = load(files[0])
+    out = [section("WokServe-v1: the decoupled policy, development sets pooled",
+                   "python benchmarks/make_results.py  # pools the tables below", first["commit"],
+                   table(SERVE_POLICY_HEADER, [serve_policy_row(SERVE_POLICY_ROWS.get(m, m), s, ", ".join(map(str, seeds)))
+                                               for m, (seeds, s) in pooled.items()]),
+                   "Each method's episodes on the development sets of the seed-0 table's checkpoint "
+                   f"(`{first['policy_sha256']}`), one episode per content. Success is WokServe-v1's: at the last of "
+                   f"{first['episode_length']} steps at least 95 % of the particles at rest on the plate and at most 2 % "
+                   "fallen outside wok and plate. The closed loop looks into the wok once it is back at rest and serves "
+                   f"again while it reads more than {100 * first['residue_goal']:.0f} % of the portion left, up to "
+                   f"{first['max_serves']} serves.")]
+    for name in files:
+        d = load(name)
+        fresh = "fresh" in name
+        rows = [serve_policy_row(SERVE_POLICY_ROWS.get(m, m), s, str(d["seed"])) for m, s in d["methods"].items()]
+        figure = (f"\n\n![{name} shares](../benchmarks/results/{name}_shares.png)"
+                  if (RESULTS / f"{name}_shares.png").exists() else "")
+        note = (f"{d['contents']} contents (seed {d['seed']}), checkpoint `{d['policy_sha256']}`. "
+                + ("A fresh set, chosen before any of its results were seen. " if fresh else "")
+                + "The figure: the first content's shares on the plate, in the wok and spilled over time, per method.")
+        out.append(section(f"WokServe-v1: the decoupled policy, seed {d['seed']}" + (" (fresh set)" if fresh else ""),
+                           "\n".join(d["commands"]), d["commit"], table(SERVE_POLICY_HEADER, rows) + figure, note))
+    return "\n".join(out)
 
 
 def task_table() -> str:
     """The README's table of the suite's tasks, with each one's best measured success so far."""
     pooled = pooled_development_sets().get("closed_loop")
     stir = f"closed loop {pooled[1]['success_pc']:.0f} % ({ci(pooled[1]['success_pc_ci95'])}), seeds 0–4" if pooled else "–"
-    serve_file = RESULTS / "serve_demonstrator.json"
-    served = load("serve_demonstrator")["methods"]["demonstrator"] if serve_file.exists() else None
-    serve_row = (f"no policy yet; its demonstrator {served['success_pc']:.0f} % ({ci(served['success_pc_ci95'])}), "
-                 f"{served['episodes']} contents" if served else "no policy yet")
+    served = serve_policy_pooled().get("closed_loop")
+    serve_row = (f"closed loop {served[1]['success_pc']:.0f} % ({ci(served[1]['success_pc_ci95'])}), seeds "
+                 f"{'–'.join(map(str, (min(served[0]), max(served[0]))))}" if served else "–")
     import gymnasium as gym
 
     import stirfry_tasks  # noqa: F401  registers the tasks, whose episode lengths the table gives

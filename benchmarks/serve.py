@@ -71,25 +71,7 @@ def run(job) -> dict:
                 camera_residue_coverage=None if coverage is None else round(coverage, 5))
 
 
-def summarise(rows: list[dict]) -> dict:
-    from scipy.stats import binomtest
-
-    wins = sum(r["success"] for r in rows)
-    ci = binomtest(wins, len(rows)).proportion_ci(0.95, method="wilson")
-    mean = lambda k: round(float(np.mean([r[k] for r in rows])), 4)  # noqa: E731
-    return dict(episodes=len(rows), success_pc=round(100 * wins / len(rows), 1),
-                success_pc_ci95=[round(100 * ci.low, 1), round(100 * ci.high, 1)],
-                plate_share_at_rest=mean("plate_share_at_rest"), residue_share=mean("residue_share"),
-                max_residue_share=max(r["residue_share"] for r in rows), spilled_share=mean("spilled_share"),
-                episodes_over_spill_limit=sum(r["spilled_share"] > 0.02 for r in rows),
-                peak_spatula_wok_force_N=max(r["peak_spatula_wok_force_N"] for r in rows),
-                mean_episode_peak_spatula_wok_force_N=mean("peak_spatula_wok_force_N"),
-                spatula_contact_share=mean("spatula_contact_share"),
-                residue_share_by_content={k: round(float(np.mean([r["residue_share"] for r in rows if r["content"] == k])), 4)
-                                          for k in ("rice", "vegetables", "sauce") if any(r["content"] == k for r in rows)})
-
-
-RESIDUE_GOAL = 0.02  # the share left in the wok that a closed loop would scrape again above
+RESIDUE_GOAL = 0.02  # the share left in the wok above which the serve policy serves again (its config's residue_goal)
 
 
 def camera_residue(rows: list[dict], fit_rows: list[dict]) -> dict:
@@ -110,28 +92,10 @@ def camera_residue(rows: list[dict], fit_rows: list[dict]) -> dict:
                 false_alarms=int((~over & says_over).sum()))
 
 
-def plot_first_content(series: dict[str, dict], title: str, path: Path) -> None:
-    """The shares on the plate / in the wok / spilled over time, per row, for one content."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(series), figsize=(4.2 * len(series), 3.0), sharey=True, squeeze=False)
-    for ax, (method, s) in zip(axes[0], series.items()):
-        t = np.arange(len(s["shares"])) / 50
-        for k, (label, colour) in enumerate((("on the plate", "tab:green"), ("in the wok", "tab:red"), ("spilled", "k"))):
-            ax.plot(t, s["shares"][:, k], color=colour, label=label)
-        ax.set(title=method, xlabel="time [s]", ylim=(-0.02, 1.02))
-    axes[0, 0].set_ylabel("share of the particles")
-    axes[0, 0].legend(loc="center left", fontsize=8)
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+FILMSTRIP_TIMES = (0.0, 2.0, 3.5, 5.0, 6.5, 9.8, 15.8)  # [s]
 
 
-def filmstrip(series: dict[str, dict], path: Path, times=(0.0, 2.0, 3.5, 5.0, 6.5, 9.8)) -> None:
+def filmstrip(series: dict[str, dict], path: Path, times=FILMSTRIP_TIMES) -> None:
     """Frames of the human-view camera at `times` [s], one row per method."""
     import cv2
 
@@ -145,6 +109,8 @@ def filmstrip(series: dict[str, dict], path: Path, times=(0.0, 2.0, 3.5, 5.0, 6.
 
 def main(argv=None) -> int:
     from stirfry_eval.cases import sample_cases
+    from stirfry_eval.serve import plot_shares, summarise
+    from stirfry_tasks import episode_length
     from stirfry_tasks.rollout import one_torch_thread
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -166,7 +132,7 @@ def main(argv=None) -> int:
     from stirfry_eval.plots import save_video
 
     first = cases[0]
-    plot_first_content(recorded, f"WokServe-v1, {first.material}, {first.particles} particles, env seed {first.seed}",
+    plot_shares(recorded, f"WokServe-v1, {first.material}, {first.particles} particles, env seed {first.seed}",
                        args.out.with_name(args.out.stem + "_shares.png"))
     filmstrip({m: s for m, s in recorded.items() if m != "wok_alone_shaken"}, args.out.with_name(args.out.stem + "_filmstrip.png"))
     for method, s in recorded.items():
@@ -176,7 +142,8 @@ def main(argv=None) -> int:
     fit_rows = rows if args.fit_camera is None else json.loads(args.fit_camera.read_text())["episodes"]
     save_result(args.out, dict(command="python benchmarks/serve.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                                camera_residue=camera_residue(rows, fit_rows),
-                               contents=args.contents, seeds=args.seeds, portion=list(args.portion),
+                               contents=args.contents, seeds=args.seeds, filmstrip_times=list(FILMSTRIP_TIMES),
+                               episode_steps=episode_length("WokServe-v1"), portion=list(args.portion),
                                methods={m: summarise([r for r in rows if r["method"] == m]) for m in METHODS},
                                per_seed=per_seed, episodes=rows))
     return 0

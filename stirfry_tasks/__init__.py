@@ -21,4 +21,12 @@ def task_class(name: str) -> type[WokSceneEnv]:
         raise ValueError(f"unknown task {name!r}; the suite's tasks are {', '.join(TASKS)}") from None
 
 
-__all__ = ["StirFryEnv", "WokServeEnv", "WokSceneEnv", "TASKS", "DEFAULT_TASK", "task_class", "SIM_FREQ", "CONTROL_FREQ"]
+def episode_length(name: str) -> int:
+    """The control steps of one episode of task `name`, as registered."""
+    import gymnasium as gym
+
+    task_class(name)
+    return gym.spec(name).max_episode_steps
+
+
+__all__ = ["episode_length", "StirFryEnv", "WokServeEnv", "WokSceneEnv", "TASKS", "DEFAULT_TASK", "task_class", "SIM_FREQ", "CONTROL_FREQ"]

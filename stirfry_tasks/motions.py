@@ -178,7 +178,8 @@ def serve_connection_points(shape: ServeShape, plate: np.ndarray) -> np.ndarray:
 
 def serve_wok_trajectory(shape: ServeShape, plate: np.ndarray, dt: float, total: int | None = None):
     """(left[T, 6], phase[T] index into SERVE_PHASES): static, lift, pour (the tilt turns about the lip, which
-    descends toward the plate), scrape (held tilted and shaken), return (the way back), then at rest until `total` steps."""
+    descends toward the plate), scrape (held tilted and shaken), return (the way back), then at rest (static
+    again) until `total` steps."""
     rest, lifted, tilted = serve_connection_points(shape, plate)
     lip_up = lifted[:3] + WOK_LIP
     lip_down = tilted[:3] + Rotation.from_euler("xyz", tilted[3:]).apply(WOK_LIP)
@@ -202,7 +203,7 @@ def serve_wok_trajectory(shape: ServeShape, plate: np.ndarray, dt: float, total:
     left, phase = np.concatenate(poses), np.concatenate(phases)
     if total is not None and total > len(left):
         left = np.concatenate([left, np.repeat(left[-1:], total - len(left), 0)])
-        phase = np.concatenate([phase, np.full(total - len(phase), SERVE_PHASES.index("return"))])
+        phase = np.concatenate([phase, np.full(total - len(phase), SERVE_PHASES.index("static"))])
     return left, phase
 
 
@@ -229,11 +230,13 @@ def label_stir_fry(left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return phase, cycle
 
 
-def label_serve(left: np.ndarray, rise: float = 0.005, tilt: float = 0.03, held: float = 0.98) -> tuple[np.ndarray, np.ndarray]:
+def label_serve(left: np.ndarray, rise: float = 0.005, tilt: float = 0.03, held: float = 0.98,
+                back: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
     """(phase[T] into SERVE_PHASES, cycle[T] = 0) of a recorded (T, 6) serve of the wok: static until it has
     risen `rise` above where it started, lift until it tilts front edge down (pitch > `tilt`), pour until the
-    pitch reaches `held` of its largest, scrape while it stays there, return after. (The thresholds sit a few
-    times above a human's tremor: 1 mm, 0.3 deg RMS.)"""
+    pitch reaches `held` of its largest, scrape while it stays there, return until it is back within `back` of
+    where it started and untilted, static (at rest) after. (The thresholds sit a few times above a human's
+    tremor: 1 mm, 0.3 deg RMS.)"""
     pitch, up = left[:, 4], left[:, 2] - left[0, 2]
     phase = np.zeros(len(left), int)
     lifted = np.flatnonzero(up > rise)
@@ -246,11 +249,18 @@ def label_serve(left: np.ndarray, rise: float = 0.005, tilt: float = 0.03, held:
     t_pour = tilting[0] if len(tilting) else len(left)
     t_scrape = at_top[0] if len(at_top) and pitch.max() > tilt else len(left)
     t_return = at_top[-1] + 1 if len(at_top) and pitch.max() > tilt else len(left)
+    home = (np.linalg.norm(left[:, :3] - left[0, :3], axis=1) < back) & (np.abs(pitch) < tilt)
+    rested = np.flatnonzero(home[t_return:])
+    t_rest = t_return + rested[0] if len(rested) else len(left)
     phase[t_lift:] = SERVE_PHASES.index("lift")
     phase[t_pour:] = SERVE_PHASES.index("pour")
     phase[t_scrape:] = SERVE_PHASES.index("scrape")
     phase[t_return:] = SERVE_PHASES.index("return")
+    phase[t_rest:] = SERVE_PHASES.index("static")
     return phase, np.zeros(len(left), int)
+
+
+TASK_PHASES = {"StirFry-v1": PHASES, "WokServe-v1": SERVE_PHASES}  # what a `phase` label indexes, per task
 
 
 def label_wok_motion(left: np.ndarray, task: str = DEFAULT_TASK) -> tuple[np.ndarray, np.ndarray]:

@@ -133,13 +133,14 @@ def test_generate_writes_a_serve_dataset_with_its_task_in_the_metadata_and_card(
         require_task(root, "StirFry-v1", "this policy")
 
 
-def test_stirfry_eval_refuses_a_task_its_policy_is_not_for_and_an_unknown_one(capsys):
+def test_stirfry_eval_refuses_an_unknown_task_and_a_method_the_task_has_not(capsys):
     from stirfry_eval.cli import main
 
-    for task, message in (("WokServe-v1", "is a StirFry-v1 policy .* WokServe-v1 has no policy yet"),
-                          ("Toss-v9", "unknown task 'Toss-v9'; the suite's tasks are")):
+    for args, message in ((["--task", "Toss-v9"], "unknown task 'Toss-v9'; the suite's tasks are"),
+                          (["--task", "WokServe-v1", "--methods", "closed_loop_no_band"],
+                           r"unknown methods \['closed_loop_no_band'\] for WokServe-v1")):
         with pytest.raises(SystemExit) as exit_:
-            main(["--task", task, "--policy", "nowhere", "--dataset", "nowhere"])
+            main([*args, "--policy", "nowhere", "--dataset", "nowhere"])
         assert exit_.value.code == 2
         import re
 
@@ -193,10 +194,9 @@ def test_the_serve_leaders_wok_with_the_demonstrated_spatula_serves():
 
     demos = [sample_serve_demo(s) for s in range(6)]
     leader = ServeLeader.fit([d.left for d in demos], [d.phase for d in demos], 1 / CONTROL_FREQ)
-    wok, phase = leader.rollout(1)  # the demonstrations label the rest after the return as return: so does it
-    wok, phase = wok[:SERVE_EPISODE_LENGTH], phase[:SERVE_EPISODE_LENGTH]
+    wok, phase = leader.rollout(1)  # a serve, then at rest (static) as the demonstrations are
     wok = np.concatenate([wok, np.repeat(wok[-1:], SERVE_EPISODE_LENGTH - len(wok), 0)])
-    phase = np.concatenate([phase, np.full(SERVE_EPISODE_LENGTH - len(phase), 4)])
+    phase = np.concatenate([phase, np.zeros(SERVE_EPISODE_LENGTH - len(phase), int)])
     spatula = serve_follower(wok, phase, 1 / CONTROL_FREQ, None, noise=False)
     _, served, peak, _ = _serve(np.concatenate([wok, spatula], 1), "vegetables", 4)
     assert served.plate_share_at_rest >= 0.9 and served.spilled_share <= 0.02 and peak <= 20.0

@@ -33,7 +33,7 @@ from typing import Iterable, Iterator
 import numpy as np
 from tqdm import tqdm
 
-from stirfry_tasks.motions import PHASES, SERVE_PHASES
+from stirfry_tasks.motions import TASK_PHASES
 from stirfry_tasks.rollout import TaskRollout, one_torch_thread
 from stirfry_tasks.spec import (ACTION, ARM_OF_TOOL, CONTROL_FREQ, DEFAULT_TASK, ENV_STATE, ENV_STATE_NAMES, IMAGE,
                                 POSE_NAMES, SIM_FREQ, SPATULA, STATE, WOK)
@@ -63,7 +63,7 @@ class EpisodeSpec:
     """What to execute, and the metadata a loader picks splits by."""
 
     actions: np.ndarray          # (T, 12) commanded world-frame tool poses
-    phase: np.ndarray            # (T,) index into PHASES
+    phase: np.ndarray            # (T,) index into TASK_PHASES[task]
     cycle: np.ndarray            # (T,)
     content: str = "rice"
     env_seed: int = 0
@@ -76,9 +76,6 @@ class EpisodeSpec:
     def meta(self) -> dict:
         return dict(content=self.content, env_seed=self.env_seed, scale=self.scale, split=self.split,
                     source=self.source, frames=len(self.actions), task=self.task, **self.extra)
-
-
-TASK_PHASES = {"StirFry-v1": PHASES, "WokServe-v1": SERVE_PHASES}  # what a dataset's `phase` indexes, per task
 
 
 def validate_actions(actions: np.ndarray, where: str) -> None:

@@ -1,4 +1,5 @@
-"""`stirfry-eval`: the displacement-success evaluation of Liu et al. sec. VI over randomised contents.
+"""`stirfry-eval`: the displacement-success evaluation of Liu et al. sec. VI over randomised contents
+(`--task WokServe-v1`: the serve evaluation, stirfry_eval.serve).
 
 Every method (closed_loop, its two spatula ablations, open_loop, act, replay: stirfry_eval.methods) runs the same N contents (material
 in turn rice / vegetables / sauce, portion drawn in --portion, the material's physical properties drawn by
@@ -67,13 +68,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how far below the target the closed loop aims (default: the checkpoint's; 0 = the paper's rule)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a numeric field of the checkpoint's config, e.g. --set initial_push=-0.03 (repeatable)")
-    p.add_argument("--methods", default=",".join(METHODS),
-                   help=f"comma-separated (default: all), from {', '.join(METHODS)} (stirfry_eval.methods)")
+    p.add_argument("--methods", default=None,
+                   help=f"comma-separated (default: all of the task's), from {', '.join(METHODS)} (stirfry_eval.methods; "
+                        "WokServe-v1: stirfry_eval.serve.SERVE_METHODS)")
     p.add_argument("--contents", type=int, default=20)
     p.add_argument("--portion", type=int, nargs=2, default=(150, 250),
                    help="portion range, in rice grains' volume (default: 150-250, the datasets' 200 in the middle)")
-    p.add_argument("--episode-length", type=int, default=EPISODE_LENGTH,
-                   help=f"control steps (default {EPISODE_LENGTH}: static + 12 cycles)")
+    p.add_argument("--episode-length", type=int, default=None,
+                   help=f"control steps (default: the task's registered length; StirFry-v1 {EPISODE_LENGTH}: static + 12 cycles)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--videos", type=int, default=2, help="contents recorded as videos (closed and open loop)")
@@ -85,28 +87,27 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
-    methods = [m for m in args.methods.split(",") if m]
-    unknown = set(methods) - set(METHODS)
-    if unknown:
-        p.error(f"unknown methods {sorted(unknown)}; choose from {list(METHODS)}")
-    if "act" in methods and args.act is None:
-        print("[stirfry-eval] no --act checkpoint: ACT is left out")
-        methods.remove("act")
     from stirfry_datasets.record import require_dataset, require_task
-    from stirfry_policy.structured_transformer.modeling_structured_transformer import TASK as POLICY_TASK
-    from stirfry_tasks import task_class
+    from stirfry_tasks import episode_length, task_class
+
+    from .serve import SERVE_METHODS, TASK as SERVE_TASK
 
     try:
         task_class(args.task)
     except ValueError as exc:
         p.error(f"--task: {exc}")
-    if args.task != POLICY_TASK:
-        p.error(f"--task {args.task}: the structured_transformer policy is a {POLICY_TASK} policy (its leader is three "
-                f"DMPs per stir-fry cycle) and {args.task} has no policy yet; benchmarks/serve.py evaluates its "
-                "demonstrator and the wok alone")
+    task_methods = SERVE_METHODS if args.task == SERVE_TASK else METHODS
+    methods = [m for m in (args.methods or ",".join(task_methods)).split(",") if m]
+    unknown = set(methods) - set(task_methods)
+    if unknown:
+        p.error(f"unknown methods {sorted(unknown)} for {args.task}; choose from {list(task_methods)}")
+    if "act" in methods and args.act is None:
+        print("[stirfry-eval] no --act checkpoint: ACT is left out")
+        methods.remove("act")
+    if args.episode_length is None:
+        args.episode_length = episode_length(args.task)
     try:
         require_dataset(args.dataset)
-        require_task(args.dataset, args.task, f"stirfry-eval --task {args.task}")
     except (FileNotFoundError, ValueError) as exc:
         p.error(f"--dataset {exc}")
     for flag, path in (("--policy", args.policy), ("--act", args.act)):
@@ -116,6 +117,17 @@ def main(argv: list[str] | None = None) -> int:
     overrides = parse_overrides(p, args.overrides) + ((("target_margin", args.target_margin),)
                                                       if args.target_margin is not None else ())
     policy, _, _ = load_policy(str(args.policy), True, overrides)
+    if policy.task != args.task:
+        p.error(f"--policy {args.policy} is a {policy.task} policy (trained on {policy.task} demonstrations); evaluate "
+                f"it with --task {policy.task}, or give a {args.task} checkpoint")
+    try:
+        require_task(args.dataset, args.task, f"stirfry-eval --task {args.task}")
+    except ValueError as exc:
+        p.error(f"--dataset {exc}")
+    if args.task == SERVE_TASK:
+        from .serve import evaluate
+
+        return evaluate(args, methods, overrides, policy, argv)
     target_camera, target = policy.target
     if target <= 0:
         p.error(f"{args.policy} has no learned displacement target (train it with lerobot-train on a stirfry dataset)")

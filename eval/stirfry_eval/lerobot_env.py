@@ -102,13 +102,11 @@ class StirFryEnvConfig(EnvConfig):
         "action": spec.ACTION, "agent_pos": spec.STATE, "environment_state": spec.ENV_STATE, "pixels/top": spec.IMAGE})
 
     def __post_init__(self):
-        import gymnasium
-
         import stirfry_tasks
 
-        stirfry_tasks.task_class(self.task)  # an unknown task: one error that lists the suite's tasks
+        length = stirfry_tasks.episode_length(self.task)  # an unknown task: one error that lists the suite's tasks
         if self.episode_length is None:
-            self.episode_length = gymnasium.spec(self.task).max_episode_steps
+            self.episode_length = length
         self.features = {
             "action": PolicyFeature(type=FeatureType.ACTION, shape=(POSES,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(POSES,)),

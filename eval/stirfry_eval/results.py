@@ -36,8 +36,12 @@ def read_table(path: Path) -> dict:
 
 
 def save_json(obj, path: Path) -> None:
+    """Write `obj` as JSON atomically (a temporary file beside it, then renamed over it)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(obj, indent=2) + "\n")
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    tmp.replace(path)
 
 
 def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> tuple[dict[str, list[dict]], list[str]]:

@@ -101,13 +101,14 @@ class DMP:
 
 def mean_phase_segments(trajectories: list[np.ndarray], phases: list[np.ndarray], wanted: tuple[int, ...], dt: float,
                         missing: str) -> tuple[dict[int, np.ndarray], float]:
-    """({phase: (L, D) mean segment}, mean static duration [s]) of labelled demonstrations: every run of a wanted
+    """({phase: (L, D) mean segment}, mean static duration [s], the leading run of phase 0: a serve is at rest
+    again after its return) of labelled demonstrations: every run of a wanted
     phase (at least 3 samples, with the sample before it and the one after, so that a segment ends where the next
     begins) time-normalised to the phase's mean length and averaged. `missing`: the error when a phase has none."""
     segments = {p: [] for p in wanted}
     statics = []
     for traj, ph in zip(trajectories, phases):
-        statics.append((ph == 0).sum() * dt)
+        statics.append((np.argmax(ph != 0) if (ph != 0).any() else len(ph)) * dt)
         edges = np.flatnonzero(np.diff(ph) != 0) + 1
         for s, e in zip(np.r_[0, edges], np.r_[edges, len(ph)]):
             if ph[s] in segments and e - s >= 3:
@@ -127,9 +128,12 @@ def mean_phase_segments(trajectories: list[np.ndarray], phases: list[np.ndarray]
 class ServeLeader:
     """The leader of WokServe-v1: a static phase and one DMP per serve phase (lift, pour, scrape, return) for the
     6-D wok pose, fitted from labelled demonstrations (`motions.SERVE_PHASES`). `rollout(scrapes=k)` holds the
-    wok tilted for k scrapes: what a closed loop that sees residue after the serve asks of it."""
+    wok tilted for k scrapes; `serve(start)` plans one more serve from the wok at rest: what a closed loop that
+    sees food left in the wok after the serve asks of it."""
 
     PHASES = (1, 2, 3, 4)  # lift, pour, scrape, return (0 = static)
+    META_FIELDS = ("duration_lift", "duration_pour", "duration_scrape", "duration_return", "static", "dt", "alpha_y",
+                   "alpha_x")
 
     def __init__(self, dmps: list[DMP], points: np.ndarray, static: float, dt: float):
         self.dmps, self.points, self.static, self.dt = dmps, points, static, dt  # points: (5, 6) phase boundaries
@@ -145,12 +149,18 @@ class ServeLeader:
 
     def rollout(self, scrapes: int = 1, start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(poses[T, 6], phase[T]) at the control rate: static, lift, pour, `scrapes` times the scrape, return."""
+        rest = self.points[0] if start is None else np.asarray(start, np.float64)
+        n = int(round(self.static / self.dt))
+        poses, phase = self.serve(rest, scrapes)
+        return np.concatenate([np.repeat(rest[None], n, 0), poses]), np.concatenate([np.zeros(n, int), phase])
+
+    def serve(self, start: np.ndarray, scrapes: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """(poses[T, 6], phase[T]) of one serve from the wok at rest at `start`: lift, pour, `scrapes` times the
+        scrape, return (to `start`)."""
         if scrapes < 1:
             raise ValueError(f"scrapes={scrapes}: a serve scrapes at least once")
-        shift = 0.0 if start is None else np.asarray(start) - self.points[0]
-        points = self.points + shift
-        n = int(round(self.static / self.dt))
-        poses, phase = [np.repeat(points[:1], n, 0)], [np.zeros(n, int)]
+        points = self.points + (np.asarray(start, np.float64) - self.points[0])
+        poses, phase = [], []
         y, v = points[0].copy(), np.zeros(6)
         plan = [(0, points[1]), (1, points[2])] + [(2, points[3])] * scrapes + [(3, points[4])]
         for i, goal in plan:
@@ -160,6 +170,34 @@ class ServeLeader:
             poses.append(seg)
             phase.append(np.full(len(seg), self.PHASES[i]))
         return np.concatenate(poses), np.concatenate(phase)
+
+    # ---- (de)serialisation into flat arrays, as StirFryLeader's (`meta` named by META_FIELDS)
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return _dmps_to_arrays(self, self.META_FIELDS)
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, np.ndarray]) -> "ServeLeader":
+        return cls(*_dmps_from_arrays(a, cls.META_FIELDS, len(cls.PHASES)))
+
+
+def _dmps_to_arrays(leader, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """A leader's DMPs, connection points and timing as flat arrays; `fields` name `meta`'s entries, the DMPs'
+    durations first."""
+    n = len(leader.dmps)
+    meta = dict(zip(fields[:n], (d.duration for d in leader.dmps)), static=leader.static, dt=leader.dt,
+                alpha_y=leader.dmps[0].alpha_y, alpha_x=leader.dmps[0].alpha_x)
+    return dict(weights=np.stack([d.weights for d in leader.dmps]), y0=np.stack([d.y0 for d in leader.dmps]),
+                goal=np.stack([d.goal for d in leader.dmps]), meta=np.array([meta[name] for name in fields]),
+                points=leader.points)
+
+
+def _dmps_from_arrays(a: dict[str, np.ndarray], fields: tuple[str, ...], n: int) -> tuple[list[DMP], np.ndarray, float, float]:
+    """(dmps, points, static, dt) of a leader's flat arrays (`to_arrays`), its first n `fields` the DMPs' durations."""
+    meta = {name: float(x) for name, x in zip(fields, np.asarray(a["meta"], dtype=np.float64))}
+    dmps = [DMP(np.asarray(a["weights"][i], np.float64), np.asarray(a["y0"][i], np.float64),
+                np.asarray(a["goal"][i], np.float64), meta[duration], meta["alpha_y"], meta["alpha_x"])
+            for i, duration in enumerate(fields[:n])]
+    return dmps, np.asarray(a["points"], np.float64), meta["static"], meta["dt"]
 
 
 def _forcing_scale(y0: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -232,16 +270,8 @@ class StirFryLeader:
     META_FIELDS = ("duration_push", "duration_tilt", "duration_pull", "static", "dt", "alpha_y", "alpha_x")
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        meta = dict(zip(self.META_FIELDS[:3], (d.duration for d in self.dmps)), static=self.static, dt=self.dt,
-                    alpha_y=self.dmps[0].alpha_y, alpha_x=self.dmps[0].alpha_x)
-        return dict(weights=np.stack([d.weights for d in self.dmps]), y0=np.stack([d.y0 for d in self.dmps]),
-                    goal=np.stack([d.goal for d in self.dmps]),
-                    meta=np.array([meta[name] for name in self.META_FIELDS]), points=self.points)
+        return _dmps_to_arrays(self, self.META_FIELDS)
 
     @classmethod
     def from_arrays(cls, a: dict[str, np.ndarray]) -> "StirFryLeader":
-        meta = {name: float(x) for name, x in zip(cls.META_FIELDS, np.asarray(a["meta"], dtype=np.float64))}
-        dmps = [DMP(np.asarray(a["weights"][i], np.float64), np.asarray(a["y0"][i], np.float64),
-                    np.asarray(a["goal"][i], np.float64), meta[duration], meta["alpha_y"], meta["alpha_x"])
-                for i, duration in enumerate(cls.META_FIELDS[:3])]
-        return cls(dmps, np.asarray(a["points"], np.float64), meta["static"], meta["dt"])
+        return cls(*_dmps_from_arrays(a, cls.META_FIELDS, len(cls.PHASES)))

@@ -16,7 +16,9 @@ PLATE = PlateGeometry()
 # The plate's centre on the table: in front of the wok, under the lip of the wok tilted forward over it. Both arms
 # reach it: 0.72 m from either arm's base (a Panda reaches 0.855 m).
 PLATE_POSITION = np.array([0.66, 0.0, 0.0])
-SERVE_EPISODE_LENGTH = 500   # control steps (10 s): lift, pour, three scrapes, return, and 1-2 s for the content to come to rest
+SERVE_EPISODE_LENGTH = 800   # control steps (16 s): a serve (lift, pour, three scrapes, return: about 7 s), time for a
+                             # second serve when the camera sees food left in the wok (6.6 s), and 2 s for the
+                             # content to come to rest
 SERVED_SHARE = 0.95          # success: at least this share of the particles at rest on the plate ...
 SPILL_LIMIT = 0.02           # ... and at most this share anywhere outside the wok and the plate
 REST_WINDOW = 25             # control steps (0.5 s) ...
@@ -52,7 +54,7 @@ class WokServeEnv(WokSceneEnv):
     `info` adds `plate_share` (particles on the plate), `plate_share_at_rest`, `residue_share` (still in the
     wok's bowl) and `spilled_share` (fallen onto the table or the floor, counted once and for good) to the
     scene's contact force and cooking-quality measures (as of the moment most of the content left the wok).
-    Episode length `SERVE_EPISODE_LENGTH` (500 control steps, 10 s).
+    Episode length `SERVE_EPISODE_LENGTH` (800 control steps, 16 s: room for a second serve).
     """
 
     TASK_ID = "WokServe-v1"

@@ -1,5 +1,7 @@
 """The closed loop of one env (Liu et al., sec. VI-B): the leader's DMP plan, the camera's measure of the
-content's displacement, and the feedback rounds that adjust the push and replan the remaining cycles.
+content's displacement, and the feedback rounds that adjust the push and replan the remaining cycles
+(`LeaderLoop`, StirFry-v1); in WokServe-v1 the leader's serve and the camera's look into the wok after it,
+which serves again while food is left (`ServeLoop`).
 
 Cycle k is scored over its window (feedback.cycle_windows), which ends 0.4 cycle into cycle k + 1; the
 earliest boundary after that is the start of cycle k + 2, where the remaining cycles are replanned with the
@@ -16,9 +18,9 @@ import numpy as np
 
 from stirfry_tasks.motions import phase_progress
 
-from ..dmp import CycleAdjustment, StirFryLeader
+from ..dmp import CycleAdjustment, ServeLeader, StirFryLeader
 from ..feedback import PushController, cycle_windows
-from ..vision import DisplacementTracker
+from ..vision import DisplacementTracker, residue_coverage
 from .configuration_structured_transformer import StructuredTransformerConfig
 
 
@@ -107,3 +109,78 @@ class LeaderLoop:
         self.plan, self.phase, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=self.start)
         self.scored_from = first + 1
         return True
+
+
+@dataclass(frozen=True)
+class ResidueCheck:
+    """One look into the wok after a serve (WokServe-v1's closed loop)."""
+
+    step: int                  # control step of the frame
+    serve: int                 # the serve just done (1, 2, ...)
+    coverage: float | None     # share of the rim's interior the camera sees covered; None: no wok in the frame
+    residue: float | None      # the share of the portion that reads as (coverage x residue_per_coverage)
+    serve_again: bool          # the leader plans another serve from this step
+
+
+class ServeLoop:
+    """One env's leader in WokServe-v1: the ServeLeader's plan (static, one serve, then at rest) and, with
+    `config.feedback`, its closed loop: once the wok is back at rest for `residue_settle`, the next measured
+    frame is read for the food left in the wok (`vision.residue_coverage`), and while more than `residue_goal`
+    is left the leader serves again from where the wok rests, up to `max_serves` serves. (Tilted over the plate,
+    the camera sees the wok's outside: the bowl can only be read at rest.) `rounds` holds the checks so far."""
+
+    def __init__(self, leader: ServeLeader, config: StructuredTransformerConfig, target: float, start: np.ndarray):
+        self.leader, self.cfg = leader, config
+        self.plan, self.phase = leader.rollout(start=start)
+        self.serves = 1
+        self.settle = int(round(config.residue_settle / leader.dt))
+        self.frame_every = max(1, round(1.0 / (leader.dt * config.feedback_hz)))
+        self.check_at: int | None = len(self.plan) + self.settle if config.feedback else None
+        self.rounds: list[ResidueCheck] = []
+
+    def pose(self, t: int) -> np.ndarray:
+        return self.plan[min(t, len(self.plan) - 1)]
+
+    def phase_at(self, t: int) -> tuple[int, float]:
+        """(phase, progress 0 -> 1 through it) of the plan at step t; at rest (static, done) after it."""
+        if t >= len(self.plan):
+            return 0, 1.0
+        return int(self.phase[t]), float(self.progress[t])
+
+    @property
+    def phase(self) -> np.ndarray:
+        return self._phase
+
+    @phase.setter
+    def phase(self, phase: np.ndarray) -> None:
+        self._phase, self.progress = phase, phase_progress(phase)
+
+    def observe(self, t: int, frame: np.ndarray) -> bool:
+        """Read the frame when a check is due (the first measured frame after the wok has settled); True when
+        the leader planned another serve from step t on."""
+        if self.check_at is None or t < self.check_at or t % self.frame_every:
+            return False
+        coverage = residue_coverage(frame)
+        residue = None if coverage is None else coverage * self.cfg.residue_per_coverage
+        again = residue is not None and residue > self.cfg.residue_goal and self.serves < self.cfg.max_serves
+        self.rounds.append(ResidueCheck(step=t, serve=self.serves, coverage=None if coverage is None else round(coverage, 5),
+                                        residue=None if residue is None else round(residue, 4), serve_again=again))
+        if not again:
+            self.check_at = None
+            return False
+        rest = self.plan[-1]
+        more, phase = self.leader.serve(rest)
+        held = max(0, t - len(self.plan))
+        self.plan = np.concatenate([self.plan, np.repeat(rest[None], held, 0), more])
+        self.phase = np.concatenate([self.phase, np.zeros(held, int), phase])
+        self.serves += 1
+        self.check_at = len(self.plan) + self.settle
+        return True
+
+
+def leader_loop(task: str) -> type[LeaderLoop] | type[ServeLoop]:
+    """The closed loop of the suite's task `task`."""
+    loops = {"StirFry-v1": LeaderLoop, "WokServe-v1": ServeLoop}
+    if task not in loops:
+        raise ValueError(f"structured_transformer has no closed loop for task {task!r}; it runs {', '.join(loops)}")
+    return loops[task]

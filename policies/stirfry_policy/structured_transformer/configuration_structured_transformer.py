@@ -9,7 +9,7 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
-from stirfry_tasks.spec import CAMERA_HZ
+from stirfry_tasks.spec import CAMERA_HZ, DEFAULT_TASK
 
 from .features import ACTION, POSE_DIM, POSES, STATE
 
@@ -31,9 +31,17 @@ class StructuredTransformerConfig(PreTrainedConfig):
     cycle its maximum displacement is compared with the target learned from the demonstrations' video and the
     leader's push is adjusted; the remaining cycles are replanned and the follower generates the spatula for them.
 
+    WokServe-v1 (`task`): the leader is a static phase and one DMP per serve phase (stirfry_policy.dmp.ServeLeader);
+    the closed loop looks into the wok once it is back at rest after a serve, reads the food left in it from the
+    top camera, and serves again while more than `residue_goal` is left (at most `max_serves` serves).
+
     Inputs: `observation.state` (12-D achieved tool poses, world frame), `observation.images.top` (feedback).
     Output: `action` (12-D commanded).
     """
+
+    # the suite's task (stirfry_tasks.TASKS) the policy is for: None takes the training dataset's (lerobot-train);
+    # a checkpoint saved before the suite had a second task is StirFry-v1's
+    task: str | None = None
 
     # Structured-Transformer (paper: h_en = h_em = h_de = 210, N = 3, 3 heads, dropout 0.1)
     hidden_dim: int = 210
@@ -93,6 +101,15 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # bowl the compliant arm presses with its full torque, where it misses the lift the bowl tilts into the
     # blade, and where it floats it never touches. False: the follower's pose as it is (closed_loop_no_band)
     blade_band: bool = True
+    # WokServe-v1's closed loop: after a serve, the wok back at rest for `residue_settle` [s], the share of the
+    # portion left in it is read from the top camera (the covered share of the rim's interior, times
+    # `residue_per_coverage`, the camera's calibration: benchmarks/serve.py, camera_residue); above
+    # `residue_goal` the leader serves again, up to `max_serves` serves in all. The goal leaves room under the
+    # task's 5 % (95 % on the plate) for what the camera misses and what is still settling
+    residue_goal: float = 0.02
+    residue_per_coverage: float = 3.6
+    residue_settle: float = 0.3
+    max_serves: int = 2
     # optimisation (paper: Adam, 5-epoch linear warm-up then decay; here in optimizer steps)
     optimizer_lr: float = 3e-4
     warmup_steps: int = 100
@@ -123,6 +140,19 @@ class StructuredTransformerConfig(PreTrainedConfig):
         if not 0.0 <= self.spatula_clearance <= 0.1:
             raise ValueError(f"spatula_clearance={self.spatula_clearance} m: use 0 (the demonstrated height) to 0.1; "
                              "below 0 the blade would be driven into the wok")
+
+        if self.task is not None:
+            from stirfry_tasks.motions import TASK_PHASES
+
+            if self.task not in TASK_PHASES:
+                raise ValueError(f"task={self.task!r}: the suite's tasks are {', '.join(TASK_PHASES)}")
+        if self.max_serves < 1:
+            raise ValueError(f"max_serves={self.max_serves}: a serve policy serves at least once")
+
+    @property
+    def suite_task(self) -> str:
+        """The task the policy is for: `task`, or StirFry-v1 for a checkpoint saved before the field existed."""
+        return self.task or DEFAULT_TASK
 
     def get_optimizer_preset(self) -> AdamConfig:
         return AdamConfig(lr=self.optimizer_lr)

@@ -73,13 +73,13 @@ def band_bin(progress: np.ndarray) -> np.ndarray:
     return np.minimum((np.asarray(progress) * BAND_BINS).astype(int), BAND_BINS - 1)
 
 
-def demonstrated_blade_band(demos: Demonstrations) -> np.ndarray:
-    """(phases, BAND_BINS, 2) [m]: the band of heights at which the demonstrations command the spatula's blade
+def demonstrated_blade_band(demos: Demonstrations, phases: int = len(PHASES)) -> np.ndarray:
+    """(phases, BAND_BINS, 2) [m] (`phases`: how many phase labels the task has, StirFry-v1's four by default): the band of heights at which the demonstrations command the spatula's blade
     above where it first meets the bowl under the commanded wok (`stirfry_tasks.agents.blade_resting_height`;
     negative: pressed into it), per phase and bin of phase progress: the BAND_PERCENTILES of the scale-1
     episodes' heights. Pressed on the bowl while stirring (a, b) and gathering (late d), lifted off where the
     demonstrator turns the food over (late c, early d). (-inf, inf) where a bin holds no step."""
-    heights: list[list[float]] = [[] for _ in range(len(PHASES) * BAND_BINS)]
+    heights: list[list[float]] = [[] for _ in range(phases * BAND_BINS)]
     for actions, phase, demonstrated in zip(demos.actions, demos.phases, demos.demonstrated):
         if not demonstrated:
             continue
@@ -87,7 +87,7 @@ def demonstrated_blade_band(demos: Demonstrations) -> np.ndarray:
         for cell, wok, spatula in zip(cells, actions[:, LEADER], actions[:, FOLLOWER]):
             heights[cell].append(blade_height_above_bowl(wok, spatula))
     band = [np.percentile(h, BAND_PERCENTILES) if h else (-np.inf, np.inf) for h in heights]
-    return np.array(band, dtype=np.float64).reshape(len(PHASES), BAND_BINS, 2)
+    return np.array(band, dtype=np.float64).reshape(phases, BAND_BINS, 2)
 
 
 def spatula_in_wok_frame_stats(demos: Demonstrations) -> tuple[np.ndarray, np.ndarray]:

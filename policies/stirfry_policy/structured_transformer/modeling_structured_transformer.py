@@ -1,5 +1,6 @@
 """The decoupled stir-fry policy as a LeRobot policy: a DMP leader for the wok, the Structured-Transformer
-follower for the spatula, and the closed loop that adjusts the leader from the top camera.
+follower for the spatula, and the closed loop that adjusts the leader from the top camera. One policy type for
+the suite's tasks: its `task` (learned from the training dataset) picks the leader and the loop.
 
 Where the parts live: the network in `network.py`, its step-by-step inference in `inference.py`, one env's
 closed loop in `closed_loop.py`, what is learned from a dataset besides the follower in `leader_data.py`.
@@ -17,12 +18,13 @@ from torch import Tensor
 from lerobot.policies.pretrained import PreTrainedPolicy
 
 from stirfry_tasks.agents import blade_height_clipped
-from stirfry_tasks.motions import PHASES
+from stirfry_tasks.motions import TASK_PHASES
 from stirfry_tasks.poses import pose_from_frame, pose_in_frame
+from stirfry_tasks.spec import DEFAULT_TASK
 
-from ..dmp import StirFryLeader
+from ..dmp import ServeLeader, StirFryLeader
 from ..normalise import PoseNormaliser
-from .closed_loop import FeedbackRound, LeaderLoop
+from .closed_loop import FeedbackRound, LeaderLoop, ResidueCheck, ServeLoop, leader_loop
 from .configuration_structured_transformer import StructuredTransformerConfig
 from .features import ACTION, FOLLOWER, IMAGE, LEADER, POSE_DIM, POSES, STATE
 from .inference import IncrementalFollower
@@ -30,7 +32,7 @@ from .leader_data import BAND_BINS, band_bin
 from .network import StructuredTransformer, follower_loss
 
 
-TASK = "StirFry-v1"  # the suite's task this policy is for (datasets and evaluations of another are refused)
+LEADERS = {"StirFry-v1": StirFryLeader, "WokServe-v1": ServeLeader}  # the leader of each task the policy runs
 
 
 class DisplacementTarget(NamedTuple):
@@ -47,10 +49,11 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
     (`follower_frame`; `follower_units` and `spatula_pose` map it, written once). The leader, the displacement
     target, the blade's height band and the follower's units in the wok's frame are learned from the training
     data when the policy is built with `dataset_meta` (lerobot-train: `learn_from_dataset`) and kept in buffers,
-    so `from_pretrained` restores them exactly.
+    so `from_pretrained` restores them exactly. The task (`config.task`, the training dataset's) sets the
+    leader (`LEADERS`) and the loop (`closed_loop.leader_loop`); datasets and envs of another task are refused.
 
-    During an episode: `closed_loops` holds each env's `LeaderLoop`, and `feedback_rounds(i)` env i's feedback
-    rounds so far."""
+    During an episode: `closed_loops` holds each env's loop (`LeaderLoop`, or `ServeLoop` in WokServe-v1), and
+    `feedback_rounds(i)` env i's feedback rounds (or residue checks) so far."""
 
     config_class = StructuredTransformerConfig
     name = "structured_transformer"
@@ -62,44 +65,69 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
+        root = getattr(dataset_meta, "root", None) if dataset_meta is not None else None
+        if root is not None:
+            self._take_dataset_task(Path(root))
         self.model = StructuredTransformer(config)
-        self._leader: StirFryLeader | None = None  # built from the buffers on first use
-        n = config.dmp_basis
-        for name, shape in dict(dmp_weights=(3, POSE_DIM, n), dmp_y0=(3, POSE_DIM), dmp_goal=(3, POSE_DIM),
-                                dmp_meta=(len(StirFryLeader.META_FIELDS),), dmp_points=(4, POSE_DIM),
+        self._leader: StirFryLeader | ServeLeader | None = None  # built from the buffers on first use
+        n, dmps = config.dmp_basis, len(self.leader_class.PHASES)
+        for name, shape in dict(dmp_weights=(dmps, POSE_DIM, n), dmp_y0=(dmps, POSE_DIM), dmp_goal=(dmps, POSE_DIM),
+                                dmp_meta=(len(self.leader_class.META_FIELDS),), dmp_points=(dmps + 1, POSE_DIM),
                                 action_mean=(POSES,), action_std=(POSES,), state_mean=(POSES,), state_std=(POSES,),
                                 leader_fitted=(1,), displacement_target=(len(DisplacementTarget._fields),),
                                 wok_frame_mean=(POSE_DIM,), wok_frame_std=(POSE_DIM,)).items():
             self.register_buffer(name, torch.zeros(shape, dtype=torch.float64))
         # [m] (low, high) per phase and bin of phase progress; (-inf, inf) until learned (`set_blade_band`)
-        band = torch.tensor([-torch.inf, torch.inf], dtype=torch.float64).repeat(len(PHASES), BAND_BINS, 1)
+        band = torch.tensor([-torch.inf, torch.inf], dtype=torch.float64).repeat(len(TASK_PHASES[self.task]), BAND_BINS, 1)
         self.register_buffer("blade_band", band)
         for key, prefix in ((ACTION, "action"), (STATE, "state")):
             if dataset_stats is not None and key in dataset_stats:
                 for stat in ("mean", "std"):
                     getattr(self, f"{prefix}_{stat}").copy_(torch.as_tensor(np.asarray(dataset_stats[key][stat]),
                                                                             dtype=torch.float64))
-        if dataset_meta is not None and getattr(dataset_meta, "root", None) is not None:
-            self.learn_from_dataset(Path(dataset_meta.root), dataset_meta.fps, dataset_meta.repo_id)
+        if root is not None:
+            self.learn_from_dataset(Path(root), dataset_meta.fps, dataset_meta.repo_id)
         self.reset()
+
+    @property
+    def task(self) -> str:
+        """The suite's task the policy is for."""
+        return self.config.suite_task
+
+    @property
+    def leader_class(self) -> type[StirFryLeader] | type[ServeLeader]:
+        if self.task not in LEADERS:
+            raise ValueError(f"structured_transformer has no leader for task {self.task!r}; it runs {', '.join(LEADERS)}")
+        return LEADERS[self.task]
+
+    def _take_dataset_task(self, root: Path) -> None:
+        """config.task from the training dataset (None: the dataset's); a config naming another task is refused."""
+        from stirfry_datasets.record import dataset_task
+
+        found = dataset_task(root) or DEFAULT_TASK
+        if self.config.task is not None and self.config.task != found:
+            raise ValueError(f"--policy.task={self.config.task}, but {root} holds {found} demonstrations: train on a "
+                             f"{self.config.task} dataset (stirfry-data generate --task {self.config.task}) or leave "
+                             "--policy.task unset (the dataset's)")
+        self.config.task = found
 
     # ---- what is learned from the dataset besides the follower
     def learn_from_dataset(self, root: Path, fps: int, repo_id: str) -> None:
-        """Fit the DMP leader to the demonstrations' wok poses, learn the blade's height band and the spatula's
-        units in the wok's frame from their commanded poses and (with feedback) the displacement target from
-        their top-camera video and simulator state. lerobot-train gets here through `dataset_meta`."""
+        """Fit the task's DMP leader to the demonstrations' wok poses, learn the blade's height band and the
+        spatula's units in the wok's frame from their commanded poses and (StirFry-v1, with feedback) the
+        displacement target from their top-camera video and simulator state. lerobot-train gets here through
+        `dataset_meta`."""
         from stirfry_datasets.record import require_task
 
         from .leader_data import (demonstrated_blade_band, demonstration_targets, load_demonstrations,
                                   spatula_in_wok_frame_stats)
 
-        # the leader is StirFry-v1's three DMPs per cycle and the loop its displacement feedback
-        require_task(root, TASK, "structured_transformer (a StirFry-v1 policy: its leader is three DMPs per cycle)")
+        require_task(root, self.task, f"this structured_transformer (a {self.task} policy)")
         demos = load_demonstrations(root, self.config.train_split_only)
-        self.set_leader(StirFryLeader.fit(demos.wok, demos.phases, 1.0 / fps, self.config.dmp_basis))
-        self.set_blade_band(demonstrated_blade_band(demos))
+        self.set_leader(self.leader_class.fit(demos.wok, demos.phases, 1.0 / fps, self.config.dmp_basis))
+        self.set_blade_band(demonstrated_blade_band(demos, len(TASK_PHASES[self.task])))
         self.set_wok_frame_stats(*spatula_in_wok_frame_stats(demos))
-        if self.config.feedback:
+        if self.config.feedback and self.task == "StirFry-v1":  # WokServe-v1's loop reads the residue, no target
             self.set_target(*demonstration_targets(root, repo_id, self.config.train_split_only))
 
     def set_blade_band(self, band: np.ndarray) -> None:
@@ -120,7 +148,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
     def target(self) -> DisplacementTarget:
         return DisplacementTarget(*(float(x) for x in self.displacement_target))
 
-    def set_leader(self, leader: StirFryLeader) -> None:
+    def set_leader(self, leader: StirFryLeader | ServeLeader) -> None:
+        if not isinstance(leader, self.leader_class):
+            raise TypeError(f"a {self.task} policy's leader is a {self.leader_class.__name__}, not {type(leader).__name__}")
         arrays = leader.to_arrays()
         for key in self.LEADER_BUFFERS:
             getattr(self, f"dmp_{key}").copy_(torch.as_tensor(arrays[key], dtype=torch.float64))
@@ -128,13 +158,13 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         self._leader = None
 
     @property
-    def leader(self) -> StirFryLeader:
+    def leader(self) -> StirFryLeader | ServeLeader:
         if self.leader_fitted.item() != 1.0:
             raise RuntimeError("this structured_transformer has no fitted leader: train it with lerobot-train on a "
                                "stirfry dataset (with the `phase` feature), or call set_leader()")
         if self._leader is None:
-            self._leader = StirFryLeader.from_arrays({k: getattr(self, f"dmp_{k}").cpu().numpy()
-                                                      for k in self.LEADER_BUFFERS})
+            self._leader = self.leader_class.from_arrays({k: getattr(self, f"dmp_{k}").cpu().numpy()
+                                                          for k in self.LEADER_BUFFERS})
         return self._leader
 
     @property
@@ -176,11 +206,12 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         return self.model.parameters()
 
     def reset(self):
-        self.closed_loops: list[LeaderLoop] | None = None  # one per env of the batch, made at the first step
+        self.closed_loops: list[LeaderLoop | ServeLoop] | None = None  # one per env of the batch, made at the first step
         self._t, self._follower = 0, None
 
-    def feedback_rounds(self, env: int = 0) -> list[FeedbackRound]:
-        """Env `env`'s feedback rounds in the current episode (empty before the first step and open loop)."""
+    def feedback_rounds(self, env: int = 0) -> list[FeedbackRound] | list[ResidueCheck]:
+        """Env `env`'s feedback rounds (WokServe-v1: residue checks) in the current episode (empty before the first
+        step and open loop)."""
         return [] if self.closed_loops is None else self.closed_loops[env].rounds
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
@@ -204,10 +235,10 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         if self.closed_loops is None:
             from stirfry_datasets.record import task_of_string
 
-            other = [t for t in batch.get("task") or [] if task_of_string(t) != TASK]
+            other = [t for t in batch.get("task") or [] if task_of_string(t) != self.task]
             if other:  # the env's language task (stirfry_datasets.record.task_string) is of another task
-                raise ValueError(f"this structured_transformer is a {TASK} policy, but the env asks to {other[0]!r}: "
-                                 f"evaluate it with --env.task={TASK} (the default)")
+                raise ValueError(f"this structured_transformer is a {self.task} policy, but the env asks to {other[0]!r}: "
+                                 f"evaluate it with --env.task={self.task}")
             self._start_episode(state)
         if self.config.feedback:
             if IMAGE not in batch:
@@ -240,8 +271,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         """At an episode's first step: each env's leader loop starts from its observed wok pose, the follower
         from the observed spatula pose."""
         observed = self.state_normaliser.unnormalise(state.to(torch.float64), slice(None))
-        target = self.target.camera
-        self.closed_loops = [LeaderLoop(self.leader, self.config, target, o[LEADER].cpu().numpy()) for o in observed]
+        target, loop = self.target.camera, leader_loop(self.task)
+        self.closed_loops = [loop(self.leader, self.config, target, o[LEADER].cpu().numpy()) for o in observed]
         dtype = self.model.head.weight.dtype
         self._follower = IncrementalFollower(self.model, plan=self.planned_leader)
         self._follower.reset(self.follower_units(observed[:, LEADER], observed[:, FOLLOWER]).to(dtype))
