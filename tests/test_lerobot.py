@@ -2,8 +2,6 @@
 
 import json
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,18 +10,9 @@ import torch
 from stirfry_datasets import demonstrator
 from stirfry_datasets.record import EpisodeSpec, write_dataset
 
-BIN = Path(sys.executable).parent
-TINY = ["--policy.hidden_dim=24", "--policy.n_heads=2", "--policy.feedforward_dim=48", "--policy.n_encoder_layers=1",
-        "--policy.n_decoder_layers=1", "--policy.context=16", "--policy.dmp_basis=20"]
-COMMON = ["--policy.device=cpu", "--wandb.enable=false", "--num_workers=0", "--batch_size=4"]
+from cli_helpers import BIN, COMMON, TINY, run
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
-
-
-def run(cmd, timeout=900):
-    out = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout)
-    assert out.returncode == 0, (out.stdout[-2000:], out.stderr[-4000:])
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -3,25 +3,13 @@ demonstrations, stirfry-eval --task WokServe-v1 and lerobot-eval --env.task=WokS
 policy of one task met with another."""
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from stirfry_tasks.spec import CONTROL_FREQ
 
-BIN = Path(sys.executable).parent
-TINY = ["--policy.hidden_dim=24", "--policy.n_heads=2", "--policy.feedforward_dim=48", "--policy.n_encoder_layers=1",
-        "--policy.n_decoder_layers=1", "--policy.context=16", "--policy.dmp_basis=20"]
-COMMON = ["--policy.device=cpu", "--wandb.enable=false", "--num_workers=0", "--batch_size=4"]
-
-
-def run(cmd, ok=True, timeout=900):
-    out = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout)
-    assert (out.returncode == 0) == ok, (out.stdout[-2000:], out.stderr[-4000:])
-    return out
+from cli_helpers import BIN, COMMON, TINY, run
 
 
 def _leader():

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stirfry_tasks.spec import ACTION
+from stirfry_tasks.spec import ACTION, SPATULA
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,42 @@ def policy_action(policy, pre, post, obs: dict, task: str) -> np.ndarray:
     batch["task"] = [task]
     with torch.inference_mode():
         return post(policy.select_action(pre(batch)))[0].numpy().astype(np.float64)
+
+
+class Actor:
+    """How one method chooses the actions of an episode: a checkpoint's policy as lerobot-eval runs it, or a
+    recorded motion (`replay`, held at its last pose past its end); the spatula parked when the method says so."""
+
+    def __init__(self, how: Method, policy: str, act: str | None, overrides: tuple, replay: np.ndarray | None,
+                 length: int, language: str):
+        from stirfry_tasks.motions import park_spatula
+        from stirfry_tasks.spec import CONTROL_FREQ
+
+        self.policy, self.actions, self.language = None, replay, language
+        if how.checkpoint == "policy":
+            self.policy, self.pre, self.post = load_policy(policy, how.feedback, overrides + how.overrides)
+        elif how.checkpoint == "act":
+            self.policy, self.pre, self.post = load_policy(act, None)
+        self.parked = park_spatula(length, 1 / CONTROL_FREQ) if how.parked_spatula else None
+
+    def reset(self, seed: int) -> None:
+        import torch
+
+        if self.policy is not None:
+            self.policy.reset()
+        torch.manual_seed(seed)
+
+    def __call__(self, t: int, obs) -> np.ndarray:
+        """The action of step t, given the rollout's observation (stirfry_tasks.rollout.Observation)."""
+        from .lerobot_env import lerobot_observation
+
+        if self.policy is not None:
+            action = policy_action(self.policy, self.pre, self.post, lerobot_observation(obs), self.language)
+        else:
+            action = self.actions[min(t, len(self.actions) - 1)].copy()
+        if self.parked is not None:
+            action[SPATULA] = self.parked[t]
+        return action
 
 
 @lru_cache(maxsize=2)  # the same demonstration for every content of a run

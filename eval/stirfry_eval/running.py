@@ -8,13 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from stirfry_tasks.motions import park_spatula
 from stirfry_tasks.rollout import TaskRollout
-from stirfry_tasks.spec import CONTROL_FREQ, SPATULA, WOK
+from stirfry_tasks.spec import SPATULA, WOK
 
 from .cases import EvalCase
-from .lerobot_env import lerobot_observation
-from .methods import METHODS, load_policy, policy_action, replay_actions
+from .methods import METHODS, Actor, replay_actions
 
 VIDEO_EVERY = 2  # render every 2nd control step: 25 fps videos
 RENDER_SIZE = 256
@@ -56,37 +54,20 @@ SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "
 
 def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool) -> EpisodeRun:
     """One episode of one method on one case."""
-    import torch
-
     from stirfry_datasets.record import task_string
     from stirfry_policy.vision import measure, overlay
 
     how = METHODS[method]
-    policy = None
-    if how.checkpoint == "policy":
-        policy, pre, post = load_policy(settings.policy, how.feedback, settings.overrides + how.overrides)
-    elif how.checkpoint == "act":
-        policy, pre, post = load_policy(settings.act, None)
-    else:
-        actions = replay_actions(Path(settings.dataset), settings.length)
-    parked = park_spatula(settings.length, 1 / CONTROL_FREQ) if how.parked_spatula else None
-    task = task_string(case.material)
+    replay = replay_actions(Path(settings.dataset), settings.length) if how.checkpoint == "replay" else None
+    actor = Actor(how, settings.policy, settings.act, settings.overrides, replay, settings.length, task_string(case.material))
     series = {k: [] for k in SERIES}
     frames, overlays = [], []
     with TaskRollout(content=case.material, num_particles=case.particles, camera_size=settings.image_size,
                      max_episode_steps=settings.length, render_size=RENDER_SIZE) as rollout:
         obs, info = rollout.reset(seed=case.seed, target_displacement=settings.target)
-        if policy is not None:
-            policy.reset()
-        torch.manual_seed(case.seed)
+        actor.reset(case.seed)
         for t in range(settings.length):
-            if policy is not None:
-                action = policy_action(policy, pre, post, lerobot_observation(obs), task)
-            else:
-                action = actions[t]
-            if parked is not None:
-                action = action.copy()
-                action[SPATULA] = parked[t]
+            action = actor(t, obs)
             if obs.new_frame:  # the vision measure beside the simulator's
                 m = measure(obs.image)
                 series["vision"].append(np.nan if m is None else m.displacement)
@@ -108,5 +89,5 @@ def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool
         cycle_maxima = rollout.completed_cycle_maxima(info)
         quality = {k: round(v, 4) for k, v in rollout.cooking_quality().items()}
         spill_exits = rollout.spill_exits()
-    rounds = list(policy.feedback_rounds(0)) if how.feedback else []
+    rounds = list(actor.policy.feedback_rounds(0)) if how.feedback else []
     return EpisodeRun(method, case, cycle_maxima, info.spill_count, rounds, series, frames, overlays, quality, spill_exits)

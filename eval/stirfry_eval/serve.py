@@ -16,16 +16,16 @@ Wilson intervals (`summarise`, which benchmarks/serve.py shares).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from stirfry_tasks.motions import park_spatula
-from stirfry_tasks.spec import ACTION, CONTROL_FREQ, SPATULA
+from stirfry_tasks.spec import ACTION, CONTROL_FREQ
 
 from .cases import MATERIALS, EvalCase
-from .methods import Method, load_policy, policy_action
+from .methods import Actor, Method
 
 TASK = "WokServe-v1"
 SERVE_METHODS = {
@@ -60,46 +60,29 @@ def replay_serve(dataset: Path) -> np.ndarray:
 
 def run_serve_episode(method: str, case: EvalCase, settings: ServeSettings, record: bool) -> tuple[dict, dict | None]:
     """(the episode's row, its series when `record`: shares over time and frames)."""
-    import torch
-
     from stirfry_datasets.record import task_string
     from stirfry_tasks.rollout import TaskRollout
 
     how = SERVE_METHODS[method]
-    policy = None
-    if how.checkpoint == "policy":
-        policy, pre, post = load_policy(settings.policy, how.feedback, settings.overrides)
-    elif how.checkpoint == "act":
-        policy, pre, post = load_policy(settings.act, None)
-    else:
-        actions = replay_serve(Path(settings.dataset))
-    parked = park_spatula(settings.length, 1 / CONTROL_FREQ) if how.parked_spatula else None
-    language = task_string(case.material, TASK)
+    replay = replay_serve(Path(settings.dataset)) if how.checkpoint == "replay" else None
+    actor = Actor(how, settings.policy, settings.act, settings.overrides, replay, settings.length,
+                  task_string(case.material, TASK))
     force, shares, frames, unreached = [], [], [], 0
     with TaskRollout(task=TASK, content=case.material, num_particles=case.particles, camera_size=settings.image_size,
                      max_episode_steps=settings.length, render_size=256 if record else None) as rollout:
         obs, info = rollout.reset(seed=case.seed)
-        if policy is not None:
-            policy.reset()
-        torch.manual_seed(case.seed)
+        actor.reset(case.seed)
         for t in range(settings.length):
-            if policy is not None:
-                from .lerobot_env import lerobot_observation
-
-                action = policy_action(policy, pre, post, lerobot_observation(obs), language)
-            else:
-                action = actions[min(t, len(actions) - 1)].copy()
-            if parked is not None:
-                action = action.copy()
-                action[SPATULA] = parked[t]
+            action = actor(t, obs)
             obs, info = rollout.step(action)
             force.append(info.spatula_wok_force)
             shares.append((info.plate_share, info.residue_share, info.spilled_share))
             unreached += bool(info.ik_failed or info.action_clipped)
             if record and t % VIDEO_EVERY == 0:
                 frames.append(rollout.render())
-    checks = list(policy.feedback_rounds(0)) if how.feedback else []
-    serves = checks[-1].serve if checks else (1 if how.checkpoint == "policy" else None)
+    checks = list(actor.policy.feedback_rounds(0)) if how.feedback else []
+    # the serves the leader ran (or began: a serve planned by the last check counts, though the episode ended first)
+    serves = checks[-1].serve + checks[-1].serve_again if checks else (1 if how.checkpoint == "policy" else None)
     force = np.asarray(force)
     row = dict(method=method, content=case.material, particles=case.particles, seed=case.seed, success=info.success,
                plate_share_at_rest=round(info.plate_share_at_rest, 4), plate_share=round(info.plate_share, 4),
@@ -164,7 +147,10 @@ def _job(job):
 
 def evaluate(args, methods: list[str], overrides: tuple[tuple[str, float], ...], policy, argv: list[str] | None) -> int:
     """stirfry-eval's WokServe-v1 run: every method on the same contents; the table (results.json in --out, and
-    --results), the first content's shares over time (`*_shares.png`) and its videos."""
+    --results), the first content's shares over time (`*_shares.png`) and its videos. Each finished episode's row
+    is appended to `episodes.jsonl` in --out as it comes, so a stopped run keeps them. The rows of methods this
+    run did not evaluate are kept from --results when its setup (checkpoint, contents, episode length) is this
+    run's, so `--methods act` adds ACT to a table."""
     import sys
     import time
     from concurrent.futures import ProcessPoolExecutor
@@ -179,7 +165,7 @@ def evaluate(args, methods: list[str], overrides: tuple[tuple[str, float], ...],
     from .cases import sample_cases
     from .methods import checkpoint_fingerprint
     from .plots import save_video
-    from .results import save_json
+    from .results import previous_rows, save_json
 
     settings = ServeSettings(policy=str(args.policy), act=None if args.act is None else str(args.act),
                              dataset=str(args.dataset), length=args.episode_length,
@@ -187,12 +173,16 @@ def evaluate(args, methods: list[str], overrides: tuple[tuple[str, float], ...],
     cases = sample_cases(args.contents, args.seed, tuple(args.portion))
     jobs = [(m, c, settings, c.index < args.videos) for m in methods for c in cases]
     args.out.mkdir(parents=True, exist_ok=True)
+    finished = args.out / "episodes.jsonl"
+    finished.unlink(missing_ok=True)
     start, commit = time.time(), commit_stamp()
     pool = ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"),
                                initializer=one_torch_thread) if args.workers > 1 else None
     rows, first = {m: [] for m in methods}, {}
     for row, series in tqdm(pool.map(_job, jobs) if pool else map(_job, jobs), total=len(jobs), desc="episodes", unit="ep"):
         rows[row["method"]].append(row)
+        with finished.open("a") as f:
+            f.write(json.dumps(row) + "\n")
         if series is not None:
             save_video(series["frames"], args.out / f"{row['method']}_{row['seed']}_{row['content']}.mp4",
                        fps=CONTROL_FREQ // VIDEO_EVERY)
@@ -201,11 +191,14 @@ def evaluate(args, methods: list[str], overrides: tuple[tuple[str, float], ...],
     if pool:
         pool.shutdown()
     command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
-    table = dict(task=TASK, commands=[command], commit=commit, seed=args.seed, contents=args.contents,
-                 portion=list(args.portion), episode_length=args.episode_length,
-                 policy_sha256=checkpoint_fingerprint(args.policy), residue_goal=policy.config.residue_goal,
-                 max_serves=policy.config.max_serves, minutes=round((time.time() - start) / 60, 1),
-                 methods={m: summarise(r) for m, r in rows.items()}, episodes=rows)
+    setup = dict(task=TASK, seed=args.seed, contents=args.contents, portion=list(args.portion),
+                 episode_length=args.episode_length, policy_sha256=checkpoint_fingerprint(args.policy),
+                 residue_goal=policy.config.residue_goal, max_serves=policy.config.max_serves)
+    kept, kept_commands = previous_rows(args.results, setup, methods)
+    rows = {m: kept.get(m) or rows[m] for m in SERVE_METHODS if m in kept or m in rows}
+    table = dict(commands=kept_commands + [command], commit=commit, **setup,
+                 minutes=round((time.time() - start) / 60, 1), methods={m: summarise(r) for m, r in rows.items()},
+                 episodes=rows)
     save_json(table, args.out / "results.json")
     shares = args.out / "shares.png"
     if first:

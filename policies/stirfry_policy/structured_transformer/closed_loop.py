@@ -38,7 +38,28 @@ class FeedbackRound:
     target: float | None = None  # what the loop aims at: the demonstrations' measure less the target margin
 
 
-class LeaderLoop:
+class PlannedLeader:
+    """A leader's plan during an episode: `plan` (T, 6) wok poses and `phase` (T,) labels, with the progress
+    through each phase kept beside them."""
+
+    def pose(self, t: int) -> np.ndarray:
+        return self.plan[min(t, len(self.plan) - 1)]
+
+    def phase_at(self, t: int) -> tuple[int, float]:
+        """(phase, progress 0 -> 1 through it) of the plan at step t."""
+        t = min(t, len(self.plan) - 1)
+        return int(self.phase[t]), float(self.progress[t])
+
+    @property
+    def phase(self) -> np.ndarray:
+        return self._phase
+
+    @phase.setter
+    def phase(self, phase: np.ndarray) -> None:
+        self._phase, self.progress = phase, phase_progress(phase)
+
+
+class LeaderLoop(PlannedLeader):
     """One env's leader during an episode: the DMP plan and, with `config.feedback`, its closed loop.
     `rounds` holds the feedback rounds of the episode so far."""
 
@@ -60,22 +81,6 @@ class LeaderLoop:
                                    "--policy.feedback=false")
             self.controller = PushController(target - cfg.target_margin, cfg.push_sensitivity, cfg.feedback_deadband,
                                              cfg.max_push_step, push=cfg.initial_push, raise_gain=cfg.raise_gain)
-
-    def pose(self, t: int) -> np.ndarray:
-        return self.plan[min(t, len(self.plan) - 1)]
-
-    def phase_at(self, t: int) -> tuple[int, float]:
-        """(phase, progress 0 -> 1 through it) of the plan at step t."""
-        t = min(t, len(self.plan) - 1)
-        return int(self.phase[t]), float(self.progress[t])
-
-    @property
-    def phase(self) -> np.ndarray:
-        return self._phase
-
-    @phase.setter
-    def phase(self, phase: np.ndarray) -> None:
-        self._phase, self.progress = phase, phase_progress(phase)
 
     def observe(self, t: int, frame: np.ndarray) -> bool:
         """Measure the frame (every `frame_every` steps) and, at a cycle boundary, run a feedback round.
@@ -122,7 +127,7 @@ class ResidueCheck:
     serve_again: bool          # the leader plans another serve from this step
 
 
-class ServeLoop:
+class ServeLoop(PlannedLeader):
     """One env's leader in WokServe-v1: the ServeLeader's plan (static, one serve, then at rest) and, with
     `config.feedback`, its closed loop: once the wok is back at rest for `residue_settle`, the next measured
     frame is read for the food left in the wok (`vision.residue_coverage`), and while more than `residue_goal`
@@ -138,22 +143,11 @@ class ServeLoop:
         self.check_at: int | None = len(self.plan) + self.settle if config.feedback else None
         self.rounds: list[ResidueCheck] = []
 
-    def pose(self, t: int) -> np.ndarray:
-        return self.plan[min(t, len(self.plan) - 1)]
-
     def phase_at(self, t: int) -> tuple[int, float]:
         """(phase, progress 0 -> 1 through it) of the plan at step t; at rest (static, done) after it."""
         if t >= len(self.plan):
             return 0, 1.0
-        return int(self.phase[t]), float(self.progress[t])
-
-    @property
-    def phase(self) -> np.ndarray:
-        return self._phase
-
-    @phase.setter
-    def phase(self, phase: np.ndarray) -> None:
-        self._phase, self.progress = phase, phase_progress(phase)
+        return super().phase_at(t)
 
     def observe(self, t: int, frame: np.ndarray) -> bool:
         """Read the frame when a check is due (the first measured frame after the wok has settled); True when
