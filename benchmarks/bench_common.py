@@ -11,9 +11,10 @@ STARTED_AT = commit_stamp()  # the code a benchmark runs is the tree it started 
 
 
 def save_result(path: Path, result: dict) -> None:
+    from stirfry_eval.results import save_json
+
     result = {**result, "commit": STARTED_AT}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2) + "\n")
+    save_json(result, path)  # atomic: a half-written results file never replaces a whole one
     print(json.dumps(result, indent=2))
 
 

@@ -595,6 +595,8 @@ def serve_policy() -> str:
                    "fallen outside wok and plate. The closed loop looks into the wok once it is back at rest and serves "
                    f"again while it reads more than {100 * first['residue_goal']:.0f} % of the portion left, up to "
                    f"{first['max_serves']} serves.")]
+    if (RESULTS / "serve_follower.json").exists():
+        out.append(serve_follower())
     for name in files:
         d = load(name)
         fresh = "fresh" in name
@@ -607,6 +609,21 @@ def serve_policy() -> str:
         out.append(section(f"WokServe-v1: the decoupled policy, seed {d['seed']}" + (" (fresh set)" if fresh else ""),
                            "\n".join(d["commands"]), d["commit"], table(SERVE_POLICY_HEADER, rows) + figure, note))
     return "\n".join(out)
+
+
+def serve_follower() -> str:
+    """The serve policy's follower through the scrape, against the demonstrator (commanded poses only)."""
+    d = load("serve_follower")
+    rows = [[kind.replace("_", " "), r["seed"], r["scrape_steps"], r["demonstrator_x_range_mm"], r["follower_x_range_mm"],
+             r["follower_x_rms_to_demonstrator_mm"], r["wok_position_std_mm"], r["wok_angle_std_deg"]]
+            for kind, rs in d["rows"].items() for r in rs]
+    body = table(["demonstrations", "seed", "scrape steps", "demonstrator's blade travel along the bowl [mm]",
+                  "follower's blade travel [mm]", "follower RMS to the demonstrator [mm]", "wok position std [mm]",
+                  "wok angle std [°]"], rows)
+    note = (f"Checkpoint `{d['policy_sha256']}`. The blade's x in the wok's frame (toward the lip) while the wok is held "
+            "tilted for the scrape: the follower generated from the demonstration's wok motion "
+            "(`policy.rollout_follower`) against the demonstrator's own blade. The wok moves by tremor alone then.")
+    return section("WokServe-v1: the follower through the scrape", d["command"], d["commit"], body, note)
 
 
 def task_table() -> str:
