@@ -585,8 +585,9 @@ def serve_policy() -> str:
         return ""
     pooled = serve_policy_pooled()
     first = load(files[0])
+    commits = ", ".join(dict.fromkeys(f"{load(n)['commit']} (seed {load(n)['seed']})" for n in files if "fresh" not in n))
     out = [section("WokServe-v1: the decoupled policy, development sets pooled",
-                   "python benchmarks/make_results.py  # pools the tables below", first["commit"],
+                   "python benchmarks/make_results.py  # pools the tables below", commits,
                    table(SERVE_POLICY_HEADER, [serve_policy_row(SERVE_POLICY_ROWS.get(m, m), s, ", ".join(map(str, seeds)))
                                                for m, (seeds, s) in pooled.items()]),
                    "Each method's episodes on the development sets of the seed-0 table's checkpoint "
@@ -594,7 +595,13 @@ def serve_policy() -> str:
                    f"{first['episode_length']} steps at least 95 % of the particles at rest on the plate and at most 2 % "
                    "fallen outside wok and plate. The closed loop looks into the wok once it is back at rest and serves "
                    f"again while it reads more than {100 * first['residue_goal']:.0f} % of the portion left, up to "
-                   f"{first['max_serves']} serves.")]
+                   f"{first['max_serves']} serves. The recipe from scratch: `stirfry-data generate --task WokServe-v1 "
+                   "--root outputs/serve_data --demos 12 --content mixed --seed 500 --workers 2` (demo and content seeds "
+                   "500-511, none an evaluation seed), then `lerobot-train --policy.type=structured_transformer` on it as "
+                   "in the README (3000 steps, batch 16: 40 min on 2 cores), then the commands of the tables below. "
+                   "The parked ablation serves as well as the closed loop: the follower makes no scrape strokes "
+                   "(\"the follower through the scrape\" below; docs/design.md, WokServe-v1), so the gain over the open "
+                   "loop is the second serve.")]
     if (RESULTS / "serve_follower.json").exists():
         out.append(serve_follower())
     for name in files:
@@ -632,7 +639,7 @@ def task_table() -> str:
     stir = f"closed loop {pooled[1]['success_pc']:.0f} % ({ci(pooled[1]['success_pc_ci95'])}), seeds 0–4" if pooled else "–"
     served = serve_policy_pooled().get("closed_loop")
     serve_row = (f"closed loop {served[1]['success_pc']:.0f} % ({ci(served[1]['success_pc_ci95'])}), seeds "
-                 f"{'–'.join(map(str, (min(served[0]), max(served[0]))))}" if served else "–")
+                 f"{', '.join(map(str, served[0]))}" if served else "–")
     import gymnasium as gym
 
     import stirfry_tasks  # noqa: F401  registers the tasks, whose episode lengths the table gives
