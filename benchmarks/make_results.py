@@ -533,7 +533,7 @@ def serve_steps() -> int:
 
 SERVE_POLICY_ROWS = dict(closed_loop="**closed loop (ours)**", open_loop="open loop (one serve, no look into the wok)",
                          closed_loop_parked="closed loop, spatula parked (ablation: the wok alone)",
-                         act="ACT (stock LeRobot, same dataset)", replay="demo replay")
+                         act="ACT (stock LeRobot, same dataset, 1000 CPU steps)", replay="demo replay")
 
 
 def serve_policy_files() -> list[str]:
@@ -601,13 +601,18 @@ def serve_policy() -> str:
                    "in the README (3000 steps, batch 16: 40 min on 2 cores), then the commands of the tables below. "
                    "The parked ablation serves as well as the closed loop: the follower makes no scrape strokes "
                    "(\"the follower through the scrape\" below; docs/design.md, WokServe-v1), so the gain over the open "
-                   "loop is the second serve.")]
+                   "loop is the second serve. ACT: stock `lerobot-train --policy.type=act "
+                   "--policy.pretrained_backbone_weights=null` on the same dataset, 1000 steps at batch 8 (26 min on 2 "
+                   "cores, under one epoch: the CPU budget left), evaluated with `--act`; its row is that run's, not ACT "
+                   "at its best.")]
     if (RESULTS / "serve_follower.json").exists():
         out.append(serve_follower())
     for name in files:
         d = load(name)
         fresh = "fresh" in name
-        rows = [serve_policy_row(SERVE_POLICY_ROWS.get(m, m), s, str(d["seed"])) for m, s in d["methods"].items()]
+        kept = {m: eps[0].get("from_commit") for m, eps in d["episodes"].items() if eps}
+        rows = [serve_policy_row(SERVE_POLICY_ROWS.get(m, m) + (f" (kept from {kept[m]})" if kept.get(m) else ""), s,
+                                 str(d["seed"])) for m, s in d["methods"].items()]
         figure = (f"\n\n![{name} shares](../benchmarks/results/{name}_shares.png)"
                   if (RESULTS / f"{name}_shares.png").exists() else "")
         note = (f"{d['contents']} contents (seed {d['seed']}), checkpoint `{d['policy_sha256']}`. "
