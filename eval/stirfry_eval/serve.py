@@ -22,12 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
+from stirfry_tasks.envs.wok_serve import SPILL_LIMIT, WokServeEnv
 from stirfry_tasks.spec import ACTION, CONTROL_FREQ
 
 from .cases import MATERIALS, EvalCase
 from .methods import Actor, Method
 
-TASK = "WokServe-v1"
+TASK = WokServeEnv.TASK_ID
 SERVE_METHODS = {
     "closed_loop": Method("policy", feedback=True),
     "open_loop": Method("policy", feedback=False),
@@ -107,7 +108,7 @@ def summarise(rows: list[dict]) -> dict:
                plate_share_at_rest=mean("plate_share_at_rest"), residue_share=mean("residue_share"),
                max_residue_share=max(r["residue_share"] for r in rows), spilled_share=mean("spilled_share"),
                max_spilled_share=max(r["spilled_share"] for r in rows),
-               episodes_over_spill_limit=sum(r["spilled_share"] > 0.02 for r in rows),
+               episodes_over_spill_limit=sum(r["spilled_share"] > SPILL_LIMIT for r in rows),
                peak_spatula_wok_force_N=max(r["peak_spatula_wok_force_N"] for r in rows),
                mean_episode_peak_spatula_wok_force_N=mean("peak_spatula_wok_force_N"),
                spatula_contact_share=mean("spatula_contact_share"),

@@ -58,6 +58,11 @@ class PlannedLeader:
     def phase(self, phase: np.ndarray) -> None:
         self._phase, self.progress = phase, phase_progress(phase)
 
+    @staticmethod
+    def frame_interval(leader: StirFryLeader | ServeLeader, config: StructuredTransformerConfig) -> int:
+        """Control steps between the camera frames the loop measures (`feedback_hz`)."""
+        return max(1, round(1.0 / (leader.dt * config.feedback_hz)))
+
 
 class LeaderLoop(PlannedLeader):
     """One env's leader during an episode: the DMP plan and, with `config.feedback`, its closed loop.
@@ -69,7 +74,7 @@ class LeaderLoop(PlannedLeader):
         self.schedule = [CycleAdjustment(push=cfg.initial_push if cfg.feedback else 0.0)] * self.cycles
         self.plan, self.phase, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=start)
         self.windows = cycle_windows(self.cycle)
-        self.frame_every = max(1, round(1.0 / (self.leader.dt * cfg.feedback_hz)))
+        self.frame_every = self.frame_interval(leader, cfg)
         self.seen = np.full(len(self.plan), np.nan)
         self.tracker = DisplacementTracker()
         self.rounds: list[FeedbackRound] = []
@@ -139,7 +144,7 @@ class ServeLoop(PlannedLeader):
         self.plan, self.phase = leader.rollout(start=start)
         self.serves = 1
         self.settle = int(round(config.residue_settle / leader.dt))
-        self.frame_every = max(1, round(1.0 / (leader.dt * config.feedback_hz)))
+        self.frame_every = self.frame_interval(leader, config)
         self.check_at: int | None = len(self.plan) + self.settle if config.feedback else None
         self.rounds: list[ResidueCheck] = []
 

@@ -127,7 +127,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         self.set_leader(self.leader_class.fit(demos.wok, demos.phases, 1.0 / fps, self.config.dmp_basis))
         self.set_blade_band(demonstrated_blade_band(demos, len(TASK_PHASES[self.task])))
         self.set_wok_frame_stats(*spatula_in_wok_frame_stats(demos))
-        if self.config.feedback and self.task == "StirFry-v1":  # WokServe-v1's loop reads the residue, no target
+        if self.config.feedback and leader_loop(self.task) is LeaderLoop:  # the displacement loop has a target; the serve loop none
             self.set_target(*demonstration_targets(root, repo_id, self.config.train_split_only))
 
     def set_blade_band(self, band: np.ndarray) -> None:
