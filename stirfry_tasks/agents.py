@@ -114,6 +114,15 @@ def _tool_urdf(tool: str, base: sapien.Pose, qpos: np.ndarray, tool_world: np.nd
 """
 
 
+@functools.lru_cache(maxsize=2)
+def tool_length(tool: str) -> float:
+    """[m] How far the tool frame's origin (the wok's rim centre, the spatula's blade centre) lies from where the
+    arm holds the tool (its flange, at the handle's end), as the URDF builds it."""
+    base, qpos, rest = {"wok": (LEFT_BASE, LEFT_REST_QPOS, WOK_REST_POSITION),
+                        "spatula": (RIGHT_BASE, RIGHT_REST_QPOS, SPATULA_REST_POSITION)}[tool]
+    return float(np.linalg.norm((sapien.Pose(rest).inv() * base * _flange_pose(qpos)).p))
+
+
 @functools.lru_cache(maxsize=1)
 def spatula_blade_corners() -> np.ndarray:
     """(8, 3) corners of the spatula's blade box in the spatula frame, as the URDF builds it."""

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stirfry_datasets import demonstrator, importers
+from stirfry_datasets import demonstrator, importers, mvnx
 from stirfry_datasets.cli import PAPER_SPLITS, TEST_SCALES, TRAIN_SCALES, VAL_SCALES, main
 from stirfry_datasets.record import (EpisodeSpec, execute, read_episodes, read_splits, remove_stale_staging,
                                      validate_actions, write_dataset)
@@ -247,6 +247,103 @@ def test_hand_import_takes_milliseconds_when_told(tmp_path):
     np.testing.assert_allclose(t, importers.read_hands(tmp_path / "export.csv")[0], atol=1e-12)
 
 
+@pytest.fixture(scope="module")
+def cook():
+    """A demonstration, and the MVN recording of a cook performing it (stirfry_datasets.mvnx.recording_of_tools)."""
+    demo = demonstrator.sample_demo(4, n_cycles=3)
+    return demo, mvnx.recording_of_tools(demo.left, demo.right, 0.02)
+
+
+MVNX_FIELDS = ("segments", "frame_rate", "subject", "recording_date", "recording_date_ms", "configuration",
+               "user_scenario", "comment", "mvn_version", "mvn_build", "version")
+
+
+def test_mvnx_round_trips_every_field_and_skips_calibration_frames_points_and_other_modalities(cook, tmp_path):
+    _, recording = cook
+    mvnx.write_mvnx(tmp_path / "take.mvnx", recording)
+    text = (tmp_path / "take.mvnx").read_text()
+    assert all(f'type="{kind}"' in text for kind in ("identity", "tpose", "tpose-isb")) and "<pos_b>" in text
+    assert "<velocity>" in text and "<sensors>" in text and "<joints>" in text
+    back = mvnx.read_mvnx(tmp_path / "take.mvnx")
+    for name in MVNX_FIELDS:
+        assert getattr(back, name) == getattr(recording, name), name
+    for name in ("frame_index", "time_ms", "positions", "orientations"):  # bit for bit: not one calibration frame
+        np.testing.assert_array_equal(getattr(back, name), getattr(recording, name), err_msg=name)
+
+
+@pytest.mark.parametrize("wok_hand, grips", [("left", None), ("right", None), ("left", dict(wok=(0.25, 0.05, 0.03)))])
+def test_mvnx_import_gives_the_demonstrations_tool_poses(tmp_path, wok_hand, grips):
+    from scipy.spatial.transform import Rotation
+
+    demo = demonstrator.sample_demo(4, n_cycles=3)
+    recording = mvnx.recording_of_tools(demo.left, demo.right, 0.02, wok_hand=wok_hand, grips=grips)
+    mvnx.write_mvnx(tmp_path / "take.mvnx", recording)
+    spec = mvnx.mvnx_to_episode(tmp_path / "take.mvnx", importers.HandMapping(scale=1.0, rotation_rpy=None), "rice", 0,
+                                "StirFry-v1", wok_hand=wok_hand, grips=grips)
+    n = min(len(spec.actions), len(demo.left))
+    centred = lambda x: x - x.mean(0)  # noqa: E731
+    for k, poses in ((0, demo.left), (6, demo.right)):  # the world alignment fitted from the pelvis undoes the heading
+        np.testing.assert_allclose(centred(spec.actions[:n, k:k + 3]), centred(poses[:n, :3]), atol=2e-3)
+        imported, shown = (Rotation.from_euler("xyz", a[:n, 3:6]) for a in (spec.actions[:, k:k + 6], poses))
+        turn = (imported * imported[0].inv()).inv() * (shown * shown[0].inv())
+        assert turn.magnitude().max() < 0.01  # rad, relative to the first frame (resampled 60 -> 50 Hz)
+    assert spec.cycle.max() == 3 and set(np.unique(spec.phase)) == {0, 1, 2, 3}
+    assert spec.source == "mvnx:take.mvnx:cook 1"
+
+
+def _mvnx_defect(recording, defect):
+    """A copy of `recording` (or of its file's text, for defects of the text) with one defect."""
+    import copy
+
+    broken = copy.deepcopy(recording)
+    if defect == "hand":
+        broken.segments = tuple("LeftPalm" if s == "LeftHand" else s for s in broken.segments)
+    elif defect == "dropped":
+        keep = np.ones(len(broken.frame_index), bool)
+        keep[40] = False
+        for name in ("frame_index", "time_ms", "positions", "orientations"):
+            setattr(broken, name, getattr(broken, name)[keep])
+    elif defect == "repeated":
+        for name in ("frame_index", "time_ms", "positions", "orientations"):
+            values = getattr(broken, name)
+            setattr(broken, name, np.concatenate([values[:31], values[30:]]))
+    elif defect == "short":
+        for name in ("frame_index", "time_ms", "positions", "orientations"):
+            setattr(broken, name, getattr(broken, name)[:30])
+    return broken
+
+
+@pytest.mark.parametrize("defect, message", [
+    ("hand", "no LeftHand segment (the file has Pelvis, L5"),
+    ("position", "frame 120 (time 0 ms) has no <position>: export the segments' orientation and position"),
+    ("orientation", "frame 120 (time 0 ms) has no <orientation>"),
+    ("version", "MVNX version 3; this importer reads version 4"),
+    ("dropped", "frames dropped after frame 159 (time 650 ms): the next is 161"),
+    ("repeated", "frame 150 (time 500 ms) repeats or goes back from frame 150"),
+    ("short", "the recording lasts 0.48 s (30 frames at 60 Hz)"),
+    ("xml", "not readable as MVNX (XML error"),
+])
+def test_mvnx_import_bad_input_names_the_file_and_writes_nothing(cook, tmp_path, defect, message):
+    _, recording = cook
+    path = tmp_path / "take.mvnx"
+    mvnx.write_mvnx(path, _mvnx_defect(recording, defect))
+    text = path.read_text()
+    first_normal = text.index('type="normal"')
+    if defect in ("position", "orientation"):  # from the first normal frame, not from a calibration frame
+        start = text.index(f"<{defect}>", first_normal)
+        text = text[:start] + text[text.index(f"</{defect}>", start) + len(f"</{defect}>"):]
+    elif defect == "version":
+        text = text.replace('<mvnx version="4"', '<mvnx version="3"')
+    elif defect == "xml":
+        text = text[:len(text) // 2]
+    path.write_text(text)
+    with pytest.raises(ValueError) as error:
+        mvnx.mvnx_to_episode(path, importers.HandMapping(), "rice", 0, "StirFry-v1")
+    assert str(error.value).startswith(str(path)) and message in str(error.value), str(error.value)
+    assert main(["import", "mvnx", str(path), "--root", str(tmp_path / "ds")]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["take.mvnx"]
+
+
 def test_npy_import_of_a_non_numeric_array_names_the_file(tmp_path):
     np.save(tmp_path / "objects.npy", np.array([[None] * 13] * 4, dtype=object), allow_pickle=True)
     with pytest.raises(ValueError, match="objects.npy: not a numeric .npy array"):
@@ -315,6 +412,53 @@ def test_an_interrupted_write_leaves_no_staging_folder(tmp_path, signame):
     assert not list(tmp_path.glob(".ds.*")) and not (tmp_path / "ds").exists()
 
 
+@pytest.mark.sim
+def test_import_mvnx_writes_the_dataset_import_hands_writes(tmp_path):
+    demo = demonstrator.sample_demo(2, n_cycles=1)
+    mvnx.write_mvnx(tmp_path / "take.mvnx", mvnx.recording_of_tools(demo.left, demo.right, 0.02, wok_hand="right"))
+    importers.export_hands_csv(tmp_path / "hands.csv", demo.left, demo.right)
+    small = ["--particles", "40", "--image-size", "32", "--scale", "1"]
+    assert main(["import", "mvnx", str(tmp_path / "take.mvnx"), "--wok-hand", "right", "--root", str(tmp_path / "m"), *small]) == 0
+    assert main(["import", "hands", str(tmp_path / "hands.csv"), "--root", str(tmp_path / "h"), *small]) == 0
+    (m,), (h,) = (read_episodes(tmp_path / d, ("action", "phase", "cycle")).values() for d in ("m", "h"))
+    n = min(len(m["action"]), len(h["action"]))
+    positions = [0, 1, 2, 6, 7, 8]  # the hand CSV template turns orientations by its IMU heading, not positions
+    np.testing.assert_allclose(m["action"][:n, positions], h["action"][:n, positions], atol=5e-3)  # from 60 / 100 Hz
+    assert np.mean(m["phase"][:n] == h["phase"][:n]) > 0.95
+    record = read_splits(tmp_path / "m")["episodes"][0]
+    assert record["source"] == "mvnx:take.mvnx:cook 1"
+    assert record["mvnx"]["subject"] == "cook 1" and record["mvnx"]["frame_rate"] == 60.0
+    assert record["mvnx"]["configuration"] == "FullBody" and record["mvnx"]["wok_hand"] == "right"
+    assert record["mvnx"]["world_rotation_rpy"][2] == pytest.approx(-0.7)  # the recording's heading, fitted
+
+
+@pytest.mark.sim
+def test_a_killed_generate_resumes_to_the_dataset_of_an_uninterrupted_write(tmp_path):
+    import signal
+    import time
+
+    generate = ["generate", "--demos", "2", "--cycles", "1", "--splits", "none", "--particles", "40", "--image-size", "32"]
+    assert main(generate + ["--root", str(tmp_path / "whole")]) == 0
+    command = [str(BIN / "stirfry-data"), *generate, "--root", str(tmp_path / "ds")]
+    proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 300
+    while not list(tmp_path.glob("ds.partial/*.npz")) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGKILL)  # no cleanup at all: the first episode is kept, the second under way
+    proc.wait(60)
+    assert len(list(tmp_path.glob("ds.partial/*.npz"))) == 1 and not (tmp_path / "ds").exists()
+    assert main(generate + ["--root", str(tmp_path / "ds")]) == 2  # refused without --resume: nothing dropped
+    assert main(generate + ["--root", str(tmp_path / "ds"), "--resume"]) == 0
+    assert not (tmp_path / "ds.partial").exists() and not list(tmp_path.glob(".ds.*"))
+    whole, resumed = tmp_path / "whole", tmp_path / "ds"
+    files = sorted(p.relative_to(whole) for p in whole.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(resumed) for p in resumed.rglob("*") if p.is_file())
+    for name in files:  # LeRobot orders stats.json's keys by a set's (hash-seeded) order: compared as data
+        same = (json.loads((whole / name).read_text()) == json.loads((resumed / name).read_text())
+                if name.name == "stats.json" else (whole / name).read_bytes() == (resumed / name).read_bytes())
+        assert same, name
+
+
 # ---------------------------------------------------------------- simulator + LeRobot
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory):
@@ -377,6 +521,51 @@ def test_stock_act_trains_a_few_steps(small_dataset, tmp_path):
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert (tmp_path / "act" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").exists()
+
+
+DATA = "data/chunk-000/file-000.parquet"
+VIDEO = "videos/observation.images.top/chunk-000/file-000.mp4"
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("defect, damaged_file, problem", [
+    ("truncated parquet", DATA, "cannot be read (ArrowInvalid"),
+    ("missing parquet", DATA, "missing"),
+    ("truncated video", VIDEO, "cannot be decoded"),
+    ("missing video", VIDEO, "missing"),
+    ("mismatched episodes", "meta/stirfry_episodes.json", "does not match meta/info.json and the episode index: lacks episodes 1"),
+])
+def test_a_damaged_dataset_is_named_by_check_and_by_every_reader(small_dataset, tmp_path, capsys, defect, damaged_file,
+                                                                 problem):
+    import shutil
+
+    from stirfry_policy.structured_transformer.leader_data import demonstration_targets
+
+    root = tmp_path / "copy"
+    shutil.copytree(small_dataset[0], root)
+    assert main(["check", str(root)]) == 0 and "healthy: 2 episodes" in capsys.readouterr().out
+    target = root / damaged_file
+    if defect.startswith("truncated"):
+        target.write_bytes(target.read_bytes()[: target.stat().st_size // 2])
+    elif defect.startswith("missing"):
+        target.unlink()
+    else:
+        splits = json.loads(target.read_text())
+        target.write_text(json.dumps(dict(splits, episodes=splits["episodes"][:1])))
+    assert main(["check", str(root)]) == 1
+    report = capsys.readouterr().out
+    held = " (episodes 1)" if defect == "mismatched episodes" else " (episodes 0-1)"
+    assert f"{target}{held}: {problem}" in report, report
+    fix = f"run `stirfry-data check {root}`"
+    readers = {"parquet": lambda: read_episodes(root), "video": lambda: demonstration_targets(root, "local/stirfry"),
+               "episodes": lambda: read_splits(root)}
+    # a reader names the file it could not read; a missing data file, the episodes that are not there
+    named = re.escape(str(root if defect == "missing parquet" else target))
+    with pytest.raises(ValueError, match=named + ".*" + re.escape(fix)):
+        readers[defect.split()[-1]]()
+    if not defect.endswith("video"):  # augment reads the splits and the data before it simulates
+        assert main(["augment", "--source", str(root), "--root", str(tmp_path / "aug")]) == 2
+        assert fix in capsys.readouterr().err
 
 
 @pytest.mark.sim

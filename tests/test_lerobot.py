@@ -73,9 +73,19 @@ def test_lerobot_train_learns_the_displacement_target_from_the_demonstration_vid
     assert 0.05 < simulator < 0.9 and abs(camera - simulator) < 0.1  # the camera sees what the simulator does
 
 
-def test_stirfry_eval_scores_every_method_and_writes_its_table(trained, dataset, tmp_path):
-    run([BIN / "stirfry-eval", f"--policy={trained}", f"--dataset={dataset}", "--contents=2", "--episode-length=80",
-         "--portion", "40", "40", "--videos=1", f"--out={tmp_path}", "--methods=closed_loop,closed_loop_parked,open_loop,replay"])
+EVAL_ARGS = ["--contents=2", "--episode-length=80", "--portion", "40", "40", "--videos=1"]
+
+
+@pytest.fixture(scope="module")
+def evaluated(trained, dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    run([BIN / "stirfry-eval", f"--policy={trained}", f"--dataset={dataset}", *EVAL_ARGS, f"--out={out}",
+         "--methods=closed_loop,closed_loop_parked,open_loop,replay"])
+    return out
+
+
+def test_stirfry_eval_scores_every_method_and_writes_its_table(evaluated):
+    tmp_path = evaluated
     table = json.loads((tmp_path / "results.json").read_text())
     assert list(table["methods"]) == ["closed_loop", "closed_loop_parked", "open_loop", "replay"]
     for method, rows in table["episodes"].items():
@@ -91,6 +101,29 @@ def test_stirfry_eval_scores_every_method_and_writes_its_table(trained, dataset,
     assert (tmp_path / "feedback_overlays.png").exists() and (tmp_path / "cycle_maxima.png").exists()
     assert len(list(tmp_path.glob("*.mp4"))) == 6  # the policy's three methods, first content: rollout and segmentation
     assert len(list(tmp_path.glob("*_segmentation.mp4"))) == 3
+
+
+def test_a_stopped_stirfry_eval_resumes_to_the_table_of_an_uninterrupted_run(trained, dataset, evaluated, tmp_path):
+    import os
+    import signal
+    import time
+
+    command = [str(BIN / "stirfry-eval"), f"--policy={trained}", f"--dataset={dataset}", *EVAL_ARGS,
+               f"--out={tmp_path}", "--methods=replay"]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 300
+    while not (tmp_path / "journal" / "replay-000.json").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGTERM)  # the run's first episode is done, its second under way
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert "--resume" in err and not (tmp_path / "results.json").exists()
+    assert sorted(p.name for p in (tmp_path / "journal").glob("replay-*.json")) == ["replay-000.json"]
+    resumed = run(command + ["--resume"])
+    assert "1 episodes kept" in resumed.stdout
+    table, whole = (json.loads((d / "results.json").read_text()) for d in (tmp_path, evaluated))
+    assert table["episodes"]["replay"] == whole["episodes"]["replay"]
+    assert table["methods"]["replay"] == whole["methods"]["replay"]
 
 
 def test_act_baseline_trains_and_evaluates_on_stirfry(dataset, tmp_path):

@@ -2,9 +2,11 @@
 
   stirfry-data generate --root DIR [--task T]  demonstrator demos (StirFry-v1: x the paper's scales) in task T
   stirfry-data import hands FILE... --root DIR   two-hand IMU recordings (CSV / .npy)
+  stirfry-data import mvnx FILE... --root DIR    Xsens MVN Analyze exports (MVNX 4, the paper's capture)
   stirfry-data import maniskill FILE.h5 --root DIR   ManiSkill RecordEpisode trajectories of StirFry-v1
   stirfry-data augment --source DIR --root DIR   re-execute a dataset's episodes at the paper's scales
   stirfry-data info DIR                          episodes, splits, frames, features
+  stirfry-data check DIR                         read every file; name the damaged ones and their episodes
   stirfry-data push DIR --repo-id USER/NAME      share it on the Hugging Face Hub (card, licence, tags, videos)
 """
 
@@ -19,7 +21,7 @@ import numpy as np
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.spec import DEFAULT_TASK, SPATULA, WOK
 
-from . import demonstrator, importers, serve_demonstrator
+from . import demonstrator, importers, mvnx, serve_demonstrator
 from .record import EpisodeSpec, dataset_task, read_episodes, read_splits, write_dataset
 
 TRAIN_SCALES = tuple(round(0.5 + 0.1 * i, 2) for i in range(11))  # 0.5 .. 1.5 step 0.1
@@ -72,12 +74,15 @@ def add_writer_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=int, default=200, help="content particles")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --root")
     p.add_argument("--workers", type=int, default=1, help="simulate episodes in this many processes (same dataset)")
+    p.add_argument("--resume", action="store_true",
+                   help="finish a stopped write of --root: reuse the episodes it kept in <root>.partial/ and simulate "
+                        "only the rest (the same dataset as an uninterrupted write)")
 
 
 def write(args, specs: list[EpisodeSpec], card: str) -> None:
     root = write_dataset(args.root, args.repo_id, specs, image_size=args.image_size,
                          image_hz=args.image_hz, num_particles=args.particles, overwrite=args.overwrite, card=card,
-                         workers=args.workers)
+                         workers=args.workers, resume=args.resume)
     print(f"wrote {len(specs)} episodes to {root}")
 
 
@@ -125,11 +130,21 @@ def cmd_generate(args) -> None:
 
 
 def cmd_import(args) -> None:
+    rotation = None if args.rotation is None else tuple(args.rotation)
     if args.kind == "hands":
-        mapping = importers.HandMapping(scale=args.scale, rotation_rpy=tuple(args.rotation))
+        mapping = importers.HandMapping(scale=args.scale, rotation_rpy=rotation or (0.0, 0.0, 0.0))
         base = [importers.hands_to_episode(f, mapping, args.content[0], env_seed=args.seed + i, time_unit=args.time_unit,
                                            task=args.task) for i, f in enumerate(args.files)]
         card = f"Imported from two-hand recordings {[Path(f).name for f in args.files]} with {mapping}.\n"
+    elif args.kind == "mvnx":
+        mapping = importers.HandMapping(scale=args.scale, rotation_rpy=rotation)
+        grips = dict(wok=args.grip_wok, spatula=args.grip_spatula)
+        base = [mvnx.mvnx_to_episode(f, mapping, args.content[0], env_seed=args.seed + i, task=args.task,
+                                     wok_hand=args.wok_hand, grips=grips) for i, f in enumerate(args.files)]
+        grip_text = ", ".join(f"{tool} {np.round(g, 3).tolist() if g is not None else 'default'}" for tool, g in grips.items())
+        card = (f"Imported from Xsens MVNX recordings {[Path(f).name for f in args.files]} (the wok in the {args.wok_hand} "
+                f"hand; grips in the hand frame: {grip_text}) with {mapping} (rotation None: fitted from the pelvis "
+                "over the first second).\n")
     else:
         base = []
         for f in args.files:
@@ -163,12 +178,28 @@ def cmd_info(args) -> None:
     splits = read_splits(args.root)  # checks locally that it is a dataset before LeRobot reads it
     meta = LeRobotDatasetMetadata(args.repo_id, root=args.root)
     print(f"{args.root}: {splits.get('task', 'StirFry-v1')}, {meta.total_episodes} episodes, {meta.total_frames} "
-          f"frames at {meta.fps} fps, robot {meta.robot_type}")
+          f"frames at {meta.fps} fps, robot {meta.robot_type} (metadata only: `stirfry-data check` reads every file)")
     for name, eps in splits["splits"].items():
         scales = sorted({splits["episodes"][e]["scale"] for e in eps})
         print(f"  {name:<5} {len(eps):>3} episodes, scales {scales}")
     for key, ft in meta.features.items():
         print(f"  {key:<32} {ft['dtype']:<8} {tuple(ft['shape'])}")
+
+
+def cmd_check(args) -> int:
+    from .check import check_dataset
+    from .record import require_dataset
+
+    damages, read = check_dataset(require_dataset(args.root))
+    if damages:
+        print(f"{args.root}: {len(damages)} damaged or missing file(s):")
+        for d in damages:
+            print(f"  {d}")
+        print("Write the dataset again (its stirfry-data command, with --overwrite), or restore these files.")
+        return 1
+    print(f"{args.root}: healthy: {read['episodes']} episodes, {read['frames']} frames; {read['data_files']} data "
+          f"file(s) read and {read['videos']} video feature(s) decoded whole")
+    return 0
 
 
 def cmd_push(args) -> None:
@@ -196,14 +227,21 @@ def main(argv: list[str] | None = None) -> int:
     g.set_defaults(func=cmd_generate)
 
     i = sub.add_parser("import", help="import recordings")
-    i.add_argument("kind", choices=["hands", "maniskill"])
+    i.add_argument("kind", choices=["hands", "mvnx", "maniskill"])
     i.add_argument("files", nargs="+", type=Path)
     add_writer_args(i)
     i.add_argument("--task", type=task_arg, default=DEFAULT_TASK,
                    help="the suite's task the recordings are executed in and labelled for (StirFry-v1 | WokServe-v1)")
-    i.add_argument("--scale", type=float, default=None, help="hands: human->robot scale (default: fitted)")
-    i.add_argument("--rotation", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("ROLL", "PITCH", "YAW"),
-                   help="hands: recording frame -> world rotation")
+    i.add_argument("--scale", type=float, default=None, help="hands, mvnx: human->robot scale (default: fitted)")
+    i.add_argument("--rotation", type=float, nargs=3, default=None, metavar=("ROLL", "PITCH", "YAW"),
+                   help="hands, mvnx: recording frame -> world rotation (default: hands none; mvnx fitted from the "
+                        "pelvis' heading over the first second)")
+    i.add_argument("--wok-hand", choices=["left", "right"], default="left",
+                   help="mvnx: the cook's hand that holds the wok (default left, as in the paper); the other holds the spatula")
+    for tool in ("wok", "spatula"):
+        i.add_argument(f"--grip-{tool}", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                       help=f"mvnx: the {tool} frame's origin in its hand segment's frame [m] (default: "
+                            "stirfry_datasets.mvnx.default_grip, from the tool model)")
     i.add_argument("--time-unit", choices=sorted(importers.TIME_UNITS), default="s",
                    help="hands: unit of the `t` column (default s). In seconds, a recording must last "
                         "{:.0f}-{:.0f} s and be sampled at {:.0f}-{:.0f} Hz; others are refused before simulation"
@@ -226,6 +264,13 @@ def main(argv: list[str] | None = None) -> int:
     n.add_argument("--repo-id", default="local/stirfry")
     n.set_defaults(func=cmd_info)
 
+    c = sub.add_parser("check", help="read every data file and decode every video; name the damaged ones",
+                       description="Read every data parquet whole and decode every video frame by frame, and check "
+                                   "meta/stirfry_episodes.json against meta/info.json and the episode index. Each damaged "
+                                   "or missing file is named with the episodes it holds; the exit status is 1 if any.")
+    c.add_argument("root", type=Path)
+    c.set_defaults(func=cmd_check)
+
     u = sub.add_parser("push", help="share a dataset on the Hugging Face Hub through LeRobot's push_to_hub",
                        description="Upload a stirfry dataset (data, videos, metadata) to the Hugging Face Hub with "
                                    "its card (how it was made, the episodes, the paper), the Apache-2.0 licence and "
@@ -238,11 +283,13 @@ def main(argv: list[str] | None = None) -> int:
 
     args = parser.parse_args(argv)
     try:
-        args.func(args)
-    except (ValueError, FileExistsError, FileNotFoundError, ConnectionError) as exc:
+        status = args.func(args)
+    except (ValueError, OSError, ConnectionError) as exc:  # OSError: exists, not found, a full disk
         print(f"stirfry-data: error: {exc}", file=sys.stderr)
         return 2
-    return 0
+    except KeyboardInterrupt:
+        return 130
+    return status or 0
 
 
 if __name__ == "__main__":

@@ -16,6 +16,9 @@ is resampled to the control rate (linear in position, slerp in rotation), valida
 reachability, each error naming file and row), labelled with phases/cycles from the wok's motion, and then
 executed in StirFry-v1.
 
+**Xsens MVNX** (the paper's capture format): `stirfry_datasets.mvnx` reads the hands' segments, turns them
+into tool poses, and maps them as above.
+
 **ManiSkill trajectories.** `RecordEpisode` .h5 + .json of StirFry-v1 in its default control mode (`pd_ee_pose_compliant`): each
 episode's actions are re-executed from its recorded reset seed (physx_cpu is deterministic), so images and
 content state are regenerated exactly.
@@ -44,9 +47,11 @@ ALIASES = {"lefthand_": "left_", "righthand_": "right_"}
 @dataclass(frozen=True)
 class HandMapping:
     scale: float | None = None                      # None: fitted to the canonical push amplitude
-    rotation_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation_rpy: tuple[float, float, float] | None = (0.0, 0.0, 0.0)  # None: MVNX's, fitted (stirfry_datasets.mvnx)
 
     def apply(self, hands: dict[str, tuple[np.ndarray, Rotation]]) -> dict[str, np.ndarray]:
+        if self.rotation_rpy is None:
+            raise ValueError("no recording-to-world rotation: pass --rotation ROLL PITCH YAW")
         r_map = Rotation.from_euler("xyz", self.rotation_rpy)
         scale = self.scale
         if scale is None:
@@ -228,14 +233,22 @@ def resample(t: np.ndarray, poses: np.ndarray, fps: int) -> np.ndarray:
 def hands_to_episode(path: Path, mapping: HandMapping, content: str, env_seed: int,
                      time_unit: str = "s", task: str = DEFAULT_TASK) -> EpisodeSpec:
     t, hands = read_hands(path, time_unit)
-    mapped = mapping.apply(hands)
+    return tools_to_episode(path, t, hands, mapping, content, env_seed, task, source=f"hands:{Path(path).name}")
+
+
+def tools_to_episode(path: Path, t: np.ndarray, tools: dict[str, tuple[np.ndarray, Rotation]], mapping: HandMapping,
+                     content: str, env_seed: int, task: str, source: str, extra: dict | None = None) -> EpisodeSpec:
+    """Recorded tool poses ({"left": the wok's, "right": the spatula's}, at times `t` in seconds) -> an episode:
+    mapped (HandMapping), resampled to the control rate, checked (naming `path`) and labelled from the wok;
+    `extra`: the recording's metadata, kept with the episode (meta/stirfry_episodes.json)."""
+    mapped = mapping.apply(tools)
     fps = stirfry_tasks.CONTROL_FREQ
     left, right = (resample(t, mapped[h], fps) for h in ("left", "right"))
     actions = np.concatenate([left, right], 1)
     validate_actions(actions, str(path))
     phase, cycle = label_wok_motion(left, task)
-    return EpisodeSpec(actions, phase, cycle, content=content, env_seed=env_seed, source=f"hands:{Path(path).name}",
-                       task=task)
+    return EpisodeSpec(actions, phase, cycle, content=content, env_seed=env_seed, source=source, task=task,
+                       extra=dict(extra or {}))
 
 
 def maniskill_episodes(h5_path: Path, task: str = DEFAULT_TASK) -> tuple[list[EpisodeSpec], dict]:

@@ -9,21 +9,24 @@ With `workers` > 1 the episodes are simulated in that many processes (forkserver
 their frames written in order by this one, so the dataset is the same as with one worker.
 
 Writes are atomic: the dataset is built in a temporary folder beside `root` and renamed into place only when
-complete; an existing `root` is refused unless `overwrite=True`.
+complete; an existing `root` is refused unless `overwrite=True`. Each simulated episode's frames are kept, as
+it finishes, in `<root>.partial/` (one atomically written .npz per episode, named by its index and a hash of
+what made it), which a completed write removes. A stopped write (Ctrl-C, SIGTERM, SIGKILL, a full disk) leaves
+it, and `resume=True` (`--resume`) re-simulates only the episodes it lacks: the frames are the ones the
+simulation gave, so the dataset is the one an uninterrupted write gives.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 import shutil
-import signal
 import sys
 import tempfile
-import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import partial
 from multiprocessing import get_context
@@ -33,6 +36,7 @@ from typing import Iterable, Iterator
 import numpy as np
 from tqdm import tqdm
 
+from stirfry_tasks.files import LockedError, atomic_write, file_lock, raise_if_stopped, terminate_raises
 from stirfry_tasks.motions import TASK_PHASES
 from stirfry_tasks.rollout import TaskRollout, one_torch_thread
 from stirfry_tasks.spec import (ACTION, ARM_OF_TOOL, CONTROL_FREQ, DEFAULT_TASK, ENV_STATE, ENV_STATE_NAMES, IMAGE,
@@ -143,22 +147,98 @@ def task_of_string(language: str) -> str | None:
                  if re.fullmatch(re.escape(template).replace(re.escape("{content}"), r"\w+"), language)), None)
 
 
+def partial_folder(root: Path) -> Path:
+    """Where a write of `root` keeps its finished episodes until it completes."""
+    root = Path(root)
+    return root.with_name(root.name + ".partial")
+
+
+def episode_key(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: int) -> str:
+    """A hash of everything an episode's frames depend on: a kept episode is reused only for the same episode."""
+    digest = hashlib.sha256()
+    for array in (spec.actions, spec.phase, spec.cycle):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    digest.update(json.dumps([spec.meta(), image_size, image_hz, num_particles], sort_keys=True, default=str).encode())
+    return digest.hexdigest()[:16]
+
+
+def save_frames(path: Path, frames: list[dict]) -> None:
+    """An episode's frames as one .npz (each feature stacked over time), written atomically."""
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **{k: np.stack([f[k] for f in frames]) for k in frames[0] if k != "task"},
+                        task=np.array(frames[0]["task"]))
+    atomic_write(path, buffer.getvalue())
+
+
+def load_frames(path: Path) -> list[dict] | None:
+    """The frames `save_frames` wrote, or None when the file cannot be read (it is then simulated again)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            columns = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError):
+        return None
+    task = str(columns.pop("task"))
+    return [{**{k: v[t] for k, v in columns.items()}, "task": task} for t in range(len(columns[ACTION]))]
+
+
 def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
                   image_size: int = 96, image_hz: int = 10, num_particles: int = 200, overwrite: bool = False,
-                  card: str = "", workers: int = 1) -> Path:
-    """Execute `episodes` (in `workers` processes) and write them as one LeRobot dataset at `root`, atomically."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
+                  card: str = "", workers: int = 1, resume: bool = False) -> Path:
+    """Execute `episodes` (in `workers` processes) and write them as one LeRobot dataset at `root`, atomically;
+    `resume`: reuse the episodes an interrupted write of `root` kept (module docstring)."""
     if workers < 1:
         raise ValueError(f"workers={workers}: give 1 or more processes")
     root = Path(root).resolve()
     if root.exists() and not overwrite:
         raise FileExistsError(f"{root} exists; pass --overwrite to replace it")
     root.parent.mkdir(parents=True, exist_ok=True)
+    kept_folder = partial_folder(root)
+    kept_folder.mkdir(exist_ok=True)
+    try:
+        with file_lock(kept_folder / ".lock", wait=False, what="(another write of this dataset)"):
+            try:
+                return _write_locked(root, repo_id, list(episodes), kept_folder, image_size=image_size,
+                                     image_hz=image_hz, num_particles=num_particles, overwrite=overwrite, card=card,
+                                     workers=workers, resume=resume)
+            finally:  # a completed write, or one that kept no episode, leaves no partial folder
+                if not any(kept_folder.glob("*.npz")):
+                    shutil.rmtree(kept_folder, ignore_errors=True)
+    except LockedError as exc:
+        raise FileExistsError(f"{root} is being written by another process ({exc}); wait for it, or write "
+                              "another --root") from None
+
+
+def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folder: Path, *, image_size: int,
+                  image_hz: int, num_particles: int, overwrite: bool, card: str, workers: int, resume: bool) -> Path:
+    """write_dataset's work, with the write's lock held."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    kept_files = sorted(kept_folder.glob("*.npz")) if kept_folder.is_dir() else []
+    if kept_files and not resume:
+        if not overwrite:
+            raise FileExistsError(f"{kept_folder} holds {len(kept_files)} finished episode(s) of an interrupted write "
+                                  f"of {root}; pass --resume to keep them, or --overwrite to discard them")
+        for path in kept_files:
+            path.unlink()
     stale = remove_stale_staging(root)
     if stale:
         print(f"stirfry-data: removed {len(stale)} staging folder(s) of {root} left by interrupted writes: "
               + ", ".join(p.name for p in stale), file=sys.stderr)
+    tasks = sorted({spec.task for spec in specs})
+    if len(tasks) > 1:
+        raise ValueError(f"one dataset holds one task; these episodes are of {tasks}: write one dataset each")
+    for index, spec in enumerate(specs):  # all checked before any simulation
+        validate_actions(spec.actions, f"episode {index} ({spec.source})")
+    if not specs:
+        raise ValueError("no episodes to write")
+    kept_paths = [kept_folder / f"{i:05d}-{episode_key(s, image_size, image_hz, num_particles)}.npz"
+                  for i, s in enumerate(specs)]
+    kept = {i: frames for i, path in enumerate(kept_paths) if path.is_file() and (frames := load_frames(path))}
+    if resume:
+        print(f"stirfry-data: resuming: {len(kept)} of {len(specs)} episodes kept in {kept_folder}", file=sys.stderr)
+    for path in kept_folder.glob("*.npz"):  # episodes of another write (other specs): not this dataset's
+        if path not in kept_paths:
+            path.unlink()
     staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
     (staging / STAGING_OWNER).write_text(str(os.getpid()))
     tmp_root = staging / "dataset"
@@ -168,23 +248,21 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
             ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_FREQ, features=features(image_size),
                                        root=tmp_root, robot_type=ROBOT_TYPE, use_videos=True)
             records = []
-            specs = list(episodes)
-            tasks = sorted({spec.task for spec in specs})
-            if len(tasks) > 1:
-                raise ValueError(f"one dataset holds one task; these episodes are of {tasks}: write one dataset each")
-            for index, spec in enumerate(specs):  # all checked before any simulation
-                validate_actions(spec.actions, f"episode {index} ({spec.source})")
+            todo = [s for i, s in enumerate(specs) if i not in kept]
             run = partial(execute_all, image_size=image_size, image_hz=image_hz, num_particles=num_particles)
             with ProcessPoolExecutor(workers, mp_context=get_context("forkserver"), initializer=one_torch_thread) \
-                    if workers > 1 else _InProcess() as pool:
-                for index, (spec, frames) in enumerate(tqdm(zip(specs, pool.map(run, specs)), total=len(specs),
-                                                            desc="episodes", unit="ep")):
+                    if workers > 1 and len(todo) > 1 else _InProcess() as pool:
+                simulated = pool.map(run, todo)
+                for index, spec in enumerate(tqdm(specs, desc="episodes", unit="ep", initial=0)):
+                    frames = kept.get(index)
+                    if frames is None:
+                        frames = next(simulated)
+                        save_frames(kept_paths[index], frames)
                     for frame in frames:
                         ds.add_frame(frame)
                     ds.save_episode()
                     records.append(dict(episode_index=index, **spec.meta()))
-            if not records:
-                raise ValueError("no episodes to write")
+                    raise_if_stopped()
             ds.finalize()
             images = tmp_root / "images"  # LeRobot's frame staging folder, empty once videos are encoded
             if images.exists() and not any(p.is_file() for p in images.rglob("*")):
@@ -195,10 +273,18 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
             if root.exists():
                 root.rename(staging / "replaced")
             tmp_root.rename(root)
+        except BaseException:
+            finished = len(list(kept_folder.glob("*.npz")))
+            if finished:
+                print(f"stirfry-data: stopped; {finished} finished episode(s) kept in {kept_folder}: run the same "
+                      "command with --resume to continue", file=sys.stderr)
+            raise
         finally:
             if ds is not None:
                 ds.finalize()  # idempotent; closes LeRobot's writers so nothing writes into staging after removal
             shutil.rmtree(staging, ignore_errors=True)
+    for path in kept_paths:  # the dataset holds them now
+        path.unlink(missing_ok=True)
     return root
 
 
@@ -246,24 +332,6 @@ def _process_alive(pid: int) -> bool:
     return True
 
 
-@contextmanager
-def terminate_raises():
-    """SIGTERM raises SystemExit inside the block (as SIGINT raises KeyboardInterrupt), so a write's `finally`
-    removes its staging folder; the previous handler comes back afterwards. Main thread only (Python's rule)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def raise_exit(signum, frame):
-        raise SystemExit(128 + signum)
-
-    previous = signal.signal(signal.SIGTERM, raise_exit)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def require_dataset(root: Path) -> Path:
     """`root` if it holds a LeRobot dataset (meta/info.json), else one clear error, locally: LeRobot's own
     reader would try the Hugging Face Hub for a folder that is not a dataset, and fail offline."""
@@ -280,10 +348,16 @@ def read_episodes(root: Path, columns: tuple[str, ...] = (ACTION, "phase", "cycl
     """{episode_index: {column: (T, ...) array in frame order}} straight from the dataset's parquet files."""
     import pandas as pd
 
+    from .check import damaged
+
     files = sorted(require_dataset(root).glob("data/*/*.parquet"))
-    if not files:
-        raise FileNotFoundError(f"{root}: no data/*/*.parquet files; is this a LeRobot v3 dataset?")
-    frames = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+    tables = []
+    for f in files:
+        try:
+            tables.append(pd.read_parquet(f))
+        except Exception as exc:  # pyarrow raises several types for a damaged file
+            raise damaged(f, root, exc) from None
+    frames = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=["episode_index", *columns])
     missing = [c for c in columns if c not in frames.columns]
     if missing:
         raise ValueError(f"{root}: the dataset has no {', '.join(f'`{c}`' for c in missing)} feature")
@@ -291,14 +365,34 @@ def read_episodes(root: Path, columns: tuple[str, ...] = (ACTION, "phase", "cycl
     for episode, group in frames.groupby("episode_index"):
         group = group.sort_values("frame_index")
         out[int(episode)] = {c: np.stack(group[c].to_numpy()).reshape(len(group), -1) for c in columns}
+    total = json.loads((Path(root) / "meta" / "info.json").read_text()).get("total_episodes", len(out))
+    if len(out) != total:
+        raise ValueError(f"{root}: its data files hold {len(out)} of its {total} episodes (a data file is missing): "
+                         f"the dataset is damaged: run `stirfry-data check {root}` to list its damaged files")
     return out
 
 
 def read_splits(root: Path) -> dict:
+    """The dataset's task, splits and per-episode metadata (`meta/stirfry_episodes.json`), checked against
+    LeRobot's `meta/info.json`: a damaged or mismatched file is one error that says to run `stirfry-data check`."""
+    from .check import damaged
+
     path = require_dataset(root) / SPLITS_FILE
     if not path.exists():
         raise FileNotFoundError(f"{path} missing: not a stirfry dataset (write it with stirfry-data)")
-    return json.loads(path.read_text())
+    info = Path(root) / "meta" / "info.json"
+    try:
+        splits = json.loads(path.read_text())
+    except ValueError as exc:
+        raise damaged(path, root, exc) from None
+    try:
+        total = json.loads(info.read_text())["total_episodes"]
+    except (ValueError, KeyError) as exc:
+        raise damaged(info, root, exc) from None
+    if len(splits.get("episodes", [])) != total:
+        raise ValueError(f"{path} lists {len(splits.get('episodes', []))} episodes, {info} says {total}: the dataset "
+                         f"is damaged: run `stirfry-data check {root}` to list its damaged files")
+    return splits
 
 
 def dataset_task(root: Path) -> str | None:

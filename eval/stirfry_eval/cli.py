@@ -5,9 +5,11 @@ Every method (closed_loop, its two spatula ablations, open_loop, act, replay: st
 in turn rice / vegetables / sauce, portion drawn in --portion, the material's physical properties drawn by
 the env from its seed) for one long episode each, and is scored as stirfry_eval.scoring describes.
 
-Writes the table to --results (benchmarks/results/closed_loop.json), per-episode records, plots, and for
-the first --videos contents rollout videos and per-frame segmentation-overlay videos to --out.
-  Usage: stirfry-eval --policy CKPT --dataset DIR [--act CKPT] [--contents 20 --seed 0 --workers 2]
+Writes the table to --out/results.json and merges it into --results (benchmarks/results/closed_loop.json),
+with plots, and for the first --videos contents rollout videos and per-frame segmentation-overlay videos to
+--out. Each finished episode is kept in --out/journal as it finishes; `--resume` finishes a stopped run
+(stirfry_eval.journal).
+  Usage: stirfry-eval --policy CKPT --dataset DIR [--act CKPT] [--contents 20 --seed 0 --workers 2] [--resume]
 """
 
 from __future__ import annotations
@@ -17,21 +19,18 @@ import dataclasses
 import shutil
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
-from tqdm import tqdm
-
+from stirfry_tasks.files import raise_if_stopped, terminate_raises
 from stirfry_tasks.provenance import commit_stamp
-from stirfry_tasks.rollout import one_torch_thread
 from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DEFAULT_TASK, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
 
 from .cases import sample_cases
 from .methods import METHODS, checkpoint_fingerprint, load_policy
 from .plots import plot_cycles, plot_feedback, save_video
-from .results import previous_rows, print_table, save_json
-from .running import VIDEO_EVERY, RunSettings, run_episode
+from .journal import FOLDER, JournalError, RunJournal, journal_setup
+from .results import print_table, write_tables
+from .running import VIDEO_EVERY, RunSettings, episodes_in_turn, run_episode
 from .scoring import score, spatula_range, summarise
 
 PAPER_NDTW = 0.0049  # the paper's nDTW of commanded vs achieved spatula poses
@@ -80,17 +79,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--videos", type=int, default=2, help="contents recorded as videos (closed and open loop)")
     p.add_argument("--out", type=Path, default=Path("outputs/closed_loop"))
-    p.add_argument("--results", type=Path, default=None, help="also write the table here (benchmarks/results/...)")
+    p.add_argument("--results", type=Path, default=None,
+                   help="also merge the table into this file (benchmarks/results/...): the rows of methods this run "
+                        "did not evaluate are kept when its setup is this run's")
+    p.add_argument("--resume", action="store_true",
+                   help="finish a stopped run into the same --out: run only the episodes its journal lacks")
+    p.add_argument("--overwrite", action="store_true",
+                   help="discard the journal of an unfinished run in --out instead of refusing")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     p = build_parser()
     args = p.parse_args(argv)
+    try:
+        with terminate_raises():
+            return evaluate(p, args, argv)
+    except (JournalError, OSError) as exc:
+        print(f"stirfry-eval: error: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, SystemExit) as exc:
+        stopped = isinstance(exc, KeyboardInterrupt) or exc.code == 128 + signal.SIGTERM
+        if stopped and (args.out / FOLDER).is_dir():
+            print(f"\n[stirfry-eval] stopped: the finished episodes are kept in {args.out / FOLDER}; run the same "
+                  "command with --resume to finish", file=sys.stderr)
+        raise
+
+
+def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
+    """The run `main` guards: checks its arguments, then evaluates StirFry-v1 here or WokServe-v1 (serve.evaluate)."""
     from stirfry_datasets.record import require_dataset, require_task
     from stirfry_tasks import episode_length, task_class
 
-    from .serve import SERVE_METHODS, TASK as SERVE_TASK
+    from .serve import SERVE_METHODS, TASK as SERVE_TASK, evaluate_serve
 
     try:
         task_class(args.task)
@@ -125,9 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         p.error(f"--dataset {exc}")
     if args.task == SERVE_TASK:
-        from .serve import evaluate
-
-        return evaluate(args, methods, overrides, policy, argv)
+        return evaluate_serve(args, methods, overrides, policy, argv)
     target_camera, target = policy.target
     if target <= 0:
         p.error(f"{args.policy} has no learned displacement target (train it with lerobot-train on a stirfry dataset)")
@@ -137,40 +158,41 @@ def main(argv: list[str] | None = None) -> int:
                            length=args.episode_length, target=target,
                            image_size=policy.config.input_features[IMAGE].shape[-1], overrides=overrides)
     cases = sample_cases(args.contents, args.seed, tuple(args.portion))
-    jobs = [(m, c, settings, c.index < args.videos and METHODS[m].checkpoint == "policy") for m in methods for c in cases]
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     commit = commit_stamp()
-    episodes = {m: [] for m in methods}
-    pool = ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"),
-                               initializer=one_torch_thread) if args.workers > 1 else None
-    results = pool.map(_job, jobs) if pool else map(_job, jobs)
-    for ep in tqdm(results, total=len(jobs), desc="episodes", unit="ep"):
-        episodes[ep.method].append(ep)
-        name = f"{ep.method}_{ep.case.index:02d}_{ep.case.material}"
-        if ep.frames:
-            save_video(ep.frames, out / f"{name}.mp4", fps=CONTROL_FREQ // VIDEO_EVERY)
-        if ep.overlays:  # every measured frame with its segmentation (at the analysed size), at the camera's rate
-            save_video(ep.overlays, out / f"{name}_segmentation.mp4", fps=CAMERA_HZ)
-            if ep.method == "closed_loop" and ep.case.index == 0:
-                plot_feedback(ep, target_camera, out / "feedback_overlays.png")
-    if pool:
-        pool.shutdown()
-    rows = {m: [score(ep, target, pose_range) for ep in eps] for m, eps in episodes.items()}
     setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
                  target_displacement=round(target, 4), target_displacement_camera=round(target_camera, 4), tolerance=tol,
                  policy_sha256=checkpoint_fingerprint(args.policy))
-    kept, kept_commands = previous_rows(args.results, setup, methods)
-    rows = {m: kept.get(m) or rows[m] for m in METHODS if m in kept or m in rows}
-    command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
-    table = dict(commands=kept_commands + [command], commit=commit, **setup,
-                 paper_coordination_ndtw=PAPER_NDTW, minutes=round((time.time() - start) / 60, 1),
-                 methods={m: summarise(r) for m, r in rows.items()})
-    save_json(dict(table, episodes=rows), out / "results.json")
-    plot_cycles(rows, target, tol, out / "cycle_maxima.png")
-    if args.results:  # the committed table, and its two figures beside it
-        save_json(dict(table, episodes=rows), args.results)
+    with RunJournal(out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
+        jobs = [(m, c, settings, c.index < args.videos and METHODS[m].checkpoint == "policy")
+                for m in methods for c in cases if (m, c.index) not in journal.done]
+        if args.resume:
+            print(f"[stirfry-eval] resuming: {len(methods) * len(cases) - len(jobs)} episodes kept in {journal.folder}, "
+                  f"{len(jobs)} to run")
+        for ep in episodes_in_turn(_job, jobs, args.workers):
+            journal.record(ep.method, ep.case.index, score(ep, target, pose_range))
+            raise_if_stopped()
+            name = f"{ep.method}_{ep.case.index:02d}_{ep.case.material}"
+            if ep.frames:
+                save_video(ep.frames, out / f"{name}.mp4", fps=CONTROL_FREQ // VIDEO_EVERY)
+            if ep.overlays:  # every measured frame with its segmentation (at the analysed size), at the camera's rate
+                save_video(ep.overlays, out / f"{name}_segmentation.mp4", fps=CAMERA_HZ)
+                if ep.method == "closed_loop" and ep.case.index == 0:
+                    plot_feedback(ep, target_camera, out / "feedback_overlays.png")
+        rows = {m: [journal.done[(m, c.index)] for c in cases] for m in methods}
+        command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
+
+        def make_table(rows: dict, kept_commands: list[str]) -> dict:
+            return dict(commands=kept_commands + [command], commit=commit, **setup, paper_coordination_ndtw=PAPER_NDTW,
+                        minutes=round((time.time() - start) / 60, 1),
+                        methods={m: summarise(r) for m, r in rows.items()}, episodes=rows)
+
+        table = write_tables(out, args.results, setup, methods, rows, METHODS, make_table)
+        journal.finish()
+    plot_cycles(table["episodes"], target, tol, out / "cycle_maxima.png")
+    if args.results:  # the committed table's two figures beside it
         shutil.copy(out / "cycle_maxima.png", args.results.with_name(args.results.stem + "_cycle_maxima.png"))
         if (out / "feedback_overlays.png").exists():
             shutil.copy(out / "feedback_overlays.png", args.results.with_name(args.results.stem + "_feedback.png"))

@@ -1,10 +1,17 @@
 """The results file of `stirfry-eval` (the committed `benchmarks/results/closed_loop*.json`): writing it,
-keeping the rows of methods a run did not evaluate, and printing its table."""
+keeping the rows of methods a run did not evaluate, and printing its table.
+
+Results files are written atomically (stirfry_tasks.files.atomic_write). The merge into `--results` (read the
+rows to keep, write the table) happens under a lock on `<results>.lock`, so two runs that merge into the same
+file at once each keep the other's rows."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Callable
+
+from stirfry_tasks.files import atomic_write, file_lock
 
 
 # Field names of results files before they said what they hold (the old keys stay readable):
@@ -37,11 +44,7 @@ def read_table(path: Path) -> dict:
 
 def save_json(obj, path: Path) -> None:
     """Write `obj` as JSON atomically (a temporary file beside it, then renamed over it)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    tmp.replace(path)
+    atomic_write(Path(path), json.dumps(obj, indent=2) + "\n")
 
 
 def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> tuple[dict[str, list[dict]], list[str]]:
@@ -56,6 +59,24 @@ def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> tuple[d
     kept = {m: [{**r, "from_commit": r.get("from_commit", old["commit"])} for r in rows]
             for m, rows in old["episodes"].items() if m not in methods}
     return kept, old.get("commands", []) if kept else []
+
+
+def write_tables(out: Path, results: Path | None, setup: dict, methods: list[str], rows: dict[str, list[dict]],
+                 order, make_table: Callable[[dict[str, list[dict]], list[str]], dict]) -> dict:
+    """Merge this run's `rows` with the rows `results` keeps (`previous_rows`), in the order of `order`, into
+    `make_table(rows, kept_commands)`, and write it to `out`/results.json and to `results`; the read and the
+    write of `results` under its lock. -> the table."""
+    def merged(kept: dict, kept_commands: list[str]) -> dict:
+        return make_table({m: kept.get(m) or rows[m] for m in order if m in kept or m in rows}, kept_commands)
+
+    if results is None:
+        table = merged({}, [])
+    else:
+        with file_lock(results.with_name(results.name + ".lock")):
+            table = merged(*previous_rows(results, setup, methods))
+            save_json(table, results)
+    save_json(table, Path(out) / "results.json")
+    return table
 
 
 def print_table(table: dict) -> None:

@@ -52,6 +52,26 @@ SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "
           "success", "spill", "cycle", "unreached")
 
 
+def episodes_in_turn(job, jobs: list, workers: int):
+    """`job(j)` for each of `jobs`, in `workers` processes (forkserver, one torch thread each) when more than
+    one, yielded in the jobs' order as they finish, with a progress bar. A stop (Ctrl-C, SIGTERM) cancels the
+    jobs not yet started."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from tqdm import tqdm
+
+    from stirfry_tasks.rollout import one_torch_thread
+
+    pool = ProcessPoolExecutor(workers, mp_context=get_context("forkserver"), initializer=one_torch_thread) \
+        if workers > 1 and len(jobs) > 1 else None
+    try:
+        yield from tqdm(pool.map(job, jobs) if pool else map(job, jobs), total=len(jobs), desc="episodes", unit="ep")
+    finally:
+        if pool:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+
 def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool) -> EpisodeRun:
     """One episode of one method on one case."""
     from stirfry_datasets.record import task_string

@@ -16,7 +16,6 @@ Wilson intervals (`summarise`, which benchmarks/serve.py shares).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,70 +145,66 @@ def _job(job):
     return run_serve_episode(*job)
 
 
-def evaluate(args, methods: list[str], overrides: tuple[tuple[str, float], ...], policy, argv: list[str] | None) -> int:
-    """stirfry-eval's WokServe-v1 run: every method on the same contents; the table (results.json in --out, and
-    --results), the first content's shares over time (`*_shares.png`) and its videos. Each finished episode's row
-    is appended to `episodes.jsonl` in --out as it comes, so a stopped run keeps them. The rows of methods this
-    run did not evaluate are kept from --results when its setup (checkpoint, contents, episode length) is this
-    run's, so `--methods act` adds ACT to a table."""
+def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float], ...], policy,
+                   argv: list[str] | None) -> int:
+    """stirfry-eval's WokServe-v1 run: every method on the same contents; the table (results.json in --out,
+    merged into --results), the first content's shares over time (`*_shares.png`) and its videos. Each finished
+    episode's row is kept in the run's journal (stirfry_eval.journal) as it finishes, so `--resume` finishes a
+    stopped run. The rows of methods this run did not evaluate are kept from --results when its setup
+    (checkpoint, contents, episode length) is this run's, so `--methods act` adds ACT to a table."""
+    import shutil
     import sys
     import time
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
 
-    from tqdm import tqdm
-
+    from stirfry_tasks.files import raise_if_stopped
     from stirfry_tasks.provenance import commit_stamp
-    from stirfry_tasks.rollout import one_torch_thread
     from stirfry_tasks.spec import IMAGE
 
     from .cases import sample_cases
+    from .journal import RunJournal, journal_setup
     from .methods import checkpoint_fingerprint
     from .plots import save_video
-    from .results import previous_rows, save_json
+    from .results import write_tables
+    from .running import episodes_in_turn
 
     settings = ServeSettings(policy=str(args.policy), act=None if args.act is None else str(args.act),
                              dataset=str(args.dataset), length=args.episode_length,
                              image_size=policy.config.input_features[IMAGE].shape[-1], overrides=overrides)
     cases = sample_cases(args.contents, args.seed, tuple(args.portion))
-    jobs = [(m, c, settings, c.index < args.videos) for m in methods for c in cases]
     args.out.mkdir(parents=True, exist_ok=True)
-    finished = args.out / "episodes.jsonl"
-    finished.unlink(missing_ok=True)
     start, commit = time.time(), commit_stamp()
-    pool = ProcessPoolExecutor(args.workers, mp_context=get_context("forkserver"),
-                               initializer=one_torch_thread) if args.workers > 1 else None
-    rows, first = {m: [] for m in methods}, {}
-    for row, series in tqdm(pool.map(_job, jobs) if pool else map(_job, jobs), total=len(jobs), desc="episodes", unit="ep"):
-        rows[row["method"]].append(row)
-        with finished.open("a") as f:
-            f.write(json.dumps(row) + "\n")
-        if series is not None:
-            save_video(series["frames"], args.out / f"{row['method']}_{row['seed']}_{row['content']}.mp4",
-                       fps=CONTROL_FREQ // VIDEO_EVERY)
-            if row["seed"] == cases[0].seed:
-                first[row["method"]] = series
-    if pool:
-        pool.shutdown()
-    command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
     setup = dict(task=TASK, seed=args.seed, contents=args.contents, portion=list(args.portion),
                  episode_length=args.episode_length, policy_sha256=checkpoint_fingerprint(args.policy),
                  residue_goal=policy.config.residue_goal, max_serves=policy.config.max_serves)
-    kept, kept_commands = previous_rows(args.results, setup, methods)
-    rows = {m: kept.get(m) or rows[m] for m in SERVE_METHODS if m in kept or m in rows}
-    table = dict(commands=kept_commands + [command], commit=commit, **setup,
-                 minutes=round((time.time() - start) / 60, 1), methods={m: summarise(r) for m, r in rows.items()},
-                 episodes=rows)
-    save_json(table, args.out / "results.json")
+    first = {}
+    with RunJournal(args.out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
+        jobs = [(m, c, settings, c.index < args.videos) for m in methods for c in cases if (m, c.index) not in journal.done]
+        if args.resume:
+            print(f"[stirfry-eval] resuming: {len(methods) * len(cases) - len(jobs)} episodes kept in {journal.folder}, "
+                  f"{len(jobs)} to run")
+        for (method, case, _, _), (row, series) in zip(jobs, episodes_in_turn(_job, jobs, args.workers)):
+            journal.record(method, case.index, row)
+            raise_if_stopped()
+            if series is not None:
+                save_video(series["frames"], args.out / f"{method}_{row['seed']}_{row['content']}.mp4",
+                           fps=CONTROL_FREQ // VIDEO_EVERY)
+                if case.index == 0:
+                    first[method] = series
+        rows = {m: [journal.done[(m, c.index)] for c in cases] for m in methods}
+        command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
+
+        def make_table(rows: dict, kept_commands: list[str]) -> dict:
+            return dict(commands=kept_commands + [command], commit=commit, **setup,
+                        minutes=round((time.time() - start) / 60, 1),
+                        methods={m: summarise(r) for m, r in rows.items()}, episodes=rows)
+
+        table = write_tables(args.out, args.results, setup, methods, rows, SERVE_METHODS, make_table)
+        journal.finish()
     shares = args.out / "shares.png"
-    if first:
+    if first:  # the first content's series (a resumed run has those of the episodes it ran)
         c = cases[0]
         plot_shares(first, f"{TASK}, {c.material}, {c.particles} particles, env seed {c.seed}", shares)
-    if args.results:
-        save_json(table, args.results)
-        if first:
-            import shutil
-
+        if args.results:
             shutil.copy(shares, args.results.with_name(args.results.stem + "_shares.png"))
     print_serve_table(table)
     return 0

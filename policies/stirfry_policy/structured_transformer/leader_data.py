@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stirfry_datasets.check import damaged
 from stirfry_datasets.record import read_episodes
 from stirfry_tasks.agents import blade_height_above_bowl
 from stirfry_tasks.motions import PHASES, phase_progress
@@ -122,9 +123,12 @@ def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = Tru
         cycle = cols["cycle"][:, 0].astype(int)
         ep = meta.episodes[e]
         start = ep[f"videos/{IMAGE}/from_timestamp"]
-        frames = decode_video_frames(Path(root) / meta.get_video_file_path(e, IMAGE),
-                                     [start + float(t) for t in cols["timestamp"][:, 0]], 0.5 / meta.fps,
-                                     return_uint8=True)
+        video = Path(root) / meta.get_video_file_path(e, IMAGE)
+        try:
+            frames = decode_video_frames(video, [start + float(t) for t in cols["timestamp"][:, 0]], 0.5 / meta.fps,
+                                         return_uint8=True)
+        except Exception as exc:  # the decoders raise many types for a damaged or missing file
+            raise damaged(video, root, exc) from None
         measured = [measure(f.permute(1, 2, 0).numpy()) for f in frames]
         seen = np.array([np.nan if m is None else m.displacement for m in measured])
         simulated = cols[ENV_STATE][:, 0].astype(np.float64)

@@ -1,0 +1,96 @@
+"""What a `stirfry-eval` run keeps as it goes, so that a stop loses no finished episode.
+
+`--out/journal/` holds `run.json` (the run's setup: checkpoints, dataset, contents, episode length,
+overrides) and one `<method>-<content index>.json` per finished episode, its scored row, each written
+atomically as the episode finishes. `--resume` reads them back and runs only the missing (method, content)
+pairs: the rows are the ones an uninterrupted run computes (the episodes are seeded and the CPU simulation is
+deterministic), so the table is the same. A journal is read only by a run of the same setup; a run into an
+`--out` whose journal is unfinished is refused unless it resumes it (`--resume`) or discards it
+(`--overwrite`). One run writes into an `--out` at a time (a lock on `--out/.lock`)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from contextlib import ExitStack
+from pathlib import Path
+
+from stirfry_tasks.files import LockedError, atomic_write, file_lock
+
+FOLDER = "journal"
+RUN_FILE = "run.json"
+
+
+def journal_setup(args, setup: dict, overrides) -> dict:
+    """What a journal's episodes depend on beyond the table's `setup`: the task, the dataset (replay reads it),
+    the ACT checkpoint, the config overrides."""
+    from .methods import checkpoint_fingerprint
+
+    return dict(setup, task=args.task, dataset=str(Path(args.dataset).resolve()),
+                act_sha256=None if args.act is None else checkpoint_fingerprint(args.act),
+                overrides=[list(o) for o in overrides])
+
+
+class JournalError(ValueError):
+    """A journal this run cannot use, with what to do."""
+
+
+class RunJournal:
+    """The journal of one run into `out`; a context manager that holds `out`'s lock while open."""
+
+    def __init__(self, out: Path, setup: dict, resume: bool = False, overwrite: bool = False):
+        self.out, self.folder = Path(out), Path(out) / FOLDER
+        self.setup = json.loads(json.dumps(setup))  # as it reads back from run.json
+        self.resume, self.overwrite = resume, overwrite
+        self._stack = ExitStack()
+        self.done: dict[tuple[str, int], dict] = {}
+
+    def __enter__(self) -> "RunJournal":
+        try:
+            self._stack.enter_context(file_lock(self.out / ".lock", wait=False, what="(another stirfry-eval run)"))
+        except LockedError as exc:
+            raise JournalError(f"--out {self.out} is being written by another stirfry-eval run ({exc}); wait for it "
+                               "or give another --out") from None
+        try:
+            self._open()
+        except BaseException:
+            self._stack.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        self._stack.close()
+        return False
+
+    def _open(self) -> None:
+        run_file = self.folder / RUN_FILE
+        previous = json.loads(run_file.read_text()) if run_file.is_file() else None
+        episodes = sorted(self.folder.glob("*-*.json")) if previous is not None else []
+        if previous is not None and self.resume:
+            if previous["setup"] != self.setup:
+                differ = sorted(k for k in set(previous["setup"]) | set(self.setup)
+                                if previous["setup"].get(k) != self.setup.get(k))
+                raise JournalError(f"--resume: the journal in {self.folder} is of another run (it differs in "
+                                   f"{', '.join(differ)}); rerun that run's command with --resume, or pass "
+                                   "--overwrite to discard its episodes")
+            for path in episodes:
+                row = json.loads(path.read_text())
+                method, index = path.stem.rsplit("-", 1)
+                self.done[(method, int(index))] = row
+            return
+        if previous is not None and not previous.get("finished") and episodes and not self.overwrite:
+            raise JournalError(f"--out {self.out} holds {len(episodes)} finished episode(s) of an unfinished run "
+                               f"({self.folder}); pass --resume to finish it, or --overwrite to discard them")
+        if self.folder.exists():
+            shutil.rmtree(self.folder)
+        self.folder.mkdir(parents=True)
+        atomic_write(run_file, json.dumps(dict(setup=self.setup, finished=False), indent=2) + "\n")
+
+    def record(self, method: str, index: int, row: dict) -> None:
+        """Keep one finished episode's row (atomically)."""
+        atomic_write(self.folder / f"{method}-{index:03d}.json", json.dumps(row) + "\n")
+        self.done[(method, index)] = json.loads(json.dumps(row))
+
+    def finish(self) -> None:
+        """Mark the run finished: a later run into `out` may replace the journal without --overwrite."""
+        atomic_write(self.folder / RUN_FILE, json.dumps(dict(setup=self.setup, finished=True), indent=2) + "\n")
