@@ -432,13 +432,62 @@ def test_import_mvnx_writes_the_dataset_import_hands_writes(tmp_path):
     assert record["mvnx"]["world_rotation_rpy"][2] == pytest.approx(-0.7)  # the recording's heading, fitted
 
 
+GENERATE = ["generate", "--demos", "2", "--cycles", "1", "--splits", "none", "--particles", "40", "--image-size", "32"]
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    """A small dataset written in one uninterrupted run of GENERATE."""
+    root = tmp_path_factory.mktemp("whole") / "whole"
+    assert main(GENERATE + ["--root", str(root)]) == 0
+    return root
+
+
+def assert_same_dataset(whole: Path, other: Path) -> None:
+    """The same files with the same bytes; stats.json the same data (LeRobot orders its keys by a set's order)."""
+    files = sorted(p.relative_to(whole) for p in whole.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(other) for p in other.rglob("*") if p.is_file())
+    for name in files:
+        same = (json.loads((whole / name).read_text()) == json.loads((other / name).read_text())
+                if name.name == "stats.json" else (whole / name).read_bytes() == (other / name).read_bytes())
+        assert same, name
+
+
 @pytest.mark.sim
-def test_a_killed_generate_resumes_to_the_dataset_of_an_uninterrupted_write(tmp_path):
+def test_two_shards_merged_are_the_unsharded_dataset_frame_for_frame(generated, tmp_path):
+    import av
+
+    for k in (1, 0):
+        assert main(GENERATE + ["--root", str(tmp_path / f"shard{k}"), "--shard", f"{k}/2"]) == 0
+    assert main(["merge", str(tmp_path / "shard1"), "--root", str(tmp_path / "merged")]) == 2  # shard 0 missing
+    assert main(["merge", str(tmp_path / "shard1"), str(tmp_path / "shard0"), "--root", str(tmp_path / "merged")]) == 0
+    merged = tmp_path / "merged"
+    whole_columns, merged_columns = (read_episodes(d, ("action", "observation.state", "observation.environment_state",
+                                                       "phase", "cycle", "timestamp", "index")) for d in (generated, merged))
+    assert whole_columns.keys() == merged_columns.keys()
+    for e in whole_columns:
+        for column, values in whole_columns[e].items():
+            np.testing.assert_array_equal(merged_columns[e][column], values, err_msg=f"episode {e}: {column}")
+
+    def frames(root):
+        out = []
+        for video in sorted(root.glob("videos/*/*/*.mp4")):
+            with av.open(str(video)) as container:
+                out += [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+        return np.stack(out)
+
+    np.testing.assert_array_equal(frames(merged), frames(generated))
+    whole_meta, merged_meta = (read_splits(d) for d in (generated, merged))
+    assert merged_meta["episodes"] == whole_meta["episodes"] and merged_meta["splits"] == whole_meta["splits"]
+    assert main(["check", str(merged)]) == 0
+
+
+@pytest.mark.sim
+def test_a_killed_generate_resumes_to_the_dataset_of_an_uninterrupted_write(generated, tmp_path):
     import signal
     import time
 
-    generate = ["generate", "--demos", "2", "--cycles", "1", "--splits", "none", "--particles", "40", "--image-size", "32"]
-    assert main(generate + ["--root", str(tmp_path / "whole")]) == 0
+    generate = GENERATE
     command = [str(BIN / "stirfry-data"), *generate, "--root", str(tmp_path / "ds")]
     proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 300
@@ -450,13 +499,7 @@ def test_a_killed_generate_resumes_to_the_dataset_of_an_uninterrupted_write(tmp_
     assert main(generate + ["--root", str(tmp_path / "ds")]) == 2  # refused without --resume: nothing dropped
     assert main(generate + ["--root", str(tmp_path / "ds"), "--resume"]) == 0
     assert not (tmp_path / "ds.partial").exists() and not list(tmp_path.glob(".ds.*"))
-    whole, resumed = tmp_path / "whole", tmp_path / "ds"
-    files = sorted(p.relative_to(whole) for p in whole.rglob("*") if p.is_file())
-    assert files == sorted(p.relative_to(resumed) for p in resumed.rglob("*") if p.is_file())
-    for name in files:  # LeRobot orders stats.json's keys by a set's (hash-seeded) order: compared as data
-        same = (json.loads((whole / name).read_text()) == json.loads((resumed / name).read_text())
-                if name.name == "stats.json" else (whole / name).read_bytes() == (resumed / name).read_bytes())
-        assert same, name
+    assert_same_dataset(generated, tmp_path / "ds")
 
 
 # ---------------------------------------------------------------- simulator + LeRobot

@@ -103,27 +103,39 @@ def test_stirfry_eval_scores_every_method_and_writes_its_table(evaluated):
     assert len(list(tmp_path.glob("*_segmentation.mp4"))) == 3
 
 
-def test_a_stopped_stirfry_eval_resumes_to_the_table_of_an_uninterrupted_run(trained, dataset, evaluated, tmp_path):
+def test_stopped_and_sharded_stirfry_evals_give_the_table_of_an_uninterrupted_run(trained, dataset, evaluated,
+                                                                                 tmp_path):
     import os
     import signal
     import time
 
-    command = [str(BIN / "stirfry-eval"), f"--policy={trained}", f"--dataset={dataset}", *EVAL_ARGS,
-               f"--out={tmp_path}", "--methods=replay"]
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    command = [str(BIN / "stirfry-eval"), f"--policy={trained}", f"--dataset={dataset}", *EVAL_ARGS, "--methods=replay"]
+    stopped = tmp_path / "stopped"
+    proc = subprocess.Popen(command + [f"--out={stopped}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     deadline = time.time() + 300
-    while not (tmp_path / "journal" / "replay-000.json").exists() and proc.poll() is None and time.time() < deadline:
+    while not (stopped / "journal" / "replay-000.json").exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGTERM)  # the run's first episode is done, its second under way
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
-    assert "--resume" in err and not (tmp_path / "results.json").exists()
-    assert sorted(p.name for p in (tmp_path / "journal").glob("replay-*.json")) == ["replay-000.json"]
-    resumed = run(command + ["--resume"])
-    assert "1 episodes kept" in resumed.stdout
-    table, whole = (json.loads((d / "results.json").read_text()) for d in (tmp_path, evaluated))
-    assert table["episodes"]["replay"] == whole["episodes"]["replay"]
-    assert table["methods"]["replay"] == whole["methods"]["replay"]
+    assert "--resume" in err and not (stopped / "results.json").exists()
+    assert sorted(p.name for p in (stopped / "journal").glob("replay-*.json")) == ["replay-000.json"]
+    whole = json.loads((evaluated / "results.json").read_text())
+
+    def same_as_whole(out):
+        table = json.loads((out / "results.json").read_text())
+        assert table["episodes"]["replay"] == whole["episodes"]["replay"]
+        assert table["methods"]["replay"] == whole["methods"]["replay"]
+
+    # the second content on another machine (--shard 1/2), merged with the stopped run's first
+    run(command + ["--shard=1/2", f"--out={tmp_path / 'shard1'}"])
+    merged = run(command + ["--merge", stopped, tmp_path / "shard1", f"--out={tmp_path / 'merged'}"])
+    assert "2 episodes kept" in merged.stdout and "0 to run" in merged.stdout
+    same_as_whole(tmp_path / "merged")
+    resumed = run(command + [f"--out={stopped}", "--resume"])
+    assert "1 episodes kept" in resumed.stdout and "1 to run" in resumed.stdout
+    same_as_whole(stopped)
 
 
 def test_act_baseline_trains_and_evaluates_on_stirfry(dataset, tmp_path):

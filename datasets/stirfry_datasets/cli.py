@@ -5,6 +5,7 @@
   stirfry-data import mvnx FILE... --root DIR    Xsens MVN Analyze exports (MVNX 4, the paper's capture)
   stirfry-data import maniskill FILE.h5 --root DIR   ManiSkill RecordEpisode trajectories of StirFry-v1
   stirfry-data augment --source DIR --root DIR   re-execute a dataset's episodes at the paper's scales
+  stirfry-data merge DIR... --root DIR           join shards (--shard K/N) with LeRobot's merge_datasets
   stirfry-data info DIR                          episodes, splits, frames, features
   stirfry-data check DIR                         read every file; name the damaged ones and their episodes
   stirfry-data push DIR --repo-id USER/NAME      share it on the Hugging Face Hub (card, licence, tags, videos)
@@ -22,6 +23,7 @@ from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.spec import DEFAULT_TASK, SPATULA, WOK
 
 from . import demonstrator, importers, mvnx, serve_demonstrator
+from .shards import merge_shards, shard_arg, shard_block
 from .record import EpisodeSpec, dataset_task, read_episodes, read_splits, write_dataset
 
 TRAIN_SCALES = tuple(round(0.5 + 0.1 * i, 2) for i in range(11))  # 0.5 .. 1.5 step 0.1
@@ -74,16 +76,29 @@ def add_writer_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=int, default=200, help="content particles")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --root")
     p.add_argument("--workers", type=int, default=1, help="simulate episodes in this many processes (same dataset)")
+    p.add_argument("--shard", type=shard_arg, default=None, metavar="K/N",
+                   help="write only the K-th of N contiguous blocks of the episodes (K from 0), e.g. one per machine; "
+                        "join them with `stirfry-data merge`")
     p.add_argument("--resume", action="store_true",
                    help="finish a stopped write of --root: reuse the episodes it kept in <root>.partial/ and simulate "
                         "only the rest (the same dataset as an uninterrupted write)")
 
 
 def write(args, specs: list[EpisodeSpec], card: str) -> None:
+    shard = None
+    if args.shard is not None:
+        shard = (*args.shard, len(specs))
+        specs = shard_block(specs, args.shard)
+        card += f"Shard {args.shard[0]}/{args.shard[1]} of the command's {shard[2]} episodes.\n"
     root = write_dataset(args.root, args.repo_id, specs, image_size=args.image_size,
                          image_hz=args.image_hz, num_particles=args.particles, overwrite=args.overwrite, card=card,
-                         workers=args.workers, resume=args.resume)
+                         workers=args.workers, resume=args.resume, shard=shard)
     print(f"wrote {len(specs)} episodes to {root}")
+
+
+def cmd_merge(args) -> None:
+    root = merge_shards(args.shards, args.root, args.repo_id, overwrite=args.overwrite)
+    print(f"merged {len(args.shards)} datasets into {root}")
 
 
 def task_arg(value: str) -> str:
@@ -258,6 +273,16 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--scales", type=scales_arg, default=PAPER_SPLITS,
                    help="'paper' (default: train 0.5-1.5 step 0.1, val 0.65/0.75, test 0.85) or split:scale pairs")
     a.set_defaults(func=cmd_augment)
+
+    m = sub.add_parser("merge", help="join the shards of one command (--shard K/N) into one dataset",
+                       description="Join datasets with LeRobot's merge_datasets and write stirfry's metadata for the "
+                                   "whole: the shards of one command (all N, any order given), or datasets of one task "
+                                   "made with the same camera and content settings, in the order given.")
+    m.add_argument("shards", nargs="+", type=Path)
+    m.add_argument("--root", type=Path, required=True, help="the merged dataset to create")
+    m.add_argument("--repo-id", default="local/stirfry")
+    m.add_argument("--overwrite", action="store_true", help="replace an existing --root")
+    m.set_defaults(func=cmd_merge)
 
     n = sub.add_parser("info", help="summarise a dataset")
     n.add_argument("root", type=Path)

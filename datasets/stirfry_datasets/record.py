@@ -26,6 +26,7 @@ import shutil
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
@@ -147,6 +148,19 @@ def task_of_string(language: str) -> str | None:
                  if re.fullmatch(re.escape(template).replace(re.escape("{content}"), r"\w+"), language)), None)
 
 
+def write_stirfry_metadata(root: Path, repo_id: str, task: str, records: list[dict], made: dict,
+                           shard: tuple[int, int, int] | None = None) -> None:
+    """`meta/stirfry_episodes.json` (the task, the splits, each episode's metadata, how the episodes were made
+    and, for a shard, which) and the dataset card, into the dataset at `root`."""
+    splits = {s: [r["episode_index"] for r in records if r["split"] == s] for s in ("train", "val", "test")}
+    meta = dict(task=task, splits=splits, episodes=records, made=made)
+    if shard is not None:
+        meta["shard"] = dict(zip(("index", "count", "episodes_in_all"), shard))
+    (root / SPLITS_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+    dataset_card(repo_id, task, records, made["image_size"], made["image_hz"], made["num_particles"],
+                 made["card"]).save(root / "README.md")
+
+
 def partial_folder(root: Path) -> Path:
     """Where a write of `root` keeps its finished episodes until it completes."""
     root = Path(root)
@@ -183,9 +197,11 @@ def load_frames(path: Path) -> list[dict] | None:
 
 def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
                   image_size: int = 96, image_hz: int = 10, num_particles: int = 200, overwrite: bool = False,
-                  card: str = "", workers: int = 1, resume: bool = False) -> Path:
+                  card: str = "", workers: int = 1, resume: bool = False,
+                  shard: tuple[int, int, int] | None = None) -> Path:
     """Execute `episodes` (in `workers` processes) and write them as one LeRobot dataset at `root`, atomically;
-    `resume`: reuse the episodes an interrupted write of `root` kept (module docstring)."""
+    `resume`: reuse the episodes an interrupted write of `root` kept (module docstring); `shard`: (k, n, the
+    whole run's episodes) when these are shard k of n of a bigger run (stirfry_datasets.shards)."""
     if workers < 1:
         raise ValueError(f"workers={workers}: give 1 or more processes")
     root = Path(root).resolve()
@@ -199,7 +215,7 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
             try:
                 return _write_locked(root, repo_id, list(episodes), kept_folder, image_size=image_size,
                                      image_hz=image_hz, num_particles=num_particles, overwrite=overwrite, card=card,
-                                     workers=workers, resume=resume)
+                                     workers=workers, resume=resume, shard=shard)
             finally:  # a completed write, or one that kept no episode, leaves no partial folder
                 if not any(kept_folder.glob("*.npz")):
                     shutil.rmtree(kept_folder, ignore_errors=True)
@@ -209,7 +225,8 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
 
 
 def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folder: Path, *, image_size: int,
-                  image_hz: int, num_particles: int, overwrite: bool, card: str, workers: int, resume: bool) -> Path:
+                  image_hz: int, num_particles: int, overwrite: bool, card: str, workers: int, resume: bool,
+                  shard: tuple[int, int, int] | None) -> Path:
     """write_dataset's work, with the write's lock held."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -220,10 +237,6 @@ def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folde
                                   f"of {root}; pass --resume to keep them, or --overwrite to discard them")
         for path in kept_files:
             path.unlink()
-    stale = remove_stale_staging(root)
-    if stale:
-        print(f"stirfry-data: removed {len(stale)} staging folder(s) of {root} left by interrupted writes: "
-              + ", ".join(p.name for p in stale), file=sys.stderr)
     tasks = sorted({spec.task for spec in specs})
     if len(tasks) > 1:
         raise ValueError(f"one dataset holds one task; these episodes are of {tasks}: write one dataset each")
@@ -239,11 +252,8 @@ def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folde
     for path in kept_folder.glob("*.npz"):  # episodes of another write (other specs): not this dataset's
         if path not in kept_paths:
             path.unlink()
-    staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
-    (staging / STAGING_OWNER).write_text(str(os.getpid()))
-    tmp_root = staging / "dataset"
     ds = None
-    with terminate_raises():
+    with terminate_raises(), staged(root) as tmp_root:
         try:
             ds = LeRobotDataset.create(repo_id=repo_id, fps=CONTROL_FREQ, features=features(image_size),
                                        root=tmp_root, robot_type=ROBOT_TYPE, use_videos=True)
@@ -253,7 +263,7 @@ def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folde
             with ProcessPoolExecutor(workers, mp_context=get_context("forkserver"), initializer=one_torch_thread) \
                     if workers > 1 and len(todo) > 1 else _InProcess() as pool:
                 simulated = pool.map(run, todo)
-                for index, spec in enumerate(tqdm(specs, desc="episodes", unit="ep", initial=0)):
+                for index, spec in enumerate(tqdm(specs, desc="episodes", unit="ep")):
                     frames = kept.get(index)
                     if frames is None:
                         frames = next(simulated)
@@ -267,12 +277,9 @@ def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folde
             images = tmp_root / "images"  # LeRobot's frame staging folder, empty once videos are encoded
             if images.exists() and not any(p.is_file() for p in images.rglob("*")):
                 shutil.rmtree(images)
-            splits = {s: [r["episode_index"] for r in records if r["split"] == s] for s in ("train", "val", "test")}
-            (tmp_root / SPLITS_FILE).write_text(json.dumps(dict(task=tasks[0], splits=splits, episodes=records), indent=2) + "\n")
-            dataset_card(repo_id, tasks[0], records, image_size, image_hz, num_particles, card).save(tmp_root / "README.md")
-            if root.exists():
-                root.rename(staging / "replaced")
-            tmp_root.rename(root)
+            write_stirfry_metadata(tmp_root, repo_id, tasks[0], records,
+                                   dict(image_size=image_size, image_hz=image_hz, num_particles=num_particles, card=card),
+                                   shard)
         except BaseException:
             finished = len(list(kept_folder.glob("*.npz")))
             if finished:
@@ -282,7 +289,6 @@ def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folde
         finally:
             if ds is not None:
                 ds.finalize()  # idempotent; closes LeRobot's writers so nothing writes into staging after removal
-            shutil.rmtree(staging, ignore_errors=True)
     for path in kept_paths:  # the dataset holds them now
         path.unlink(missing_ok=True)
     return root
@@ -303,6 +309,26 @@ class _InProcess:
 
 
 STAGING_OWNER = "owner.pid"  # in each staging folder: the writing process
+
+
+@contextmanager
+def staged(root: Path) -> Iterator[Path]:
+    """A staging folder beside `root` (holding its writer's pid; the stale ones of killed writers removed first):
+    yields the path to build the dataset at inside it, renames that over `root` when the block completes, and
+    removes the folder in every case."""
+    stale = remove_stale_staging(root)
+    if stale:
+        print(f"stirfry-data: removed {len(stale)} staging folder(s) of {root} left by interrupted writes: "
+              + ", ".join(p.name for p in stale), file=sys.stderr)
+    staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
+    try:
+        (staging / STAGING_OWNER).write_text(str(os.getpid()))
+        yield staging / "dataset"
+        if root.exists():
+            root.rename(staging / "replaced")
+        (staging / "dataset").rename(root)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def remove_stale_staging(root: Path) -> list[Path]:

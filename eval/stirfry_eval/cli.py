@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from stirfry_datasets.shards import shard_arg
 from stirfry_tasks.files import raise_if_stopped, terminate_raises
 from stirfry_tasks.provenance import commit_stamp
 from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DEFAULT_TASK, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
@@ -28,7 +29,7 @@ from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DEFAULT_TASK, DISPLACEME
 from .cases import sample_cases
 from .methods import METHODS, checkpoint_fingerprint, load_policy
 from .plots import plot_cycles, plot_feedback, save_video
-from .journal import FOLDER, JournalError, RunJournal, journal_setup
+from .journal import FOLDER, JournalError, RunJournal, covered_cases, journal_setup, shard_of
 from .results import print_table, write_tables
 from .running import VIDEO_EVERY, RunSettings, episodes_in_turn, run_episode
 from .scoring import score, spatula_range, summarise
@@ -86,6 +87,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="finish a stopped run into the same --out: run only the episodes its journal lacks")
     p.add_argument("--overwrite", action="store_true",
                    help="discard the journal of an unfinished run in --out instead of refusing")
+    p.add_argument("--shard", type=shard_arg, default=None, metavar="K/N",
+                   help="run only the K-th of N blocks of the contents (K from 0), e.g. one per machine, each into "
+                        "its own --out; then --merge their --out folders into one table")
+    p.add_argument("--merge", type=Path, nargs="+", default=None, metavar="OUT",
+                   help="take the finished episodes of these runs' --out (the shards of this same command) and "
+                        "write the whole table, running whatever episodes none of them has")
     return p
 
 
@@ -129,6 +136,9 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
         methods.remove("act")
     if args.episode_length is None:
         args.episode_length = episode_length(args.task)
+    if args.shard is not None and (args.results is not None or args.merge):
+        p.error("--shard runs a share of the contents: give it no --results or --merge; merge the shards' --out "
+                "folders afterwards with --merge (and --results there)")
     try:
         require_dataset(args.dataset)
     except (FileNotFoundError, ValueError) as exc:
@@ -166,11 +176,9 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
                  target_displacement=round(target, 4), target_displacement_camera=round(target_camera, 4), tolerance=tol,
                  policy_sha256=checkpoint_fingerprint(args.policy))
     with RunJournal(out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
+        cases = covered_cases(journal, args, methods, cases)
         jobs = [(m, c, settings, c.index < args.videos and METHODS[m].checkpoint == "policy")
                 for m in methods for c in cases if (m, c.index) not in journal.done]
-        if args.resume:
-            print(f"[stirfry-eval] resuming: {len(methods) * len(cases) - len(jobs)} episodes kept in {journal.folder}, "
-                  f"{len(jobs)} to run")
         for ep in episodes_in_turn(_job, jobs, args.workers):
             journal.record(ep.method, ep.case.index, score(ep, target, pose_range))
             raise_if_stopped()
@@ -185,7 +193,8 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
         command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
 
         def make_table(rows: dict, kept_commands: list[str]) -> dict:
-            return dict(commands=kept_commands + [command], commit=commit, **setup, paper_coordination_ndtw=PAPER_NDTW,
+            return dict(commands=kept_commands + [command], commit=commit, **setup, **shard_of(args),
+                        paper_coordination_ndtw=PAPER_NDTW,
                         minutes=round((time.time() - start) / 60, 1),
                         methods={m: summarise(r) for m, r in rows.items()}, episodes=rows)
 

@@ -2,7 +2,8 @@
 
 `--out/journal/` holds `run.json` (the run's setup: checkpoints, dataset, contents, episode length,
 overrides) and one `<method>-<content index>.json` per finished episode, its scored row, each written
-atomically as the episode finishes. `--resume` reads them back and runs only the missing (method, content)
+atomically as the episode finishes. `--shard K/N` runs a block of the contents (one machine's share), and
+`--merge OUT...` takes the journals of a run's shards into one table. `--resume` reads them back and runs only the missing (method, content)
 pairs: the rows are the ones an uninterrupted run computes (the episodes are seeded and the CPU simulation is
 deterministic), so the table is the same. A journal is read only by a run of the same setup; a run into an
 `--out` whose journal is unfinished is refused unless it resumes it (`--resume`) or discards it
@@ -29,6 +30,26 @@ def journal_setup(args, setup: dict, overrides) -> dict:
     return dict(setup, task=args.task, dataset=str(Path(args.dataset).resolve()),
                 act_sha256=None if args.act is None else checkpoint_fingerprint(args.act),
                 overrides=[list(o) for o in overrides])
+
+
+def covered_cases(journal: "RunJournal", args, methods: list[str], cases: list) -> list:
+    """The cases this run covers: its block of them with `--shard K/N` (stirfry_datasets.shards), all of them
+    otherwise, after taking in the episodes of the `--merge` runs; says what is kept and what is left to run."""
+    from stirfry_datasets.shards import shard_block
+
+    for other in args.merge or []:
+        print(f"[stirfry-eval] merged {journal.adopt(other)} episodes from {other}")
+    if args.shard is not None:
+        cases = shard_block(cases, args.shard)
+    kept = sum((m, c.index) in journal.done for m in methods for c in cases)
+    if kept:
+        print(f"[stirfry-eval] {kept} episodes kept in {journal.folder}, {len(methods) * len(cases) - kept} to run")
+    return cases
+
+
+def shard_of(args) -> dict:
+    """What a table says of the shard it covers: {"shard": "K/N"}, or nothing for a whole run."""
+    return {} if args.shard is None else dict(shard="{}/{}".format(*args.shard))
 
 
 class JournalError(ValueError):
@@ -85,6 +106,25 @@ class RunJournal:
             shutil.rmtree(self.folder)
         self.folder.mkdir(parents=True)
         atomic_write(run_file, json.dumps(dict(setup=self.setup, finished=False), indent=2) + "\n")
+
+    def adopt(self, other: Path) -> int:
+        """Take the finished episodes of another run's `--out` (a shard of this run, `--shard K/N`) into this
+        journal; its setup must be this run's. -> how many were new here."""
+        run_file = Path(other) / FOLDER / RUN_FILE
+        if not run_file.is_file():
+            raise JournalError(f"--merge {other}: no {FOLDER}/{RUN_FILE}; give the --out of a stirfry-eval run")
+        theirs = json.loads(run_file.read_text())["setup"]
+        if theirs != self.setup:
+            differ = sorted(k for k in set(theirs) | set(self.setup) if theirs.get(k) != self.setup.get(k))
+            raise JournalError(f"--merge {other}: that run differs from this one in {', '.join(differ)}; merge the "
+                               "shards of one command (the same arguments but --shard and --out)")
+        new = 0
+        for path in sorted((Path(other) / FOLDER).glob("*-*.json")):
+            method, index = path.stem.rsplit("-", 1)
+            if (method, int(index)) not in self.done:
+                self.record(method, int(index), json.loads(path.read_text()))
+                new += 1
+        return new
 
     def record(self, method: str, index: int, row: dict) -> None:
         """Keep one finished episode's row (atomically)."""

@@ -161,7 +161,7 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
     from stirfry_tasks.spec import IMAGE
 
     from .cases import sample_cases
-    from .journal import RunJournal, journal_setup
+    from .journal import RunJournal, covered_cases, journal_setup, shard_of
     from .methods import checkpoint_fingerprint
     from .plots import save_video
     from .results import write_tables
@@ -178,10 +178,8 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
                  residue_goal=policy.config.residue_goal, max_serves=policy.config.max_serves)
     first = {}
     with RunJournal(args.out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
+        cases = covered_cases(journal, args, methods, cases)
         jobs = [(m, c, settings, c.index < args.videos) for m in methods for c in cases if (m, c.index) not in journal.done]
-        if args.resume:
-            print(f"[stirfry-eval] resuming: {len(methods) * len(cases) - len(jobs)} episodes kept in {journal.folder}, "
-                  f"{len(jobs)} to run")
         for (method, case, _, _), (row, series) in zip(jobs, episodes_in_turn(_job, jobs, args.workers)):
             journal.record(method, case.index, row)
             raise_if_stopped()
@@ -194,7 +192,7 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
         command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
 
         def make_table(rows: dict, kept_commands: list[str]) -> dict:
-            return dict(commands=kept_commands + [command], commit=commit, **setup,
+            return dict(commands=kept_commands + [command], commit=commit, **setup, **shard_of(args),
                         minutes=round((time.time() - start) / 60, 1),
                         methods={m: summarise(r) for m, r in rows.items()}, episodes=rows)
 
