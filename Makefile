@@ -7,8 +7,10 @@ PY := $(VENV)/bin/python
 install:
 	@bash scripts/bootstrap.sh
 
+# two workers, a test module each (its fixtures built once): the simulation is single-threaded, so the two
+# cores run two modules at once
 test: install
-	$(VENV)/bin/pytest
+	$(VENV)/bin/pytest -n 2 --dist loadfile
 
 test-fast: install
 	$(VENV)/bin/pytest -m "not sim and not slow"

@@ -4,6 +4,16 @@ import torch
 
 import stirfry_tasks  # noqa: F401  registers StirFry-v1
 
+# The modules that take longest, run first: `make test` hands whole modules to two workers in collection order
+# (`-n 2 --dist loadfile`), and starting the long ones first lets both workers finish at about the same time.
+LONGEST_FIRST = ("test_lerobot.py", "test_datasets.py", "test_serve_policy.py", "test_task.py", "test_serve.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
+
+
 requires_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device (none on this machine)")
 
 
