@@ -57,6 +57,8 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
     "demo": "an earlier demonstrator (before 390fba0), the stiff spatula arm, and before the suite's success rule "
             "(lerobot-eval and the scripted runs then counted a success at any step, not at the last)",
     "spill_hazard": "the stiff spatula arm (`pd_ee_pose`, the default before 390fba0)",
+    "throughput": "the top camera's full render (before the arm links out of view were culled and the depth read-back "
+                  "dropped: `benchmarks/camera_profile.py`)",
     "serve_demonstrator": "WokServe-v1's 500-step episodes and the serve's rest labelled `return` (before the "
                           "800-step episode with room for a second serve)",
 }
@@ -331,11 +333,47 @@ def throughput() -> str:
     rows = [[f"`{'stirfry-data generate' if c == 'generate' else 'stirfry-eval'}`", r["1_workers"]["episodes_per_min"],
              r["2_workers"]["episodes_per_min"], r["speedup_2_vs_1"]] for c, r in d["rows"].items()]
     g, e = d["generate"], d["eval"]
-    return section("Throughput with worker processes", "python benchmarks/throughput.py", d["commit"],
+    return section("Throughput with worker processes", "python benchmarks/throughput.py", d["commit"], stale="throughput",
+                   body=
                    f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
                    f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
                    f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n"
                    + table(["command", "episodes/min, 1 worker", "2 workers", "2 vs 1"], rows))
+
+
+def camera_profile() -> str:
+    if not (RESULTS / "camera_profile.json").exists():
+        return ""
+    d = load("camera_profile")
+    names = {"maniskill_sensor_path": "ManiSkill's sensor path (`_get_obs_sensor_data`): the frame before",
+             "top_image": "**`top_image`: the frame now**", "update_render": "render-scene update (every body's pose)",
+             "capture_every_body": "capture (rasterisation), every body",
+             "capture_arm_links_out_of_view_hidden": "capture, the arm links out of view hidden",
+             "read_back_colour_and_depth": "read-back of colour and depth (what the sensor path reads)",
+             "read_back_colour": "read-back of colour alone", "cull_test": "the out-of-view test of the arm links"}
+    rows = [[names[k], *[r["ms_per_frame"][k] for r in d["rows"]]] for k in names]
+    counts = [["triangles: arm links (tools included)", *[r["triangles"]["arm_links"] for r in d["rows"]]],
+              ["triangles: the arm links out of view (culled)", *[r["triangles"]["arm_links_out_of_view"] for r in d["rows"]]],
+              ["triangles: table, ground and particles", *[r["triangles"]["table_ground_particles"] for r in d["rows"]]],
+              ["arm links out of view / all", *[f"{r['arm_links_out_of_view']} / {r['arm_links']}" for r in d["rows"]]]]
+    last = d["rows"][-1]
+    same = all(r["images_bit_identical"] for r in d["rows"])
+    gain = last["ms_per_frame"]["maniskill_sensor_path"] / last["ms_per_frame"]["top_image"]
+    body = (f"One {d['image_size']}² frame of the top camera, {d['renderer']}, StirFry-v1 after 30 steps of the scripted "
+            f"motion; medians of {d['rounds']} alternating rounds of {d['frames_per_round']} frames, {d['machine']}.\n\n"
+            + table(["ms per frame", *[f"{r['particles']} particles" for r in d["rows"]]], rows + counts)
+            + f"\n\nThe capture dominates, and it grows with the triangles the rasteriser is given (about "
+            f"{(last['ms_per_frame']['capture_every_body'] - last['ms_per_frame']['capture_arm_links_out_of_view_hidden']) / max(last['triangles']['arm_links_out_of_view'], 1) * 1000:.2f} ms per "
+            "thousand, from the culled links): the Panda links' visual meshes and the particles' spheres, each "
+            "sphere about a thousand triangles for a grain one or two pixels wide. `top_image` hides the arm links "
+            "whose bounding box lies wholly outside the view and reads back colour only; the images are "
+            + ("bit-identical to the sensor path's over the motion (checked here and by "
+               "`test_the_top_image_is_maniskills_sensor_image_bit_for_bit_with_the_arm_links_out_of_view_culled`)"
+               if same else "**not** identical to the sensor path's")
+            + f". At {last['particles']} particles the frame is {gain:.2f}× faster; the goal, "
+            f"{d['goal_ms_at_300_particles']:.0f} ms, is not met: what is left is the visible links and the particles' "
+            "meshes, and lower-polygon versions of those change the image, so every camera-fed table would be rerun.")
+    return section("Top camera frame: where the time goes", "python benchmarks/camera_profile.py", d["commit"], body)
 
 
 def gpu_check() -> str:
@@ -443,7 +481,7 @@ def render() -> str:
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
     parts += [serve_policy(), serve(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
-              task_physics(), compliant_spatula(), sim_speed(), throughput(), gpu_check(), dataset_speed()]
+              task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
 

@@ -222,6 +222,23 @@ def test_pose_control_tracks_the_scripted_motion(make_env):
     assert err[:, [3, 4, 5, 9, 10, 11]].max() < 0.06  # rad
 
 
+def test_the_top_image_is_maniskills_sensor_image_bit_for_bit_with_the_arm_links_out_of_view_culled(make_env):
+    from stirfry_tasks.motions import scripted_stir_fry
+
+    env = make_env(num_particles=50)
+    env.reset(seed=0)
+    task = env.unwrapped
+    actions, _, _ = scripted_stir_fry(n_cycles=1)
+    culled = []
+    for t, action in enumerate(actions):
+        env.step(action)
+        if t % 8 == 0:  # tolerance 0: the culled links add nothing to the image
+            np.testing.assert_array_equal(task.top_image().numpy(), task._get_obs_sensor_data()["top"]["rgb"].numpy())
+            culled.append(len(task.arm_links_out_of_view()))
+    assert min(culled) >= 4 and max(culled) < len(task.arm_render_bodies)  # some links culled, never all
+    assert all(body.visibility == 1.0 for body in task.arm_render_bodies)  # shown again for the other cameras
+
+
 def test_rgb_observation_shows_the_green_rim(make_env):
     env = make_env(num_particles=50, obs_mode="rgb")
     obs, _ = env.reset(seed=0)

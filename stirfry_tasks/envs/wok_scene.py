@@ -545,8 +545,53 @@ class WokSceneEnv(BaseEnv):
         return torch.cat([info["displacement"][:, None], info["centroid"], info["spill_fraction"][:, None]], -1)
 
     def top_image(self) -> torch.Tensor:
-        """(num_envs, H, W, 3) uint8 top-camera image now, in any obs mode (render on demand, e.g. at 10 Hz)."""
-        return self._get_obs_sensor_data()["top"]["rgb"]
+        """(num_envs, H, W, 3) uint8 top-camera image now, in any obs mode (render on demand, e.g. at 10 Hz).
+
+        The same image as ManiSkill's sensor path (`_get_obs_sensor_data`), bit for bit, at less cost on the CPU
+        renderer, which rasterises every triangle it is given: the arm links wholly outside the camera's view
+        (`arm_links_out_of_view`; the scene casts no shadows, so they add nothing to the image) are hidden while
+        it renders, and only the colour texture is read back, not the depth beside it."""
+        camera = self.scene.sensors["top"]
+        hidden = [] if self.gpu_sim_enabled else self.arm_links_out_of_view()
+        for body in hidden:
+            body.visibility = 0.0
+        try:
+            self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+            camera.capture()
+            return camera.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"]
+        finally:
+            for body in hidden:
+                body.visibility = 1.0
+
+    @property
+    def arm_render_bodies(self) -> list:
+        """The render bodies of both arms' links, tools included (CPU sim: one scene)."""
+        if not hasattr(self, "_arm_bodies"):
+            self._arm_bodies = [body for agent in self.agent.agents for link in agent.robot.links for obj in link._objs
+                                if (body := obj.entity.find_component_by_type(sapien.render.RenderBodyComponent))]
+        return self._arm_bodies
+
+    def arm_links_out_of_view(self) -> list:
+        """The render bodies of the arms' links (CPU sim) whose bounding box lies wholly outside the top camera's
+        view, one pixel of margin: every corner beyond the same side of the view frustum, or nearer than its
+        near plane. The test is conservative: a link that might show is never among them."""
+        camera = self.scene.sensors["top"]
+        extrinsic = camera.camera.get_extrinsic_matrix()[0].cpu().numpy().astype(np.float64)  # world -> OpenCV camera
+        k = camera.camera.get_intrinsic_matrix()[0].cpu().numpy().astype(np.float64)
+        size = self.top_camera_size
+        corners = np.array([[i, j, m] for i in (0, 1) for j in (0, 1) for m in (0, 1)])
+        out = []
+        for body in self.arm_render_bodies:
+            box = body.get_global_aabb_fast()
+            points = box[corners, [0, 1, 2]]                                   # (8, 3) world
+            x, y, z = extrinsic[:, :3] @ points.T + extrinsic[:, 3:]           # camera frame
+            u, v = k[0, 0] * x + k[0, 2] * z, k[1, 1] * y + k[1, 2] * z        # pixel * z
+            margin = z  # one pixel
+            outside = (np.all(u < -margin) or np.all(u > (size + 1) * z) or np.all(v < -margin)
+                       or np.all(v > (size + 1) * z) or np.all(z < camera.config.near))
+            if outside:
+                out.append(body)
+        return out
 
     def tool_poses(self) -> torch.Tensor:
         """(num_envs, 12) world [left | right] (x, y, z, roll, pitch, yaw) of the wok and spatula frames."""

@@ -1,0 +1,114 @@
+"""Where one 96² top-camera frame's time goes on the CPU renderer (SAPIEN on lavapipe), and what
+`WokScene.top_image` saves against ManiSkill's own sensor path, in the same process in alternating rounds.
+
+Per particle count (StirFry-v1, rice, after 30 steps of the scripted motion), the median over `--rounds`
+rounds of `--frames` frames of:
+  maniskill_sensor_path   `_get_obs_sensor_data()["top"]["rgb"]` (update, capture, read back colour and depth)
+  top_image               `top_image()` (the arm links out of view hidden while it renders, colour only)
+and the parts: the render-scene update, the capture (rasterisation) with every body and with the arm links
+out of view hidden, and the read-back of colour and depth against colour alone. The triangles each group of
+bodies gives the rasteriser are counted, and the two paths' images compared bit for bit over the motion.
+
+Writes benchmarks/results/camera_profile.json.   Usage: python benchmarks/camera_profile.py [--rounds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import sapien
+from bench_common import save_result
+
+import stirfry_tasks  # noqa: F401  registers the suite
+from stirfry_tasks.motions import scripted_stir_fry
+
+RESULTS = Path(__file__).parent / "results" / "camera_profile.json"
+GOAL_MS = 10.0  # issue 35: a 96² frame at 300 particles on the CPU renderer
+
+
+def triangles(body) -> int:
+    return sum(part.get_triangles().shape[0] for shape in body.render_shapes for part in getattr(shape, "parts", []))
+
+
+def timed(fn, frames: int) -> float:
+    start = time.perf_counter()
+    for _ in range(frames):
+        fn()
+    return (time.perf_counter() - start) / frames * 1000
+
+
+def profile(particles: int, rounds: int, frames: int) -> dict:
+    env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content="rice", num_particles=particles)
+    env.reset(seed=0)
+    task = env.unwrapped
+    actions, _, _ = scripted_stir_fry(n_cycles=2)
+    same = True
+    for t, action in enumerate(actions):  # the two paths' images over the whole motion
+        env.step(action)
+        if t % 10 == 0:
+            same &= bool(np.array_equal(task.top_image().cpu().numpy(),
+                                        task._get_obs_sensor_data()["top"]["rgb"].cpu().numpy()))
+    env.reset(seed=0)
+    for action in actions[:30]:
+        env.step(action)
+    camera = task.scene.sensors["top"]
+    hidden = task.arm_links_out_of_view()
+
+    def update():
+        task.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+
+    def capture_hidden():
+        for body in hidden:
+            body.visibility = 0.0
+        camera.capture()
+        for body in hidden:
+            body.visibility = 1.0
+
+    parts = dict(
+        maniskill_sensor_path=lambda: task._get_obs_sensor_data()["top"]["rgb"],
+        top_image=task.top_image,
+        update_render=update,
+        capture_every_body=camera.capture,
+        capture_arm_links_out_of_view_hidden=capture_hidden,
+        read_back_colour_and_depth=lambda: camera.get_obs(position=False, segmentation=False),
+        read_back_colour=lambda: camera.get_obs(rgb=True, depth=False, position=False, segmentation=False),
+        cull_test=task.arm_links_out_of_view,
+    )
+    times = {k: [] for k in parts}
+    update()
+    for r in range(rounds):
+        for name in (list(parts) if r % 2 == 0 else list(parts)[::-1]):  # alternating order
+            times[name].append(timed(parts[name], frames))
+    arm_bodies = task.arm_render_bodies
+    particle_triangles = sum(triangles(b) for b in task.scene.sub_scenes[0].render_system.render_bodies) \
+        - sum(triangles(b) for b in arm_bodies)
+    env.close()
+    return dict(particles=particles, ms_per_frame={k: round(statistics.median(v), 2) for k, v in times.items()},
+                triangles=dict(arm_links=sum(triangles(b) for b in arm_bodies),
+                               arm_links_out_of_view=sum(triangles(b) for b in hidden),
+                               table_ground_particles=particle_triangles),
+                arm_links_out_of_view=len(hidden), arm_links=len(arm_bodies), images_bit_identical=same)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--frames", type=int, default=10)
+    parser.add_argument("--particles", type=int, nargs="+", default=[50, 300])
+    args = parser.parse_args()
+    rows = [profile(n, args.rounds, args.frames) for n in args.particles]
+    save_result(RESULTS, dict(rows=rows, rounds=args.rounds, frames_per_round=args.frames, image_size=96,
+                              goal_ms_at_300_particles=GOAL_MS, renderer="SAPIEN CPU (lavapipe)",
+                              machine=f"{platform.machine()}, {len(__import__('os').sched_getaffinity(0))} cores",
+                              sapien=sapien.__version__))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
