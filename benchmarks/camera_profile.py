@@ -1,8 +1,9 @@
 """Where one 96² top-camera frame's time goes on the CPU renderer (SAPIEN on lavapipe), and what
 `WokScene.top_image` saves against ManiSkill's own sensor path, in the same process in alternating rounds.
 
-Per particle count (StirFry-v1, rice, after 30 steps of the scripted motion), the median over `--rounds`
-rounds of `--frames` frames of:
+Per particle count (StirFry-v1, rice, along the scripted motion), the median over `--rounds` rounds of
+`--frames` frames, each timed right after a control step (the scene moved, as in a rollout; a renderer redraws
+a scene that did not move for less), of:
   maniskill_sensor_path   `_get_obs_sensor_data()["top"]["rgb"]` (update, capture, read back colour and depth)
   top_image               `top_image()` (the arm links out of view hidden while it renders, colour only)
 and the parts: the render-scene update, the capture (rasterisation) with every body and with the arm links
@@ -36,14 +37,8 @@ def triangles(body) -> int:
     return sum(part.get_triangles().shape[0] for shape in body.render_shapes for part in getattr(shape, "parts", []))
 
 
-def timed(fn, frames: int) -> float:
-    start = time.perf_counter()
-    for _ in range(frames):
-        fn()
-    return (time.perf_counter() - start) / frames * 1000
-
-
 def profile(particles: int, rounds: int, frames: int) -> dict:
+    """One row: every path and part timed right after a control step (the scene moved, as in a rollout)."""
     env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content="rice", num_particles=particles)
     env.reset(seed=0)
     task = env.unwrapped
@@ -54,45 +49,56 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
         if t % 10 == 0:
             same &= bool(np.array_equal(task.top_image().cpu().numpy(),
                                         task._get_obs_sensor_data()["top"]["rgb"].cpu().numpy()))
-    env.reset(seed=0)
-    for action in actions[:30]:
-        env.step(action)
     camera = task.scene.sensors["top"]
-    hidden = task.arm_links_out_of_view()
 
     def update():
         task.scene.update_render(update_sensors=True, update_human_render_cameras=False)
 
-    def capture_hidden():
-        for body in hidden:
-            body.visibility = 0.0
-        camera.capture()
-        for body in hidden:
-            body.visibility = 1.0
+    def capture(hide: bool):
+        def run():
+            update()
+            hidden = task.arm_links_out_of_view() if hide else []
+            for body in hidden:
+                body.visibility = 0.0
+            camera.capture()
+            for body in hidden:
+                body.visibility = 1.0
+        return run
 
     parts = dict(
         maniskill_sensor_path=lambda: task._get_obs_sensor_data()["top"]["rgb"],
         top_image=task.top_image,
         update_render=update,
-        capture_every_body=camera.capture,
-        capture_arm_links_out_of_view_hidden=capture_hidden,
-        read_back_colour_and_depth=lambda: camera.get_obs(position=False, segmentation=False),
-        read_back_colour=lambda: camera.get_obs(rgb=True, depth=False, position=False, segmentation=False),
+        update_and_capture_every_body=capture(False),
+        update_and_capture_arm_links_out_of_view_hidden=capture(True),
         cull_test=task.arm_links_out_of_view,
     )
-    times = {k: [] for k in parts}
-    update()
+    readback = dict(read_back_colour_and_depth=lambda: camera.get_obs(position=False, segmentation=False),
+                    read_back_colour=lambda: camera.get_obs(rgb=True, depth=False, position=False, segmentation=False))
+    times = {k: [] for k in (*parts, *readback)}
+    step = 0
     for r in range(rounds):
         for name in (list(parts) if r % 2 == 0 else list(parts)[::-1]):  # alternating order
-            times[name].append(timed(parts[name], frames))
+            total = 0.0
+            for _ in range(frames):
+                env.step(actions[step % len(actions)])
+                step += 1
+                start = time.perf_counter()
+                parts[name]()
+                total += time.perf_counter() - start
+            times[name].append(total / frames * 1000)
+        for name, fn in readback.items():  # of a captured frame, as often as it is read
+            start = time.perf_counter()
+            for _ in range(frames):
+                fn()
+            times[name].append((time.perf_counter() - start) / frames * 1000)
+    hidden = task.arm_links_out_of_view()
     arm_bodies = task.arm_render_bodies
-    particle_triangles = sum(triangles(b) for b in task.scene.sub_scenes[0].render_system.render_bodies) \
-        - sum(triangles(b) for b in arm_bodies)
+    others = sum(triangles(b) for b in task.scene.sub_scenes[0].render_system.render_bodies) - sum(triangles(b) for b in arm_bodies)
     env.close()
     return dict(particles=particles, ms_per_frame={k: round(statistics.median(v), 2) for k, v in times.items()},
                 triangles=dict(arm_links=sum(triangles(b) for b in arm_bodies),
-                               arm_links_out_of_view=sum(triangles(b) for b in hidden),
-                               table_ground_particles=particle_triangles),
+                               arm_links_out_of_view=sum(triangles(b) for b in hidden), table_ground_particles=others),
                 arm_links_out_of_view=len(hidden), arm_links=len(arm_bodies), images_bit_identical=same)
 
 

@@ -347,8 +347,8 @@ def camera_profile() -> str:
     d = load("camera_profile")
     names = {"maniskill_sensor_path": "ManiSkill's sensor path (`_get_obs_sensor_data`): the frame before",
              "top_image": "**`top_image`: the frame now**", "update_render": "render-scene update (every body's pose)",
-             "capture_every_body": "capture (rasterisation), every body",
-             "capture_arm_links_out_of_view_hidden": "capture, the arm links out of view hidden",
+             "update_and_capture_every_body": "update and capture (rasterisation), every body",
+             "update_and_capture_arm_links_out_of_view_hidden": "update and capture, the arm links out of view hidden",
              "read_back_colour_and_depth": "read-back of colour and depth (what the sensor path reads)",
              "read_back_colour": "read-back of colour alone", "cull_test": "the out-of-view test of the arm links"}
     rows = [[names[k], *[r["ms_per_frame"][k] for r in d["rows"]]] for k in names]
@@ -359,11 +359,12 @@ def camera_profile() -> str:
     last = d["rows"][-1]
     same = all(r["images_bit_identical"] for r in d["rows"])
     gain = last["ms_per_frame"]["maniskill_sensor_path"] / last["ms_per_frame"]["top_image"]
-    body = (f"One {d['image_size']}² frame of the top camera, {d['renderer']}, StirFry-v1 after 30 steps of the scripted "
-            f"motion; medians of {d['rounds']} alternating rounds of {d['frames_per_round']} frames, {d['machine']}.\n\n"
+    body = (f"One {d['image_size']}² frame of the top camera, {d['renderer']}, StirFry-v1 along the scripted motion, each "
+            f"frame timed right after a control step; medians of {d['rounds']} alternating rounds of "
+            f"{d['frames_per_round']} frames, {d['machine']}.\n\n"
             + table(["ms per frame", *[f"{r['particles']} particles" for r in d["rows"]]], rows + counts)
             + f"\n\nThe capture dominates, and it grows with the triangles the rasteriser is given (about "
-            f"{(last['ms_per_frame']['capture_every_body'] - last['ms_per_frame']['capture_arm_links_out_of_view_hidden']) / max(last['triangles']['arm_links_out_of_view'], 1) * 1000:.2f} ms per "
+            f"{(last['ms_per_frame']['update_and_capture_every_body'] - last['ms_per_frame']['update_and_capture_arm_links_out_of_view_hidden']) / max(last['triangles']['arm_links_out_of_view'], 1) * 1000:.2f} ms per "
             "thousand, from the culled links): the Panda links' visual meshes and the particles' spheres, each "
             "sphere about a thousand triangles for a grain one or two pixels wide. `top_image` hides the arm links "
             "whose bounding box lies wholly outside the view and reads back colour only; the images are "
