@@ -6,8 +6,9 @@ Per particle count (StirFry-v1, rice, along the scripted motion), the median ove
 a scene that did not move for less), of:
   maniskill_sensor_path   `_get_obs_sensor_data()["top"]["rgb"]` (update, capture, read back colour and depth)
   top_image               `top_image()` (the arm links out of view hidden while it renders, colour only)
-and the parts: the render-scene update, the capture (rasterisation) with every body and with the arm links
-out of view hidden, and the read-back of colour and depth against colour alone. The triangles each group of
+and the two changes apart (every body drawn, colour only; the out-of-view links culled, colour and depth
+read), the render-scene update and the out-of-view test. The renderer draws when the picture is read
+(`capture()` only submits), so each path is timed whole. The triangles each group of
 bodies gives the rasteriser are counted, and the two paths' images compared bit for bit over the motion.
 
 Writes benchmarks/results/camera_profile.json.   Usage: python benchmarks/camera_profile.py [--rounds 5]
@@ -54,28 +55,27 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
     def update():
         task.scene.update_render(update_sensors=True, update_human_render_cameras=False)
 
-    def capture(hide: bool):
-        def run():
-            update()
+    def frame(hide: bool, depth: bool):
+        def run():  # the renderer draws when the picture is read: capture() only submits
             hidden = task.arm_links_out_of_view() if hide else []
             for body in hidden:
                 body.visibility = 0.0
+            update()
             camera.capture()
+            camera.get_obs(rgb=True, depth=depth, position=False, segmentation=False)
             for body in hidden:
                 body.visibility = 1.0
         return run
 
     parts = dict(
         maniskill_sensor_path=lambda: task._get_obs_sensor_data()["top"]["rgb"],
+        every_body_colour_only=frame(hide=False, depth=False),
+        out_of_view_culled_colour_and_depth=frame(hide=True, depth=True),
         top_image=task.top_image,
         update_render=update,
-        update_and_capture_every_body=capture(False),
-        update_and_capture_arm_links_out_of_view_hidden=capture(True),
         cull_test=task.arm_links_out_of_view,
     )
-    readback = dict(read_back_colour_and_depth=lambda: camera.get_obs(position=False, segmentation=False),
-                    read_back_colour=lambda: camera.get_obs(rgb=True, depth=False, position=False, segmentation=False))
-    times = {k: [] for k in (*parts, *readback)}
+    times = {k: [] for k in parts}
     step = 0
     for r in range(rounds):
         for name in (list(parts) if r % 2 == 0 else list(parts)[::-1]):  # alternating order
@@ -87,11 +87,6 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
                 parts[name]()
                 total += time.perf_counter() - start
             times[name].append(total / frames * 1000)
-        for name, fn in readback.items():  # of a captured frame, as often as it is read
-            start = time.perf_counter()
-            for _ in range(frames):
-                fn()
-            times[name].append((time.perf_counter() - start) / frames * 1000)
     hidden = task.arm_links_out_of_view()
     arm_bodies = task.arm_render_bodies
     others = sum(triangles(b) for b in task.scene.sub_scenes[0].render_system.render_bodies) - sum(triangles(b) for b in arm_bodies)

@@ -345,12 +345,13 @@ def camera_profile() -> str:
     if not (RESULTS / "camera_profile.json").exists():
         return ""
     d = load("camera_profile")
-    names = {"maniskill_sensor_path": "ManiSkill's sensor path (`_get_obs_sensor_data`): the frame before",
-             "top_image": "**`top_image`: the frame now**", "update_render": "render-scene update (every body's pose)",
-             "update_and_capture_every_body": "update and capture (rasterisation), every body",
-             "update_and_capture_arm_links_out_of_view_hidden": "update and capture, the arm links out of view hidden",
-             "read_back_colour_and_depth": "read-back of colour and depth (what the sensor path reads)",
-             "read_back_colour": "read-back of colour alone", "cull_test": "the out-of-view test of the arm links"}
+    names = {"maniskill_sensor_path": "ManiSkill's sensor path (`_get_obs_sensor_data`: colour and depth read): before",
+             "every_body_colour_only": "every body drawn, colour read (ablation: the read-back alone)",
+             "out_of_view_culled_colour_and_depth": "the arm links out of view culled, colour and depth read (ablation: the "
+                                                    "culling alone)",
+             "top_image": "**`top_image`: culled, colour read: now**",
+             "update_render": "of which: the render-scene update (every body's pose)",
+             "cull_test": "of which: the out-of-view test of the arm links"}
     rows = [[names[k], *[r["ms_per_frame"][k] for r in d["rows"]]] for k in names]
     counts = [["triangles: arm links (tools included)", *[r["triangles"]["arm_links"] for r in d["rows"]]],
               ["triangles: the arm links out of view (culled)", *[r["triangles"]["arm_links_out_of_view"] for r in d["rows"]]],
@@ -363,17 +364,20 @@ def camera_profile() -> str:
             f"frame timed right after a control step; medians of {d['rounds']} alternating rounds of "
             f"{d['frames_per_round']} frames, {d['machine']}.\n\n"
             + table(["ms per frame", *[f"{r['particles']} particles" for r in d["rows"]]], rows + counts)
-            + f"\n\nThe capture dominates, and it grows with the triangles the rasteriser is given (about "
-            f"{(last['ms_per_frame']['update_and_capture_every_body'] - last['ms_per_frame']['update_and_capture_arm_links_out_of_view_hidden']) / max(last['triangles']['arm_links_out_of_view'], 1) * 1000:.2f} ms per "
-            "thousand, from the culled links): the Panda links' visual meshes and the particles' spheres, each "
-            "sphere about a thousand triangles for a grain one or two pixels wide. `top_image` hides the arm links "
+            + f"\n\nThe drawing dominates, and it grows with the triangles the rasteriser is given: the culling "
+            f"removes {last['triangles']['arm_links_out_of_view']:,} of them ("
+            f"{last['ms_per_frame']['maniskill_sensor_path'] - last['ms_per_frame']['out_of_view_culled_colour_and_depth']:.1f} ms) "
+            "and reading colour alone saves "
+            f"{last['ms_per_frame']['maniskill_sensor_path'] - last['ms_per_frame']['every_body_colour_only']:.1f} ms at "
+            f"{last['particles']} particles. What is left is the visible Panda links' visual meshes and the particles' "
+            "spheres, about a thousand triangles each for a grain one or two pixels wide. `top_image` hides the arm links "
             "whose bounding box lies wholly outside the view and reads back colour only; the images are "
             + ("bit-identical to the sensor path's over the motion (checked here and by "
                "`test_the_top_image_is_maniskills_sensor_image_bit_for_bit_with_the_arm_links_out_of_view_culled`)"
                if same else "**not** identical to the sensor path's")
             + f". At {last['particles']} particles the frame is {gain:.2f}× faster; the goal, "
-            f"{d['goal_ms_at_300_particles']:.0f} ms, is not met: what is left is the visible links and the particles' "
-            "meshes, and lower-polygon versions of those change the image, so every camera-fed table would be rerun.")
+            f"{d['goal_ms_at_300_particles']:.0f} ms, is not met: lower-polygon versions of those meshes change the "
+            "image, and with it every table the vision pipeline feeds.")
     return section("Top camera frame: where the time goes", "python benchmarks/camera_profile.py", d["commit"], body)
 
 
