@@ -364,12 +364,17 @@ def camera_profile() -> str:
             f"frame timed right after a control step; medians of {d['rounds']} alternating rounds of "
             f"{d['frames_per_round']} frames, {d['machine']}.\n\n"
             + table(["ms per frame", *[f"{r['particles']} particles" for r in d["rows"]]], rows + counts)
-            + f"\n\nThe drawing dominates, and it grows with the triangles the rasteriser is given: the culling "
-            f"removes {last['triangles']['arm_links_out_of_view']:,} of them ("
-            f"{last['ms_per_frame']['maniskill_sensor_path'] - last['ms_per_frame']['out_of_view_culled_colour_and_depth']:.1f} ms) "
-            "and reading colour alone saves "
-            f"{last['ms_per_frame']['maniskill_sensor_path'] - last['ms_per_frame']['every_body_colour_only']:.1f} ms at "
-            f"{last['particles']} particles. What is left is the visible Panda links' visual meshes and the particles' "
+            + "\n\nThe drawing dominates, and it grows with the triangles the rasteriser is given. Against the sensor "
+            "path, at " + " / ".join(f"{r['particles']}" for r in d["rows"]) + " particles: the culling alone (" +
+            f"{last['triangles']['arm_links_out_of_view']:,} triangles fewer) saves " +
+            " / ".join(f"{r['ms_per_frame']['maniskill_sensor_path'] - r['ms_per_frame']['out_of_view_culled_colour_and_depth']:.1f}" for r in d["rows"]) +
+            " ms, reading colour alone " +
+            " / ".join(f"{r['ms_per_frame']['maniskill_sensor_path'] - r['ms_per_frame']['every_body_colour_only']:.1f}" for r in d["rows"]) +
+            " ms (rounds on this shared machine differ by about 10 %, so a gain of a few ms is within the noise), "
+            f"both "
+            + " / ".join(f"{r['ms_per_frame']['maniskill_sensor_path'] - r['ms_per_frame']['top_image']:.1f}" for r in d["rows"]) +
+            " ms. "
+            "What is left is the visible Panda links' visual meshes and the particles' "
             "spheres, about a thousand triangles each for a grain one or two pixels wide. `top_image` hides the arm links "
             "whose bounding box lies wholly outside the view and reads back colour only; the images are "
             + ("bit-identical to the sensor path's over the motion (checked here and by "
