@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
-    """The run `main` guards: checks its arguments, then evaluates StirFry-v1 here or WokServe-v1 (serve.evaluate)."""
+    """The run `main` guards: checks its arguments, then evaluates StirFry-v1 here or WokServe-v1 (serve.evaluate_serve)."""
     from stirfry_datasets.record import require_dataset, require_task
     from stirfry_tasks import episode_length, task_class
 
@@ -181,7 +181,6 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
                 for m in methods for c in cases if (m, c.index) not in journal.done]
         for ep in episodes_in_turn(_job, jobs, args.workers):
             journal.record(ep.method, ep.case.index, score(ep, target, pose_range))
-            raise_if_stopped()
             name = f"{ep.method}_{ep.case.index:02d}_{ep.case.material}"
             if ep.frames:
                 save_video(ep.frames, out / f"{name}.mp4", fps=CONTROL_FREQ // VIDEO_EVERY)
@@ -189,6 +188,7 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
                 save_video(ep.overlays, out / f"{name}_segmentation.mp4", fps=CAMERA_HZ)
                 if ep.method == "closed_loop" and ep.case.index == 0:
                     plot_feedback(ep, target_camera, out / "feedback_overlays.png")
+            raise_if_stopped()  # after the episode's files: a resumed run does not run it again
         rows = {m: [journal.done[(m, c.index)] for c in cases] for m in methods}
         command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
 

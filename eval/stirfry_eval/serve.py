@@ -182,12 +182,12 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
         jobs = [(m, c, settings, c.index < args.videos) for m in methods for c in cases if (m, c.index) not in journal.done]
         for (method, case, _, _), (row, series) in zip(jobs, episodes_in_turn(_job, jobs, args.workers)):
             journal.record(method, case.index, row)
-            raise_if_stopped()
             if series is not None:
                 save_video(series["frames"], args.out / f"{method}_{row['seed']}_{row['content']}.mp4",
                            fps=CONTROL_FREQ // VIDEO_EVERY)
                 if case.index == 0:
                     first[method] = series
+            raise_if_stopped()  # after the episode's files: a resumed run does not run it again
         rows = {m: [journal.done[(m, c.index)] for c in cases] for m in methods}
         command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
 
