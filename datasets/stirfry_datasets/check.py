@@ -39,10 +39,14 @@ def _ranges(episodes) -> str:
     return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in out)
 
 
+def damaged_dataset(root: Path, problem: str) -> ValueError:
+    """The one error a reader raises for a dataset at `root` it finds damaged: the problem, and the check to run."""
+    return ValueError(f"{problem}; the dataset is damaged: run `stirfry-data check {root}` to list its damaged files")
+
+
 def damaged(path: Path, root: Path, exc: BaseException) -> ValueError:
     """The one error a reader raises for a file of the dataset at `root` it cannot read."""
-    return ValueError(f"{path}: cannot be read ({type(exc).__name__}: {exc}); the dataset is damaged: run "
-                      f"`stirfry-data check {root}` to list its damaged files")
+    return damaged_dataset(root, f"{path}: cannot be read ({type(exc).__name__}: {exc})")
 
 
 def check_dataset(root: Path, progress: bool = True) -> tuple[list[Damage], dict]:

@@ -230,7 +230,7 @@ def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folde
     """write_dataset's work, with the write's lock held."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    kept_files = sorted(kept_folder.glob("*.npz")) if kept_folder.is_dir() else []
+    kept_files = sorted(kept_folder.glob("*.npz"))
     if kept_files and not resume:
         if not overwrite:
             raise FileExistsError(f"{kept_folder} holds {len(kept_files)} finished episode(s) of an interrupted write "
@@ -374,7 +374,7 @@ def read_episodes(root: Path, columns: tuple[str, ...] = (ACTION, "phase", "cycl
     """{episode_index: {column: (T, ...) array in frame order}} straight from the dataset's parquet files."""
     import pandas as pd
 
-    from .check import damaged
+    from .check import damaged, damaged_dataset
 
     files = sorted(require_dataset(root).glob("data/*/*.parquet"))
     tables = []
@@ -393,15 +393,15 @@ def read_episodes(root: Path, columns: tuple[str, ...] = (ACTION, "phase", "cycl
         out[int(episode)] = {c: np.stack(group[c].to_numpy()).reshape(len(group), -1) for c in columns}
     total = json.loads((Path(root) / "meta" / "info.json").read_text()).get("total_episodes", len(out))
     if len(out) != total:
-        raise ValueError(f"{root}: its data files hold {len(out)} of its {total} episodes (a data file is missing): "
-                         f"the dataset is damaged: run `stirfry-data check {root}` to list its damaged files")
+        raise damaged_dataset(root, f"{root}: its data files hold {len(out)} of its {total} episodes (a data file is "
+                                    "missing)")
     return out
 
 
 def read_splits(root: Path) -> dict:
     """The dataset's task, splits and per-episode metadata (`meta/stirfry_episodes.json`), checked against
     LeRobot's `meta/info.json`: a damaged or mismatched file is one error that says to run `stirfry-data check`."""
-    from .check import damaged
+    from .check import damaged, damaged_dataset
 
     path = require_dataset(root) / SPLITS_FILE
     if not path.exists():
@@ -416,8 +416,7 @@ def read_splits(root: Path) -> dict:
     except (ValueError, KeyError) as exc:
         raise damaged(info, root, exc) from None
     if len(splits.get("episodes", [])) != total:
-        raise ValueError(f"{path} lists {len(splits.get('episodes', []))} episodes, {info} says {total}: the dataset "
-                         f"is damaged: run `stirfry-data check {root}` to list its damaged files")
+        raise damaged_dataset(root, f"{path} lists {len(splits.get('episodes', []))} episodes, {info} says {total}")
     return splits
 
 

@@ -86,18 +86,14 @@ class RunJournal:
     def _open(self) -> None:
         run_file = self.folder / RUN_FILE
         previous = json.loads(run_file.read_text()) if run_file.is_file() else None
-        episodes = sorted(self.folder.glob("*-*.json")) if previous is not None else []
+        episodes = _episode_files(self.folder) if previous is not None else {}
         if previous is not None and self.resume:
-            if previous["setup"] != self.setup:
-                differ = sorted(k for k in set(previous["setup"]) | set(self.setup)
-                                if previous["setup"].get(k) != self.setup.get(k))
+            differ = _differing(previous["setup"], self.setup)
+            if differ:
                 raise JournalError(f"--resume: the journal in {self.folder} is of another run (it differs in "
                                    f"{', '.join(differ)}); rerun that run's command with --resume, or pass "
                                    "--overwrite to discard its episodes")
-            for path in episodes:
-                row = json.loads(path.read_text())
-                method, index = path.stem.rsplit("-", 1)
-                self.done[(method, int(index))] = row
+            self.done = {key: json.loads(path.read_text()) for key, path in episodes.items()}
             return
         if previous is not None and not previous.get("finished") and episodes and not self.overwrite:
             raise JournalError(f"--out {self.out} holds {len(episodes)} finished episode(s) of an unfinished run "
@@ -105,7 +101,10 @@ class RunJournal:
         if self.folder.exists():
             shutil.rmtree(self.folder)
         self.folder.mkdir(parents=True)
-        atomic_write(run_file, json.dumps(dict(setup=self.setup, finished=False), indent=2) + "\n")
+        self._write_run(finished=False)
+
+    def _write_run(self, finished: bool) -> None:
+        atomic_write(self.folder / RUN_FILE, json.dumps(dict(setup=self.setup, finished=finished), indent=2) + "\n")
 
     def adopt(self, other: Path) -> int:
         """Take the finished episodes of another run's `--out` (a shard of this run, `--shard K/N`) into this
@@ -113,18 +112,14 @@ class RunJournal:
         run_file = Path(other) / FOLDER / RUN_FILE
         if not run_file.is_file():
             raise JournalError(f"--merge {other}: no {FOLDER}/{RUN_FILE}; give the --out of a stirfry-eval run")
-        theirs = json.loads(run_file.read_text())["setup"]
-        if theirs != self.setup:
-            differ = sorted(k for k in set(theirs) | set(self.setup) if theirs.get(k) != self.setup.get(k))
+        differ = _differing(json.loads(run_file.read_text())["setup"], self.setup)
+        if differ:
             raise JournalError(f"--merge {other}: that run differs from this one in {', '.join(differ)}; merge the "
                                "shards of one command (the same arguments but --shard and --out)")
-        new = 0
-        for path in sorted((Path(other) / FOLDER).glob("*-*.json")):
-            method, index = path.stem.rsplit("-", 1)
-            if (method, int(index)) not in self.done:
-                self.record(method, int(index), json.loads(path.read_text()))
-                new += 1
-        return new
+        new = [(key, path) for key, path in _episode_files(Path(other) / FOLDER).items() if key not in self.done]
+        for (method, index), path in new:
+            self.record(method, index, json.loads(path.read_text()))
+        return len(new)
 
     def record(self, method: str, index: int, row: dict) -> None:
         """Keep one finished episode's row (atomically)."""
@@ -133,4 +128,18 @@ class RunJournal:
 
     def finish(self) -> None:
         """Mark the run finished: a later run into `out` may replace the journal without --overwrite."""
-        atomic_write(self.folder / RUN_FILE, json.dumps(dict(setup=self.setup, finished=True), indent=2) + "\n")
+        self._write_run(finished=True)
+
+
+def _episode_files(folder: Path) -> dict[tuple[str, int], Path]:
+    """{(method, content index): its file} of a journal folder."""
+    out = {}
+    for path in sorted(folder.glob("*-*.json")):
+        method, index = path.stem.rsplit("-", 1)
+        out[(method, int(index))] = path
+    return out
+
+
+def _differing(theirs: dict, ours: dict) -> list[str]:
+    """The setup keys in which two runs differ."""
+    return sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))

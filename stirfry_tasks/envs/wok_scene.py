@@ -43,6 +43,7 @@ from ..poses import pose_to_xyzrpy, pose_to_xyzrpy_np, world_to_root_action, wor
 from ..spec import CAMERA_SIZE, CONTROL_FREQ, DEFAULT_CONTROL_MODE, ENV_STATE_NAMES, QUALITY_KEYS, SIM_FREQ
 
 TOP_CAMERA_EYE = (0.50, 0.0, 1.30)  # the paper's camera, looking straight down
+BOX_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # rows of an AABB's (2, 3) [min; max]
 POSE_MODES = ("pd_ee_pose", "pd_ee_pose_compliant")  # 12-D world-frame tool poses
 CONTROL_MODES = (*POSE_MODES, "pd_joint_pos")
 TABLE_HALF_SIZE = (0.7, 0.8, 0.02)  # [m] a 1.4 x 1.6 m kitchen table, top at z = 0
@@ -579,15 +580,14 @@ class WokSceneEnv(BaseEnv):
         extrinsic = camera.camera.get_extrinsic_matrix()[0].cpu().numpy().astype(np.float64)  # world -> OpenCV camera
         k = camera.camera.get_intrinsic_matrix()[0].cpu().numpy().astype(np.float64)
         size = self.top_camera_size
-        corners = np.array([[i, j, m] for i in (0, 1) for j in (0, 1) for m in (0, 1)])
         out = []
         for body in self.arm_render_bodies:
             box = body.get_global_aabb_fast()
-            points = box[corners, [0, 1, 2]]                                   # (8, 3) world
+            points = box[BOX_CORNERS, [0, 1, 2]]                               # (8, 3) world
             x, y, z = extrinsic[:, :3] @ points.T + extrinsic[:, 3:]           # camera frame
             u, v = k[0, 0] * x + k[0, 2] * z, k[1, 1] * y + k[1, 2] * z        # pixel * z
-            margin = z  # one pixel
-            outside = (np.all(u < -margin) or np.all(u > (size + 1) * z) or np.all(v < -margin)
+            # pixel * z beyond [-1, size + 1] on one side for every corner: one pixel of margin
+            outside = (np.all(u < -z) or np.all(u > (size + 1) * z) or np.all(v < -z)
                        or np.all(v > (size + 1) * z) or np.all(z < camera.config.near))
             if outside:
                 out.append(body)
