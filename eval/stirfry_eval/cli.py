@@ -29,8 +29,8 @@ from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DEFAULT_TASK, DISPLACEME
 from .cases import sample_cases
 from .methods import METHODS, checkpoint_fingerprint, load_policy
 from .plots import plot_cycles, plot_feedback, save_video
-from .journal import FOLDER, JournalError, RunJournal, covered_cases, journal_setup, shard_of
-from .results import print_table, write_tables
+from .journal import FOLDER, JournalError, RunJournal, covered_cases, finish_run, journal_setup
+from .results import print_table
 from .running import VIDEO_EVERY, RunSettings, episodes_in_turn, run_episode
 from .scoring import score, spatula_range, summarise
 
@@ -189,17 +189,8 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
                 if ep.method == "closed_loop" and ep.case.index == 0:
                     plot_feedback(ep, target_camera, out / "feedback_overlays.png")
             raise_if_stopped()  # after the episode's files: a resumed run does not run it again
-        rows = {m: [journal.done[(m, c.index)] for c in cases] for m in methods}
-        command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
-
-        def make_table(rows: dict, kept_commands: list[str]) -> dict:
-            return dict(commands=kept_commands + [command], commit=commit, **setup, **shard_of(args),
-                        paper_coordination_ndtw=PAPER_NDTW,
-                        minutes=round((time.time() - start) / 60, 1),
-                        methods={m: summarise(r) for m, r in rows.items()}, episodes=rows)
-
-        table = write_tables(out, args.results, setup, methods, rows, METHODS, make_table)
-        journal.finish()
+        table = finish_run(journal, args, argv, setup, methods, cases, METHODS, summarise, commit, start,
+                           paper_coordination_ndtw=PAPER_NDTW)
     plot_cycles(table["episodes"], target, tol, out / "cycle_maxima.png")
     if args.results:  # the committed table's two figures beside it
         shutil.copy(out / "cycle_maxima.png", args.results.with_name(args.results.stem + "_cycle_maxima.png"))

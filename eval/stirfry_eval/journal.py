@@ -47,6 +47,28 @@ def covered_cases(journal: "RunJournal", args, methods: list[str], cases: list) 
     return cases
 
 
+def finish_run(journal: "RunJournal", args, argv: list[str] | None, setup: dict, methods: list[str], cases: list,
+               order, summarise, commit: str, start: float, **fields) -> dict:
+    """The run's table from its journal's rows (in the cases' order), with `fields` after its setup, merged into
+    `--results` and written to `--out` (results.write_tables); then the journal is marked finished. -> the table."""
+    import sys
+    import time
+
+    from .results import write_tables
+
+    rows = {m: [journal.done[(m, c.index)] for c in cases] for m in methods}
+    command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
+
+    def make_table(rows: dict, kept_commands: list[str]) -> dict:
+        return dict(commands=kept_commands + [command], commit=commit, **setup, **shard_of(args), **fields,
+                    minutes=round((time.time() - start) / 60, 1),
+                    methods={m: summarise(r) for m, r in rows.items()}, episodes=rows)
+
+    table = write_tables(args.out, args.results, setup, methods, rows, order, make_table)
+    journal.finish()
+    return table
+
+
 def shard_of(args) -> dict:
     """What a table says of the shard it covers: {"shard": "K/N"}, or nothing for a whole run."""
     return {} if args.shard is None else dict(shard="{}/{}".format(*args.shard))

@@ -153,7 +153,6 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
     stopped run. The rows of methods this run did not evaluate are kept from --results when its setup
     (checkpoint, contents, episode length) is this run's, so `--methods act` adds ACT to a table."""
     import shutil
-    import sys
     import time
 
     from stirfry_tasks.files import raise_if_stopped
@@ -161,10 +160,9 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
     from stirfry_tasks.spec import IMAGE
 
     from .cases import sample_cases
-    from .journal import RunJournal, covered_cases, journal_setup, shard_of
+    from .journal import RunJournal, covered_cases, finish_run, journal_setup
     from .methods import checkpoint_fingerprint
     from .plots import save_video
-    from .results import write_tables
     from .running import episodes_in_turn
 
     settings = ServeSettings(policy=str(args.policy), act=None if args.act is None else str(args.act),
@@ -188,16 +186,7 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
                 if case.index == 0:
                     first[method] = series
             raise_if_stopped()  # after the episode's files: a resumed run does not run it again
-        rows = {m: [journal.done[(m, c.index)] for c in cases] for m in methods}
-        command = "stirfry-eval " + " ".join(argv if argv is not None else sys.argv[1:])
-
-        def make_table(rows: dict, kept_commands: list[str]) -> dict:
-            return dict(commands=kept_commands + [command], commit=commit, **setup, **shard_of(args),
-                        minutes=round((time.time() - start) / 60, 1),
-                        methods={m: summarise(r) for m, r in rows.items()}, episodes=rows)
-
-        table = write_tables(args.out, args.results, setup, methods, rows, SERVE_METHODS, make_table)
-        journal.finish()
+        table = finish_run(journal, args, argv, setup, methods, cases, SERVE_METHODS, summarise, commit, start)
     shares = args.out / "shares.png"
     if first:  # the first content's series (a resumed run has those of the episodes it ran)
         c = cases[0]
