@@ -418,6 +418,48 @@ def task_physics() -> str:
                        for where, v in d.get("spill_sensitivity", {}).items()))
 
 
+LOADS = (("joint_velocity", "joint velocity"), ("joint_torque", "joint torque"), ("tool_speed", "tool speed"),
+         ("tool_acceleration", "tool acceleration"), ("tool_angular_speed", "tool angular speed"),
+         ("tool_angular_acceleration", "tool angular acceleration"))
+
+
+def binding(load: dict) -> str:
+    """The limit a motion comes closest to (or goes furthest past), with its use."""
+    key, name = max(LOADS, key=lambda kv: load[kv[0]])
+    return f"{name} {load[key]:.2f}"
+
+
+def flip_limits() -> str:
+    if not (RESULTS / "flip_limits.json").exists():
+        return ""
+    d = load("flip_limits")
+    rows = []
+    for content, c in d["contents"].items():
+        best, replay, faster = c["best"], c["replay"], c["faster"]
+        mean = lambda rs, k: sum(r[k] for r in rs) / len(rs)  # noqa: E731
+        rows.append([content, c["candidates"], f"{c['best_airborne']:.2f}", f"{c['best_turnover']:+.2f}",
+                     "–" if c["best_caught_turnover"] is None else f"{c['best_caught_turnover']:+.2f}",
+                     c["candidates_succeeded"],
+                     f"{best['duration_s']:.2f} s: airborne {best['airborne']:.2f}, turnover {best['turnover']:+.2f}, "
+                     f"{best['spilled']} spilled; {binding(best['executed_load'])}",
+                     f"{c['replay_succeeded']} / {len(replay)}; airborne {mean(replay, 'airborne'):.2f}, turnover "
+                     f"{mean(replay, 'turnover'):+.2f}, spilled {mean(replay, 'spilled'):.1f}",
+                     f"{c['faster_succeeded']} / {len(faster)}; airborne {mean(faster, 'airborne'):.2f}, turnover "
+                     f"{mean(faster, 'turnover'):+.2f}, spilled {mean(faster, 'spilled'):.1f}; "
+                     f"{binding(faster[0]['executed_load'])}"])
+    body = table(["content", "tosses tried", "best airborne share", "best turnover", "best turnover, nothing spilled",
+                  "tosses meeting the rule", "best toss (executed; the limit it uses most, 1 = at it)",
+                  "best toss on fresh contents: met the rule", f"ablation: the same, {d.get('faster', 1.5):g}x faster (past the limits)"],
+                 rows)
+    note = (f"A cross-entropy search ({d['generations']} generations of {d['population']}, {d['elites']} elites) over "
+            "joint-space tosses of the wok arm (joints 1, 2, 4 and 6, two smooth bumps each), each played at the "
+            f"shortest duration within every published Panda limit (`stirfry_tasks.limits`, {100 * (1 - d['margin']):.0f} % "
+            f"margin on the plan; the executed motion is checked), one toss per candidate, each on its own content "
+            f"draw, {d['particles']} particles. A toss meets WokFlip-v1's rule with airborne share ≥ 0.3, turnover ≤ -0.3 "
+            "and nothing spilled. The fresh contents were not used in the search.")
+    return section("WokFlip-v1: what the Panda's limits allow a toss", d["command"], d["commit"], body, note)
+
+
 def dataset_speed() -> str:
     d = load("dataset_speed")
     body = table(["stage", "frames/s", "ratio to bare simulation"],
@@ -490,7 +532,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [serve_policy(), serve(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
@@ -703,8 +745,22 @@ def task_table() -> str:
              "the last 2 cycles each peak within 0.08 of the target δ, nothing spilled", steps("StirFry-v1"), stir],
             ["`WokServe-v1`", "wok (left) lifts and pours, spatula (right) scrapes the bowl to the lip",
              "serve the portion onto a 24 cm plate", "≥ 95 % of the particles at rest on the plate, ≤ 2 % elsewhere",
-             steps("WokServe-v1"), serve_row]]
+             steps("WokServe-v1"), serve_row],
+            ["`WokFlip-v1`", "wok (left) alone; the spatula arm stowed", "toss the content: airborne, turned over, caught",
+             "≥ 3 tosses each ≥ 30 % airborne at once, turnover ≤ -0.3, and nothing spilled", steps("WokFlip-v1"),
+             flip_row()]]
     return table(["task", "arms", "goal", "success (at the episode's last step)", "control steps", "best so far"], rows) + "\n"
+
+
+def flip_row() -> str:
+    """WokFlip-v1's best so far: what a toss within the Panda's limits reached (benchmarks/flip_limits.py)."""
+    if not (RESULTS / "flip_limits.json").exists():
+        return "–"
+    d = load("flip_limits")["contents"]
+    met = sum(c["candidates_succeeded"] for c in d.values())
+    turnover = ", ".join(f"{k} {c['best_turnover']:+.2f}" for k, c in d.items())
+    return (f"within the Panda's limits {met} of {sum(c['candidates'] for c in d.values())} searched tosses met the "
+            f"rule; best turnover {turnover} (\"WokFlip-v1: what the Panda's limits allow a toss\")")
 
 
 def blade_line() -> str:

@@ -7,10 +7,11 @@ that lists them. `stirfry_tasks.spec` holds the constants every layer shares (ra
 from . import agents  # noqa: F401  registers the panda_wok / panda_spatula agents
 from .envs.stir_fry import StirFryEnv  # registers StirFry-v1
 from .envs.wok_scene import WokSceneEnv
+from .envs.wok_flip import WokFlipEnv  # registers WokFlip-v1
 from .envs.wok_serve import WokServeEnv  # registers WokServe-v1
 from .spec import CONTROL_FREQ, DEFAULT_TASK, SIM_FREQ
 
-TASKS: dict[str, type[WokSceneEnv]] = {cls.TASK_ID: cls for cls in (StirFryEnv, WokServeEnv)}
+TASKS: dict[str, type[WokSceneEnv]] = {cls.TASK_ID: cls for cls in (StirFryEnv, WokServeEnv, WokFlipEnv)}
 
 
 def task_class(name: str) -> type[WokSceneEnv]:
@@ -29,4 +30,4 @@ def episode_length(name: str) -> int:
     return gym.spec(name).max_episode_steps
 
 
-__all__ = ["episode_length", "StirFryEnv", "WokServeEnv", "WokSceneEnv", "TASKS", "DEFAULT_TASK", "task_class", "SIM_FREQ", "CONTROL_FREQ"]
+__all__ = ["episode_length", "StirFryEnv", "WokServeEnv", "WokFlipEnv", "WokSceneEnv", "TASKS", "DEFAULT_TASK", "task_class", "SIM_FREQ", "CONTROL_FREQ"]

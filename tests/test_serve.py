@@ -13,10 +13,10 @@ from stirfry_tasks.spec import CONTROL_FREQ, SPATULA
 
 
 def test_the_suite_lists_its_tasks_and_an_unknown_one_gets_one_error_that_names_them():
-    assert list(stirfry_tasks.TASKS) == ["StirFry-v1", "WokServe-v1"]
+    assert list(stirfry_tasks.TASKS) == ["StirFry-v1", "WokServe-v1", "WokFlip-v1"]
     assert gym.spec("WokServe-v1").max_episode_steps == SERVE_EPISODE_LENGTH
-    with pytest.raises(ValueError, match="unknown task 'WokFlip-v1'; the suite's tasks are StirFry-v1, WokServe-v1"):
-        stirfry_tasks.task_class("WokFlip-v1")
+    with pytest.raises(ValueError, match="unknown task 'Pour-v1'; the suite's tasks are StirFry-v1, WokServe-v1, WokFlip-v1"):
+        stirfry_tasks.task_class("Pour-v1")
     with pytest.raises(ValueError, match="the suite's tasks are"):
         TaskRollout(task="StirFry-v2").reset(seed=0)
 

@@ -54,6 +54,8 @@ class WokSceneEnv(BaseEnv):
     """The shared wok scene (module docstring); not a task by itself. See `StirFryEnv` and `WokServeEnv`."""
 
     TASK_ID = "WokScene"  # each task's registered id, for its error messages
+    ACTION_LAYOUT = "[wok arm | spatula arm]"  # what the action holds, for its error message
+    REST_QPOS = (LEFT_REST_QPOS, RIGHT_REST_QPOS)  # the arms' postures at reset
     SUPPORTED_ROBOTS = [("panda_wok", "panda_spatula")]
     SUPPORTED_REWARD_MODES = ("normalized_dense", "dense", "sparse", "none")
     agent: MultiAgent[Tuple[PandaWok, PandaSpatula]]
@@ -230,7 +232,7 @@ class WokSceneEnv(BaseEnv):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
-            for agent, qpos in ((self.left_agent, LEFT_REST_QPOS), (self.right_agent, RIGHT_REST_QPOS)):
+            for agent, qpos in zip((self.left_agent, self.right_agent), self.REST_QPOS):
                 noise = torch.randn((b, 7)) * self.robot_init_qpos_noise
                 agent.reset(torch.as_tensor(qpos, dtype=torch.float32) + noise)  # one by one: MultiAgent.reset bug
                 agent.robot.set_pose(agent.robot.initial_pose)
@@ -312,12 +314,12 @@ class WokSceneEnv(BaseEnv):
             action = torch.as_tensor(action, dtype=torch.float32, device=self.device)
             dim = self.single_action_space.shape[0]
             if action.shape[-1] != dim:
-                raise ValueError(f"StirFry-v1 ({self.control_mode_name}) takes {dim}-D actions "
-                                 f"[left | right], got shape {tuple(action.shape)}")
+                raise ValueError(f"{self.TASK_ID} ({self.control_mode_name}) takes {dim}-D actions "
+                                 f"{self.ACTION_LAYOUT}, got shape {tuple(action.shape)}")
             if not torch.isfinite(action).all():
                 raise ValueError("action contains NaN or inf")
-            action = self._bounded(action.reshape(-1, dim))
-            half = dim // 2
+            action = self._bounded(self._both_arms(action.reshape(-1, dim)))
+            half = action.shape[-1] // 2
             wok, spatula = action[:, :half], action[:, half:]  # [wok arm | spatula arm], poses or joints
             if self.control_mode_name in POSE_MODES:
                 wok, spatula = self._root_frame(wok, self.left_agent), self._root_frame(spatula, self.right_agent)
@@ -328,6 +330,10 @@ class WokSceneEnv(BaseEnv):
         out = super()._step_action(action)
         self._ik_failed = self._ik_failures()
         return out
+
+    def _both_arms(self, action: torch.Tensor) -> torch.Tensor:
+        """(B, 12 or 14) the two arms' action from the task's action (B, dim); a one-arm task fills in the other."""
+        return action
 
     def _root_frame(self, pose: torch.Tensor, agent) -> torch.Tensor:
         """(B, 6) world-frame tool poses -> the arm's root-frame pd_ee_pose action (numpy for one CPU env)."""

@@ -1,0 +1,247 @@
+"""WokFlip-v1: what a toss within the Panda's published limits can do to the content.
+
+A toss here is a joint-space motion of the wok arm from its rest posture and back: joints 1, 2, 4, 6 and 7
+each move by the sum of two smooth bumps (sin^2, centred at 30 % and 70 % of the toss, 60 % wide), so the toss can
+wind up, throw, flick and catch in any direction the arm moves. Its duration is the shortest at which the
+executed motion stays within every limit of `stirfry_tasks.limits` (joint velocity and torque, the tool's
+speed, acceleration, angular speed and angular acceleration), found by bisection on the planned path with a 5 %
+margin, and the executed motion is checked against them afterwards.
+
+Per content type, a cross-entropy search over the 10 bump amplitudes looks for the toss that flips the content
+best (score: the airborne peak, capped at 0.6, minus the turnover, minus 5 x the share spilled; a motion that
+passes through the rest position is two tosses by the task's rule, and its better one counts), one motion per
+candidate, in WokFlip-v1 with 200 particles, each candidate on its own content draw. Reported: the best
+airborne share and the best (lowest) turnover any candidate reached, the best-scoring toss and its limit
+loads, and that toss again on `--check-seeds` fresh contents; beside them, the fastest horizontal speed of the
+wok's rim centre per direction that the joint velocity limits alone allow from the rest posture (a linear
+programme), to show which limits bind. Ablation in the same run: the best toss played
+faster than the limits allow (`--faster`, duration / 1.5), to show whether the limits are what binds.
+
+  Usage: python benchmarks/flip_limits.py [--contents rice vegetables sauce --generations 10 --population 14
+         --workers 2 --out benchmarks/results/flip_limits.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_common import save_result  # noqa: E402
+
+OUT = Path(__file__).parent / "results" / "flip_limits.json"
+DT = 0.02
+JOINTS = (0, 1, 3, 5, 6)          # joints 1, 2, 4, 6 and 7 of the wok arm move (base swing, reach, height, wrist
+                                  # tilt, the wok's swing about the flange); 3 and 5 hold
+CENTRES, WIDTH = (0.3, 0.7), 0.6  # the bumps, as fractions of the toss's duration
+LEAD, SETTLE = 0.3, 1.0           # [s] still before the toss, and after it for the content to land
+MARGIN = 0.95                     # the planned path's worst limit use
+SCORE_AIRBORNE_CAP = 0.6
+
+
+def bumps(tau: np.ndarray) -> np.ndarray:
+    """(T, 2) the two bump profiles at toss phases `tau` in [0, 1]."""
+    out = np.zeros((len(tau), len(CENTRES)))
+    for k, c in enumerate(CENTRES):
+        u = (tau - (c - WIDTH / 2)) / WIDTH
+        inside = (u >= 0) & (u <= 1)
+        out[inside, k] = np.sin(np.pi * u[inside]) ** 2
+    return out
+
+
+def joint_path(amplitudes: np.ndarray, duration: float, rest: np.ndarray) -> np.ndarray:
+    """(T, 7) the wok arm's joint path of one toss (amplitudes (joints, 2) [rad] per moving joint and bump)."""
+    tau = np.arange(0, duration + DT / 2, DT) / duration
+    path = np.tile(rest, (len(tau), 1))
+    path[:, list(JOINTS)] += bumps(np.clip(tau, 0, 1)) @ amplitudes.T
+    return path
+
+
+class Planner:
+    """The arm's kinematics and dynamics off-line (the WokFlip-v1 wok arm's Pinocchio model)."""
+
+    def __init__(self, model, tool_link: int, base_position: np.ndarray, rest: np.ndarray, payload_kg: float):
+        self.model, self.tool_link, self.base, self.rest, self.payload = model, tool_link, base_position, rest, payload_kg
+
+    def tool_poses(self, path: np.ndarray) -> np.ndarray:
+        from scipy.spatial.transform import Rotation
+
+        out = []
+        for q in path:
+            self.model.compute_forward_kinematics(q)
+            pose = self.model.get_link_pose(self.tool_link)
+            rpy = Rotation.from_quat(pose.q, scalar_first=True).as_euler("xyz")
+            out.append(np.concatenate([pose.p + self.base, rpy]))
+        return np.array(out)
+
+    def load(self, path: np.ndarray):
+        from stirfry_tasks.limits import motion_load
+
+        return motion_load(path, self.tool_poses(path), DT, self.model, self.tool_link, self.payload)
+
+    def shortest(self, amplitudes: np.ndarray, low: float = 0.12, high: float = 3.0) -> float:
+        """The shortest duration [s] at which the toss's planned path stays within MARGIN of every limit."""
+        if self.load(joint_path(amplitudes, high, self.rest)).worst > MARGIN:
+            return high
+        for _ in range(12):
+            mid = (low + high) / 2
+            if self.load(joint_path(amplitudes, mid, self.rest)).worst <= MARGIN:
+                high = mid
+            else:
+                low = mid
+        return high
+
+
+def speed_bounds(planner: Planner, directions_deg=range(0, 360, 15)) -> dict:
+    """The fastest horizontal speed [m/s] of the wok's rim centre from the rest posture, per direction (degrees
+    from the world's +x), that the joint velocity limits allow with the wok's orientation free: a linear
+    programme over the joint velocities (max d . J_v qdot, |qdot_i| <= qdot_max_i)."""
+    from scipy.optimize import linprog
+
+    from stirfry_tasks.limits import JOINT_VELOCITY
+
+    planner.model.compute_full_jacobian(planner.rest)
+    linear = planner.model.get_link_jacobian(planner.tool_link, local=True)[:3]
+    out = {}
+    for deg in directions_deg:
+        d = np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg)), 0.0])
+        lateral = np.cross([0, 0, 1.0], d)
+        # the motion along d only: no sideways or vertical speed
+        res = linprog(-(d @ linear), A_eq=np.stack([lateral @ linear, linear[2]]), b_eq=[0, 0],
+                      bounds=list(zip(-JOINT_VELOCITY, JOINT_VELOCITY)))
+        out[int(deg)] = round(float(-res.fun), 3)
+    return out
+
+
+_WORKER = {}
+
+
+def _planner(content: str):
+    """This process's env of `content` and its planner, built once."""
+    from stirfry_tasks.rollout import TaskRollout
+
+    if content not in _WORKER:
+        rollout = TaskRollout(task="WokFlip-v1", content=content, camera_hz=None, control_mode="pd_joint_pos",
+                              max_episode_steps=1000)
+        rollout.reset(seed=0)
+        env = rollout.task
+        robot = env.left_agent.robot
+        names = [link.name for link in robot.get_links()]
+        payload = env.num_particles * env.content_params.mass
+        planner = Planner(robot.create_pinocchio_model(), names.index("wok_frame"),
+                          robot.pose.p[0].cpu().numpy().astype(np.float64),
+                          robot.get_qpos()[0].cpu().numpy().astype(np.float64), payload)
+        _WORKER[content] = (rollout, planner)
+    return _WORKER[content]
+
+
+def evaluate(job) -> dict:
+    """One toss of `amplitudes` at its shortest duration within the limits (or `speedup` x faster) on the
+    content drawn by `seed`: the task's toss measures and the executed motion's limit loads."""
+    content, amplitudes, seed, speedup = job
+    rollout, planner = _planner(content)
+    amplitudes = np.asarray(amplitudes).reshape(len(JOINTS), len(CENTRES))
+    duration = planner.shortest(amplitudes) / speedup
+    path = joint_path(amplitudes, duration, planner.rest)
+    hold = np.tile(planner.rest, (int(LEAD / DT), 1))
+    actions = np.concatenate([hold, path, np.tile(planner.rest, (int(SETTLE / DT), 1))])
+    rollout.reset(seed=seed)
+    env = rollout.task
+    qpos, poses = [], []
+    for a in actions:
+        _, info = rollout.step(a)
+        qpos.append(env.left_agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64))
+        poses.append(env.tool_poses()[0, :6].cpu().numpy().astype(np.float64))
+    outcome = env.toss_outcomes()[0].cpu().numpy()  # the task's tosses (a swing through rest makes two)
+    if not len(outcome):
+        outcome = np.array([[0.0, 1.0, 0.0]])
+    scores = [min(float(a), SCORE_AIRBORNE_CAP) - float(t) - 5 * float(s) / env.num_particles for a, t, s in outcome]
+    airborne, turnover, spilled = outcome[int(np.argmax(scores))]  # the candidate's best toss
+    executed = planner.load(np.array(qpos))
+    score = max(scores)
+    return dict(content=content, seed=seed, amplitudes=np.round(amplitudes, 4).tolist(), duration_s=round(duration, 3),
+                speedup=speedup, tosses=int(len(outcome)), airborne=round(float(airborne), 4),
+                turnover=round(float(turnover), 4), spilled=int(spilled), score=round(score, 4),
+                succeeded=bool(airborne >= 0.3 and turnover <= -0.3 and spilled == 0),
+                planned_load=round(planner.load(path).worst, 4), executed_load=executed.to_dict())
+
+
+def search(content: str, generations: int, population: int, elites: int, seed: int, pool, speedup: float = 1.0) -> dict:
+    """Cross-entropy search over the bump amplitudes (a diagonal Gaussian, its mean and spread refit to the elites
+    each generation), every candidate played `speedup` x faster than the limits allow (1: within them)."""
+    rng = np.random.default_rng(seed)
+    dim = len(JOINTS) * len(CENTRES)
+    mean, std = np.zeros(dim), np.full(dim, 0.5)
+    history, best = [], None
+    for g in range(generations):
+        samples = mean + std * rng.standard_normal((population, dim))
+        jobs = [(content, s, 1000 * seed + 100 * g + i, speedup) for i, s in enumerate(samples)]
+        results = list(pool.map(evaluate, jobs))
+        history += [dict(generation=g, **r) for r in results]
+        order = np.argsort([-r["score"] for r in results])
+        elite = samples[order[:elites]]
+        mean, std = elite.mean(0), np.maximum(elite.std(0), 0.05)
+        top = results[order[0]]
+        if best is None or top["score"] > best["score"]:
+            best = top
+        print(f"{content} gen {g}: best score {top['score']:+.3f} airborne {top['airborne']:.2f} "
+              f"turnover {top['turnover']:+.2f} spilled {top['spilled']} duration {top['duration_s']} s", flush=True)
+    return dict(best=best, history=history)
+
+
+def main() -> None:
+    from stirfry_tasks.provenance import commit_stamp
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--contents", nargs="+", default=["rice", "vegetables", "sauce"])
+    p.add_argument("--generations", type=int, default=10)
+    p.add_argument("--population", type=int, default=14)
+    p.add_argument("--elites", type=int, default=4)
+    p.add_argument("--check-seeds", type=int, default=5, help="fresh contents the best toss is replayed on")
+    p.add_argument("--faster", type=float, default=1.5, help="the ablation's speed-up beyond the limits")
+    p.add_argument("--search-speedup", type=float, default=1.0,
+                   help="search with every toss this much faster than the limits allow (ablation; 1: within them)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=Path, default=OUT)
+    args = p.parse_args()
+    commit = commit_stamp()
+    from stirfry_tasks.rollout import one_torch_thread
+
+    bounds = speed_bounds(_planner(args.contents[0])[1])
+    per_content = {}
+    with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn"), initializer=one_torch_thread) as pool:
+        for content in args.contents:
+            found = search(content, args.generations, args.population, args.elites, args.seed, pool,
+                           args.search_speedup)
+            best = found["best"]
+            checks = [(content, best["amplitudes"], 900_000 + s, args.search_speedup) for s in range(args.check_seeds)]
+            faster = [(content, best["amplitudes"], 900_000 + s, args.faster) for s in range(args.check_seeds)]
+            replay, ablation = list(pool.map(evaluate, checks)), list(pool.map(evaluate, faster))
+            history = found["history"]
+            per_content[content] = dict(
+                candidates=len(history),
+                best_airborne=max(h["airborne"] for h in history),
+                best_turnover=min(h["turnover"] for h in history),
+                best_caught_turnover=min((h["turnover"] for h in history if h["spilled"] == 0), default=None),
+                candidates_succeeded=sum(h["succeeded"] for h in history),
+                best=best, replay=replay, faster=ablation,
+                replay_succeeded=sum(r["succeeded"] for r in replay),
+                faster_succeeded=sum(r["succeeded"] for r in ablation),
+                history=[{k: h[k] for k in ("generation", "airborne", "turnover", "spilled", "score", "duration_s")}
+                         for h in history])
+    save_result(args.out, dict(
+        benchmark="flip_limits", commit=commit,
+        command="python benchmarks/flip_limits.py " + " ".join(sys.argv[1:]),
+        generations=args.generations, population=args.population, elites=args.elites, particles=200,
+        margin=MARGIN, faster=args.faster, search_speedup=args.search_speedup,
+        joint_velocity_speed_bound_m_s=bounds, contents=per_content))
+
+
+if __name__ == "__main__":
+    main()
