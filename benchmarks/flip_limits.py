@@ -17,6 +17,8 @@ wok's rim centre per direction that the joint velocity limits alone allow from t
 programme), to show which limits bind. Ablation in the same run: the best toss played
 faster than the limits allow (`--faster`, duration / 1.5), to show whether the limits are what binds.
 
+Figures beside the JSON: `*_search.png` (every toss tried) and `*_filmstrip.png` (each content's best toss, side
+camera); `--figures RESULTS` draws them again from a results file.
   Usage: python benchmarks/flip_limits.py [--contents rice vegetables sauce --generations 10 --population 14
          --workers 2 --out benchmarks/results/flip_limits.json]
 """
@@ -194,6 +196,64 @@ def search(content: str, generations: int, population: int, elites: int, seed: i
     return dict(best=best, history=history)
 
 
+FILMSTRIP_FRAMES = 8  # frames per toss, from its start to 0.6 s after it
+
+
+def figures(path: Path) -> None:
+    """From a results file: `<stem>_search.png` (every candidate's airborne share against its turnover, per content,
+    the rule's corner shaded, and the best score per generation) and `<stem>_filmstrip.png` (each content's best
+    toss from the side camera, one row per content, replayed on its search draw)."""
+    import json
+
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = json.loads(path.read_text())
+    contents = d["contents"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for content, c in contents.items():
+        h = c["history"]
+        axes[0].scatter([x["turnover"] for x in h], [x["airborne"] for x in h], s=12, alpha=0.6, label=content)
+        generations = sorted({x["generation"] for x in h})
+        axes[1].plot(generations, [max(x["score"] for x in h if x["generation"] == g) for g in generations],
+                     marker="o", label=content)
+    axes[0].axvspan(-1, -0.3, ymin=0.3 / 1.05, ymax=1, color="green", alpha=0.12, label="a toss that meets the rule")
+    axes[0].set(xlim=(-1, 1), ylim=(0, 1.05), xlabel="turnover (Spearman, before vs after)",
+                ylabel="peak airborne share", title="every toss tried")
+    axes[1].set(xlabel="generation", ylabel="best score in the generation", title="the search")
+    for ax in axes:
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path.with_name(path.stem + "_search.png"), dpi=110)
+    plt.close(fig)
+
+    from stirfry_tasks.rollout import TaskRollout
+
+    rows = []
+    for content, c in contents.items():
+        best = c["best"]
+        _, planner = _planner(content)
+        amplitudes = np.asarray(best["amplitudes"])
+        path_q = joint_path(amplitudes, best["duration_s"], planner.rest)
+        actions = np.concatenate([np.tile(planner.rest, (int(LEAD / DT), 1)), path_q,
+                                  np.tile(planner.rest, (int(SETTLE / DT), 1))])
+        frames = []
+        with TaskRollout(task="WokFlip-v1", content=content, camera_hz=None, control_mode="pd_joint_pos",
+                         max_episode_steps=len(actions) + 1, render_size=256) as rollout:
+            rollout.reset(seed=best["seed"])
+            for a in actions:
+                rollout.step(a)
+                frames.append(rollout.render())
+        start, stop = int(LEAD / DT), min(len(frames) - 1, int((LEAD + best["duration_s"] + 0.6) / DT))
+        picks = np.linspace(start, stop, FILMSTRIP_FRAMES).round().astype(int)
+        rows.append(np.concatenate([frames[i] for i in picks], axis=1))
+    cv2.imwrite(str(path.with_name(path.stem + "_filmstrip.png")), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
+
+
 def main() -> None:
     from stirfry_tasks.provenance import commit_stamp
 
@@ -209,7 +269,12 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--figures", type=Path, default=None, metavar="RESULTS",
+                   help="only draw the figures of an existing results file (no search)")
     args = p.parse_args()
+    if args.figures is not None:
+        figures(args.figures)
+        return
     commit = commit_stamp()
     from stirfry_tasks.rollout import one_torch_thread
 
@@ -241,6 +306,7 @@ def main() -> None:
         generations=args.generations, population=args.population, elites=args.elites, particles=200,
         margin=MARGIN, faster=args.faster, search_speedup=args.search_speedup,
         joint_velocity_speed_bound_m_s=bounds, contents=per_content))
+    figures(args.out)
 
 
 if __name__ == "__main__":

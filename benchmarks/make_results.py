@@ -430,9 +430,12 @@ def binding(load: dict) -> str:
 
 
 def flip_limits() -> str:
-    if not (RESULTS / "flip_limits.json").exists():
-        return ""
-    d = load("flip_limits")
+    return "\n".join(flip_limits_section(path.stem) for path in sorted(RESULTS.glob("flip_limits*.json")))
+
+
+def flip_limits_section(name: str) -> str:
+    d = load(name)
+    speedup = d.get("search_speedup", 1.0)
     rows = []
     for content, c in d["contents"].items():
         best, replay, faster = c["best"], c["replay"], c["faster"]
@@ -451,13 +454,21 @@ def flip_limits() -> str:
                   "tosses meeting the rule", "best toss (executed; the limit it uses most, 1 = at it)",
                   "best toss on fresh contents: met the rule", f"ablation: the same, {d.get('faster', 1.5):g}x faster (past the limits)"],
                  rows)
+    played = ("at the shortest duration within every published Panda limit" if speedup == 1 else
+              f"{speedup:g}x faster than the shortest duration within the Panda's limits (an ablation: velocities "
+              f"{speedup:g}x, accelerations {speedup ** 2:g}x what the limits allow)")
+    bounds = d.get("joint_velocity_speed_bound_m_s")
+    bound = (f" From the rest posture the joint velocity limits alone would let the wok's rim centre move "
+             f"{min(bounds.values()):.1f}-{max(bounds.values()):.1f} m/s horizontally (its orientation free; a linear "
+             "programme per direction), more than the tool's 1.7 m/s: the Cartesian limits bind first.") if bounds else ""
     note = (f"A cross-entropy search ({d['generations']} generations of {d['population']}, {d['elites']} elites) over "
-            "joint-space tosses of the wok arm (joints 1, 2, 4 and 6, two smooth bumps each), each played at the "
-            f"shortest duration within every published Panda limit (`stirfry_tasks.limits`, {100 * (1 - d['margin']):.0f} % "
-            f"margin on the plan; the executed motion is checked), one toss per candidate, each on its own content "
-            f"draw, {d['particles']} particles. A toss meets WokFlip-v1's rule with airborne share ≥ 0.3, turnover ≤ -0.3 "
-            "and nothing spilled. The fresh contents were not used in the search.")
-    return section("WokFlip-v1: what the Panda's limits allow a toss", d["command"], d["commit"], body, note)
+            "joint-space tosses of the wok arm (joints 1, 2, 4, 6 and 7, two smooth bumps each), each played "
+            f"{played} (`stirfry_tasks.limits`, {100 * (1 - d['margin']):.0f} % margin on the plan; the executed "
+            f"motion is checked), one toss per candidate, each on its own content draw, {d['particles']} particles. "
+            "A toss meets WokFlip-v1's rule with airborne share ≥ 0.3, turnover ≤ -0.3 and nothing spilled. The fresh "
+            "contents were not used in the search." + bound)
+    title = "WokFlip-v1: what the Panda's limits allow a toss" + ("" if speedup == 1 else f", played {speedup:g}x faster")
+    return section(title, d["command"], d["commit"], body, note)
 
 
 def dataset_speed() -> str:

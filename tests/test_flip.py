@@ -107,3 +107,34 @@ def test_the_arms_inverse_dynamics_at_rest_is_the_gravity_load_physx_computes():
         assert np.abs(loaded[2]).sum() > np.abs(tau[2]).sum()  # the content's weight adds to the load
     finally:
         env.close()
+
+
+def test_the_datasets_and_evaluations_refuse_wok_flip_with_one_error_that_says_why(capsys):
+    from stirfry_datasets.cli import main as data_main
+    from stirfry_eval.cli import main as eval_main
+    from stirfry_eval.lerobot_env import StirFryEnvConfig
+
+    for main, args in ((data_main, ["generate", "--task", "WokFlip-v1", "--root", "nowhere"]),
+                       (eval_main, ["--task", "WokFlip-v1", "--policy", "nowhere", "--dataset", "nowhere"])):
+        with pytest.raises(SystemExit) as exit_:
+            main(args)
+        assert exit_.value.code == 2
+        assert "has nothing for WokFlip-v1 yet: it is one arm" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="the stirfry LeRobot env has nothing for WokFlip-v1 yet"):
+        StirFryEnvConfig(task="WokFlip-v1")
+
+
+@pytest.mark.sim
+def test_wok_flip_passes_gymnasium_env_checker():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    env = gym.make("WokFlip-v1", obs_mode="state", render_backend="cpu", num_particles=30)
+    try:
+        check_env(CPUGymWrapper(env), skip_render_check=True, skip_close_check=True)
+        _, info = env.reset(seed=1)
+        assert float(info["airborne_share"][0]) == 0.0 and int(info["tosses"][0]) == 0
+        assert not bool(info["success"][0]) and not bool(info["fail"][0])
+    finally:
+        env.close()

@@ -105,8 +105,11 @@ def task_arg(value: str) -> str:
     """A task of the suite (stirfry_tasks.TASKS, read without loading the simulator's scenes)."""
     from stirfry_tasks import task_class
 
+    from .record import require_dataset_task
+
     try:
         task_class(value)
+        require_dataset_task(value, "stirfry-data")
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return value

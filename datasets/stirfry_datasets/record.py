@@ -133,6 +133,16 @@ def execute_all(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles
 
 
 LANGUAGE_TASKS = {"StirFry-v1": "stir-fry {content}", "WokServe-v1": "serve the {content} onto the plate"}
+DATASET_TASKS = tuple(LANGUAGE_TASKS)  # the tasks whose bimanual episodes the datasets hold
+
+
+def require_dataset_task(task: str, what: str) -> None:
+    """One clear error for a task of the suite that `what` (a CLI) has nothing for yet: WokFlip-v1 is one arm,
+    with no demonstrator or policy (docs/design.md, "WokFlip-v1")."""
+    if task not in DATASET_TASKS:
+        raise ValueError(f"{what} has nothing for {task} yet: it is one arm, with no demonstrator, dataset or policy "
+                         f"(docs/design.md, \"WokFlip-v1\"; run it with gym.make({task!r})); it handles "
+                         f"{' and '.join(DATASET_TASKS)}")
 
 
 def task_string(content: str, task: str = DEFAULT_TASK) -> str:

@@ -117,13 +117,14 @@ def main(argv: list[str] | None = None) -> int:
 
 def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
     """The run `main` guards: checks its arguments, then evaluates StirFry-v1 here or WokServe-v1 (serve.evaluate_serve)."""
-    from stirfry_datasets.record import require_dataset, require_task
+    from stirfry_datasets.record import require_dataset, require_dataset_task, require_task
     from stirfry_tasks import episode_length, task_class
 
     from .serve import SERVE_METHODS, TASK as SERVE_TASK, evaluate_serve
 
     try:
         task_class(args.task)
+        require_dataset_task(args.task, "stirfry-eval")
     except ValueError as exc:
         p.error(f"--task: {exc}")
     task_methods = SERVE_METHODS if args.task == SERVE_TASK else METHODS

@@ -104,7 +104,10 @@ class StirFryEnvConfig(EnvConfig):
     def __post_init__(self):
         import stirfry_tasks
 
+        from stirfry_datasets.record import require_dataset_task
+
         length = stirfry_tasks.episode_length(self.task)  # an unknown task: one error that lists the suite's tasks
+        require_dataset_task(self.task, "the stirfry LeRobot env")
         if self.episode_length is None:
             self.episode_length = length
         self.features = {
