@@ -1,13 +1,18 @@
 """WokFlip-v1: what a toss within the Panda's published limits can do to the content.
 
-A toss here is a joint-space motion of the wok arm from its rest posture and back: joints 1, 2, 4, 6 and 7
-each move by the sum of two smooth bumps (sin^2, centred at 30 % and 70 % of the toss, 60 % wide), so the toss can
-wind up, throw, flick and catch in any direction the arm moves. Its duration is the shortest at which the
+A toss is a motion of the wok arm from its rest posture and back, in one of two families (`--family`), each
+channel the sum of two smooth bumps (sin^2, centred at 30 % and 70 % of the toss, 60 % wide), so that a toss can
+wind up, throw, flick and catch:
+  joint      joints 1, 2, 4, 6 and 7 each move by their two bumps (10 amplitudes): any direction the arm moves
+             fastest in, the wok's orientation free;
+  cartesian  the wok's rim centre travels along a horizontal direction and up and down, and the wok tilts its far
+             edge up about the axis across that direction (the direction and 6 amplitudes), through the arm's IK:
+             the cook's jab, bounce and flick. Its duration is the shortest at which the
 executed motion stays within every limit of `stirfry_tasks.limits` (joint velocity and torque, the tool's
 speed, acceleration, angular speed and angular acceleration), found by bisection on the planned path with a 5 %
 margin, and the executed motion is checked against them afterwards.
 
-Per content type, a cross-entropy search over the 10 bump amplitudes looks for the toss that flips the content
+Per content type, a cross-entropy search over the family's parameters looks for the toss that flips the content
 best (score: the airborne peak, capped at 0.6, minus the turnover, minus 5 x the share spilled; a motion that
 passes through the rest position is two tosses by the task's rule, and its better one counts), one motion per
 candidate, in WokFlip-v1 with 200 particles, each candidate on its own content draw. Reported: the best
@@ -64,6 +69,28 @@ def joint_path(amplitudes: np.ndarray, duration: float, rest: np.ndarray) -> np.
     return path
 
 
+# The Cartesian family: the wok's rim centre along a horizontal direction (forward-back), its height, and its
+# tilt about the horizontal axis across that direction (the far edge up), each the sum of the same two bumps,
+# and the direction itself. Parameters (7): direction [rad from +x]; along, height [m] x 2 bumps; tilt [rad] x 2.
+CARTESIAN_SCALE = np.array([1.0, 0.05, 0.05, 0.04, 0.04, 0.3, 0.3])  # what one unit of the search's Gaussian is
+
+
+def cartesian_poses(params: np.ndarray, duration: float, rest_pose: np.ndarray) -> np.ndarray:
+    """(T, 6) world wok poses of one Cartesian toss (`params`: the search's unit-scaled 7-vector)."""
+    from scipy.spatial.transform import Rotation
+
+    heading, a1, a2, h1, h2, t1, t2 = np.asarray(params) * CARTESIAN_SCALE
+    tau = np.arange(0, duration + DT / 2, DT) / duration
+    b = bumps(np.clip(tau, 0, 1))
+    along, height, tilt = b @ [a1, a2], b @ [h1, h2], b @ [t1, t2]
+    d = np.array([np.cos(heading), np.sin(heading), 0.0])
+    across = np.cross([0.0, 0.0, 1.0], d)
+    poses = np.tile(rest_pose, (len(tau), 1))
+    poses[:, :3] += along[:, None] * d + height[:, None] * [0.0, 0.0, 1.0]
+    poses[:, 3:] = (Rotation.from_rotvec(-tilt[:, None] * across) * Rotation.from_euler("xyz", rest_pose[3:])).as_euler("xyz")
+    return poses
+
+
 class Planner:
     """The arm's kinematics and dynamics off-line (the WokFlip-v1 wok arm's Pinocchio model)."""
 
@@ -81,18 +108,42 @@ class Planner:
             out.append(np.concatenate([pose.p + self.base, rpy]))
         return np.array(out)
 
+    def joints_of(self, poses: np.ndarray) -> np.ndarray | None:
+        """(T, 7) the joint path that puts the wok at the world poses (T, 6), each step's IK warm-started at the
+        last; None where the IK fails (out of reach)."""
+        import sapien
+        from scipy.spatial.transform import Rotation
+
+        q, out = self.rest.copy(), []
+        for pose in poses:
+            target = sapien.Pose(pose[:3] - self.base, Rotation.from_euler("xyz", pose[3:]).as_quat(scalar_first=True))
+            q, ok, _ = self.model.compute_inverse_kinematics(self.tool_link, target, initial_qpos=q, max_iterations=200)
+            if not ok:
+                return None
+            out.append(q.copy())
+        return np.array(out)
+
+    def path(self, family: str, params: np.ndarray, duration: float) -> np.ndarray | None:
+        """(T, 7) the joint path of a toss of `family` ("joint" or "cartesian") lasting `duration`."""
+        if family == "joint":
+            return joint_path(np.asarray(params).reshape(len(JOINTS), len(CENTRES)), duration, self.rest)
+        return self.joints_of(cartesian_poses(params, duration, self.tool_poses(self.rest[None])[0]))
+
     def load(self, path: np.ndarray):
         from stirfry_tasks.limits import motion_load
 
         return motion_load(path, self.tool_poses(path), DT, self.model, self.tool_link, self.payload)
 
-    def shortest(self, amplitudes: np.ndarray, low: float = 0.12, high: float = 3.0) -> float:
-        """The shortest duration [s] at which the toss's planned path stays within MARGIN of every limit."""
-        if self.load(joint_path(amplitudes, high, self.rest)).worst > MARGIN:
-            return high
+    def shortest(self, family: str, params: np.ndarray, low: float = 0.12, high: float = 3.0) -> float | None:
+        """The shortest duration [s] at which the toss's planned path stays within MARGIN of every limit (None:
+        out of reach, or over the limits even at `high`)."""
+        within = lambda duration: (path := self.path(family, params, duration)) is not None \
+            and self.load(path).worst <= MARGIN  # noqa: E731
+        if not within(high):
+            return None
         for _ in range(12):
             mid = (low + high) / 2
-            if self.load(joint_path(amplitudes, mid, self.rest)).worst <= MARGIN:
+            if within(mid):
                 high = mid
             else:
                 low = mid
@@ -143,13 +194,18 @@ def _planner(content: str):
 
 
 def evaluate(job) -> dict:
-    """One toss of `amplitudes` at its shortest duration within the limits (or `speedup` x faster) on the
+    """One toss of `family` with `params` at its shortest duration within the limits (or `speedup` x faster) on the
     content drawn by `seed`: the task's toss measures and the executed motion's limit loads."""
-    content, amplitudes, seed, speedup = job
+    content, family, params, seed, speedup = job
     rollout, planner = _planner(content)
-    amplitudes = np.asarray(amplitudes).reshape(len(JOINTS), len(CENTRES))
-    duration = planner.shortest(amplitudes) / speedup
-    path = joint_path(amplitudes, duration, planner.rest)
+    params = np.asarray(params, dtype=np.float64)
+    shortest = planner.shortest(family, params)
+    if shortest is None:  # out of reach or over the limits: the search's worst score
+        return dict(content=content, seed=seed, family=family, params=np.round(params, 4).tolist(), duration_s=None,
+                    speedup=speedup, tosses=0, airborne=0.0, turnover=1.0, spilled=0, score=-2.0, succeeded=False,
+                    planned_load=None, executed_load=None)
+    duration = shortest / speedup
+    path = planner.path(family, params, duration)
     hold = np.tile(planner.rest, (int(LEAD / DT), 1))
     actions = np.concatenate([hold, path, np.tile(planner.rest, (int(SETTLE / DT), 1))])
     rollout.reset(seed=seed)
@@ -166,23 +222,24 @@ def evaluate(job) -> dict:
     airborne, turnover, spilled = outcome[int(np.argmax(scores))]  # the candidate's best toss
     executed = planner.load(np.array(qpos))
     score = max(scores)
-    return dict(content=content, seed=seed, amplitudes=np.round(amplitudes, 4).tolist(), duration_s=round(duration, 3),
+    return dict(content=content, seed=seed, family=family, params=np.round(params, 4).tolist(), duration_s=round(duration, 3),
                 speedup=speedup, tosses=int(len(outcome)), airborne=round(float(airborne), 4),
                 turnover=round(float(turnover), 4), spilled=int(spilled), score=round(score, 4),
                 succeeded=bool(airborne >= 0.3 and turnover <= -0.3 and spilled == 0),
                 planned_load=round(planner.load(path).worst, 4), executed_load=executed.to_dict())
 
 
-def search(content: str, generations: int, population: int, elites: int, seed: int, pool, speedup: float = 1.0) -> dict:
-    """Cross-entropy search over the bump amplitudes (a diagonal Gaussian, its mean and spread refit to the elites
+def search(content: str, family: str, generations: int, population: int, elites: int, seed: int, pool,
+           speedup: float = 1.0) -> dict:
+    """Cross-entropy search over the family's parameters (a diagonal Gaussian, its mean and spread refit to the elites
     each generation), every candidate played `speedup` x faster than the limits allow (1: within them)."""
     rng = np.random.default_rng(seed)
-    dim = len(JOINTS) * len(CENTRES)
-    mean, std = np.zeros(dim), np.full(dim, 0.5)
+    dim = len(JOINTS) * len(CENTRES) if family == "joint" else len(CARTESIAN_SCALE)
+    mean, std = np.zeros(dim), np.full(dim, 0.5 if family == "joint" else 1.0)
     history, best = [], None
     for g in range(generations):
         samples = mean + std * rng.standard_normal((population, dim))
-        jobs = [(content, s, 1000 * seed + 100 * g + i, speedup) for i, s in enumerate(samples)]
+        jobs = [(content, family, s, 1000 * seed + 100 * g + i, speedup) for i, s in enumerate(samples)]
         results = list(pool.map(evaluate, jobs))
         history += [dict(generation=g, **r) for r in results]
         order = np.argsort([-r["score"] for r in results])
@@ -237,8 +294,8 @@ def figures(path: Path) -> None:
     for content, c in contents.items():
         best = c["best"]
         _, planner = _planner(content)
-        amplitudes = np.asarray(best["amplitudes"])
-        path_q = joint_path(amplitudes, best["duration_s"], planner.rest)
+        path_q = planner.path(best.get("family", "joint"), np.asarray(best.get("params", best.get("amplitudes"))).ravel(),
+                              best["duration_s"])
         actions = np.concatenate([np.tile(planner.rest, (int(LEAD / DT), 1)), path_q,
                                   np.tile(planner.rest, (int(SETTLE / DT), 1))])
         frames = []
@@ -266,6 +323,9 @@ def main() -> None:
     p.add_argument("--faster", type=float, default=1.5, help="the ablation's speed-up beyond the limits")
     p.add_argument("--search-speedup", type=float, default=1.0,
                    help="search with every toss this much faster than the limits allow (ablation; 1: within them)")
+    p.add_argument("--family", choices=("joint", "cartesian"), default="joint",
+                   help="joint: bumps on joints 1, 2, 4, 6, 7; cartesian: bumps on the wok's travel along a direction "
+                        "(searched), its height and its tilt, through the arm's IK")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=OUT)
@@ -282,11 +342,11 @@ def main() -> None:
     per_content = {}
     with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn"), initializer=one_torch_thread) as pool:
         for content in args.contents:
-            found = search(content, args.generations, args.population, args.elites, args.seed, pool,
+            found = search(content, args.family, args.generations, args.population, args.elites, args.seed, pool,
                            args.search_speedup)
             best = found["best"]
-            checks = [(content, best["amplitudes"], 900_000 + s, args.search_speedup) for s in range(args.check_seeds)]
-            faster = [(content, best["amplitudes"], 900_000 + s, args.faster) for s in range(args.check_seeds)]
+            checks = [(content, args.family, best["params"], 900_000 + s, args.search_speedup) for s in range(args.check_seeds)]
+            faster = [(content, args.family, best["params"], 900_000 + s, args.faster) for s in range(args.check_seeds)]
             replay, ablation = list(pool.map(evaluate, checks)), list(pool.map(evaluate, faster))
             history = found["history"]
             per_content[content] = dict(
@@ -303,7 +363,7 @@ def main() -> None:
     save_result(args.out, dict(
         benchmark="flip_limits", commit=commit,
         command="python benchmarks/flip_limits.py " + " ".join(sys.argv[1:]),
-        generations=args.generations, population=args.population, elites=args.elites, particles=200,
+        family=args.family, generations=args.generations, population=args.population, elites=args.elites, particles=200,
         margin=MARGIN, faster=args.faster, search_speedup=args.search_speedup,
         joint_velocity_speed_bound_m_s=bounds, contents=per_content))
     figures(args.out)
