@@ -7,13 +7,18 @@ wind up, throw, flick and catch:
              fastest in, the wok's orientation free;
   cartesian  the wok's rim centre travels along a horizontal direction and up and down, and the wok tilts its far
              edge up about the axis across that direction (the direction and 6 amplitudes), through the arm's IK:
-             the cook's jab, bounce and flick. Its duration is the shortest at which the
+             the cook's jab, bounce and flick;
+  bangbang   the same three channels, each a there-and-back excursion at constant acceleration (what reaches an
+             excursion fastest under an acceleration limit, and sustains the wok's fall faster than gravity for
+             longest), shifted in time against each other (the direction, 3 excursions, 2 shifts). Its duration is the shortest at which the
 executed motion stays within every limit of `stirfry_tasks.limits` (joint velocity and torque, the tool's
 speed, acceleration, angular speed and angular acceleration), found by bisection on the planned path with a 5 %
-margin, and the executed motion is checked against them afterwards.
+margin; the executed motion is checked against them, and a toss over any limit in the simulator (the PD drive
+overshoots a sharp plan) is played again slower, twice at most; one still over them scores worst.
 
 Per content type, a cross-entropy search over the family's parameters looks for the toss that flips the content
-best (score: the airborne peak, capped at 0.6, minus the turnover, minus 5 x the share spilled; a motion that
+best (`--objective flip`, the score: the airborne peak, capped at 0.6, minus the turnover, minus 5 x the share
+spilled; `--objective airborne`: the airborne peak alone, less the spill, a search for the lift a flip needs; a motion that
 passes through the rest position is two tosses by the task's rule, and its better one counts), one motion per
 candidate, in WokFlip-v1 with 200 particles, each candidate on its own content draw. Reported: the best
 airborne share and the best (lowest) turnover any candidate reached, the best-scoring toss and its limit
@@ -75,14 +80,43 @@ def joint_path(amplitudes: np.ndarray, duration: float, rest: np.ndarray) -> np.
 CARTESIAN_SCALE = np.array([1.0, 0.05, 0.05, 0.04, 0.04, 0.3, 0.3])  # what one unit of the search's Gaussian is
 
 
-def cartesian_poses(params: np.ndarray, duration: float, rest_pose: np.ndarray) -> np.ndarray:
-    """(T, 6) world wok poses of one Cartesian toss (`params`: the search's unit-scaled 7-vector)."""
+# The bang-bang family: the same three channels, each a there-and-back excursion at constant acceleration (+A for
+# a quarter of its time, -A for half, +A for the last quarter: the motion that reaches an excursion fastest under
+# an acceleration limit, and the one that sustains the wok's fall faster than gravity for longest), each over the
+# whole toss but shifted in time. Parameters (6): direction [rad]; along, height [m], tilt [rad] excursions; the
+# along and tilt channels' starts relative to the height channel's, in toss durations.
+BANGBANG_SCALE = np.array([1.0, 0.06, 0.06, 0.3, 0.25, 0.25])
+SUBSTEPS = 100  # the profiles are integrated this finely within a control step
+
+
+def bang_bang(excursion: float, start: float, t: np.ndarray) -> np.ndarray:
+    """The position (T,) at times `t` (in units of the channel's duration, from `start`) of a there-and-back
+    excursion of peak `excursion` at constant acceleration, still outside [start, start + 1]."""
+    u = np.clip(t - start, 0.0, 1.0)
+    # acceleration +16X, -16X, +16X over quarters [0, .25), [.25, .75), [.75, 1]: peak X at u = 0.5, back at u = 1
+    first = 8 * excursion * u ** 2
+    middle = excursion * (1 - 8 * (u - 0.5) ** 2)
+    last = 8 * excursion * (1 - u) ** 2
+    return np.where(u < 0.25, first, np.where(u < 0.75, middle, last))
+
+
+def cartesian_poses(params: np.ndarray, duration: float, rest_pose: np.ndarray, family: str = "cartesian") -> np.ndarray:
+    """(T, 6) world wok poses of one Cartesian or bang-bang toss (`params`: the search's unit-scaled vector)."""
     from scipy.spatial.transform import Rotation
 
-    heading, a1, a2, h1, h2, t1, t2 = np.asarray(params) * CARTESIAN_SCALE
-    tau = np.arange(0, duration + DT / 2, DT) / duration
-    b = bumps(np.clip(tau, 0, 1))
-    along, height, tilt = b @ [a1, a2], b @ [h1, h2], b @ [t1, t2]
+    if family == "cartesian":
+        heading, a1, a2, h1, h2, t1, t2 = np.asarray(params) * CARTESIAN_SCALE
+        tau = np.arange(0, duration + DT / 2, DT) / duration
+        b = bumps(np.clip(tau, 0, 1))
+        along, height, tilt = b @ [a1, a2], b @ [h1, h2], b @ [t1, t2]
+    else:
+        heading, x_along, x_height, x_tilt, s_along, s_tilt = np.asarray(params) * BANGBANG_SCALE
+        s_along, s_tilt = np.clip([s_along, s_tilt], -0.5, 0.5)
+        first = min(0.0, s_along, s_tilt)
+        span = 1.0 + max(0.0, s_along, s_tilt) - first
+        tau = first + np.arange(0, span * duration + DT / 2, DT) / duration
+        along, height, tilt = (bang_bang(x_along, s_along, tau), bang_bang(x_height, 0.0, tau),
+                               bang_bang(x_tilt, s_tilt, tau))
     d = np.array([np.cos(heading), np.sin(heading), 0.0])
     across = np.cross([0.0, 0.0, 1.0], d)
     poses = np.tile(rest_pose, (len(tau), 1))
@@ -127,7 +161,7 @@ class Planner:
         """(T, 7) the joint path of a toss of `family` ("joint" or "cartesian") lasting `duration`."""
         if family == "joint":
             return joint_path(np.asarray(params).reshape(len(JOINTS), len(CENTRES)), duration, self.rest)
-        return self.joints_of(cartesian_poses(params, duration, self.tool_poses(self.rest[None])[0]))
+        return self.joints_of(cartesian_poses(params, duration, self.tool_poses(self.rest[None])[0], family))
 
     def load(self, path: np.ndarray):
         from stirfry_tasks.limits import motion_load
@@ -196,7 +230,7 @@ def _planner(content: str):
 def evaluate(job) -> dict:
     """One toss of `family` with `params` at its shortest duration within the limits (or `speedup` x faster) on the
     content drawn by `seed`: the task's toss measures and the executed motion's limit loads."""
-    content, family, params, seed, speedup = job
+    content, family, params, seed, speedup, objective = job
     rollout, planner = _planner(content)
     params = np.asarray(params, dtype=np.float64)
     shortest = planner.shortest(family, params)
@@ -205,24 +239,28 @@ def evaluate(job) -> dict:
                     speedup=speedup, tosses=0, airborne=0.0, turnover=1.0, spilled=0, score=-2.0, succeeded=False,
                     planned_load=None, executed_load=None)
     duration = shortest / speedup
-    path = planner.path(family, params, duration)
-    hold = np.tile(planner.rest, (int(LEAD / DT), 1))
-    actions = np.concatenate([hold, path, np.tile(planner.rest, (int(SETTLE / DT), 1))])
-    rollout.reset(seed=seed)
-    env = rollout.task
-    qpos, poses = [], []
-    for a in actions:
-        _, info = rollout.step(a)
-        qpos.append(env.left_agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64))
-        poses.append(env.tool_poses()[0, :6].cpu().numpy().astype(np.float64))
+    for _ in range(3):  # within the limits: slowed until the executed motion is too (the PD overshoots a sharp plan)
+        path = planner.path(family, params, duration)
+        actions = np.concatenate([np.tile(planner.rest, (int(LEAD / DT), 1)), path,
+                                  np.tile(planner.rest, (int(SETTLE / DT), 1))])
+        rollout.reset(seed=seed)
+        env = rollout.task
+        qpos = []
+        for a in actions:
+            rollout.step(a)
+            qpos.append(env.left_agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64))
+        executed = planner.load(np.array(qpos))
+        if speedup != 1.0 or executed.worst <= 1.0:
+            break
+        duration *= 1.02 * np.sqrt(executed.worst)  # accelerations scale with 1 / duration^2
     outcome = env.toss_outcomes()[0].cpu().numpy()  # the task's tosses (a swing through rest makes two)
     if not len(outcome):
         outcome = np.array([[0.0, 1.0, 0.0]])
-    scores = [min(float(a), SCORE_AIRBORNE_CAP) - float(t) - 5 * float(s) / env.num_particles for a, t, s in outcome]
+    scores = [(min(float(a), SCORE_AIRBORNE_CAP) - float(t) if objective == "flip" else float(a))
+              - 5 * float(s) / env.num_particles for a, t, s in outcome]
     airborne, turnover, spilled = outcome[int(np.argmax(scores))]  # the candidate's best toss
-    executed = planner.load(np.array(qpos))
-    score = max(scores)
-    return dict(content=content, seed=seed, family=family, params=np.round(params, 4).tolist(), duration_s=round(duration, 3),
+    score = max(scores) if speedup != 1.0 or executed.within else -2.0  # still over the limits: the worst score
+    return dict(content=content, seed=seed, family=family, params=np.round(params, 4).tolist(), duration_s=round(float(duration), 3),
                 speedup=speedup, tosses=int(len(outcome)), airborne=round(float(airborne), 4),
                 turnover=round(float(turnover), 4), spilled=int(spilled), score=round(score, 4),
                 succeeded=bool(airborne >= 0.3 and turnover <= -0.3 and spilled == 0),
@@ -230,16 +268,16 @@ def evaluate(job) -> dict:
 
 
 def search(content: str, family: str, generations: int, population: int, elites: int, seed: int, pool,
-           speedup: float = 1.0) -> dict:
+           speedup: float = 1.0, objective: str = "flip") -> dict:
     """Cross-entropy search over the family's parameters (a diagonal Gaussian, its mean and spread refit to the elites
     each generation), every candidate played `speedup` x faster than the limits allow (1: within them)."""
     rng = np.random.default_rng(seed)
-    dim = len(JOINTS) * len(CENTRES) if family == "joint" else len(CARTESIAN_SCALE)
+    dim = {"joint": len(JOINTS) * len(CENTRES), "cartesian": len(CARTESIAN_SCALE), "bangbang": len(BANGBANG_SCALE)}[family]
     mean, std = np.zeros(dim), np.full(dim, 0.5 if family == "joint" else 1.0)
     history, best = [], None
     for g in range(generations):
         samples = mean + std * rng.standard_normal((population, dim))
-        jobs = [(content, family, s, 1000 * seed + 100 * g + i, speedup) for i, s in enumerate(samples)]
+        jobs = [(content, family, s, 1000 * seed + 100 * g + i, speedup, objective) for i, s in enumerate(samples)]
         results = list(pool.map(evaluate, jobs))
         history += [dict(generation=g, **r) for r in results]
         order = np.argsort([-r["score"] for r in results])
@@ -323,9 +361,13 @@ def main() -> None:
     p.add_argument("--faster", type=float, default=1.5, help="the ablation's speed-up beyond the limits")
     p.add_argument("--search-speedup", type=float, default=1.0,
                    help="search with every toss this much faster than the limits allow (ablation; 1: within them)")
-    p.add_argument("--family", choices=("joint", "cartesian"), default="joint",
+    p.add_argument("--family", choices=("joint", "cartesian", "bangbang"), default="joint",
                    help="joint: bumps on joints 1, 2, 4, 6, 7; cartesian: bumps on the wok's travel along a direction "
-                        "(searched), its height and its tilt, through the arm's IK")
+                        "(searched), its height and its tilt, through the arm's IK; bangbang: the same channels at "
+                        "constant acceleration, shifted in time")
+    p.add_argument("--objective", choices=("flip", "airborne"), default="flip",
+                   help="what the search maximises: flip (the score above) or airborne (the airborne peak alone, "
+                        "less 5 x the share spilled: how much of the pile any toss gets off the wok at once)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=OUT)
@@ -343,10 +385,12 @@ def main() -> None:
     with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn"), initializer=one_torch_thread) as pool:
         for content in args.contents:
             found = search(content, args.family, args.generations, args.population, args.elites, args.seed, pool,
-                           args.search_speedup)
+                           args.search_speedup, args.objective)
             best = found["best"]
-            checks = [(content, args.family, best["params"], 900_000 + s, args.search_speedup) for s in range(args.check_seeds)]
-            faster = [(content, args.family, best["params"], 900_000 + s, args.faster) for s in range(args.check_seeds)]
+            checks = [(content, args.family, best["params"], 900_000 + s, args.search_speedup, args.objective)
+                      for s in range(args.check_seeds)]
+            faster = [(content, args.family, best["params"], 900_000 + s, args.faster, args.objective)
+                      for s in range(args.check_seeds)]
             replay, ablation = list(pool.map(evaluate, checks)), list(pool.map(evaluate, faster))
             history = found["history"]
             per_content[content] = dict(
@@ -363,7 +407,7 @@ def main() -> None:
     save_result(args.out, dict(
         benchmark="flip_limits", commit=commit,
         command="python benchmarks/flip_limits.py " + " ".join(sys.argv[1:]),
-        family=args.family, generations=args.generations, population=args.population, elites=args.elites, particles=200,
+        family=args.family, objective=args.objective, generations=args.generations, population=args.population, elites=args.elites, particles=200,
         margin=MARGIN, faster=args.faster, search_speedup=args.search_speedup,
         joint_velocity_speed_bound_m_s=bounds, contents=per_content))
     figures(args.out)

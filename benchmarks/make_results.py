@@ -461,13 +461,22 @@ def flip_limits_section(name: str) -> str:
     bound = (f" From the rest posture the joint velocity limits alone would let the wok's rim centre move "
              f"{min(bounds.values()):.1f}-{max(bounds.values()):.1f} m/s horizontally (its orientation free; a linear "
              "programme per direction), more than the tool's 1.7 m/s: the Cartesian limits bind first.") if bounds else ""
-    note = (f"A cross-entropy search ({d['generations']} generations of {d['population']}, {d['elites']} elites) over "
-            "joint-space tosses of the wok arm (joints 1, 2, 4, 6 and 7, two smooth bumps each), each played "
+    family = d.get("family", "joint")
+    tosses = ("joint-space tosses of the wok arm (joints 1, 2, 4, 6 and 7, two smooth bumps each)" if family == "joint"
+              else "Cartesian tosses (the wok's travel along a searched horizontal direction, its height and its tilt "
+                   "across that direction, two smooth bumps each, through the arm's IK)")
+    aim = ("the airborne peak less 5 x the share spilled" if objective == "airborne" else
+           "the airborne peak capped at 0.6, minus the turnover, minus 5 x the share spilled")
+    note = (f"A cross-entropy search ({d['generations']} generations of {d['population']}, {d['elites']} elites; it "
+            f"maximises {aim}) over {tosses}, each played "
             f"{played} (`stirfry_tasks.limits`, {100 * (1 - d['margin']):.0f} % margin on the plan; the executed "
             f"motion is checked), one toss per candidate, each on its own content draw, {d['particles']} particles. "
             "A toss meets WokFlip-v1's rule with airborne share ≥ 0.3, turnover ≤ -0.3 and nothing spilled. The fresh "
             "contents were not used in the search." + bound)
-    title = "WokFlip-v1: what the Panda's limits allow a toss" + ("" if speedup == 1 else f", played {speedup:g}x faster")
+    objective = d.get("objective", "flip")
+    title = ("WokFlip-v1: what the Panda's limits allow a toss, " + ("joint-space" if family == "joint" else "Cartesian")
+             + " tosses" + (", searched for the airborne share alone" if objective == "airborne" else "")
+             + ("" if speedup == 1 else f", played {speedup:g}x faster"))
     return section(title, d["command"], d["commit"], body, note)
 
 
@@ -764,14 +773,17 @@ def task_table() -> str:
 
 
 def flip_row() -> str:
-    """WokFlip-v1's best so far: what a toss within the Panda's limits reached (benchmarks/flip_limits.py)."""
-    if not (RESULTS / "flip_limits.json").exists():
+    """WokFlip-v1's best so far: what the tosses searched within the Panda's limits reached (benchmarks/flip_limits.py)."""
+    files = [load(p.stem) for p in sorted(RESULTS.glob("flip_limits*.json"))]
+    files = [f["contents"] for f in files if f.get("search_speedup", 1.0) == 1.0]
+    if not files:
         return "–"
-    d = load("flip_limits")["contents"]
-    met = sum(c["candidates_succeeded"] for c in d.values())
-    turnover = ", ".join(f"{k} {c['best_turnover']:+.2f}" for k, c in d.items())
-    return (f"within the Panda's limits {met} of {sum(c['candidates'] for c in d.values())} searched tosses met the "
-            f"rule; best turnover {turnover} (\"WokFlip-v1: what the Panda's limits allow a toss\")")
+    tried = sum(c["candidates"] for f in files for c in f.values())
+    met = sum(c["candidates_succeeded"] for f in files for c in f.values())
+    contents = sorted({k for f in files for k in f})
+    airborne = ", ".join(f"{k} {max(f[k]['best_airborne'] for f in files if k in f):.2f}" for k in contents)
+    return (f"no demonstrator: {met} of {tried} tosses searched within the Panda's limits met the rule; best airborne "
+            f"share {airborne} (\"WokFlip-v1: what the Panda's limits allow a toss\")")
 
 
 def blade_line() -> str:
