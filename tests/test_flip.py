@@ -138,3 +138,28 @@ def test_wok_flip_passes_gymnasium_env_checker():
         assert not bool(info["success"][0]) and not bool(info["fail"][0])
     finally:
         env.close()
+
+
+@pytest.mark.sim
+def test_a_piece_that_leaves_the_wok_during_a_toss_is_counted_against_that_toss_and_fails_the_episode():
+    import gymnasium as gym
+
+    env = gym.make("WokFlip-v1", content="vegetables", num_particles=40, render_backend="cpu", obs_mode="state")
+    try:
+        env.reset(seed=0)
+        task = env.unwrapped
+        rest = task.tool_poses()[0, :6].numpy()
+        away = rest.copy()
+        away[0] += 0.03  # 3 cm forward: a toss starts
+        for _ in range(10):
+            _, _, terminated, _, info = env.step(away)
+        assert int(info["tosses"]) == 1 and int(info["spill_count"]) == 0 and not bool(terminated)
+        positions = task.particles.positions().clone()
+        positions[0, 0] = torch.tensor([0.9, 0.4, 0.02])  # one piece out on the table, far from the wok
+        task.particles.set_positions(positions)
+        for _ in range(3):
+            _, _, terminated, _, info = env.step(rest)
+        outcome = task.toss_outcomes()[0].numpy()
+        assert outcome[0, 2] == 1 and bool(terminated) and bool(info["fail"]) and not bool(info["success"])
+    finally:
+        env.close()
