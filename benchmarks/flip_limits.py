@@ -10,7 +10,8 @@ wind up, throw, flick and catch:
              the cook's jab, bounce and flick;
   bangbang   the same three channels, each a there-and-back excursion at constant acceleration (what reaches an
              excursion fastest under an acceleration limit, and sustains the wok's fall faster than gravity for
-             longest), shifted in time against each other (the direction, 3 excursions, 2 shifts). Its duration is the shortest at which the
+             longest), shifted in time against each other (the direction, 3 excursions, 2 shifts); its search
+             starts from a 9 cm bounce, which lifts the whole pile within the limits. Its duration is the shortest at which the
 executed motion stays within every limit of `stirfry_tasks.limits` (joint velocity and torque, the tool's
 speed, acceleration, angular speed and angular acceleration), found by bisection on the planned path with a 5 %
 margin; the executed motion is checked against them, and a toss over any limit in the simulator (the PD drive
@@ -86,7 +87,9 @@ CARTESIAN_SCALE = np.array([1.0, 0.05, 0.05, 0.04, 0.04, 0.3, 0.3])  # what one 
 # whole toss but shifted in time. Parameters (6): direction [rad]; along, height [m], tilt [rad] excursions; the
 # along and tilt channels' starts relative to the height channel's, in toss durations.
 BANGBANG_SCALE = np.array([1.0, 0.06, 0.06, 0.3, 0.25, 0.25])
-SUBSTEPS = 100  # the profiles are integrated this finely within a control step
+# The bang-bang search's starting mean: a 9 cm bounce straight up and down, which within the limits lifts the whole
+# pile off the wok at once (the wok falls faster than gravity for a tenth of a second); nothing turns it over.
+BOUNCE = np.array([0.0, 0.0, 0.09, 0.0, 0.0, 0.0])
 
 
 def bang_bang(excursion: float, start: float, t: np.ndarray) -> np.ndarray:
@@ -274,6 +277,8 @@ def search(content: str, family: str, generations: int, population: int, elites:
     rng = np.random.default_rng(seed)
     dim = {"joint": len(JOINTS) * len(CENTRES), "cartesian": len(CARTESIAN_SCALE), "bangbang": len(BANGBANG_SCALE)}[family]
     mean, std = np.zeros(dim), np.full(dim, 0.5 if family == "joint" else 1.0)
+    if family == "bangbang":  # start from the bounce that lifts the pile (BOUNCE); the search adds travel and tilt
+        mean = BOUNCE / BANGBANG_SCALE
     history, best = [], None
     for g in range(generations):
         samples = mean + std * rng.standard_normal((population, dim))
