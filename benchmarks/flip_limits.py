@@ -14,7 +14,7 @@ wind up, throw, flick and catch:
              starts from a 9 cm bounce, which lifts the whole pile within the limits. Its duration is the shortest at which the
 executed motion stays within every limit of `stirfry_tasks.limits` (joint velocity and torque, the tool's
 speed, acceleration, angular speed and angular acceleration), found by bisection on the planned path with a 5 %
-margin; the executed motion is checked against them, and a toss over any limit in the simulator (the PD drive
+margin, within the Panda's joint ranges and 1 cm clear of the table; the executed motion is checked against them, and a toss over any limit in the simulator (the PD drive
 overshoots a sharp plan) is played again slower, twice at most; one still over them scores worst.
 
 Per content type, a cross-entropy search over the family's parameters looks for the toss that flips the content
@@ -54,6 +54,7 @@ JOINTS = (0, 1, 3, 5, 6)          # joints 1, 2, 4, 6 and 7 of the wok arm move 
 CENTRES, WIDTH = (0.3, 0.7), 0.6  # the bumps, as fractions of the toss's duration
 LEAD, SETTLE = 0.3, 1.0           # [s] still before the toss, and after it for the content to land
 MARGIN = 0.95                     # the planned path's worst limit use
+TABLE_GAP = 0.01                  # [m] the least room a toss leaves between the wok's bottom and the table
 SCORE_AIRBORNE_CAP = 0.6
 
 
@@ -131,8 +132,14 @@ def cartesian_poses(params: np.ndarray, duration: float, rest_pose: np.ndarray, 
 class Planner:
     """The arm's kinematics and dynamics off-line (the WokFlip-v1 wok arm's Pinocchio model)."""
 
-    def __init__(self, model, tool_link: int, base_position: np.ndarray, rest: np.ndarray, payload_kg: float):
+    def __init__(self, model, tool_link: int, base_position: np.ndarray, rest: np.ndarray, payload_kg: float,
+                 qlimits: np.ndarray):
         self.model, self.tool_link, self.base, self.rest, self.payload = model, tool_link, base_position, rest, payload_kg
+        from stirfry_tasks.agents import WOK
+
+        self.qlimits = qlimits  # (7, 2) the Panda's joint ranges
+        # the rim centre's lowest height: the bowl's depth and wall below it, tilted or not (a conservative bound)
+        self.lowest = TABLE_GAP + WOK.depth + WOK.wall
 
     def tool_poses(self, path: np.ndarray) -> np.ndarray:
         from scipy.spatial.transform import Rotation
@@ -161,10 +168,17 @@ class Planner:
         return np.array(out)
 
     def path(self, family: str, params: np.ndarray, duration: float) -> np.ndarray | None:
-        """(T, 7) the joint path of a toss of `family` ("joint" or "cartesian") lasting `duration`."""
+        """(T, 7) the joint path of a toss of `family` lasting `duration`; None where it leaves the Panda's joint
+        ranges or the IK's reach, or takes the wok's bottom within 1 cm of the table."""
         if family == "joint":
-            return joint_path(np.asarray(params).reshape(len(JOINTS), len(CENTRES)), duration, self.rest)
-        return self.joints_of(cartesian_poses(params, duration, self.tool_poses(self.rest[None])[0], family))
+            path = joint_path(np.asarray(params).reshape(len(JOINTS), len(CENTRES)), duration, self.rest)
+        else:
+            path = self.joints_of(cartesian_poses(params, duration, self.tool_poses(self.rest[None])[0], family))
+        if path is None or (path < self.qlimits[:, 0]).any() or (path > self.qlimits[:, 1]).any():
+            return None
+        if (self.tool_poses(path)[:, 2] < self.lowest).any():
+            return None
+        return path
 
     def load(self, path: np.ndarray):
         from stirfry_tasks.limits import motion_load
@@ -225,7 +239,8 @@ def _planner(content: str):
         payload = env.num_particles * env.content_params.mass
         planner = Planner(robot.create_pinocchio_model(), names.index("wok_frame"),
                           robot.pose.p[0].cpu().numpy().astype(np.float64),
-                          robot.get_qpos()[0].cpu().numpy().astype(np.float64), payload)
+                          robot.get_qpos()[0].cpu().numpy().astype(np.float64), payload,
+                          robot.get_qlimits()[0].cpu().numpy().astype(np.float64))
         _WORKER[content] = (rollout, planner)
     return _WORKER[content]
 
