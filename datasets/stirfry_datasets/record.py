@@ -132,8 +132,9 @@ def execute_all(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles
     return list(execute(spec, image_size, image_hz, num_particles))
 
 
-LANGUAGE_TASKS = {"StirFry-v1": "stir-fry {content}", "WokServe-v1": "serve the {content} onto the plate"}
-DATASET_TASKS = tuple(LANGUAGE_TASKS)  # the tasks whose bimanual episodes the datasets hold
+LANGUAGE_TASKS = {"StirFry-v1": "stir-fry {content}", "WokServe-v1": "serve the {content} onto the plate",
+                  "WokFlip-v1": "toss the {content}"}
+DATASET_TASKS = ("StirFry-v1", "WokServe-v1")  # the tasks whose bimanual episodes the datasets hold
 
 
 def require_dataset_task(task: str, what: str) -> None:
