@@ -56,6 +56,8 @@ LEAD, SETTLE = 0.3, 1.0           # [s] still before the toss, and after it for 
 MARGIN = 0.95                     # the planned path's worst limit use
 TABLE_GAP = 0.01                  # [m] the least room a toss leaves between the wok's bottom and the table
 SCORE_AIRBORNE_CAP = 0.6
+WORST = -2.0                      # the score of a toss out of reach or over a limit as executed
+AIRBORNE_GOAL, TURNOVER_GOAL = 0.3, -0.3  # WokFlip-v1's toss rule (stirfry_tasks.envs.wok_flip), without the sim
 
 
 def bumps(tau: np.ndarray) -> np.ndarray:
@@ -254,8 +256,8 @@ def evaluate(job) -> dict:
     shortest = planner.shortest(family, params)
     if shortest is None:  # out of reach or over the limits: the search's worst score
         return dict(content=content, seed=seed, family=family, params=np.round(params, 4).tolist(), duration_s=None,
-                    speedup=speedup, tosses=0, airborne=0.0, turnover=1.0, spilled=0, score=-2.0, succeeded=False,
-                    planned_load=None, executed_load=None)
+                    speedup=speedup, tosses=0, airborne=0.0, turnover=1.0, spilled=0, score=WORST, succeeded=False,
+                    within=False, planned_load=None, executed_load=None)
     duration = shortest / speedup
     for _ in range(3):  # within the limits: slowed until the executed motion is too (the PD overshoots a sharp plan)
         path = planner.path(family, params, duration)
@@ -277,11 +279,13 @@ def evaluate(job) -> dict:
     scores = [(min(float(a), SCORE_AIRBORNE_CAP) - float(t) if objective == "flip" else float(a))
               - 5 * float(s) / env.num_particles for a, t, s in outcome]
     airborne, turnover, spilled = outcome[int(np.argmax(scores))]  # the candidate's best toss
-    score = max(scores) if speedup != 1.0 or executed.within else -2.0  # still over the limits: the worst score
+    within = executed.within
+    score = max(scores) if speedup != 1.0 or within else WORST  # still over the limits: the worst score
     return dict(content=content, seed=seed, family=family, params=np.round(params, 4).tolist(), duration_s=round(float(duration), 3),
                 speedup=speedup, tosses=int(len(outcome)), airborne=round(float(airborne), 4),
                 turnover=round(float(turnover), 4), spilled=int(spilled), score=round(score, 4),
-                succeeded=bool(airborne >= 0.3 and turnover <= -0.3 and spilled == 0),
+                within=bool(within),
+                succeeded=bool(within and airborne >= AIRBORNE_GOAL and turnover <= TURNOVER_GOAL and spilled == 0),
                 planned_load=round(planner.load(path).worst, 4), executed_load=executed.to_dict())
 
 
@@ -311,11 +315,34 @@ def search(content: str, family: str, generations: int, population: int, elites:
     return dict(best=best, history=history)
 
 
+def within_limits(toss: dict) -> bool:
+    """Whether a searched toss was played within every limit (files made before each toss kept `within` mark the
+    others by their score, exactly WORST)."""
+    return toss.get("within", toss["score"] != WORST)
+
+
+def summarise(history: list[dict]) -> dict:
+    """What the tosses tried reached, over those played within the limits: the best airborne share and turnover,
+    each also among the tosses that spilled nothing (caught), the best turnover of a caught toss that lifted at
+    least AIRBORNE_GOAL, and how many met the whole rule."""
+    valid = [h for h in history if within_limits(h)]
+    caught = [h for h in valid if h["spilled"] == 0]
+    lifted = [h for h in caught if h["airborne"] >= AIRBORNE_GOAL]
+    return dict(candidates=len(history), within=len(valid),
+                best_airborne=max((h["airborne"] for h in valid), default=None),
+                best_turnover=min((h["turnover"] for h in valid), default=None),
+                best_caught_airborne=max((h["airborne"] for h in caught), default=None),
+                best_caught_turnover=min((h["turnover"] for h in caught), default=None),
+                best_lifted_turnover=min((h["turnover"] for h in lifted), default=None),
+                candidates_succeeded=sum(h["turnover"] <= TURNOVER_GOAL for h in lifted))
+
+
 FILMSTRIP_FRAMES = 8  # frames per toss, from its start to 0.6 s after it
 
 
 def figures(path: Path) -> None:
-    """From a results file: `<stem>_search.png` (every candidate's airborne share against its turnover, per content,
+    """From a results file: `<stem>_search.png` (every candidate within the limits, its airborne share against its
+    turnover, per content,
     the rule's corner shaded, and the best score per generation) and `<stem>_filmstrip.png` (each content's best
     toss from the side camera, one row per content, replayed on its search draw)."""
     import json
@@ -329,15 +356,19 @@ def figures(path: Path) -> None:
     d = json.loads(path.read_text())
     contents = d["contents"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for content, c in contents.items():
-        h = c["history"]
-        axes[0].scatter([x["turnover"] for x in h], [x["airborne"] for x in h], s=12, alpha=0.6, label=content)
+    palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (content, c) in enumerate(contents.items()):
+        h = [x for x in c["history"] if within_limits(x)]
+        for caught, marker in ((True, "o"), (False, "x")):  # x: the toss spilled (not caught)
+            pts = [x for x in h if (x["spilled"] == 0) == caught]
+            axes[0].scatter([x["turnover"] for x in pts], [x["airborne"] for x in pts], s=14, alpha=0.6, marker=marker,
+                            color=palette[i], label=f"{content}{'' if caught else ', spilled'}")
         generations = sorted({x["generation"] for x in h})
         axes[1].plot(generations, [max(x["score"] for x in h if x["generation"] == g) for g in generations],
-                     marker="o", label=content)
+                     marker="o", color=palette[i], label=content)
     axes[0].axvspan(-1, -0.3, ymin=0.3 / 1.05, ymax=1, color="green", alpha=0.12, label="a toss that meets the rule")
     axes[0].set(xlim=(-1, 1), ylim=(0, 1.05), xlabel="turnover (Spearman, before vs after)",
-                ylabel="peak airborne share", title="every toss tried")
+                ylabel="peak airborne share", title="every toss tried within the limits")
     axes[1].set(xlabel="generation", ylabel="best score in the generation", title="the search")
     for ax in axes:
         ax.legend(fontsize=8)
@@ -413,17 +444,12 @@ def main() -> None:
                       for s in range(args.check_seeds)]
             replay, ablation = list(pool.map(evaluate, checks)), list(pool.map(evaluate, faster))
             history = found["history"]
+            history = [{k: h[k] for k in ("generation", "airborne", "turnover", "spilled", "score", "duration_s", "within")}
+                       for h in history]
             per_content[content] = dict(
-                candidates=len(history),
-                best_airborne=max(h["airborne"] for h in history),
-                best_turnover=min(h["turnover"] for h in history),
-                best_caught_turnover=min((h["turnover"] for h in history if h["spilled"] == 0), default=None),
-                candidates_succeeded=sum(h["succeeded"] for h in history),
-                best=best, replay=replay, faster=ablation,
+                **summarise(history), best=best, replay=replay, faster=ablation,
                 replay_succeeded=sum(r["succeeded"] for r in replay),
-                faster_succeeded=sum(r["succeeded"] for r in ablation),
-                history=[{k: h[k] for k in ("generation", "airborne", "turnover", "spilled", "score", "duration_s")}
-                         for h in history])
+                faster_succeeded=sum(r["succeeded"] for r in ablation), history=history)
     save_result(args.out, dict(
         benchmark="flip_limits", commit=commit,
         command="python benchmarks/flip_limits.py " + " ".join(sys.argv[1:]),

@@ -434,15 +434,21 @@ def flip_limits() -> str:
 
 
 def flip_limits_section(name: str) -> str:
+    sys.path.insert(0, str(Path(__file__).parent))
+    from flip_limits import summarise
+
     d = load(name)
     speedup = d.get("search_speedup", 1.0)
     rows = []
+    num = lambda x, fmt: "–" if x is None else format(x, fmt)  # noqa: E731
     for content, c in d["contents"].items():
         best, replay, faster = c["best"], c["replay"], c["faster"]
         mean = lambda rs, k: sum(r[k] for r in rs) / len(rs)  # noqa: E731
-        rows.append([content, c["candidates"], f"{c['best_airborne']:.2f}", f"{c['best_turnover']:+.2f}",
-                     "–" if c["best_caught_turnover"] is None else f"{c['best_caught_turnover']:+.2f}",
-                     c["candidates_succeeded"],
+        s = summarise(c["history"])  # from every toss tried: its outcome and whether it was within the limits
+        rows.append([content, f"{s['within']} of {s['candidates']}", num(s["best_airborne"], ".2f"),
+                     num(s["best_turnover"], "+.2f"), num(s["best_caught_airborne"], ".2f"),
+                     num(s["best_caught_turnover"], "+.2f"), num(s["best_lifted_turnover"], "+.2f"),
+                     s["candidates_succeeded"],
                      f"{best['duration_s']:.2f} s: airborne {best['airborne']:.2f}, turnover {best['turnover']:+.2f}, "
                      f"{best['spilled']} spilled; {binding(best['executed_load'])}",
                      f"{c['replay_succeeded']} / {len(replay)}; airborne {mean(replay, 'airborne'):.2f}, turnover "
@@ -450,8 +456,10 @@ def flip_limits_section(name: str) -> str:
                      f"{c['faster_succeeded']} / {len(faster)}; airborne {mean(faster, 'airborne'):.2f}, turnover "
                      f"{mean(faster, 'turnover'):+.2f}, spilled {mean(faster, 'spilled'):.1f}; "
                      f"{binding(faster[0]['executed_load'])}"])
-    body = table(["content", "tosses tried", "best airborne share", "best turnover", "best turnover, nothing spilled",
-                  "tosses meeting the rule", "best toss (executed; the limit it uses most, 1 = at it)",
+    body = table(["content", "tosses within the limits, of those tried", "best airborne share", "best turnover",
+                  "best airborne share, nothing spilled", "best turnover, nothing spilled",
+                  "best turnover, nothing spilled and ≥ 0.3 airborne", "tosses meeting the rule",
+                  "best-scoring toss (executed; the limit it uses most, 1 = at it)",
                   "best toss on fresh contents: met the rule", f"ablation: the same, {d.get('faster', 1.5):g}x faster (past the limits)"],
                  rows)
     played = ("at the shortest duration within every published Panda limit" if speedup == 1 else
@@ -461,22 +469,29 @@ def flip_limits_section(name: str) -> str:
     bound = (f" From the rest posture the joint velocity limits alone would let the wok's rim centre move "
              f"{min(bounds.values()):.1f}-{max(bounds.values()):.1f} m/s horizontally (its orientation free; a linear "
              "programme per direction), more than the tool's 1.7 m/s: the Cartesian limits bind first.") if bounds else ""
-    family = d.get("family", "joint")
-    tosses = ("joint-space tosses of the wok arm (joints 1, 2, 4, 6 and 7, two smooth bumps each)" if family == "joint"
-              else "Cartesian tosses (the wok's travel along a searched horizontal direction, its height and its tilt "
-                   "across that direction, two smooth bumps each, through the arm's IK)")
+    family, objective = d.get("family", "joint"), d.get("objective", "flip")
+    tosses = {"joint": "joint-space tosses of the wok arm (joints 1, 2, 4, 6 and 7, two smooth bumps each)",
+              "cartesian": "Cartesian tosses (the wok's travel along a searched horizontal direction, its height and "
+                           "its tilt across that direction, two smooth bumps each, through the arm's IK)",
+              "bangbang": "bang-bang tosses (the wok's travel along a searched horizontal direction, its height and "
+                          "its tilt, each a there-and-back excursion at constant acceleration, shifted in time, through "
+                          "the arm's IK; the search starts from a 9 cm bounce)"}[family]
     aim = ("the airborne peak less 5 x the share spilled" if objective == "airborne" else
            "the airborne peak capped at 0.6, minus the turnover, minus 5 x the share spilled")
     note = (f"A cross-entropy search ({d['generations']} generations of {d['population']}, {d['elites']} elites; it "
-            f"maximises {aim}) over {tosses}, each played "
-            f"{played} (`stirfry_tasks.limits`, {100 * (1 - d['margin']):.0f} % margin on the plan; the executed "
-            f"motion is checked), one toss per candidate, each on its own content draw, {d['particles']} particles. "
-            "A toss meets WokFlip-v1's rule with airborne share ≥ 0.3, turnover ≤ -0.3 and nothing spilled. The fresh "
+            f"maximises {aim}) over {tosses}, each played {played} (`stirfry_tasks.limits`, "
+            f"{100 * (1 - d['margin']):.0f} % margin on the plan), one toss per candidate, each on its own content "
+            f"draw, {d['particles']} particles. The executed motion is checked against every limit: a toss over one is "
+            "played again slower, twice at most, and one still over it is not counted (the first column). A toss "
+            "meets WokFlip-v1's rule with airborne share ≥ 0.3, turnover ≤ -0.3 and nothing spilled. The fresh "
             "contents were not used in the search." + bound)
-    objective = d.get("objective", "flip")
-    title = ("WokFlip-v1: what the Panda's limits allow a toss, " + ("joint-space" if family == "joint" else "Cartesian")
-             + " tosses" + (", searched for the airborne share alone" if objective == "airborne" else "")
+    title = ("WokFlip-v1: what the Panda's limits allow a toss, "
+             + {"joint": "joint-space", "cartesian": "Cartesian", "bangbang": "bang-bang"}[family] + " tosses"
+             + (", searched for the airborne share alone" if objective == "airborne" else "")
              + ("" if speedup == 1 else f", played {speedup:g}x faster"))
+    figures = [f"![{name} {kind}](../benchmarks/results/{name}_{kind}.png)" for kind in ("search", "filmstrip")
+               if (RESULTS / f"{name}_{kind}.png").exists()]
+    body += ("\n\n" + "\n".join(figures)) if figures else ""
     return section(title, d["command"], d["commit"], body, note)
 
 
@@ -778,12 +793,14 @@ def flip_row() -> str:
     files = [f["contents"] for f in files if f.get("search_speedup", 1.0) == 1.0]
     if not files:
         return "–"
-    tried = sum(c["candidates"] for f in files for c in f.values())
-    met = sum(c["candidates_succeeded"] for f in files for c in f.values())
-    contents = sorted({k for f in files for k in f})
-    airborne = ", ".join(f"{k} {max(f[k]['best_airborne'] for f in files if k in f):.2f}" for k in contents)
-    return (f"no demonstrator: {met} of {tried} tosses searched within the Panda's limits met the rule; best airborne "
-            f"share {airborne} (\"WokFlip-v1: what the Panda's limits allow a toss\")")
+    sys.path.insert(0, str(Path(__file__).parent))
+    from flip_limits import summarise
+
+    sums = [{k: summarise(c["history"]) for k, c in f.items()} for f in files]
+    within = sum(s["within"] for f in sums for s in f.values())
+    met = sum(s["candidates_succeeded"] for f in sums for s in f.values())
+    return (f"no demonstrator: {met} of the {within} tosses searched within the Panda's limits met the rule "
+            "(\"WokFlip-v1: what the Panda's limits allow a toss\")")
 
 
 def blade_line() -> str:
