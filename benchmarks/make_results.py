@@ -64,6 +64,14 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
 }
 
 
+STALE_MADE_AT = {"demo": "8a4ade5", "throughput": "a6844b6"}  # the stale files these tables were made from
+
+
+def stale_unless_rerun(name: str, d: dict) -> str:
+    """`name` (a STALE key) while its file is still the one made at the commit it was marked stale at."""
+    return name if d["commit"].split("+")[0] == STALE_MADE_AT[name] else ""
+
+
 def load(name: str) -> dict:
     if name.startswith("closed_loop"):  # stirfry-eval's files: read under the current field names
         from stirfry_eval.results import read_table
@@ -271,7 +279,8 @@ def demo() -> str:
     note = " ".join(f"![{what}](../benchmarks/results/demo_{plot}.png)" for plot, what in (
         ("test_follower", "The demo's follower on the test split"),
         ("unseen_follower", "The demo's follower on the unseen periodic wok motion")) if (RESULTS / f"demo_{plot}.png").exists())
-    return section("make demo", d["command"], d["commit"], stages + "\n\n" + follower + "\n\n" + loop, note, stale="demo")
+    return section("make demo", d["command"], d["commit"], stages + "\n\n" + follower + "\n\n" + loop, note,
+                   stale=stale_unless_rerun("demo", d))
 
 
 def follower_latency() -> str:
@@ -333,7 +342,7 @@ def throughput() -> str:
     rows = [[f"`{'stirfry-data generate' if c == 'generate' else 'stirfry-eval'}`", r["1_workers"]["episodes_per_min"],
              r["2_workers"]["episodes_per_min"], r["speedup_2_vs_1"]] for c, r in d["rows"].items()]
     g, e = d["generate"], d["eval"]
-    return section("Throughput with worker processes", "python benchmarks/throughput.py", d["commit"], stale="throughput",
+    return section("Throughput with worker processes", "python benchmarks/throughput.py", d["commit"], stale=stale_unless_rerun("throughput", d),
                    body=
                    f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
                    f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
