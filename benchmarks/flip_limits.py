@@ -46,6 +46,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_common import save_result  # noqa: E402
+from stirfry_tasks.envs.wok_flip import AIRBORNE_GOAL, TURNOVER_GOAL  # noqa: E402  the toss rule
 
 OUT = Path(__file__).parent / "results" / "flip_limits.json"
 DT = 0.02
@@ -57,7 +58,6 @@ MARGIN = 0.95                     # the planned path's worst limit use
 TABLE_GAP = 0.01                  # [m] the least room a toss leaves between the wok's bottom and the table
 SCORE_AIRBORNE_CAP = 0.6
 WORST = -2.0                      # the score of a toss out of reach or over a limit as executed
-AIRBORNE_GOAL, TURNOVER_GOAL = 0.3, -0.3  # WokFlip-v1's toss rule (stirfry_tasks.envs.wok_flip), without the sim
 
 
 def bumps(tau: np.ndarray) -> np.ndarray:
@@ -224,6 +224,11 @@ def speed_bounds(planner: Planner, directions_deg=range(0, 360, 15)) -> dict:
     return out
 
 
+def toss_actions(path: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """One candidate's episode of joint targets: still for LEAD, the toss's path, still for SETTLE."""
+    return np.concatenate([np.tile(rest, (int(LEAD / DT), 1)), path, np.tile(rest, (int(SETTLE / DT), 1))])
+
+
 _WORKER = {}
 
 
@@ -261,8 +266,7 @@ def evaluate(job) -> dict:
     duration = shortest / speedup
     for _ in range(3):  # within the limits: slowed until the executed motion is too (the PD overshoots a sharp plan)
         path = planner.path(family, params, duration)
-        actions = np.concatenate([np.tile(planner.rest, (int(LEAD / DT), 1)), path,
-                                  np.tile(planner.rest, (int(SETTLE / DT), 1))])
+        actions = toss_actions(path, planner.rest)
         rollout.reset(seed=seed)
         env = rollout.task
         qpos = []
@@ -385,8 +389,7 @@ def figures(path: Path) -> None:
         _, planner = _planner(content)
         path_q = planner.path(best.get("family", "joint"), np.asarray(best.get("params", best.get("amplitudes"))).ravel(),
                               best["duration_s"])
-        actions = np.concatenate([np.tile(planner.rest, (int(LEAD / DT), 1)), path_q,
-                                  np.tile(planner.rest, (int(SETTLE / DT), 1))])
+        actions = toss_actions(path_q, planner.rest)
         frames = []
         with TaskRollout(task="WokFlip-v1", content=content, camera_hz=None, control_mode="pd_joint_pos",
                          max_episode_steps=len(actions) + 1, render_size=256) as rollout:

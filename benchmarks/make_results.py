@@ -443,8 +443,7 @@ def flip_limits() -> str:
 
 
 def flip_limits_section(name: str) -> str:
-    sys.path.insert(0, str(Path(__file__).parent))
-    from flip_limits import summarise
+    from flip_limits import summarise  # beside this script
 
     d = load(name)
     speedup = d.get("search_speedup", 1.0)
@@ -802,8 +801,7 @@ def flip_row() -> str:
     files = [f["contents"] for f in files if f.get("search_speedup", 1.0) == 1.0]
     if not files:
         return "–"
-    sys.path.insert(0, str(Path(__file__).parent))
-    from flip_limits import summarise
+    from flip_limits import summarise  # beside this script
 
     sums = [{k: summarise(c["history"]) for k, c in f.items()} for f in files]
     within = sum(s["within"] for f in sums for s in f.values())

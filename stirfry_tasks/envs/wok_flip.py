@@ -118,7 +118,8 @@ class WokFlipEnv(WokSceneEnv):
         r = self.content_params.radius
         local = torch.as_tensor(state["local"], device=self.device)
         world = self.particles.positions().to(self.device)
-        air = toss.airborne(world, local, r) & torch.as_tensor(state["in_wok"], device=self.device)
+        in_wok = torch.as_tensor(state["in_wok"], device=self.device)
+        air = toss.airborne(world, local, r) & in_wok
         self._airborne_now = torch.where(fresh, air.float().mean(-1), self._airborne_now)
         offset = (torch.as_tensor(state["wok_position"], device=self.device)
                   - torch.as_tensor(WOK_REST_POSITION, dtype=torch.float32, device=self.device))
@@ -132,8 +133,7 @@ class WokFlipEnv(WokSceneEnv):
             self.toss_count += starts.to(torch.int32)
             self.xy_before = torch.where(starts[:, None, None], self._xy_now, self.xy_before)
             self.excursion = torch.where(starts[:, None], torch.zeros_like(self.excursion), self.excursion)
-            self.in_wok_before = torch.where(starts[:, None], torch.as_tensor(state["in_wok"], device=self.device),
-                                             self.in_wok_before)
+            self.in_wok_before = torch.where(starts[:, None], in_wok, self.in_wok_before)
             self.airborne_peak = torch.where(starts, torch.zeros_like(self.airborne_peak), self.airborne_peak)
             self.toss_spill_start = torch.where(starts, self.spilled.sum(-1).to(torch.int32), self.toss_spill_start)
         self.toss_armed = (self.toss_armed & ~starts) | (away < self.toss_rearm)
