@@ -19,13 +19,13 @@ requires_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs 
 
 @pytest.fixture
 def make_env():
-    """gym.make("StirFry-v1", ...) with CPU rendering; closes what it made."""
+    """gym.make(task, ...) (StirFry-v1 unless told) with CPU rendering and state observations; closes what it made."""
     made = []
 
-    def make(**kwargs):
+    def make(task: str = "StirFry-v1", **kwargs):
         kwargs.setdefault("render_backend", "cpu")
         kwargs.setdefault("obs_mode", "state")
-        env = gym.make("StirFry-v1", **kwargs)
+        env = gym.make(task, **kwargs)
         made.append(env)
         return env
 

@@ -61,52 +61,44 @@ def test_tool_rates_of_a_circle_are_its_speed_and_centripetal_acceleration():
 
 
 @pytest.mark.sim
-def test_wok_flip_is_one_arm_with_the_spatula_stowed_and_a_stir_fry_motion_is_no_flip():
+def test_wok_flip_is_one_arm_with_the_spatula_stowed_and_a_stir_fry_motion_is_no_flip(make_env):
     import gymnasium as gym
 
     from stirfry_tasks.envs.wok_flip import FLIP_EPISODE_LENGTH
     from stirfry_tasks.motions import scripted_stir_fry
 
-    env = gym.make("WokFlip-v1", content="rice", num_particles=80, render_backend="cpu", obs_mode="state")
-    try:
-        _, info = env.reset(seed=3)
-        task = env.unwrapped
-        assert env.action_space.shape == (6,) and gym.spec("WokFlip-v1").max_episode_steps == FLIP_EPISODE_LENGTH
-        spatula = task.tool_poses()[0, 6:9].numpy()
-        assert np.linalg.norm(spatula[:2] - WOK_REST_POSITION[:2]) > 0.6  # out of any toss's reach
-        with pytest.raises(ValueError, match=r"WokFlip-v1 \(pd_ee_pose_compliant\) takes 6-D actions \[wok arm\]"):
-            env.step(np.zeros(12, dtype=np.float32))
-        actions, _, _ = scripted_stir_fry(n_cycles=3)
-        for a in actions[:, :6]:
-            _, _, terminated, _, info = env.step(a.astype(np.float32))
-        outcomes = task.toss_outcomes()[0].numpy()
-        assert int(info["tosses"]) == len(outcomes) == 3  # each push is a toss by the task's rule ...
-        assert (outcomes[:, 1] > 0.5).all() and (outcomes[:, 0] < 0.3).all()  # ... that turns nothing over
-        assert int(info["tosses_succeeded"]) == 0 and not bool(info["success"]) and not bool(terminated)
-        assert np.linalg.norm(task.tool_poses()[0, 6:9].numpy() - spatula) < 0.01  # the stowed arm held still
-    finally:
-        env.close()
+    env = make_env("WokFlip-v1", content="rice", num_particles=80)
+    _, info = env.reset(seed=3)
+    task = env.unwrapped
+    assert env.action_space.shape == (6,) and gym.spec("WokFlip-v1").max_episode_steps == FLIP_EPISODE_LENGTH
+    spatula = task.tool_poses()[0, 6:9].numpy()
+    assert np.linalg.norm(spatula[:2] - WOK_REST_POSITION[:2]) > 0.6  # out of any toss's reach
+    with pytest.raises(ValueError, match=r"WokFlip-v1 \(pd_ee_pose_compliant\) takes 6-D actions \[wok arm\]"):
+        env.step(np.zeros(12, dtype=np.float32))
+    actions, _, _ = scripted_stir_fry(n_cycles=3)
+    for a in actions[:, :6]:
+        _, _, terminated, _, info = env.step(a.astype(np.float32))
+    outcomes = task.toss_outcomes()[0].numpy()
+    assert int(info["tosses"]) == len(outcomes) == 3  # each push is a toss by the task's rule ...
+    assert (outcomes[:, 1] > 0.5).all() and (outcomes[:, 0] < 0.3).all()  # ... that turns nothing over
+    assert int(info["tosses_succeeded"]) == 0 and not bool(info["success"]) and not bool(terminated)
+    assert np.linalg.norm(task.tool_poses()[0, 6:9].numpy() - spatula) < 0.01  # the stowed arm held still
 
 
 @pytest.mark.sim
-def test_the_arms_inverse_dynamics_at_rest_is_the_gravity_load_physx_computes():
-    import gymnasium as gym
-
-    env = gym.make("WokFlip-v1", content="rice", num_particles=10, render_backend="cpu", obs_mode="state")
-    try:
-        env.reset(seed=0)
-        robot = env.unwrapped.left_agent.robot
-        q = robot.get_qpos()[0].numpy().astype(np.float64)
-        physx = robot._objs[0].compute_passive_force(gravity=True, coriolis_and_centrifugal=False)
-        still = np.tile(q, (5, 1))
-        tool = [link.name for link in robot.get_links()].index("wok_frame")
-        tau = limits.joint_torques(robot.create_pinocchio_model(), tool, still, 0.02)
-        assert tau[2] == pytest.approx(physx, abs=0.05)  # two implementations of the same arm and wok
-        loaded = limits.joint_torques(robot.create_pinocchio_model(), tool, still, 0.02, payload_kg=0.2,
-                                      tool_acceleration=np.zeros((5, 3)))
-        assert np.abs(loaded[2]).sum() > np.abs(tau[2]).sum()  # the content's weight adds to the load
-    finally:
-        env.close()
+def test_the_arms_inverse_dynamics_at_rest_is_the_gravity_load_physx_computes(make_env):
+    env = make_env("WokFlip-v1", content="rice", num_particles=10)
+    env.reset(seed=0)
+    robot = env.unwrapped.left_agent.robot
+    q = robot.get_qpos()[0].numpy().astype(np.float64)
+    physx = robot._objs[0].compute_passive_force(gravity=True, coriolis_and_centrifugal=False)
+    still = np.tile(q, (5, 1))
+    tool = [link.name for link in robot.get_links()].index("wok_frame")
+    tau = limits.joint_torques(robot.create_pinocchio_model(), tool, still, 0.02)
+    assert tau[2] == pytest.approx(physx, abs=0.05)  # two implementations of the same arm and wok
+    loaded = limits.joint_torques(robot.create_pinocchio_model(), tool, still, 0.02, payload_kg=0.2,
+                                  tool_acceleration=np.zeros((5, 3)))
+    assert np.abs(loaded[2]).sum() > np.abs(tau[2]).sum()  # the content's weight adds to the load
 
 
 def test_the_datasets_and_evaluations_refuse_wok_flip_with_one_error_that_says_why(capsys):
@@ -125,41 +117,32 @@ def test_the_datasets_and_evaluations_refuse_wok_flip_with_one_error_that_says_w
 
 
 @pytest.mark.sim
-def test_wok_flip_passes_gymnasium_env_checker():
-    import gymnasium as gym
+def test_wok_flip_passes_gymnasium_env_checker(make_env):
     from gymnasium.utils.env_checker import check_env
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
-    env = gym.make("WokFlip-v1", obs_mode="state", render_backend="cpu", num_particles=30)
-    try:
-        check_env(CPUGymWrapper(env), skip_render_check=True, skip_close_check=True)
-        _, info = env.reset(seed=1)
-        assert float(info["airborne_share"][0]) == 0.0 and int(info["tosses"][0]) == 0
-        assert not bool(info["success"][0]) and not bool(info["fail"][0])
-    finally:
-        env.close()
+    env = make_env("WokFlip-v1", num_particles=30)
+    check_env(CPUGymWrapper(env), skip_render_check=True, skip_close_check=True)
+    _, info = env.reset(seed=1)
+    assert float(info["airborne_share"][0]) == 0.0 and int(info["tosses"][0]) == 0
+    assert not bool(info["success"][0]) and not bool(info["fail"][0])
 
 
 @pytest.mark.sim
-def test_a_piece_that_leaves_the_wok_during_a_toss_is_counted_against_that_toss_and_fails_the_episode():
-    import gymnasium as gym
-
-    env = gym.make("WokFlip-v1", content="vegetables", num_particles=40, render_backend="cpu", obs_mode="state")
-    try:
-        env.reset(seed=0)
-        task = env.unwrapped
-        rest = task.tool_poses()[0, :6].numpy()
-        away = rest.copy()
-        away[0] += 0.03  # 3 cm forward: a toss starts
-        for _ in range(10):
-            _, _, terminated, _, info = env.step(away)
-        assert int(info["tosses"]) == 1 and int(info["spill_count"]) == 0 and not bool(terminated)
-        positions = task.particles.positions().clone()
-        positions[0, 0] = torch.tensor([0.9, 0.4, 0.02])  # one piece out on the table, far from the wok
-        task.particles.set_positions(positions)
-        for _ in range(3):
-            _, _, terminated, _, info = env.step(rest)
-        outcome = task.toss_outcomes()[0].numpy()
-        assert outcome[0, 2] == 1 and bool(terminated) and bool(info["fail"]) and not bool(info["success"])
-    finally:
-        env.close()
+def test_a_piece_that_leaves_the_wok_during_a_toss_is_counted_against_that_toss_and_fails_the_episode(make_env):
+    env = make_env("WokFlip-v1", content="vegetables", num_particles=40)
+    env.reset(seed=0)
+    task = env.unwrapped
+    rest = task.tool_poses()[0, :6].numpy()
+    away = rest.copy()
+    away[0] += 0.03  # 3 cm forward: a toss starts
+    for _ in range(10):
+        _, _, terminated, _, info = env.step(away)
+    assert int(info["tosses"]) == 1 and int(info["spill_count"]) == 0 and not bool(terminated)
+    positions = task.particles.positions().clone()
+    positions[0, 0] = torch.tensor([0.9, 0.4, 0.02])  # one piece out on the table, far from the wok
+    task.particles.set_positions(positions)
+    for _ in range(3):
+        _, _, terminated, _, info = env.step(rest)
+    outcome = task.toss_outcomes()[0].numpy()
+    assert outcome[0, 2] == 1 and bool(terminated) and bool(info["fail"]) and not bool(info["success"])
