@@ -1,8 +1,9 @@
 """The serve policy's follower through the scrape: does the Structured-Transformer make the demonstrated strokes?
 
 The serve demonstrator holds the wok still while its spatula strokes from the back of the bowl to the lip three
-times; only tremor moves the wok. A follower generated from the wok's motion then has nothing that tells it
-when to stroke. For demonstrations of the training set and unseen ones (stirfry_datasets.serve_demonstrator,
+times; only tremor moves the wok. A follower generated from the wok's motion alone then has nothing that tells it
+when to stroke; one that also reads the leader's clock (`phase_input`, the phase and the progress through it)
+does. For demonstrations of the training set and unseen ones (stirfry_datasets.serve_demonstrator,
 their own seeds), the follower (`policy.rollout_follower`) is run on the demonstration's wok motion, and the
 blade's travel along the bowl (x in the wok's frame, toward the lip) during the scrape is compared with the
 demonstrator's, beside how much the wok itself moves then. No simulator: the commanded poses only.
@@ -30,7 +31,7 @@ def scrape_travel(policy, seed: int) -> dict:
     from stirfry_tasks.poses import pose_in_frame
 
     demo = sample_serve_demo(seed)
-    generated = policy.rollout_follower(demo.left, demo.right[0])
+    generated = policy.rollout_follower(demo.left, demo.right[0], demo.phase)
     scrape = demo.phase == SCRAPE
     shown, made = (pose_in_frame(demo.left, s)[scrape, 0] for s in (demo.right, generated))
     wok = demo.left[scrape]

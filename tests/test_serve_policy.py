@@ -141,3 +141,40 @@ def test_lerobot_eval_runs_the_serve_policy_in_wok_serve_and_it_refuses_stir_fry
                "--env.num_particles=40", "--env.image_size=64", "--eval.n_episodes=1", "--eval.batch_size=1",
                "--eval.use_async_envs=false", "--policy.device=cpu", f"--output_dir={tmp_path / 'wrong'}"], ok=False)
     assert "is a WokServe-v1 policy, but the env asks to" in out.stderr and "--env.task=WokServe-v1" in out.stderr
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_the_serve_follower_reads_the_leader_clock_lined_up_with_lerobots_windows_and_its_plan(serve_trained, serve_dataset):
+    """phase_input: in training the clock of each action window is its frames' (LeRobot's clamped window); at run
+    time the plan's; a StirFry-v1 policy reads the wok alone."""
+    import torch
+    from lerobot.datasets import LeRobotDataset
+
+    from stirfry_policy.structured_transformer.configuration_structured_transformer import StructuredTransformerConfig
+    from stirfry_policy.structured_transformer.features import POSE_DIM, leader_clock
+    from stirfry_policy.structured_transformer.leader_data import DatasetClock
+    from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
+    from stirfry_tasks.motions import SERVE_PHASES
+
+    policy = StructuredTransformerPolicy.from_pretrained(serve_trained)
+    cfg = policy.config
+    assert json.loads((serve_trained / "config.json").read_text())["phase_input"] is True
+    assert policy.model.left_width == POSE_DIM + cfg.clock_dim and StructuredTransformerConfig().clock_dim == 0
+    deltas = cfg.action_delta_indices
+    data = LeRobotDataset("local/serve", root=serve_dataset, delta_timestamps={"phase": [d / 50 for d in deltas]})
+    clock = DatasetClock.from_dataset(serve_dataset, len(SERVE_PHASES))
+    for i in (0, 5, len(data) // 2, data.meta.episodes[1]["dataset_from_index"], len(data) - 3):  # starts and ends clamp
+        item = data[i]
+        window = clock.windows(np.array([int(item["index"])]), deltas)[0]
+        np.testing.assert_array_equal(window[:, :len(SERVE_PHASES)].argmax(1), item["phase"].reshape(-1).numpy())
+    # the run-time plan: the follower reads each env's planned wok and its clock
+    policy.reset()
+    policy._start_episode(torch.as_tensor(np.zeros((1, 12)), dtype=torch.float32))
+    plan = policy.follower_plan(0, 300)[0].numpy()
+    expected = np.stack([leader_clock(*policy.closed_loops[0].phase_at(t), len(SERVE_PHASES)) for t in range(300)])
+    np.testing.assert_allclose(plan[:, POSE_DIM:], expected, atol=1e-6)
+    assert set(expected[:, :len(SERVE_PHASES)].argmax(1)) >= {0, 1, 2, 3}  # static, lift, pour and scrape planned
+    with pytest.raises(ValueError, match="pass the 10 phase labels"):
+        policy.rollout_follower(np.zeros((10, 6)), np.zeros(6))
+    assert policy.rollout_follower(np.zeros((10, 6)), np.zeros(6), np.zeros(10, int)).shape == (10, 6)

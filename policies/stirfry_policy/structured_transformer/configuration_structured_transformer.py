@@ -11,11 +11,12 @@ from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 from stirfry_tasks.spec import CAMERA_HZ, DEFAULT_TASK
 
-from .features import ACTION, POSE_DIM, POSES, STATE
+from .features import ACTION, POSE_DIM, POSES, STATE, clock_width
 
 
 TOKEN_LAYOUTS = ("mixed", "per_feature")
 FOLLOWER_FRAMES = ("wok", "world")
+PHASE_INPUT_TASKS = ("WokServe-v1",)  # tasks whose follower reads the leader's clock unless told (`phase_input`)
 
 
 @PreTrainedConfig.register_subclass("structured_transformer")
@@ -61,6 +62,13 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # as the paper; a lag then slides the bowl under the blade at the wok's speed (docs/design.md, "Follower")
     follower_frame: str = "wok"
     context: int = 64               # window length in control steps (training chunk and inference context)
+    # the follower reads, beside the wok's pose, the leader's clock: its phase and the progress through it
+    # (features.leader_clock), from the leader's plan at run time and the demonstrations' phase labels in
+    # training. In WokServe-v1 the spatula strokes while the wok holds still (the scrape), so nothing in the
+    # wok's motion says when to stroke; in StirFry-v1 every spatula motion answers a wok motion, and the
+    # follower reads the wok alone, as the paper's. None: the task's (on for PHASE_INPUT_TASKS), fixed in the
+    # saved config when the policy is built
+    phase_input: bool | None = None
     # loss
     soft_dtw_gamma: float = 0.1
     mse_weight: float = 0.0         # 0: pure DTW loss as in the paper
@@ -153,6 +161,18 @@ class StructuredTransformerConfig(PreTrainedConfig):
     def suite_task(self) -> str:
         """The task the policy is for: `task`, or StirFry-v1 for a checkpoint saved before the field existed."""
         return self.task or DEFAULT_TASK
+
+    @property
+    def reads_leader_clock(self) -> bool:
+        """`phase_input`, or the task's default when it is None."""
+        return self.suite_task in PHASE_INPUT_TASKS if self.phase_input is None else self.phase_input
+
+    @property
+    def clock_dim(self) -> int:
+        """Channels of the leader's clock the follower reads after the wok's 6-D pose (0: none)."""
+        from stirfry_tasks.motions import TASK_PHASES
+
+        return clock_width(len(TASK_PHASES[self.suite_task])) if self.reads_leader_clock else 0
 
     def get_optimizer_preset(self) -> AdamConfig:
         return AdamConfig(lr=self.optimizer_lr)

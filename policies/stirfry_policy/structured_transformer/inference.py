@@ -71,7 +71,7 @@ class FrozenWindow:
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # TorchScript's deprecation notice and its tracer's notes on constant sizes
             self.encode = torch.jit.freeze(torch.jit.trace(
-                _Method(model, StructuredTransformer.encode).eval(), (memory[..., :POSE_DIM],), check_trace=False))
+                _Method(model, StructuredTransformer.encode).eval(), (memory[..., :model.left_width],), check_trace=False))
             # decode(right_in, memory, cache, at), as model.decode, with the cache from new_cache()
             self.decode = torch.jit.freeze(torch.jit.trace(
                 _Method(model, lambda m, r, mem, bufs, a: _decode_window(m, r, mem, bufs, a, names)).eval(),

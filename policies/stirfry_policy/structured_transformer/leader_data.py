@@ -18,7 +18,7 @@ from stirfry_tasks.poses import pose_in_frame
 
 from ..feedback import cycle_maxima
 from ..vision import measure
-from .features import ACTION, ENV_STATE, FOLLOWER, IMAGE, LEADER
+from .features import ACTION, ENV_STATE, FOLLOWER, IMAGE, LEADER, leader_clock
 
 BAND_BINS = 10                  # bins of phase progress (0 -> 1 through each phase) of the blade's height band
 # the band: the interquartile range of the demonstrated heights in a bin, the demonstrator's steady press and
@@ -67,6 +67,38 @@ def load_demonstrations(root: Path, train_split_only: bool = True) -> Demonstrat
     demonstrated = set(_chosen_episodes(root, chosen, train_split_only, demonstrated_only=True))
     return Demonstrations([episodes[e][ACTION].astype(np.float64) for e in chosen],
                           [episodes[e]["phase"][:, 0].astype(int) for e in chosen], [e in demonstrated for e in chosen])
+
+
+@dataclass
+class DatasetClock:
+    """The leader's clock (features.leader_clock) of every frame of a training dataset, by the frame's `index`:
+    what the follower reads beside a training window's wok poses (`phase_input`). A window's frames are
+    LeRobot's: the frame's index plus each action delta, clamped to its episode (as lerobot's
+    DatasetReader._get_query_indices), so the clock lines up with the batch's action window."""
+
+    clock: np.ndarray  # (N, C) the clock of the frame of dataset index i
+    first: np.ndarray  # (N,) the first index of its episode
+    last: np.ndarray   # (N,) the last index of its episode
+
+    @classmethod
+    def from_dataset(cls, root: Path, phases: int) -> "DatasetClock":
+        episodes = read_episodes(root, ("index", "phase"))
+        size = 1 + max(int(e["index"].max()) for e in episodes.values())
+        clock, first, last = np.zeros((size, len(leader_clock(0, 0.0, phases)))), np.zeros(size, int), np.zeros(size, int)
+        for cols in episodes.values():
+            index, phase = cols["index"][:, 0].astype(int), cols["phase"][:, 0].astype(int)
+            clock[index] = leader_clock(phase, phase_progress(phase), phases)
+            first[index], last[index] = index.min(), index.max()
+        return cls(clock, first, last)
+
+    def windows(self, index: np.ndarray, deltas: list[int]) -> np.ndarray:
+        """(B, len(deltas), C) the clock of each window of frames `index` (B,) + `deltas`."""
+        index = np.asarray(index, dtype=int).reshape(-1)
+        if index.min() < 0 or index.max() >= len(self.clock):
+            raise ValueError(f"frame index {int(index.max())} is not in the dataset the policy was built on "
+                             f"({len(self.clock)} frames): train on the dataset given to lerobot-train")
+        frames = np.clip(index[:, None] + np.asarray(deltas)[None], self.first[index, None], self.last[index, None])
+        return self.clock[frames]
 
 
 def band_bin(progress: np.ndarray) -> np.ndarray:

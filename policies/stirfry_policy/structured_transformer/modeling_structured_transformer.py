@@ -18,7 +18,7 @@ from torch import Tensor
 from lerobot.policies.pretrained import PreTrainedPolicy
 
 from stirfry_tasks.agents import blade_height_clipped
-from stirfry_tasks.motions import TASK_PHASES
+from stirfry_tasks.motions import TASK_PHASES, phase_progress
 from stirfry_tasks.poses import pose_from_frame, pose_in_frame
 from stirfry_tasks.spec import DEFAULT_TASK
 
@@ -26,9 +26,9 @@ from ..dmp import ServeLeader, StirFryLeader
 from ..normalise import PoseNormaliser
 from .closed_loop import FeedbackRound, LeaderLoop, ResidueCheck, ServeLoop, leader_loop
 from .configuration_structured_transformer import StructuredTransformerConfig
-from .features import ACTION, FOLLOWER, IMAGE, LEADER, POSE_DIM, POSES, STATE
+from .features import ACTION, FOLLOWER, IMAGE, LEADER, POSE_DIM, POSES, STATE, leader_clock
 from .inference import IncrementalFollower
-from .leader_data import BAND_BINS, band_bin
+from .leader_data import BAND_BINS, DatasetClock, band_bin
 from .network import StructuredTransformer, follower_loss
 
 
@@ -68,7 +68,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         root = getattr(dataset_meta, "root", None) if dataset_meta is not None else None
         if root is not None:
             self._take_dataset_task(Path(root))
+        config.phase_input = config.reads_leader_clock  # the task's default, fixed in the saved config
         self.model = StructuredTransformer(config)
+        self._dataset_clock: DatasetClock | None = None  # the training frames' leader clock (phase_input)
         self._leader: StirFryLeader | ServeLeader | None = None  # built from the buffers on first use
         n, dmps = config.dmp_basis, len(self.leader_class.PHASES)
         for name, shape in dict(dmp_weights=(dmps, POSE_DIM, n), dmp_y0=(dmps, POSE_DIM), dmp_goal=(dmps, POSE_DIM),
@@ -127,6 +129,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         self.set_leader(self.leader_class.fit(demos.wok, demos.phases, 1.0 / fps, self.config.dmp_basis))
         self.set_blade_band(demonstrated_blade_band(demos, len(TASK_PHASES[self.task])))
         self.set_wok_frame_stats(*spatula_in_wok_frame_stats(demos))
+        if self.config.phase_input:
+            self._dataset_clock = DatasetClock.from_dataset(root, len(TASK_PHASES[self.task]))
         if self.config.feedback and leader_loop(self.task) is LeaderLoop:  # the displacement loop has a target; the serve loop none
             self.set_target(*demonstration_targets(root, repo_id, self.config.train_split_only))
 
@@ -221,7 +225,15 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         cfg = self.config
         world = self.action_normaliser.unnormalise(actions.to(torch.float64), slice(None))
         follower = self.follower_units(world[..., LEADER], world[..., FOLLOWER]).to(actions.dtype)
-        return follower_loss(self.model, actions[:, 1:, LEADER], follower[:, 1:], follower[:, 0],
+        left = actions[:, 1:, LEADER]
+        if cfg.phase_input:
+            if self._dataset_clock is None or "index" not in batch:
+                raise RuntimeError("this structured_transformer reads the leader's clock (phase_input), which training "
+                                   "takes from the dataset's phase labels by each frame's `index`: build it with "
+                                   "lerobot-train on a stirfry dataset (dataset_meta), or set --policy.phase_input=false")
+            clock = self._dataset_clock.windows(batch["index"].cpu().numpy(), cfg.action_delta_indices)[:, 1:]
+            left = torch.cat([left, torch.as_tensor(clock, dtype=left.dtype, device=left.device)], -1)
+        return follower_loss(self.model, left, follower[:, 1:], follower[:, 0],
                              cfg.soft_dtw_gamma, cfg.mse_weight, cfg.teacher_noise)
 
     @torch.no_grad()
@@ -274,7 +286,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         target, loop = self.target.camera, leader_loop(self.task)
         self.closed_loops = [loop(self.leader, self.config, target, o[LEADER].cpu().numpy()) for o in observed]
         dtype = self.model.head.weight.dtype
-        self._follower = IncrementalFollower(self.model, plan=self.planned_leader)
+        self._follower = IncrementalFollower(self.model, plan=self.follower_plan)
         self._follower.reset(self.follower_units(observed[:, LEADER], observed[:, FOLLOWER]).to(dtype))
 
     def planned_leader(self, first: int, end: int) -> Tensor:
@@ -283,12 +295,30 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         leader = self.action_normaliser.normalise(torch.as_tensor(poses, device=self.action_mean.device), LEADER)
         return leader.to(self.model.head.weight.dtype)
 
-    def rollout_follower(self, left_poses: np.ndarray, right_init: np.ndarray) -> np.ndarray:
-        """World-frame API: (T, 6) wok poses and the spatula pose before t=0 -> (T, 6) generated spatula poses."""
+    def follower_plan(self, first: int, end: int) -> Tensor:
+        """(B, end - first, left_width) what the follower reads of those steps: the planned wok poses
+        (`planned_leader`) and, with `phase_input`, the leader's clock of its plan."""
+        leader = self.planned_leader(first, end)
+        if not self.config.phase_input:
+            return leader
+        phases = len(TASK_PHASES[self.task])
+        clock = np.stack([[leader_clock(*loop.phase_at(t), phases) for t in range(first, end)] for loop in self.closed_loops])
+        return torch.cat([leader, torch.as_tensor(clock, dtype=leader.dtype, device=leader.device)], -1)
+
+    def rollout_follower(self, left_poses: np.ndarray, right_init: np.ndarray, phase: np.ndarray | None = None) -> np.ndarray:
+        """World-frame API: (T, 6) wok poses and the spatula pose before t=0 -> (T, 6) generated spatula poses.
+        `phase` (T,): the wok motion's phase labels, which a follower with `phase_input` reads as its clock."""
         device, dtype = self.action_mean.device, self.model.head.weight.dtype
         wok = torch.as_tensor(np.asarray(left_poses), dtype=torch.float64, device=device)
         spatula0 = torch.as_tensor(np.asarray(right_init), dtype=torch.float64, device=device)
+        left = self.action_normaliser.normalise(wok, LEADER)
+        if self.config.phase_input:
+            if phase is None or len(phase) != len(wok):
+                raise ValueError(f"this follower reads the leader's clock (phase_input): pass the {len(wok)} phase labels "
+                                 "of the wok motion")
+            phase = np.asarray(phase, dtype=int)
+            clock = leader_clock(phase, phase_progress(phase), len(TASK_PHASES[self.task]))
+            left = torch.cat([left, torch.as_tensor(clock, dtype=left.dtype, device=device)], -1)
         self.eval()
-        out = self.model.rollout(self.action_normaliser.normalise(wok, LEADER)[None].to(dtype),
-                                 self.follower_units(wok[0], spatula0)[None].to(dtype))
+        out = self.model.rollout(left[None].to(dtype), self.follower_units(wok[0], spatula0)[None].to(dtype))
         return self.spatula_pose(wok, out[0]).cpu().numpy()

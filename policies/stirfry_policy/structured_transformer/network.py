@@ -1,7 +1,7 @@
 """The Structured-Transformer (Liu et al., sec. IV-D): the follower network, all causal so that inference is
 incremental (inference.py).
 
-  left (T, 6) --per-feature embeddings (6 x 35) + positions--> encoder (N causal self-attention blocks)
+  left (T, 6) --per-feature embeddings (6 x 35) + positions [+ the leader's clock]--> encoder (N causal blocks)
   right shifted right by one step (the pose before the window first) --embeddings--> decoder blocks:
       masked self-attention over the right history
       graph fusion: per time step a 12-node graph, nodes = the 6 per-feature slots of the encoder state
@@ -230,6 +230,9 @@ class StructuredTransformer(nn.Module):
         self.cfg = cfg
         h = cfg.hidden_dim
         self.left_embed, self.right_embed = FeatureEmbedding(h), FeatureEmbedding(h)
+        # the leader's clock (cfg.phase_input; features.leader_clock), read after the left pose's 6 channels and
+        # added to the encoder's input as the positions are
+        self.clock_embed = nn.Linear(cfg.clock_dim, h) if cfg.clock_dim else None
         self.encoder = nn.ModuleList(EncoderBlock(cfg) for _ in range(cfg.n_encoder_layers))
         self.decoder = nn.ModuleList(DecoderBlock(cfg) for _ in range(cfg.n_decoder_layers))
         self.ln_enc, self.ln_dec = layer_norm(cfg), layer_norm(cfg)
@@ -252,10 +255,20 @@ class StructuredTransformer(nn.Module):
             return self.position_table[:length]
         return sinusoidal(torch.arange(length, device=self.position_table.device), self.cfg.hidden_dim)
 
+    @property
+    def left_width(self) -> int:
+        """Channels of the left input: the 6-D pose, then the leader's clock when the follower reads it."""
+        return POSE_DIM + self.cfg.clock_dim
+
     def encode(self, left: Tensor, cache: dict | None = None, at: Tensor | None = None) -> Tensor:
-        """(B, T, 6) normalised left poses -> (B, T, h) encoder states (causal: state t sees left <= t).
-        With `cache`, the T steps are at window positions `at` and continue the cached ones."""
-        x = self.left_embed(left) + self.positions(left.shape[1], at)
+        """(B, T, left_width) normalised left poses [and clock] -> (B, T, h) encoder states (causal: state t sees
+        left <= t). With `cache`, the T steps are at window positions `at` and continue the cached ones."""
+        if left.shape[-1] != self.left_width:
+            raise ValueError(f"the follower reads {self.left_width} left channels (the wok's pose"
+                             f"{' and the leader clock' if self.clock_embed is not None else ''}), got {left.shape[-1]}")
+        x = self.left_embed(left[..., :POSE_DIM]) + self.positions(left.shape[1], at)
+        if self.clock_embed is not None:
+            x = x + self.clock_embed(left[..., POSE_DIM:])
         steps = None if at is None else self.steps(at)
         for i, block in enumerate(self.encoder):
             x = block(x, None if cache is None else cache.setdefault(f"enc{i}", {}), steps)
@@ -273,7 +286,7 @@ class StructuredTransformer(nn.Module):
         return self.head(self.ln_dec(y))
 
     def forward(self, left: Tensor, right_in: Tensor, cache: dict | None = None, start: int = 0) -> Tensor:
-        """left, right_in: (B, T, 6) normalised; right_in[:, t] is the right pose before step t.
+        """left: (B, T, left_width), right_in: (B, T, 6) normalised; right_in[:, t] is the right pose before step t.
         Returns the predicted right poses (B, T, 6). With `cache`, T new steps continue the cached ones from
         window position `start`."""
         if cache is None:
@@ -284,7 +297,7 @@ class StructuredTransformer(nn.Module):
 
     @torch.no_grad()
     def rollout(self, left: Tensor, right_init: Tensor) -> Tensor:
-        """Fully auto-regressive generation: (B, T, 6) left, (B, 6) right before t=0 -> (B, T, 6) right.
+        """Fully auto-regressive generation: (B, T, left_width) left, (B, 6) right before t=0 -> (B, T, 6) right.
         Runs the incremental engine (inference.IncrementalFollower), as the policy does."""
         from .inference import IncrementalFollower
 
