@@ -669,17 +669,21 @@ SERVE_POLICY_ROWS = dict(closed_loop="**closed loop (ours)**", open_loop="open l
                          act="ACT (stock LeRobot, same dataset, 1000 CPU steps)", replay="demo replay")
 
 
-def serve_policy_files() -> list[str]:
-    """stirfry-eval --task WokServe-v1's tables: the development sets (seed 0 first), then the fresh sets."""
-    names = [p.stem for p in RESULTS.glob("serve_closed_loop*.json")]
+NO_CLOCK = "serve_no_clock_"  # the ablation's files: the serve policy whose follower reads the wok alone (phase_input off)
+
+
+def serve_policy_files(prefix: str = "serve_") -> list[str]:
+    """stirfry-eval --task WokServe-v1's tables (`prefix`: NO_CLOCK for the ablation's): the development sets (seed 0
+    first), then the fresh sets."""
+    names = [p.stem for p in RESULTS.glob(f"{prefix}closed_loop*.json")]
     return sorted(names, key=lambda n: ("fresh" in n, n))
 
 
-def serve_policy_pooled() -> dict[str, tuple[list[int], dict]]:
+def serve_policy_pooled(prefix: str = "serve_") -> dict[str, tuple[list[int], dict]]:
     """{method: (seeds, summary)} over the development sets of the seed-0 table's checkpoint."""
     from stirfry_eval.serve import summarise
 
-    names = [n for n in serve_policy_files() if "fresh" not in n]
+    names = [n for n in serve_policy_files(prefix) if "fresh" not in n]
     if not names:
         return {}
     checkpoint = load(names[0])["policy_sha256"]
@@ -712,17 +716,31 @@ SERVE_POLICY_HEADER = ["method", "content seeds", "episodes", "success (95 % CI)
 
 
 def serve_policy() -> str:
-    """WokServe-v1 with the decoupled policy: pooled over the development sets, then each table."""
+    """WokServe-v1 with the decoupled policy: pooled over the development sets beside the ablation's, then each
+    table, then the ablation's tables."""
     files = serve_policy_files()
     if not files:
         return ""
-    pooled = serve_policy_pooled()
+    pooled, ablation = serve_policy_pooled(), serve_policy_pooled(NO_CLOCK)
     first = load(files[0])
+    ablation_first = load(serve_policy_files(NO_CLOCK)[0]) if ablation else None
     commits = ", ".join(dict.fromkeys(f"{load(n)['commit']} (seed {load(n)['seed']})" for n in files if "fresh" not in n))
+    rows = [serve_policy_row(SERVE_POLICY_ROWS.get(m, m), s, ", ".join(map(str, seeds))) for m, (seeds, s) in pooled.items()]
+    for m, (seeds, s) in ablation.items():  # the ablation's closed loop, and the rows this checkpoint's tables lack
+        if m == "closed_loop":
+            name = f"closed loop, the follower without the leader's clock (ablation, `{ablation_first['policy_sha256']}`)"
+        elif m not in pooled:
+            name = f"{SERVE_POLICY_ROWS.get(m, m)} (from {ablation_first['commit']}: the ablation's dataset, the same recipe)"
+        else:
+            continue
+        rows.append(serve_policy_row(name, s, ", ".join(map(str, seeds))))
+    gain = ""
+    if "closed_loop" in pooled and "closed_loop" in ablation:
+        gain = (f" Reading the leader's clock, the closed loop succeeds in {pooled['closed_loop'][1]['success_pc']:.0f} % "
+                f"of its episodes, the ablation in {ablation['closed_loop'][1]['success_pc']:.0f} %.")
     out = [section("WokServe-v1: the decoupled policy, development sets pooled",
                    "python benchmarks/make_results.py  # pools the tables below", commits,
-                   table(SERVE_POLICY_HEADER, [serve_policy_row(SERVE_POLICY_ROWS.get(m, m), s, ", ".join(map(str, seeds)))
-                                               for m, (seeds, s) in pooled.items()]),
+                   table(SERVE_POLICY_HEADER, rows),
                    "Each method's episodes on the development sets of the seed-0 table's checkpoint "
                    f"(`{first['policy_sha256']}`), one episode per content. Success is WokServe-v1's: at the last of "
                    f"{first['episode_length']} steps at least 95 % of the particles at rest on the plate and at most 2 % "
@@ -731,44 +749,75 @@ def serve_policy() -> str:
                    f"{first['max_serves']} serves. The recipe from scratch: `stirfry-data generate --task WokServe-v1 "
                    "--root outputs/serve_data --demos 12 --content mixed --seed 500 --workers 2` (demo and content seeds "
                    "500-511, none an evaluation seed), then `lerobot-train --policy.type=structured_transformer` on it as "
-                   "in the README (3000 steps, batch 16: 40 min on 2 cores), then the commands of the tables below. "
-                   "The parked ablation serves as well as the closed loop: the follower makes no scrape strokes "
-                   "(\"the follower through the scrape\" below; docs/design.md, WokServe-v1), so the gain over the open "
-                   "loop is the second serve. ACT: stock `lerobot-train --policy.type=act "
-                   "--policy.pretrained_backbone_weights=null` on the same dataset, 1000 steps at batch 8 (26 min on 2 "
-                   "cores, under one epoch: the CPU budget left), evaluated with `--act`; its row is that run's, not ACT "
-                   "at its best.")]
-    if (RESULTS / "serve_follower.json").exists():
-        out.append(serve_follower())
-    for name in files:
-        d = load(name)
-        fresh = "fresh" in name
-        kept = {m: eps[0].get("from_commit") for m, eps in d["episodes"].items() if eps}
-        rows = [serve_policy_row(SERVE_POLICY_ROWS.get(m, m) + (f" (kept from {kept[m]})" if kept.get(m) else ""), s,
-                                 str(d["seed"])) for m, s in d["methods"].items()]
-        figure = (f"\n\n![{name} shares](../benchmarks/results/{name}_shares.png)"
-                  if (RESULTS / f"{name}_shares.png").exists() else "")
-        note = (f"{d['contents']} contents (seed {d['seed']}), checkpoint `{d['policy_sha256']}`. "
-                + ("A fresh set, chosen before any of its results were seen. " if fresh else "")
-                + "The figure: the first content's shares on the plate, in the wok and spilled over time, per method.")
-        out.append(section(f"WokServe-v1: the decoupled policy, seed {d['seed']}" + (" (fresh set)" if fresh else ""),
-                           "\n".join(d["commands"]), d["commit"], table(SERVE_POLICY_HEADER, rows) + figure, note))
-    return "\n".join(out)
+                   "in the README (3000 steps, batch 16: 40 min on 2 cores), then the commands of the tables below. Its "
+                   "follower reads the leader's clock (`phase_input`, on for WokServe-v1: the phase and the progress "
+                   "through it) beside the wok's pose; the ablation is the same recipe at the commit before, whose "
+                   "follower reads the wok alone (its tables at the end of this part)." + gain + " ACT: stock "
+                   "`lerobot-train --policy.type=act --policy.pretrained_backbone_weights=null` on the serve dataset, 1000 steps at batch 8 (26 min on 2 cores, under one epoch: "
+                   "the CPU budget left), evaluated with `--act`; its row is that run's, not ACT at its best.")]
+    out.append(serve_follower())
+    out += [serve_policy_section(name) for name in files]
+    out.append(serve_ablation())
+    return "\n".join(o for o in out if o)
+
+
+def serve_policy_section(name: str) -> str:
+    d = load(name)
+    fresh = "fresh" in name
+    kept = {m: eps[0].get("from_commit") for m, eps in d["episodes"].items() if eps}
+    rows = [serve_policy_row(SERVE_POLICY_ROWS.get(m, m) + (f" (kept from {kept[m]})" if kept.get(m) else ""), s,
+                             str(d["seed"])) for m, s in d["methods"].items()]
+    figure = (f"\n\n![{name} shares](../benchmarks/results/{name}_shares.png)"
+              if (RESULTS / f"{name}_shares.png").exists() else "")
+    note = (f"{d['contents']} contents (seed {d['seed']}), checkpoint `{d['policy_sha256']}`. "
+            + ("A fresh set, chosen before any of its results were seen. " if fresh else "")
+            + "The figure: the first content's shares on the plate, in the wok and spilled over time, per method.")
+    return section(f"WokServe-v1: the decoupled policy, seed {d['seed']}" + (" (fresh set)" if fresh else ""),
+                   "\n".join(d["commands"]), d["commit"], table(SERVE_POLICY_HEADER, rows) + figure, note)
+
+
+def serve_ablation() -> str:
+    """The ablation's tables (the follower without the leader's clock) in one, a row per method and content seed."""
+    names = serve_policy_files(NO_CLOCK)
+    if not names:
+        return ""
+    tables = [load(n) for n in names]
+    rows = [serve_policy_row(SERVE_POLICY_ROWS.get(m, m), s, f"{d['seed']}" + (" (fresh)" if "fresh" in n else ""))
+            for n, d in zip(names, tables) for m, s in d["methods"].items()]
+    commands = "\n".join(c for d in tables for c in d["commands"])
+    commits = ", ".join(dict.fromkeys(f"{d['commit']} (seed {d['seed']})" for d in tables))
+    return section("WokServe-v1: ablation, the follower without the leader's clock", commands, commits,
+                   table(SERVE_POLICY_HEADER, rows),
+                   f"Checkpoint `{tables[0]['policy_sha256']}`: the recipe above at the commits named, before the follower "
+                   "could read the leader's clock (to rerun it at today's code, add `--policy.phase_input=false` to its "
+                   "lerobot-train). Its files were written as `serve_closed_loop*.json` and are kept as "
+                   f"`{NO_CLOCK}closed_loop*.json`."
+                   + "".join(f" Seed {d['seed']} was its fresh set." for n, d in zip(names, tables) if "fresh" in n))
 
 
 def serve_follower() -> str:
-    """The serve policy's follower through the scrape, against the demonstrator (commanded poses only)."""
-    d = load("serve_follower")
-    rows = [[kind.replace("_", " "), r["seed"], r["scrape_steps"], r["demonstrator_x_range_mm"], r["follower_x_range_mm"],
-             r["follower_x_rms_to_demonstrator_mm"], r["wok_position_std_mm"], r["wok_angle_std_deg"]]
-            for kind, rs in d["rows"].items() for r in rs]
-    body = table(["demonstrations", "seed", "scrape steps", "demonstrator's blade travel along the bowl [mm]",
+    """The serve policy's follower through the scrape, against the demonstrator (commanded poses only), with and
+    without the leader's clock."""
+    files = [(label, load(stem)) for label, stem in (("with the leader's clock", "serve_follower"),
+                                                     ("without (ablation)", f"{NO_CLOCK}follower"))
+             if (RESULTS / f"{stem}.json").exists()]
+    if not files:
+        return ""
+    rows = [[label, kind.replace("_", " "), r["seed"], r["scrape_steps"], r["demonstrator_x_range_mm"],
+             r["follower_x_range_mm"], r["follower_x_rms_to_demonstrator_mm"], r["wok_position_std_mm"],
+             r["wok_angle_std_deg"]] for label, d in files for kind, rs in d["rows"].items() for r in rs]
+    body = table(["follower", "demonstrations", "seed", "scrape steps", "demonstrator's blade travel along the bowl [mm]",
                   "follower's blade travel [mm]", "follower RMS to the demonstrator [mm]", "wok position std [mm]",
                   "wok angle std [°]"], rows)
-    note = (f"Checkpoint `{d['policy_sha256']}`. The blade's x in the wok's frame (toward the lip) while the wok is held "
-            "tilted for the scrape: the follower generated from the demonstration's wok motion "
-            "(`policy.rollout_follower`) against the demonstrator's own blade. The wok moves by tremor alone then.")
-    return section("WokServe-v1: the follower through the scrape", d["command"], d["commit"], body, note)
+    if (RESULTS / "serve_follower_scrape.png").exists():
+        body += "\n\n![serve_follower scrape](../benchmarks/results/serve_follower_scrape.png)"
+    note = ("Checkpoints " + ", ".join(f"`{d['policy_sha256']}` ({label}, commit {d['commit']})" for label, d in files)
+            + ". The blade's x in the wok's frame (toward the lip) while the wok is held tilted for the scrape: the "
+            "follower generated from the demonstration's wok motion (`policy.rollout_follower`, with the demonstration's "
+            "phase labels as the leader's clock) against the demonstrator's own blade. The wok moves by tremor alone then. "
+            "The figure: the blade's x over a training and an unseen demonstration, with the leader's clock.")
+    return section("WokServe-v1: the follower through the scrape", "\n".join(d["command"] for _, d in files),
+                   ", ".join(dict.fromkeys(d["commit"] for _, d in files)), body, note)
 
 
 def task_table() -> str:
