@@ -664,7 +664,9 @@ def serve_steps() -> int:
     return stirfry_tasks.episode_length("WokServe-v1")
 
 
-SERVE_POLICY_ROWS = dict(closed_loop="**closed loop (ours)**", open_loop="open loop (one serve, no look into the wok)",
+SERVE_POLICY_ROWS = dict(closed_loop="closed loop, the blade band on (ablation)",
+                         closed_loop_no_band="**closed loop (ours)**: the follower's own spatula, no blade band",
+                         open_loop_no_band="open loop (one serve, no look into the wok), no blade band", open_loop="open loop (one serve, no look into the wok)",
                          closed_loop_parked="closed loop, spatula parked (ablation: the wok alone)",
                          act="ACT (stock LeRobot, same dataset, 1000 CPU steps)", replay="demo replay")
 

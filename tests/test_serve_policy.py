@@ -113,9 +113,9 @@ def test_stirfry_eval_runs_the_serve_policy_and_refuses_it_on_another_task(serve
     out = tmp_path / "eval"
     run([BIN / "stirfry-eval", "--task=WokServe-v1", f"--policy={serve_trained}", f"--dataset={serve_dataset}",
          "--contents=1", "--portion", "40", "40", "--episode-length=420", "--videos=1", f"--out={out}",
-         "--methods=closed_loop,replay", f"--results={tmp_path / 'serve_test.json'}"])
+         "--methods=closed_loop,closed_loop_no_band,replay", f"--results={tmp_path / 'serve_test.json'}"])
     table = json.loads((tmp_path / "serve_test.json").read_text())
-    assert table["task"] == "WokServe-v1" and list(table["methods"]) == ["closed_loop", "replay"]
+    assert table["task"] == "WokServe-v1" and list(table["methods"]) == ["closed_loop", "closed_loop_no_band", "replay"]
     loop = table["episodes"]["closed_loop"][0]
     assert loop["serves"] in (1, 2) and len(loop["residue_checks"]) >= 1  # it looked into the wok after the serve
     assert table["episodes"]["replay"][0]["residue_checks"] == []
@@ -124,7 +124,7 @@ def test_stirfry_eval_runs_the_serve_policy_and_refuses_it_on_another_task(serve
         assert 0 <= r["plate_share_at_rest"] <= r["plate_share"] <= 1 and 0 <= r["spilled_share"] <= 1
         assert isinstance(r["success"], bool) and r["peak_spatula_wok_force_N"] >= 0
     assert 0 <= table["methods"]["closed_loop"]["success_pc_ci95"][0] <= table["methods"]["closed_loop"]["success_pc_ci95"][1]
-    assert (tmp_path / "serve_test_shares.png").exists() and len(list(out.glob("*.mp4"))) == 2
+    assert (tmp_path / "serve_test_shares.png").exists() and len(list(out.glob("*.mp4"))) == 3
     wrong = run([BIN / "stirfry-eval", "--task=StirFry-v1", f"--policy={serve_trained}", f"--dataset={serve_dataset}",
                  f"--out={tmp_path / 'wrong'}"], ok=False)
     assert "is a WokServe-v1 policy" in wrong.stderr and "--task WokServe-v1" in wrong.stderr

@@ -4,7 +4,10 @@ Every method runs the same N contents (`cases.sample_cases`: rice / vegetables /
 150-250 rice grains' volume) for one WokServe-v1 episode each (its registered 800 steps unless told):
   closed_loop         the structured_transformer serve policy: the DMP leader's serve, the follower's spatula,
                       and the look into the wok after the serve that serves again while food is left
+  closed_loop_no_band the same, the follower's spatula pose commanded as it is (its height not kept within the
+                      demonstrations' band; what the follower has learned alone)
   open_loop           the same checkpoint with feedback off: one serve
+  open_loop_no_band   the open loop with the blade band off, as closed_loop_no_band
   closed_loop_parked  the closed loop with the spatula parked beside the wok: the wok alone pours, so the rows
                       show the residue the spatula removes
   act                 LeRobot's ACT, trained with stock lerobot-train on the same dataset
@@ -30,7 +33,9 @@ from .methods import Actor, Method
 TASK = WokServeEnv.TASK_ID
 SERVE_METHODS = {
     "closed_loop": Method("policy", feedback=True),
+    "closed_loop_no_band": Method("policy", feedback=True, overrides=(("blade_band", False),)),
     "open_loop": Method("policy", feedback=False),
+    "open_loop_no_band": Method("policy", feedback=False, overrides=(("blade_band", False),)),
     "closed_loop_parked": Method("policy", feedback=True, parked_spatula=True),
     "act": Method("act"),
     "replay": Method("replay"),
