@@ -668,7 +668,7 @@ SERVE_POLICY_ROWS = dict(closed_loop="closed loop, the blade band on (ablation)"
                          closed_loop_no_band="**closed loop (ours)**: the follower's own spatula, no blade band",
                          open_loop_no_band="open loop (one serve, no look into the wok), no blade band", open_loop="open loop (one serve, no look into the wok)",
                          closed_loop_parked="closed loop, spatula parked (ablation: the wok alone)",
-                         act="ACT (stock LeRobot, same dataset, 1000 CPU steps)", replay="demo replay")
+                         act="ACT (stock LeRobot, 1000 CPU steps)", replay="demo replay")
 
 
 NO_CLOCK = "serve_no_clock_"  # the ablation's files: the serve policy whose follower reads the wok alone (phase_input off)
@@ -701,6 +701,11 @@ def serve_policy_pooled(prefix: str = "serve_") -> dict[str, tuple[list[int], di
     return {m: (seeds[m], summarise(r)) for m, r in rows.items()}
 
 
+def serve_headline(pooled: dict) -> str:
+    """The serve table's own method: the closed loop without the blade band where it ran (the follower's spatula)."""
+    return "closed_loop_no_band" if "closed_loop_no_band" in pooled else "closed_loop"
+
+
 def serve_policy_row(name: str, s: dict, seeds: str) -> list:
     pc = lambda x: f"{100 * x:.1f} %"  # noqa: E731
     return [name, seeds, s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})", pc(s["plate_share_at_rest"]),
@@ -728,17 +733,18 @@ def serve_policy() -> str:
     ablation_first = load(serve_policy_files(NO_CLOCK)[0]) if ablation else None
     commits = ", ".join(dict.fromkeys(f"{load(n)['commit']} (seed {load(n)['seed']})" for n in files if "fresh" not in n))
     rows = [serve_policy_row(SERVE_POLICY_ROWS.get(m, m), s, ", ".join(map(str, seeds))) for m, (seeds, s) in pooled.items()]
-    for m, (seeds, s) in ablation.items():  # the ablation's closed loop, and the rows this checkpoint's tables lack
-        if m == "closed_loop":
-            name = f"closed loop, the follower without the leader's clock (ablation, `{ablation_first['policy_sha256']}`)"
+    for m, (seeds, s) in ablation.items():  # the ablation's closed and open loop, and the rows this checkpoint's tables lack
+        if m in ("closed_loop", "open_loop"):
+            name = (f"{'closed' if m == 'closed_loop' else 'open'} loop, the follower without the leader's clock "
+                    f"(ablation, `{ablation_first['policy_sha256']}`)")
         elif m not in pooled:
-            name = f"{SERVE_POLICY_ROWS.get(m, m)} (from {ablation_first['commit']}: the ablation's dataset, the same recipe)"
+            name = f"{SERVE_POLICY_ROWS.get(m, m)} (from {ablation_first['commit']}, on the ablation's dataset: the same recipe)"
         else:
             continue
         rows.append(serve_policy_row(name, s, ", ".join(map(str, seeds))))
-    gain = ""
-    if "closed_loop" in pooled and "closed_loop" in ablation:
-        gain = (f" Reading the leader's clock, the closed loop succeeds in {pooled['closed_loop'][1]['success_pc']:.0f} % "
+    gain, ours = "", serve_headline(pooled)
+    if ours in pooled and "closed_loop" in ablation:
+        gain = (f" Reading the leader's clock, the closed loop succeeds in {pooled[ours][1]['success_pc']:.0f} % "
                 f"of its episodes, the ablation in {ablation['closed_loop'][1]['success_pc']:.0f} %.")
     out = [section("WokServe-v1: the decoupled policy, development sets pooled",
                    "python benchmarks/make_results.py  # pools the tables below", commits,
@@ -750,11 +756,15 @@ def serve_policy() -> str:
                    f"again while it reads more than {100 * first['residue_goal']:.0f} % of the portion left, up to "
                    f"{first['max_serves']} serves. The recipe from scratch: `stirfry-data generate --task WokServe-v1 "
                    "--root outputs/serve_data --demos 12 --content mixed --seed 500 --workers 2` (demo and content seeds "
-                   "500-511, none an evaluation seed), then `lerobot-train --policy.type=structured_transformer` on it as "
-                   "in the README (3000 steps, batch 16: 40 min on 2 cores), then the commands of the tables below. Its "
-                   "follower reads the leader's clock (`phase_input`, on for WokServe-v1: the phase and the progress "
-                   "through it) beside the wok's pose; the ablation is the same recipe at the commit before, whose "
-                   "follower reads the wok alone (its tables at the end of this part)." + gain + " ACT: stock "
+                   "500-511, none an evaluation seed), then `lerobot-train --policy.type=structured_transformer "
+                   "--policy.mse_weight=1.0` on it as in the README (3000 steps, batch 16: 20 min on 2 cores), then the "
+                   "commands of the tables below. Its follower reads the leader's clock (`phase_input`, on for WokServe-v1: the phase and the progress "
+                   "through it) beside the wok's pose, and is trained with an MSE term beside the soft-DTW loss, which "
+                   "forgives the strokes' timing (\"the follower through the scrape\"). Its closed loop runs with the "
+                   "blade band off: the band's step from one bin of phase progress to the next drops the commanded "
+                   "blade at the scrape's first bin boundary (the band-on row). The ablation is the recipe of the commit "
+                   "before (soft-DTW alone), whose follower reads the wok alone (its tables at the end of this part)."
+                   + gain + " ACT: stock "
                    "`lerobot-train --policy.type=act --policy.pretrained_backbone_weights=null` on the serve dataset, 1000 steps at batch 8 (26 min on 2 cores, under one epoch: "
                    "the CPU budget left), evaluated with `--act`; its row is that run's, not ACT at its best.")]
     out.append(serve_follower())
@@ -800,8 +810,10 @@ def serve_ablation() -> str:
 def serve_follower() -> str:
     """The serve policy's follower through the scrape, against the demonstrator (commanded poses only), with and
     without the leader's clock."""
-    files = [(label, load(stem)) for label, stem in (("with the leader's clock", "serve_follower"),
-                                                     ("without (ablation)", f"{NO_CLOCK}follower"))
+    files = [(label, load(stem)) for label, stem in (("the leader's clock, soft-DTW + MSE (ours)", "serve_follower"),
+                                                     ("the leader's clock, soft-DTW alone (ablation)",
+                                                      "serve_follower_soft_dtw_only"),
+                                                     ("no clock, soft-DTW alone (ablation)", f"{NO_CLOCK}follower"))
              if (RESULTS / f"{stem}.json").exists()]
     if not files:
         return ""
@@ -817,6 +829,7 @@ def serve_follower() -> str:
             + ". The blade's x in the wok's frame (toward the lip) while the wok is held tilted for the scrape: the "
             "follower generated from the demonstration's wok motion (`policy.rollout_follower`, with the demonstration's "
             "phase labels as the leader's clock) against the demonstrator's own blade. The wok moves by tremor alone then. "
+            "The soft-DTW-alone checkpoint: the recipe's lerobot-train without `--policy.mse_weight`, on the same dataset. "
             "The figure: the blade's x over a training and an unseen demonstration, with the leader's clock.")
     return section("WokServe-v1: the follower through the scrape", "\n".join(d["command"] for _, d in files),
                    ", ".join(dict.fromkeys(d["commit"] for _, d in files)), body, note)
@@ -826,7 +839,8 @@ def task_table() -> str:
     """The README's table of the suite's tasks, with each one's best measured success so far."""
     pooled = pooled_development_sets().get("closed_loop")
     stir = f"closed loop {pooled[1]['success_pc']:.0f} % ({ci(pooled[1]['success_pc_ci95'])}), seeds 0–4" if pooled else "–"
-    served = serve_policy_pooled().get("closed_loop")
+    served_pooled = serve_policy_pooled()
+    served = served_pooled.get(serve_headline(served_pooled))
     serve_row = (f"closed loop {served[1]['success_pc']:.0f} % ({ci(served[1]['success_pc_ci95'])}), seeds "
                  f"{', '.join(map(str, served[0]))}" if served else "–")
     import gymnasium as gym

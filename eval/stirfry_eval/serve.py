@@ -2,12 +2,11 @@
 
 Every method runs the same N contents (`cases.sample_cases`: rice / vegetables / sauce in turn, portions of
 150-250 rice grains' volume) for one WokServe-v1 episode each (its registered 800 steps unless told):
-  closed_loop         the structured_transformer serve policy: the DMP leader's serve, the follower's spatula,
-                      and the look into the wok after the serve that serves again while food is left
-  closed_loop_no_band the same, the follower's spatula pose commanded as it is (its height not kept within the
-                      demonstrations' band; what the follower has learned alone)
-  open_loop           the same checkpoint with feedback off: one serve
-  open_loop_no_band   the open loop with the blade band off, as closed_loop_no_band
+  closed_loop_no_band the structured_transformer serve policy: the DMP leader's serve, the follower's spatula
+                      commanded as it is (the blade band off: the serve's own), and the look into the wok after
+                      the serve that serves again while food is left
+  closed_loop         the same with the blade band on (the checkpoint's default; an ablation for the serve)
+  open_loop_no_band   the same checkpoint with feedback off: one serve (open_loop: with the band)
   closed_loop_parked  the closed loop with the spatula parked beside the wok: the wok alone pours, so the rows
                       show the residue the spatula removes
   act                 LeRobot's ACT, trained with stock lerobot-train on the same dataset
@@ -31,11 +30,11 @@ from .cases import MATERIALS, EvalCase
 from .methods import Actor, Method
 
 TASK = WokServeEnv.TASK_ID
-SERVE_METHODS = {
-    "closed_loop": Method("policy", feedback=True),
+SERVE_METHODS = {  # the serve's own first: its closed loop runs with the blade band off (docs/design.md, WokServe-v1)
     "closed_loop_no_band": Method("policy", feedback=True, overrides=(("blade_band", False),)),
-    "open_loop": Method("policy", feedback=False),
+    "closed_loop": Method("policy", feedback=True),
     "open_loop_no_band": Method("policy", feedback=False, overrides=(("blade_band", False),)),
+    "open_loop": Method("policy", feedback=False),
     "closed_loop_parked": Method("policy", feedback=True, parked_spatula=True),
     "act": Method("act"),
     "replay": Method("replay"),
