@@ -629,7 +629,7 @@ def serve_section(name: str) -> str:
     rows = [[SERVE_ROWS.get(m, m), s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})",
              pc(s["plate_share_at_rest"]), f"{pc(s['residue_share'])} (max {pc(s['max_residue_share'])})",
              " / ".join(pc(v) for v in s["residue_share_by_content"].values()), pc(s["spilled_share"]),
-             s["episodes_over_spill_limit"], f"{s['peak_spatula_wok_force_N']:.0f} / {s['mean_episode_peak_spatula_wok_force_N']:.1f}",
+             s["episodes_over_spill_limit"], f"{s['peak_spatula_wok_force_N']:.1f} / {s['mean_episode_peak_spatula_wok_force_N']:.1f}",
              f"{s['spatula_contact_share']:.3f}"] for m, s in d["methods"].items()]
     body = table(["row", "episodes", "success (95 % CI)", "on the plate at rest", "residue in the wok",
                   "residue: rice / vegetables / sauce", "spilled", "episodes over 2 % spilled",
@@ -711,7 +711,7 @@ def serve_policy_row(name: str, s: dict, seeds: str) -> list:
     return [name, seeds, s["episodes"], f"{s['success_pc']} % ({ci(s['success_pc_ci95'])})", pc(s["plate_share_at_rest"]),
             f"{pc(s['residue_share'])} (max {pc(s['max_residue_share'])})",
             f"{pc(s['spilled_share'])} (max {pc(s['max_spilled_share'])})", s["episodes_over_spill_limit"],
-            f"{s['peak_spatula_wok_force_N']:.0f} / {s['mean_episode_peak_spatula_wok_force_N']:.1f}",
+            f"{s['peak_spatula_wok_force_N']:.1f} / {s['mean_episode_peak_spatula_wok_force_N']:.1f}",
             f"{s['spatula_contact_share']:.3f}",
             f"{s['mean_serves']:.2f} ({s['episodes_served_twice_or_more']})" if "mean_serves" in s else None]
 
@@ -765,7 +765,7 @@ def serve_policy() -> str:
                    "blade at the scrape's first bin boundary (the band-on row). The ablation is the recipe of the commit "
                    "before (soft-DTW alone), whose follower reads the wok alone (its tables at the end of this part)."
                    + gain + " ACT: stock "
-                   "`lerobot-train --policy.type=act --policy.pretrained_backbone_weights=null` on the serve dataset, 1000 steps at batch 8 (26 min on 2 cores, under one epoch: "
+                   "`lerobot-train --policy.type=act --policy.pretrained_backbone_weights=null` on the serve dataset, 1000 steps at batch 8 (21 min on 2 cores, under one epoch: "
                    "the CPU budget left), evaluated with `--act`; its row is that run's, not ACT at its best.")]
     out.append(serve_follower())
     out += [serve_policy_section(name) for name in files]
@@ -794,7 +794,9 @@ def serve_ablation() -> str:
     if not names:
         return ""
     tables = [load(n) for n in names]
-    rows = [serve_policy_row(SERVE_POLICY_ROWS.get(m, m), s, f"{d['seed']}" + (" (fresh)" if "fresh" in n else ""))
+    label = lambda m: ("closed loop, the follower without the leader's clock (blade band on)" if m == "closed_loop"  # noqa: E731
+                       else SERVE_POLICY_ROWS.get(m, m))
+    rows = [serve_policy_row(label(m), s, f"{d['seed']}" + (" (fresh)" if "fresh" in n else ""))
             for n, d in zip(names, tables) for m, s in d["methods"].items()]
     commands = "\n".join(c for d in tables for c in d["commands"])
     commits = ", ".join(dict.fromkeys(f"{d['commit']} (seed {d['seed']})" for d in tables))

@@ -115,7 +115,7 @@ def test_stirfry_eval_runs_the_serve_policy_and_refuses_it_on_another_task(serve
          "--contents=1", "--portion", "40", "40", "--episode-length=420", "--videos=1", f"--out={out}",
          "--methods=closed_loop,closed_loop_no_band,replay", f"--results={tmp_path / 'serve_test.json'}"])
     table = json.loads((tmp_path / "serve_test.json").read_text())
-    assert table["task"] == "WokServe-v1" and list(table["methods"]) == ["closed_loop", "closed_loop_no_band", "replay"]
+    assert table["task"] == "WokServe-v1" and list(table["methods"]) == ["closed_loop_no_band", "closed_loop", "replay"]
     loop = table["episodes"]["closed_loop"][0]
     assert loop["serves"] in (1, 2) and len(loop["residue_checks"]) >= 1  # it looked into the wok after the serve
     assert table["episodes"]["replay"][0]["residue_checks"] == []
