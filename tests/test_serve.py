@@ -137,8 +137,8 @@ def test_stirfry_eval_refuses_an_unknown_task_and_a_method_the_task_has_not(caps
     from stirfry_eval.cli import main
 
     for args, message in ((["--task", "Toss-v9"], "unknown task 'Toss-v9'; the suite's tasks are"),
-                          (["--task", "WokServe-v1", "--methods", "closed_loop_no_band"],
-                           r"unknown methods \['closed_loop_no_band'\] for WokServe-v1")):
+                          (["--task", "WokServe-v1", "--methods", "closed_loop_clearance"],
+                           r"unknown methods \['closed_loop_clearance'\] for WokServe-v1")):
         with pytest.raises(SystemExit) as exit_:
             main([*args, "--policy", "nowhere", "--dataset", "nowhere"])
         assert exit_.value.code == 2
