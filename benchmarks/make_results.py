@@ -614,7 +614,8 @@ def headline() -> str:
     return loop + "\n\n" + follower + "\n"
 
 
-SERVE_ROWS = dict(demonstrator="serve demonstrator (wok and spatula)", wok_alone="the wok alone (spatula parked)",
+SERVE_ROWS = dict(demonstrator="serve demonstrator (wok and spatula)",
+                  demonstrator_press_6mm="the demonstrator with the blade pressed 6 mm, not 4 (ablation)", wok_alone="the wok alone (spatula parked)",
                   wok_alone_shaken="the wok alone, shaken 2 cm at 2.5 Hz while tilted (ablation)")
 
 

@@ -3,6 +3,8 @@
 On N contents per seed (`stirfry_eval.cases`: rice / vegetables / sauce in turn, portions of 150-250 rice
 grains' volume), two rows in the same run:
   demonstrator  the serve demonstrator's commanded motion (stirfry_datasets.serve_demonstrator), wok and spatula
+  demonstrator_press_6mm  the same with the blade pressed 6 mm into the bowl instead of SERVE_PRESS (4 mm): the
+                force a deeper press costs (ablation)
   wok_alone     the same wok motion, the spatula parked beside it (motions.park_spatula): the residue the
                 spatula removes
   wok_alone_shaken  the wok alone, shaken 2 cm forward and back at 2.5 Hz while held tilted (ServeShape.shake):
@@ -31,7 +33,8 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_common import save_result  # noqa: E402
 
-METHODS = ("demonstrator", "wok_alone", "wok_alone_shaken")
+METHODS = ("demonstrator", "demonstrator_press_6mm", "wok_alone", "wok_alone_shaken")
+DEEP_PRESS = 0.006  # [m] the demonstrator_press_6mm row's press
 SHAKE = 0.02  # [m] the wok_alone_shaken row's ServeShape.shake
 OUT = Path(__file__).parent / "results" / "serve_demonstrator.json"
 
@@ -40,15 +43,16 @@ VIDEO_EVERY = 2  # render every 2nd control step: 25 fps
 
 
 def run(job) -> dict:
-    from stirfry_datasets.serve_demonstrator import sample_serve_demo
+    from stirfry_datasets.serve_demonstrator import SERVE_PRESS, sample_serve_demo
     from stirfry_policy.vision import residue_coverage
     from stirfry_tasks.motions import park_spatula
     from stirfry_tasks.rollout import TaskRollout
     from stirfry_tasks.spec import CONTROL_FREQ, SPATULA
 
     method, case, record = job
-    actions = sample_serve_demo(case.seed, shake=SHAKE if method == "wok_alone_shaken" else 0.0).actions
-    if method != "demonstrator":
+    actions = sample_serve_demo(case.seed, shake=SHAKE if method == "wok_alone_shaken" else 0.0,
+                                press=DEEP_PRESS if method == "demonstrator_press_6mm" else SERVE_PRESS).actions
+    if method.startswith("wok_alone"):
         actions[:, SPATULA] = park_spatula(len(actions), 1 / CONTROL_FREQ)
     force, shares, frames = [], [], []
     with TaskRollout(task="WokServe-v1", content=case.material, num_particles=case.particles, camera_hz=None,
@@ -134,7 +138,7 @@ def main(argv=None) -> int:
     first = cases[0]
     plot_shares(recorded, f"WokServe-v1, {first.material}, {first.particles} particles, env seed {first.seed}",
                        args.out.with_name(args.out.stem + "_shares.png"))
-    filmstrip({m: s for m, s in recorded.items() if m != "wok_alone_shaken"}, args.out.with_name(args.out.stem + "_filmstrip.png"))
+    filmstrip({m: s for m, s in recorded.items() if m in ("demonstrator", "wok_alone")}, args.out.with_name(args.out.stem + "_filmstrip.png"))
     for method, s in recorded.items():
         save_video(s["frames"], Path("outputs/serve") / f"{args.out.stem}_{method}.mp4", fps=50 // VIDEO_EVERY)
     per_seed = {str(s): {m: summarise([r for r in rows if r["method"] == m and r["seed"] // 1000 == s]) for m in METHODS}

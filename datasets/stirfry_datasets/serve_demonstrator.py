@@ -13,7 +13,7 @@ in the other hand:
 2. lift and pour: lifted 2 cm off the bowl, riding with the wok, drawn to the back of the bowl;
 3. scrape: `strokes` strokes, each set down on the bowl behind the residue and pushed along the bowl to the
    lip, its edge first (the blade pitched along the bowl's slope, its lowest corner `press` below the inner
-   surface, so the compliant arm presses lightly), lifted and drawn back; successive strokes sweep a little to
+   surface, so the compliant arm presses lightly: SERVE_PRESS), lifted and drawn back; successive strokes sweep a little to
    either side. The blade's world pitch stays within MAX_BLADE_PITCH (0.5 rad), where the spatula arm reaches:
    with the wok tilted, it meets the upper bowl at an angle and scrapes with its edge. (Tip first, the blade turned by 90 deg, the spatula arm's IK finds no posture with the wok
    tilted over the plate: the handle would point back through the wok arm.)
@@ -48,6 +48,10 @@ def serve_wok_motion(rng: np.random.Generator, dt: float, total: int = SERVE_EPI
 
 
 MAX_BLADE_PITCH = 0.5  # [rad] the blade's world pitch the spatula arm reaches beside the tilted wok
+# [m] the blade's lowest corner below the bowl's inner surface while it scrapes. The compliant arm turns the press
+# into force: 4 mm stays under 10 N where a stroke meets the steeper upper bowl, 6 mm reached 17 N there
+# (benchmarks/serve.py's demonstrator_press_6mm row), and it scrapes as clean.
+SERVE_PRESS = 0.004
 
 
 def _on_bowl(x: float, y: float, press: float, wok_pitch: float, along: float = 1.0) -> tuple[float, np.ndarray]:
@@ -60,7 +64,7 @@ def _on_bowl(x: float, y: float, press: float, wok_pitch: float, along: float = 
 
 
 def serve_follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Generator | None,
-                   strokes: int = 3, press: float = 0.006, back: float = -0.02, lip: float = 0.10,
+                   strokes: int = 3, press: float = SERVE_PRESS, back: float = -0.02, lip: float = 0.10,
                    omega: float = 18.0, noise: bool = True) -> np.ndarray:
     """(T, 6) spatula poses for a serve of the wok; see the module docstring."""
     if noise and rng is None:
@@ -96,9 +100,11 @@ def serve_follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.rando
     return out + (tremor(rng, len(out), dt) if noise else 0.0)
 
 
-def sample_serve_demo(seed: int, dt: float = 0.02, total: int = SERVE_EPISODE_LENGTH, shake: float = 0.0) -> Demo:
+def sample_serve_demo(seed: int, dt: float = 0.02, total: int = SERVE_EPISODE_LENGTH, shake: float = 0.0,
+                      press: float = SERVE_PRESS) -> Demo:
     """One serve demonstration; the wok and the spatula draw from independent streams of `seed`. `cycle` is 0
-    throughout (a serve has no cycles). `shake` [m]: the wok shaken while the spatula scrapes (an ablation)."""
+    throughout (a serve has no cycles). `shake` [m]: the wok shaken while the spatula scrapes, and `press` [m]: the
+    blade's press (ablations)."""
     wok_rng, spatula_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     left, phase = serve_wok_motion(wok_rng, dt, total, shake)
-    return Demo(left, serve_follower(left, phase, dt, spatula_rng), phase, np.zeros(len(left), int))
+    return Demo(left, serve_follower(left, phase, dt, spatula_rng, press=press), phase, np.zeros(len(left), int))
