@@ -44,6 +44,8 @@ class StepInfo:
     heat_longest_contact_s: float = 0.0  # longest unbroken stay of a piece on the wok (burn risk)
     mixing_index: float = 0.0       # Lacey's index of the pile's two starting halves
     action_clipped: bool = False    # the action was outside the action space and was clipped to it
+    content_reach_front: float = 0.0  # the foremost particle's x in the wok frame (the push, +x), at least 0, / rim radius
+    content_reach_back: float = 0.0   # the hindmost particle's -x in the wok frame / rim radius
     plate_share: float | None = None     # WokServe-v1: particles on the plate
     plate_share_at_rest: float | None = None  # ... and at rest there
     residue_share: float | None = None   # ... still in the wok's bowl
@@ -59,6 +61,8 @@ class StepInfo:
                    spill_count=int(item(info["spill_count"])), spatula_wok_force=float(item(info["spatula_wok_force"])),
                    cycle=int(item(info["cycle"])) if "cycle" in info else 0, success=bool(item(info["success"])),
                    ik_failed=bool(item(info["ik_failed"])), action_clipped=bool(item(info["action_clipped"])),
+                   content_reach_front=float(item(info["content_reach_front"])),
+                   content_reach_back=float(item(info["content_reach_back"])),
                    **{k: float(item(info[k])) for k in spec.QUALITY_KEYS},
                    **{k: float(item(info[k])) for k in SERVING_KEYS if k in info},
                    reward=float(item(reward)) if reward is not None else 0.0,

@@ -304,3 +304,13 @@ def test_old_results_files_read_under_the_new_field_names(tmp_path):
     assert table["methods"]["closed_loop"] == {"mean_episode_peak_spatula_wok_force_N": 9.6,
                                                "peak_spatula_wok_force_N": 11.6}
     assert table["episodes"]["closed_loop"] == [{"peak_spatula_wok_force_N": 11.6}, {"peak_spatula_wok_force_N": 3.0}]
+
+
+def test_stirfry_eval_refuses_a_portion_the_wok_cannot_hold(tmp_path, capsys):
+    from stirfry_eval.cli import main
+    from stirfry_tasks.portions import wok_capacity_grains
+
+    for portion in (("250", "150"), ("100", str(wok_capacity_grains() + 1))):
+        with pytest.raises(SystemExit):
+            main(["--policy", str(tmp_path), "--dataset", str(tmp_path), "--portion", *portion])
+        assert f"give LOW <= HIGH within 1..{wok_capacity_grains()}" in capsys.readouterr().err

@@ -687,3 +687,44 @@ def test_push_builds_the_hub_card_offline_and_says_what_to_do_without_a_token(sm
                           "someone/stirfry-test"], capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 2, out.stdout + out.stderr
     assert "could not push" in out.stderr and "hf auth login" in out.stderr and "Traceback" not in out.stderr
+
+
+@pytest.mark.sim
+def test_generate_draws_a_portion_per_demonstration_and_refuses_one_the_wok_cannot_hold(tmp_path, capsys):
+    from stirfry_tasks.portions import portion_particles, wok_capacity_grains
+
+    root = tmp_path / "portions"
+    assert main(["generate", "--demos", "2", "--cycles", "1", "--splits", "none", "--image-size", "32",
+                 "--content", "rice,vegetables", "--portion", "40", "80", "--root", str(root)]) == 0
+    episodes = read_splits(root)["episodes"]
+    assert [e["content"] for e in episodes] == ["rice", "vegetables"]
+    for e in episodes:
+        assert 40 <= e["portion_grains"] <= 80 and e["particles"] == portion_particles(e["content"], e["portion_grains"])
+    assert episodes[0]["portion_grains"] != episodes[1]["portion_grains"]
+    assert "particles" in (root / "README.md").read_text()
+    capsys.readouterr()
+    full = wok_capacity_grains()
+    assert main(["generate", "--portion", "100", str(full + 1), "--root", str(tmp_path / "too_full")]) == 2
+    assert f"within 1..{full} rice grains' volume" in capsys.readouterr().err and not (tmp_path / "too_full").exists()
+
+
+def test_an_episode_runs_with_its_own_portion(monkeypatch):
+    from stirfry_datasets import record
+
+    made = []
+
+    class Made(Exception):
+        pass
+
+    class Rollout:  # records the portion it is made with, and stops there
+        def __init__(self, **kwargs):
+            made.append(kwargs["num_particles"])
+            raise Made
+
+    monkeypatch.setattr(record, "TaskRollout", Rollout)
+    actions = np.zeros((3, 12))
+    for spec, expected in ((record.EpisodeSpec(actions, np.zeros(3, int), np.zeros(3, int)), 200),
+                           (record.EpisodeSpec(actions, np.zeros(3, int), np.zeros(3, int), particles=77), 77)):
+        with pytest.raises(Made):
+            next(record.execute(spec, 32, 10, 200))
+    assert made == [200, 77]

@@ -142,6 +142,10 @@ def test_scripted_cycles_at_demo_speed_move_content_without_spill(make_env, cont
     # the outermost particle is at least as far from the wok axis as the centroid, and never beyond the lip
     reach = np.array([i["content_reach"].item() for i in infos])
     assert (reach >= np.array([i["displacement"].item() for i in infos]) - 1e-6).all() and reach.max() < 1.1
+    # along the push axis, front and back, no particle reaches farther than the outermost one does
+    front, back = (np.array([i[f"content_reach_{side}"].item() for i in infos]) for side in ("front", "back"))
+    assert (front <= reach + 1e-6).all() and (back <= reach + 1e-6).all() and (front >= 0).all() and (back >= 0).all()
+    assert front.max() > back[0]  # the push carries the content toward the front rim
 
 
 def test_no_tunnelling_at_one_and_a_half_times_the_fastest_demo(make_env):
@@ -485,3 +489,15 @@ def test_stirfry_rollout_is_bit_identical_to_the_one_before_the_shared_wok_scene
     script = Path(__file__).parent / "data" / "stirfry_fingerprint.py"
     out = subprocess.run([sys.executable, str(script), content, str(seed)], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == STIRFRY_FINGERPRINTS[content, seed]
+
+
+def test_the_wok_holds_its_capacity_below_the_rim_in_every_material():
+    from stirfry_tasks.content import CONTENT_TYPES
+    from stirfry_tasks.portions import bowl_pack, portion_particles, wok_capacity_grains
+
+    full = wok_capacity_grains()
+    assert full >= 400  # twice the datasets' portion of 200 rice grains
+    for material, kind in CONTENT_TYPES.items():
+        pieces = portion_particles(material, full)
+        assert (bowl_pack(max(kind.radius))[:pieces, 2] < 0).all(), material
+    assert portion_particles("rice", 200) == 200 and portion_particles("vegetables", 200) < 200 < portion_particles("sauce", 200)

@@ -34,6 +34,15 @@ def test_measures_the_relative_displacement_of_a_drawn_wok(offset):
     assert m.scale == 3 and overlay(synthetic_frame(), m).shape == (288, 288, 3)  # analysed at 3 x 96 px
 
 
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (0.0, -0.4), (0.2, 0.5)])
+def test_measures_how_far_the_content_reaches_toward_the_front_and_back_rims(offset):
+    """The front rim (the wok frame's +x) is up in the top camera's image; the drawn content disc's radius is 0.35
+    of the rim's; content that does not reach past the centre on a side reaches 0 toward that rim."""
+    m = measure(synthetic_frame(content_offset=offset))
+    assert m.reach_front == pytest.approx(max(0.0, 0.35 - offset[1]), abs=0.04)
+    assert m.reach_back == pytest.approx(max(0.0, 0.35 + offset[1]), abs=0.04)
+
+
 def test_the_content_hidden_by_the_spatula_blade_is_filled():
     import cv2
 
@@ -65,14 +74,19 @@ def test_image_displacement_follows_the_simulator(make_env, lighting):
     env = make_env(content="sauce", top_camera_size=96, lighting_randomization=lighting)
     env.reset(seed=1)
     actions, *_ = scripted_stir_fry(n_cycles=2)
-    pairs = []
+    pairs, reaches = [], []
     for t, a in enumerate(actions):
         *_, info = env.step(a)
         if t % 5 == 0:
             m = measure(env.unwrapped.top_image()[0].numpy())
             assert m is not None
             pairs.append((m.displacement, info["displacement"].item()))
+            reaches.append((m.reach_front, info["content_reach_front"].item(), m.reach_back, info["content_reach_back"].item()))
     image, truth = np.array(pairs).T
     assert np.corrcoef(image, truth)[0, 1] > 0.85
     mae = np.abs(image - truth).mean()
     assert mae < 0.03, mae  # the goal; benchmarks/vision_accuracy.py: 0.024 for sauce
+    # how far the content reaches toward either rim: the camera sees pieces' edges, the simulator their centres
+    front, front_truth, back, back_truth = np.array(reaches).T
+    for seen, truth in ((front, front_truth), (back, back_truth)):
+        assert np.corrcoef(seen, truth)[0, 1] > 0.9 and np.abs(seen - truth).mean() < 0.045

@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -126,7 +127,28 @@ def refuse_scaling(task: str, what: str, fix: str = "takes --splits none (every 
                          f"plate; {task} {fix}")
 
 
+def with_portions(specs: list[EpisodeSpec], per_demo: int, portion: tuple[int, int], seed: int) -> list[EpisodeSpec]:
+    """`specs` (`per_demo` consecutive episodes per base demonstration) with a portion drawn uniformly in
+    `portion` (rice grains' volume, as stirfry-eval draws them) per demonstration, and each episode's piece count
+    for its own content (`stirfry_tasks.portions`)."""
+    from stirfry_tasks.portions import portion_particles
+
+    grains = np.random.default_rng(seed).uniform(portion[0], portion[1], -(-len(specs) // per_demo))
+    return [dataclasses.replace(spec, particles=portion_particles(spec.content, grains[j // per_demo]),
+                                extra={**spec.extra, "portion_grains": float(grains[j // per_demo])})
+            for j, spec in enumerate(specs)]
+
+
+def portion_arg(values: list[str]) -> tuple[int, int]:
+    """(LO, HI) rice grains' volume, within what the wok holds (stirfry_tasks.portions.check_portion)."""
+    from stirfry_tasks.portions import check_portion
+
+    return tuple(int(v) for v in check_portion(tuple(values)))
+
+
 def cmd_generate(args) -> None:
+    if args.portion is not None:
+        portion_arg(args.portion)
     splits_choice = args.splits or ("paper" if args.task in SCALED_TASKS else "none")
     if splits_choice == "paper":
         refuse_scaling(args.task, "--splits paper")
@@ -140,10 +162,15 @@ def cmd_generate(args) -> None:
                                 source="demonstrator", extra=dict(demo_seed=args.seed + i)))
     splits = PAPER_SPLITS if splits_choice == "paper" else [("train", 1.0)]
     specs = scaled_specs(base, splits, args.content)
+    portion = ""
+    if args.portion is not None:
+        specs = with_portions(specs, len(splits), args.portion, args.seed)
+        portion = f" --portion {args.portion[0]} {args.portion[1]}"
     cycles = f" --cycles {args.cycles}" if args.task in SCALED_TASKS else ""
     card = (f"`stirfry-data generate --task {args.task} --demos {args.demos}{cycles} --seed {args.seed} "
-            f"--splits {splits_choice}`: the stochastic demonstrator of `{model}` (module docstring: the wok and "
-            "spatula models), each demo at every scale of its split.\n")
+            f"--splits {splits_choice}{portion}`: the stochastic demonstrator of `{model}` (module docstring: the wok and "
+            "spatula models), each demo at every scale of its split"
+            + (", its portion drawn per demonstration in rice grains' volume" if portion else "") + ".\n")
     write(args, specs, card)
 
 
@@ -242,6 +269,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="paper (StirFry-v1's default): train 0.5-1.5 step 0.1, val 0.65/0.75, test 0.85; none "
                         "(WokServe-v1's): scale 1 only")
     g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--portion", type=int, nargs=2, default=None, metavar=("LO", "HI"),
+                   help="draw each demonstration's portion in LO-HI rice grains' volume, as stirfry-eval --portion "
+                        "does (default: every episode --particles pieces)")
     g.set_defaults(func=cmd_generate)
 
     i = sub.add_parser("import", help="import recordings")

@@ -77,10 +77,12 @@ class EpisodeSpec:
     source: str = "demonstrator"
     extra: dict = field(default_factory=dict)
     task: str = DEFAULT_TASK     # the suite's task it is executed in (stirfry_tasks.TASKS)
+    particles: int | None = None  # the content's pieces (None: the writer's num_particles)
 
     def meta(self) -> dict:
+        portion = {} if self.particles is None else dict(particles=self.particles)
         return dict(content=self.content, env_seed=self.env_seed, scale=self.scale, split=self.split,
-                    source=self.source, frames=len(self.actions), task=self.task, **self.extra)
+                    source=self.source, frames=len(self.actions), task=self.task, **portion, **self.extra)
 
 
 def validate_actions(actions: np.ndarray, where: str) -> None:
@@ -106,6 +108,7 @@ def validate_actions(actions: np.ndarray, where: str) -> None:
 
 def execute(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: int) -> Iterator[dict]:
     """Run one episode in its task and yield LeRobot frames: the observation before action t, and action t."""
+    num_particles = num_particles if spec.particles is None else spec.particles
     rollout = TaskRollout(task=spec.task, content=spec.content, num_particles=num_particles, camera_size=image_size,
                           camera_hz=image_hz, max_episode_steps=len(spec.actions) + 1)
     with rollout:
@@ -168,7 +171,10 @@ def write_stirfry_metadata(root: Path, repo_id: str, task: str, records: list[di
     if shard is not None:
         meta["shard"] = dict(zip(("index", "count", "episodes_in_all"), shard))
     (root / SPLITS_FILE).write_text(json.dumps(meta, indent=2) + "\n")
-    dataset_card(repo_id, task, records, made["image_size"], made["image_hz"], made["num_particles"],
+    counts = sorted({r["particles"] for r in records if "particles" in r})  # episodes of their own portion
+    particles = (str(made["num_particles"]) if not counts else
+                 f"{counts[0]}-{counts[-1]} (each episode's count in `{SPLITS_FILE}`)")
+    dataset_card(repo_id, task, records, made["image_size"], made["image_hz"], particles,
                  made["card"]).save(root / "README.md")
 
 
@@ -448,7 +454,7 @@ def require_task(root: Path, task: str, what: str) -> None:
                          f"(stirfry-data generate --task {task}) or pass --task {found}")
 
 
-def dataset_card(repo_id: str, task: str, records: list[dict], image_size: int, image_hz: int, num_particles: int,
+def dataset_card(repo_id: str, task: str, records: list[dict], image_size: int, image_hz: int, particles: str,
                  extra: str):
     """The dataset's card (huggingface_hub.DatasetCard): front matter from its DatasetCardData, the body below."""
     from huggingface_hub import DatasetCard, DatasetCardData
@@ -463,7 +469,7 @@ def dataset_card(repo_id: str, task: str, records: list[dict], image_size: int, 
 
 Bimanual robot cooking demonstrations (after Liu et al., RA-L 2022) executed in the ManiSkill task `{task}`
 (package `stirfry`): a Franka Panda holding a wok (left) and one holding a spatula (right), semi-fluid content
-of {num_particles} particles. LeRobot v3 format, {CONTROL_FREQ} fps, robot type `{ROBOT_TYPE}`.
+of {particles} particles. LeRobot v3 format, {CONTROL_FREQ} fps, robot type `{ROBOT_TYPE}`.
 
 ## How it was made
 {extra}

@@ -21,15 +21,14 @@ class EvalCase:
 
 
 def sample_cases(n: int, seed: int, portion: tuple[int, int]) -> list[EvalCase]:
-    """N cases: the material in turn, the portion drawn as a volume (in rice grains' worth, so a portion of
-    bigger vegetable pieces has fewer of them: the same fill of the wok)."""
-    from stirfry_tasks.content import CONTENT_TYPES
+    """N cases: the material in turn, the portion drawn as a volume (`stirfry_tasks.portions`: in rice grains'
+    worth, so a portion of bigger vegetable pieces has fewer of them: the same fill of the wok)."""
+    from stirfry_tasks.portions import portion_particles
 
-    size = {k: np.mean(CONTENT_TYPES[k].radius) ** 3 for k in MATERIALS}
     rng = np.random.default_rng(seed)
     out = []
     for i in range(n):
         material = MATERIALS[i % len(MATERIALS)]
         grains = rng.uniform(portion[0], portion[1])
-        out.append(EvalCase(i, material, max(1, int(round(grains * size["rice"] / size[material]))), seed * 1000 + i))
+        out.append(EvalCase(i, material, portion_particles(material, grains), seed * 1000 + i))
     return out

@@ -119,6 +119,7 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
     """The run `main` guards: checks its arguments, then evaluates StirFry-v1 here or WokServe-v1 (serve.evaluate_serve)."""
     from stirfry_datasets.record import require_dataset, require_dataset_task, require_task
     from stirfry_tasks import episode_length, task_class
+    from stirfry_tasks.portions import check_portion
 
     from .serve import SERVE_METHODS, TASK as SERVE_TASK, evaluate_serve
 
@@ -137,6 +138,10 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
         methods.remove("act")
     if args.episode_length is None:
         args.episode_length = episode_length(args.task)
+    try:
+        check_portion(args.portion)
+    except ValueError as exc:
+        p.error(str(exc))
     if args.shard is not None and (args.results is not None or args.merge):
         p.error("--shard runs a share of the contents: give it no --results or --merge; merge the shards' --out "
                 "folders afterwards with --merge (and --results there)")

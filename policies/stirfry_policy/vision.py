@@ -9,6 +9,9 @@
    content region is the convex hull of the watershed region (inside the rim), which fills the blade's notch.
    This halves the camera's error against the simulator's delta (benchmarks/vision_accuracy.py).
 4. Relative displacement = |content centroid - wok centre| / wok radius.
+5. Reach toward the front and back rims = how far the content region extends from the wok centre along the
+   push axis (the wok frame's +x, image up: the top camera's up vector is the world's +x), / wok radius: how
+   near a spill over either rim the content comes (the simulator's `content_reach_front` / `_back`).
 
 All of it runs on the frame bilinearly upsampled to at least `ANALYSIS_SIZE` pixels. At the cameras' 96 px the
 rim radius is 24 px: the erosion, the watershed's one-pixel boundary and the rim mask cut a whole pixel off
@@ -41,6 +44,8 @@ class Measurement:
     centre: tuple[float, float]   # wok centre (x, y) in pixels of the analysed (upsampled) frame
     radius: float                 # wok rim radius in those pixels
     centroid: tuple[float, float] # content centroid in those pixels
+    reach_front: float            # the content's extent from the wok centre toward the front rim / rim radius
+    reach_back: float             # ... toward the back rim / rim radius
     content_mask: np.ndarray      # bool (sH, sW): the content region (visible and filled)
     visible_mask: np.ndarray      # bool (sH, sW): the part the watershed saw
     scale: int                    # s: the analysed frame is the input upsampled s times
@@ -115,7 +120,9 @@ def measure(rgb: np.ndarray) -> Measurement | None:
     ys, xs = np.nonzero(content)
     centroid = (float(xs.mean()), float(ys.mean()))
     delta = min(1.0, float(np.hypot(centroid[0] - cx, centroid[1] - cy) / r))
-    return Measurement(delta, (cx, cy), r, centroid, content, visible, scale)
+    # a pixel's far edge, not its centre: the content reaches to the edge of its outermost pixel
+    front, back = max(0.0, (cy - (ys.min() - 0.5)) / r), max(0.0, (ys.max() + 0.5 - cy) / r)
+    return Measurement(delta, (cx, cy), r, centroid, front, back, content, visible, scale)
 
 
 def analysis_scale(shape: tuple[int, ...]) -> int:

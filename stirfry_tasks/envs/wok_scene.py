@@ -39,6 +39,7 @@ from mani_skill.utils.structs.types import GPUMemoryConfig, SceneConfig, SimConf
 from ..agents import LEFT_BASE, LEFT_REST_QPOS, RIGHT_BASE, RIGHT_REST_QPOS, WOK, WOK_REST_POSITION, PandaSpatula, PandaWok
 from ..contact import BoxSet, boxes_may_touch
 from ..content import CONTENT_TYPES, ContentParams, Particles
+from ..portions import bowl_pack
 from ..poses import pose_to_xyzrpy, pose_to_xyzrpy_np, world_to_root_action, world_to_root_action_np
 from ..spec import CAMERA_SIZE, CONTROL_FREQ, DEFAULT_CONTROL_MODE, ENV_STATE_NAMES, QUALITY_KEYS, SIM_FREQ
 
@@ -281,13 +282,7 @@ class WokSceneEnv(BaseEnv):
     def _place_particles(self, env_idx):
         """A jittered pack in the bottom of the bowl, in the wok's rest frame."""
         r = self.content_params.radius
-        step = 2.05 * r
-        span = np.arange(-WOK.rim_radius, WOK.rim_radius + 1e-9, step)
-        grid = np.stack(np.meshgrid(span, span, np.arange(-WOK.depth + r, 0.1, step), indexing="ij"), -1).reshape(-1, 3)
-        centre = np.array([0, 0, WOK.sphere_centre_z])
-        inside = np.linalg.norm(grid - centre, axis=1) < WOK.sphere_radius - 1.3 * r
-        grid = grid[inside]
-        grid = grid[np.lexsort((np.linalg.norm(grid[:, :2], axis=1), grid[:, 2]))][: self.num_particles]
+        grid = bowl_pack(r)[: self.num_particles]
         if len(grid) < self.num_particles:
             raise ValueError(f"{self.num_particles} particles of radius {r * 1000:.1f} mm do not fit in the wok")
         pts = torch.as_tensor(grid, dtype=torch.float32, device=self.device) + torch.as_tensor(WOK_REST_POSITION, dtype=torch.float32, device=self.device)
@@ -396,12 +391,17 @@ class WokSceneEnv(BaseEnv):
         delta = xp.clip(xp.sqrt(centroid[:, 0] ** 2 + centroid[:, 1] ** 2) / WOK.rim_radius, 0, 1)
         # how close the outermost particle comes to the rim (1 = at the rim, beyond 1.1 it has left the lip)
         reach = xp.amax(xp.where(in_wok, radial, 0.0), -1) / WOK.rim_radius
+        # ... and how far it reaches along the push axis past the wok's axis, toward the front rim (+x) and the
+        # back rim (-x); 0 where none of it lies on that side
+        reach_front = xp.clip(xp.amax(xp.where(in_wok, local[..., 0], 0.0), -1), 0.0, None) / WOK.rim_radius
+        reach_back = xp.clip(xp.amax(xp.where(in_wok, -local[..., 0], 0.0), -1), 0.0, None) / WOK.rim_radius
         # on the hot surface: within HEAT_CONTACT_GAP of the bowl's inner sphere, below the rim (the sphere's
         # centre is above the rim, so a point below the rim and that far from it is on the bowl's side)
         above = local[..., 2] - WOK.sphere_centre_z
         from_centre = xp.sqrt(radial ** 2 + above ** 2)
         on_wok = in_wok & (from_centre >= WOK.sphere_radius - r - self.HEAT_CONTACT_GAP) & (local[..., 2] < 0.0)
-        return dict(centroid=centroid, displacement=delta, reach=reach, out_of_wok=spilled_now, local=local,
+        return dict(centroid=centroid, displacement=delta, reach=reach, reach_front=reach_front, reach_back=reach_back,
+                    out_of_wok=spilled_now, local=local,
                     wok_position=origin, in_wok=in_wok, on_wok=on_wok)
 
     def _track(self, state):
@@ -450,6 +450,8 @@ class WokSceneEnv(BaseEnv):
         return dict(
             displacement=state["displacement"],
             content_reach=state["reach"],
+            content_reach_front=state["reach_front"],
+            content_reach_back=state["reach_back"],
             centroid=state["centroid"],
             spill_count=spill_count,
             spill_fraction=spill_count.float() / self.num_particles,
