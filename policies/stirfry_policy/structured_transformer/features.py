@@ -6,6 +6,7 @@ spatula's (the right arm's). The keys are the datasets' (stirfry_tasks.spec).
 
 import numpy as np
 
+from stirfry_tasks.motions import phase_progress
 from stirfry_tasks.spec import ACTION, ENV_STATE, IMAGE, POSE_DIM, SPATULA, STATE, WOK
 
 LEADER = WOK          # slice of the wok pose in [leader | follower]
@@ -13,7 +14,7 @@ FOLLOWER = SPATULA    # slice of the spatula pose
 POSES = 2 * POSE_DIM  # the 12-D [leader | follower] vector of actions and observation.state
 
 __all__ = ["ACTION", "CLOCK_HARMONICS", "ENV_STATE", "FOLLOWER", "IMAGE", "LEADER", "POSES", "POSE_DIM", "STATE",
-           "clock_width", "leader_clock"]
+           "clock_width", "labelled_clock", "leader_clock"]
 
 
 CLOCK_HARMONICS = 6  # sin/cos pairs of the phase progress: up to 6 periods in a phase (a serve's 3 strokes need 3)
@@ -31,3 +32,10 @@ def leader_clock(phase: np.ndarray, progress: np.ndarray, phases: int) -> np.nda
     phase, progress = np.asarray(phase, dtype=int), np.asarray(progress, dtype=np.float64)
     angles = 2 * np.pi * progress[..., None] * np.arange(1, CLOCK_HARMONICS + 1)
     return np.concatenate([np.eye(phases)[phase], progress[..., None], np.sin(angles), np.cos(angles)], -1)
+
+
+def labelled_clock(phase: np.ndarray, phases: int) -> np.ndarray:
+    """(T, clock_width(phases)) the clock of a motion from its (T,) phase labels alone (a demonstration's, or
+    a recorded wok motion's): the progress through each run of one phase (motions.phase_progress)."""
+    phase = np.asarray(phase, dtype=int)
+    return leader_clock(phase, phase_progress(phase), phases)

@@ -18,7 +18,7 @@ from stirfry_tasks.poses import pose_in_frame
 
 from ..feedback import cycle_maxima
 from ..vision import measure
-from .features import ACTION, ENV_STATE, FOLLOWER, IMAGE, LEADER, clock_width, leader_clock
+from .features import ACTION, ENV_STATE, FOLLOWER, IMAGE, LEADER, clock_width, labelled_clock
 
 BAND_BINS = 10                  # bins of phase progress (0 -> 1 through each phase) of the blade's height band
 # the band: the interquartile range of the demonstrated heights in a bin, the demonstrator's steady press and
@@ -87,7 +87,7 @@ class DatasetClock:
         clock, first, last = np.zeros((size, clock_width(phases))), np.zeros(size, int), np.zeros(size, int)
         for cols in episodes.values():
             index, phase = cols["index"][:, 0].astype(int), cols["phase"][:, 0].astype(int)
-            clock[index] = leader_clock(phase, phase_progress(phase), phases)
+            clock[index] = labelled_clock(phase, phases)
             first[index], last[index] = index.min(), index.max()
         return cls(clock, first, last)
 

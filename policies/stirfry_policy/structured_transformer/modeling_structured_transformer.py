@@ -18,7 +18,7 @@ from torch import Tensor
 from lerobot.policies.pretrained import PreTrainedPolicy
 
 from stirfry_tasks.agents import blade_height_clipped
-from stirfry_tasks.motions import TASK_PHASES, phase_progress
+from stirfry_tasks.motions import TASK_PHASES
 from stirfry_tasks.poses import pose_from_frame, pose_in_frame
 from stirfry_tasks.spec import DEFAULT_TASK
 
@@ -26,7 +26,7 @@ from ..dmp import ServeLeader, StirFryLeader
 from ..normalise import PoseNormaliser
 from .closed_loop import FeedbackRound, LeaderLoop, ResidueCheck, ServeLoop, leader_loop
 from .configuration_structured_transformer import StructuredTransformerConfig
-from .features import ACTION, FOLLOWER, IMAGE, LEADER, POSE_DIM, POSES, STATE, leader_clock
+from .features import ACTION, FOLLOWER, IMAGE, LEADER, POSE_DIM, POSES, STATE, labelled_clock, leader_clock
 from .inference import IncrementalFollower
 from .leader_data import BAND_BINS, DatasetClock, band_bin
 from .network import StructuredTransformer, follower_loss
@@ -316,8 +316,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
             if phase is None or len(phase) != len(wok):
                 raise ValueError(f"this follower reads the leader's clock (phase_input): pass the {len(wok)} phase labels "
                                  "of the wok motion")
-            phase = np.asarray(phase, dtype=int)
-            clock = leader_clock(phase, phase_progress(phase), len(TASK_PHASES[self.task]))
+            clock = labelled_clock(phase, len(TASK_PHASES[self.task]))
             left = torch.cat([left, torch.as_tensor(clock, dtype=left.dtype, device=device)], -1)
         self.eval()
         out = self.model.rollout(left[None].to(dtype), self.follower_units(wok[0], spatula0)[None].to(dtype))
