@@ -66,11 +66,21 @@ def test_a_wrong_signed_secant_keeps_the_prior_slope():
     assert push == pytest.approx(0.004 + (0.40 - 0.435) / 2.7)  # the prior's step, not the clipped secant's
 
 
-def closed_loop_policy(target=0.4, margin=0.0):
+def test_the_reach_guard_lowers_the_push_when_the_content_goes_past_the_demonstrated_envelope():
+    raised = PushController(target=0.40, push=0.02).update(0.30)
+    assert raised > 0.02  # below the target: the displacement alone asks for more push
+    assert PushController(target=0.40, push=0.02).update(0.30, reach_excess=0.05) == pytest.approx(0.02 - 0.05 / 2.7)
+    assert PushController(target=0.40, push=0.02).update(0.41, reach_excess=0.03) == pytest.approx(0.02 - 0.03 / 2.7)
+    assert PushController(target=0.40, push=0.02).update(0.41, reach_excess=-0.1) == 0.02  # within it: the dead band
+    assert PushController(target=0.40, push=0.02).update(0.30, reach_excess=-0.1) == raised
+    assert PushController(target=0.40, push=0.02).update(0.30, reach_excess=0.5) == pytest.approx(0.02 - 0.04)  # max_step
+
+
+def closed_loop_policy(target=0.4, margin=0.0, **config):
     """The loop aims at `target - margin` (margin 0: at the target, the update rule alone under test)."""
     demo = sample_demo(0)
     stats = {"mean": demo.actions.mean(0), "std": demo.actions.std(0)}
-    policy = StructuredTransformerPolicy(tiny_config(plan_cycles=12, target_margin=margin),
+    policy = StructuredTransformerPolicy(tiny_config(plan_cycles=12, target_margin=margin, **config),
                                          dataset_stats={"action": stats, "observation.state": stats})
     policy.set_leader(StirFryLeader.fit([demo.left], [demo.phase], DT))
     policy.set_wok_frame_stats(*spatula_in_wok_frame_stats(Demonstrations([demo.actions], [demo.phase], [True])))
@@ -114,6 +124,23 @@ def test_closed_loop_adjusts_the_push_until_the_camera_sees_the_target(margin):
     final = policy.leader.rollout(12, CycleAdjustment(push=log[-1].push), start=demo.actions[0, :6])[0][:, 0]
     assert np.abs(np.diff(lefts[:, 0])).max() <= 1.05 * np.abs(np.diff(final)).max()
     assert lefts[:, 0].max() - nominal.max() == pytest.approx(log[-1].push, abs=0.005)
+
+
+@pytest.mark.parametrize("guard", [False, True])
+def test_the_closed_loop_keeps_the_content_within_the_demonstrated_reach(guard):
+    policy, demo = closed_loop_policy(target=0.4, reach_guard=guard)
+    start = policy.config.initial_push
+    # the content (a disc 0.35 of the rim's radius) moves toward the front rim, up the image, with the push:
+    # the target asks for +0.029 m, but past +0.014 m it reaches farther than the demonstrations did
+    policy.set_reach_limit(0.35 + 0.30 + 3.5 * 0.014, 1.0)
+    forward = lambda t, push, _: synthetic_frame(content_offset=(0.0, -(0.30 + 3.5 * (push - start))))  # noqa: E731
+    run_episode(policy, demo, forward, steps=len(policy.leader.rollout(12)[0]))
+    log = policy.feedback_rounds(0)
+    assert all(r.reach is not None and r.reach[0] > r.reach[1] for r in log)  # it reaches toward the front
+    if guard:
+        assert any(r.reach_excess > 0 for r in log) and log[-1].push <= start + 0.014 + 0.005, log
+    else:
+        assert all(r.reach_excess is None for r in log) and log[-1].push == pytest.approx(start + 0.1 / 3.5, abs=0.01)
 
 
 def test_a_content_that_settles_a_cycle_late_is_not_overcorrected():

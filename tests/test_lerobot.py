@@ -65,12 +65,16 @@ def test_lerobot_eval_runs_the_policy_in_stirfry(trained, tmp_path):
 
 
 def test_lerobot_train_learns_the_displacement_target_from_the_demonstration_video(trained, dataset):
-    from stirfry_policy.structured_transformer.leader_data import demonstration_targets
+    from stirfry_policy.structured_transformer.leader_data import demonstration_measures
     from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
 
-    camera, simulator = StructuredTransformerPolicy.from_pretrained(trained).displacement_target.tolist()
-    assert (camera, simulator) == pytest.approx(demonstration_targets(dataset, "local/stirfry"))
+    policy = StructuredTransformerPolicy.from_pretrained(trained)
+    camera, simulator = policy.displacement_target.tolist()
+    learned = demonstration_measures(dataset, "local/stirfry")
+    assert (camera, simulator) == pytest.approx((learned.camera_target, learned.simulator_target))
     assert 0.05 < simulator < 0.9 and abs(camera - simulator) < 0.1  # the camera sees what the simulator does
+    # the reach guard's envelope: the content stays inside the rim, and reaches past the centre toward the front
+    assert policy.reach_limit == pytest.approx(learned.reach) and 0.0 < learned.reach[0] < 1.0 and learned.reach[1] < 1.0
 
 
 EVAL_ARGS = ["--contents=2", "--episode-length=80", "--portion", "40", "40", "--videos=1"]

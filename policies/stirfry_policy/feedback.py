@@ -22,6 +22,12 @@ and the prior is kept.
 The loop can aim `target_margin` below the target (policy config): with the spatula's blade in the content
 the spill hazard rises steeply with the displacement (benchmarks/spill_hazard.py), while success allows the
 tolerance on either side.
+Reach guard (`reach_excess`, the policy's `reach_guard`). A round may also carry how far the content reached
+past the demonstrations' envelope toward the front or back rim (the camera's per-cycle maxima of
+`vision.Measurement.reach_front` / `reach_back` over the cycles scored, less the demonstrations' highest,
+which never spilled). Past it, the push steps down at least by the excess over the slope, whatever the
+displacement asks: a pile moved by the push carries its edges with its centroid, so the reach answers the push
+with the displacement's slope. A full wok reaches the back rim before its centroid reaches the target.
 The target is approached from below, because an overshooting stroke can spill content and an undershooting
 one cannot: the first push is below the demonstrated one (`initial_push` in the policy config), and with
 `raise_gain` < 1 a step up covers only part of the estimated distance, so a content that reacts more than the
@@ -70,12 +76,24 @@ class PushController:
     raise_gain: float = 1.0         # scales the steps that raise the displacement (< 1: approach from below)
     history: list[tuple[float, float]] = field(default_factory=list)  # (push, measured) per round
 
-    def update(self, measured: float) -> float:
-        """One feedback round: the new push given the measured maximum displacement of the current push."""
+    def update(self, measured: float, reach_excess: float | None = None) -> float:
+        """One feedback round: the new push given the measured maximum displacement of the current push and,
+        with the reach guard, how far the content reached past the demonstrated envelope (> 0: past it)."""
         self.history.append((self.push, measured))
         error = self.target - measured
-        if abs(error) <= self.deadband:
+        guard = reach_excess is not None and reach_excess > 0
+        if abs(error) <= self.deadband and not guard:
             return self.push
+        slope = self.slope(measured)
+        step = 0.0 if abs(error) <= self.deadband else error / slope * (self.raise_gain if error > 0 else 1.0)
+        if guard:
+            step = min(step, -reach_excess / slope)
+        self.push = float(np.clip(self.push + float(np.clip(step, -self.max_step, self.max_step)), *self.push_range))
+        return self.push
+
+    def slope(self, measured: float) -> float:
+        """d(delta)/d(push) for this round: the secant through the latest round with another push, within
+        [0.75, 1.5] x the prior, or the prior."""
         slope = self.sensitivity
         for p, m in reversed(self.history[:-1]):  # the secant through the latest round with another push
             if abs(self.push - p) > 0.005:
@@ -83,6 +101,4 @@ class PushController:
                 if secant > 0:  # a wrong-signed secant is noise or lag, not a response: keep the prior
                     slope = float(np.clip(secant, 0.75 * self.sensitivity, 1.5 * self.sensitivity))
                 break
-        step = float(np.clip(error / slope * (self.raise_gain if error > 0 else 1.0), -self.max_step, self.max_step))
-        self.push = float(np.clip(self.push + step, *self.push_range))
-        return self.push
+        return slope

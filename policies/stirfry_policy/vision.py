@@ -150,10 +150,12 @@ def residue_coverage(rgb: np.ndarray) -> float | None:
 
 
 class DisplacementTracker:
-    """Per-frame displacement with hold-last on undetectable frames."""
+    """Per-frame displacement with hold-last on undetectable frames; `reach` is the last measured frame's
+    (reach_front, reach_back)."""
 
     def __init__(self):
         self.last: float | None = None
+        self.reach: tuple[float, float] | None = None
         self.flagged = 0
 
     def update(self, rgb: np.ndarray) -> tuple[float | None, bool]:
@@ -161,7 +163,7 @@ class DisplacementTracker:
         if m is None:
             self.flagged += 1
             return self.last, True
-        self.last = m.displacement
+        self.last, self.reach = m.displacement, (m.reach_front, m.reach_back)
         return m.displacement, False
 
 

@@ -36,6 +36,8 @@ class FeedbackRound:
     flagged_frames: int         # frames so far in which the camera found no wok
     cycles_averaged: int = 0    # cycles behind `measured`
     target: float | None = None  # what the loop aims at: the demonstrations' measure less the target margin
+    reach: tuple[float, float] | None = None  # camera: the highest (front, back) reach of those cycles
+    reach_excess: float | None = None  # how far `reach` went past the demonstrations' envelope (> 0: the guard acted)
 
 
 class PlannedLeader:
@@ -68,14 +70,18 @@ class LeaderLoop(PlannedLeader):
     """One env's leader during an episode: the DMP plan and, with `config.feedback`, its closed loop.
     `rounds` holds the feedback rounds of the episode so far."""
 
-    def __init__(self, leader: StirFryLeader, config: StructuredTransformerConfig, target: float, start: np.ndarray):
+    def __init__(self, leader: StirFryLeader, config: StructuredTransformerConfig, target: float, start: np.ndarray,
+                 reach_limit: tuple[float, float] | None = None):
         cfg = config
         self.leader, self.start, self.cycles = leader, start, cfg.plan_cycles
+        # (front, back): the demonstrations' highest camera reach, which the guard keeps the content within
+        self.reach_limit = np.asarray(reach_limit, dtype=np.float64) if cfg.reach_guard and reach_limit is not None else None
         self.schedule = [CycleAdjustment(push=cfg.initial_push if cfg.feedback else 0.0)] * self.cycles
         self.plan, self.phase, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=start)
         self.windows = cycle_windows(self.cycle)
         self.frame_every = self.frame_interval(leader, cfg)
         self.seen = np.full(len(self.plan), np.nan)
+        self.seen_reach = np.full((len(self.plan), 2), np.nan)  # (front, back) per measured frame
         self.tracker = DisplacementTracker()
         self.rounds: list[FeedbackRound] = []
         self.scored_from = 2  # first cycle scored with the current push (cycle 1 starts from rest)
@@ -95,6 +101,8 @@ class LeaderLoop(PlannedLeader):
         if t % self.frame_every == 0:
             value, flagged = self.tracker.update(frame)
             self.seen[t] = np.nan if flagged else value  # a frame without the wok is not scored
+            if not flagged:
+                self.seen_reach[t] = self.tracker.reach
         boundary = t > 0 and self.cycle[t] != self.cycle[t - 1]
         scored = int(self.cycle[t]) - 2
         if not boundary or scored < self.scored_from or scored not in self.windows:
@@ -108,10 +116,13 @@ class LeaderLoop(PlannedLeader):
                                              changed=False, flagged_frames=self.tracker.flagged))
             return False
         measured, before = float(np.mean(maxima)), self.controller.push
-        push = self.controller.update(measured)
+        reach, excess = self.reach_past_envelope(scored)
+        push = self.controller.update(measured, excess)
         self.rounds.append(FeedbackRound(step=t, cycle=scored, measured=round(measured, 4), push=round(push, 4),
                                          changed=push != before, flagged_frames=self.tracker.flagged,
-                                         cycles_averaged=len(maxima), target=round(self.controller.target, 4)))
+                                         cycles_averaged=len(maxima), target=round(self.controller.target, 4),
+                                         reach=None if reach is None else tuple(round(float(r), 4) for r in reach),
+                                         reach_excess=None if excess is None else round(excess, 4)))
         if push == before:
             return False
         first = int(self.cycle[t])  # the cycle starting now
@@ -119,6 +130,18 @@ class LeaderLoop(PlannedLeader):
         self.plan, self.phase, self.cycle = self.leader.rollout(self.cycles, self.schedule, start=self.start)
         self.scored_from = first + 1
         return True
+
+
+    def reach_past_envelope(self, scored: int) -> tuple[np.ndarray | None, float | None]:
+        """The camera's highest (front, back) reach over the cycles scored with the current push, and, with the
+        reach guard, how far past the demonstrations' envelope the farther of the two went (None: no guard,
+        or no frame measured)."""
+        frames = np.concatenate([self.seen_reach[self.windows[k]] for k in range(self.scored_from, scored + 1)])
+        frames = frames[np.isfinite(frames).all(1)]
+        if not len(frames):
+            return None, None
+        reach = frames.max(0)
+        return reach, (None if self.reach_limit is None else float((reach - self.reach_limit).max()))
 
 
 @dataclass(frozen=True)

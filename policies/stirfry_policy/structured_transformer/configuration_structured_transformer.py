@@ -98,6 +98,10 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # the loop aims this far below the demonstrations' displacement (camera units), inside the success
     # tolerance, because the spill hazard rises with the displacement; 0 = the paper's rule
     target_margin: float = 0.03
+    # the reach guard (feedback.py): a round that sees the content reach farther toward the front or back rim
+    # than the demonstrations ever did (their highest camera reach, learned with the target) lowers the push by
+    # the excess over the slope, whatever the displacement asks. Off until it is evaluated across portions
+    reach_guard: bool = False
     # [m] the commanded spatula rides this far above the follower's pose (world z; the follower's own history
     # is not lifted). 0, the default: the demonstrated height, the blade on the bowl and in the food, held
     # there by the compliant spatula arm. 0.02 is the ablation of a spatula kept out of contact

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -130,9 +131,26 @@ def spatula_in_wok_frame_stats(demos: Demonstrations) -> tuple[np.ndarray, np.nd
     return local.mean(0), local.std(0)
 
 
+class DemonstratedMeasures(NamedTuple):
+    """What the closed loop learns from the demonstrations' camera and simulator (`demonstration_measures`)."""
+
+    camera_target: float             # the displacement target, in the camera's units
+    simulator_target: float          # the same, in the simulator's privileged delta
+    reach: tuple[float, float]       # the camera's highest (front, back) reach over the demonstrated cycles
+
+
 def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = True) -> tuple[float, float]:
-    """(camera target, simulator target) of the closed loop, from the demonstrations (the train split's
-    scale-1 episodes).
+    """(camera target, simulator target) of the closed loop (`demonstration_measures`)."""
+    measures = demonstration_measures(root, repo_id, train_split_only)
+    return measures.camera_target, measures.simulator_target
+
+
+def demonstration_measures(root: Path, repo_id: str, train_split_only: bool = True) -> DemonstratedMeasures:
+    """The closed loop's target and reach envelope, from the demonstrations (the train split's scale-1
+    episodes).
+
+    The reach envelope is the camera's highest reach toward the front and back rims within the demonstrated
+    cycles' scoring windows: how far the demonstrations, which spill nothing, let the content go.
 
     The simulator target is the mean over the demonstrated cycles of the per-cycle maximum of the privileged
     delta (`observation.environment_state` displacement): what the env's success compares with. The camera
@@ -149,7 +167,7 @@ def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = Tru
     if IMAGE not in meta.video_keys:
         raise ValueError(f"{root}: no `{IMAGE}` video; the closed loop learns its target from the top camera "
                          "(record with stirfry-data, or set --policy.feedback=false)")
-    peaks, bias = [], []
+    peaks, bias, reach = [], [], []
     for e in _chosen_episodes(root, list(episodes), train_split_only, demonstrated_only=True):
         cols = episodes[e]
         cycle = cols["cycle"][:, 0].astype(int)
@@ -166,7 +184,11 @@ def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = Tru
         simulated = cols[ENV_STATE][:, 0].astype(np.float64)
         bias += list((seen - simulated)[np.isfinite(seen)])
         peaks += list(cycle_maxima(simulated, cycle).values())
+        sides = np.array([(np.nan, np.nan) if m is None else (m.reach_front, m.reach_back) for m in measured])
+        reach += [cycle_maxima(sides[:, side], cycle) for side in (0, 1)]
     if not peaks or not bias:
         raise ValueError(f"{root}: no complete demonstrated cycle in which the vision pipeline saw the wok")
     simulator = float(np.mean(peaks))
-    return simulator + float(np.mean(bias)), simulator
+    highest = tuple(max((v for per_cycle in reach[side::2] for v in per_cycle.values()), default=np.inf)
+                    for side in (0, 1))
+    return DemonstratedMeasures(simulator + float(np.mean(bias)), simulator, highest)

@@ -82,6 +82,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         # [m] (low, high) per phase and bin of phase progress; (-inf, inf) until learned (`set_blade_band`)
         band = torch.tensor([-torch.inf, torch.inf], dtype=torch.float64).repeat(len(TASK_PHASES[self.task]), BAND_BINS, 1)
         self.register_buffer("blade_band", band)
+        # (front, back) the demonstrations' highest camera reach toward either rim; inf until learned
+        self.register_buffer("demonstrated_reach", torch.full((2,), torch.inf, dtype=torch.float64))
         for key, prefix in ((ACTION, "action"), (STATE, "state")):
             if dataset_stats is not None and key in dataset_stats:
                 for stat in ("mean", "std"):
@@ -121,7 +123,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         `dataset_meta`."""
         from stirfry_datasets.record import require_task
 
-        from .leader_data import (demonstrated_blade_band, demonstration_targets, load_demonstrations,
+        from .leader_data import (demonstrated_blade_band, demonstration_measures, load_demonstrations,
                                   spatula_in_wok_frame_stats)
 
         require_task(root, self.task, f"this structured_transformer (a {self.task} policy)")
@@ -132,7 +134,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         if self.config.phase_input:
             self._dataset_clock = DatasetClock.from_dataset(root, len(TASK_PHASES[self.task]))
         if self.config.feedback and leader_loop(self.task) is LeaderLoop:  # the displacement loop has a target; the serve loop none
-            self.set_target(*demonstration_targets(root, repo_id, self.config.train_split_only))
+            measures = demonstration_measures(root, repo_id, self.config.train_split_only)
+            self.set_target(measures.camera_target, measures.simulator_target)
+            self.set_reach_limit(*measures.reach)
 
     def set_blade_band(self, band: np.ndarray) -> None:
         """(phases, BAND_BINS, 2) [m] the lowest and highest the commanded blade may sit above its first contact
@@ -147,6 +151,16 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
     def set_target(self, camera: float, simulator: float) -> None:
         """The closed loop's target (camera measure) and the same demonstrations' privileged delta."""
         self.displacement_target.copy_(torch.tensor([camera, simulator], dtype=torch.float64))
+
+    def set_reach_limit(self, front: float, back: float) -> None:
+        """The demonstrations' highest camera reach toward the front and back rims (the reach guard's envelope)."""
+        self.demonstrated_reach.copy_(torch.tensor([front, back], dtype=torch.float64))
+
+    @property
+    def reach_limit(self) -> tuple[float, float] | None:
+        """(front, back) the reach guard's envelope, or None where it was not learned (a checkpoint from before)."""
+        front, back = (float(x) for x in self.demonstrated_reach)
+        return (front, back) if np.isfinite([front, back]).all() else None
 
     @property
     def target(self) -> DisplacementTarget:
@@ -284,7 +298,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         from the observed spatula pose."""
         observed = self.state_normaliser.unnormalise(state.to(torch.float64), slice(None))
         target, loop = self.target.camera, leader_loop(self.task)
-        self.closed_loops = [loop(self.leader, self.config, target, o[LEADER].cpu().numpy()) for o in observed]
+        guard = dict(reach_limit=self.reach_limit) if loop is LeaderLoop else {}  # the displacement loop's
+        self.closed_loops = [loop(self.leader, self.config, target, o[LEADER].cpu().numpy(), **guard) for o in observed]
         dtype = self.model.head.weight.dtype
         self._follower = IncrementalFollower(self.model, plan=self.follower_plan)
         self._follower.reset(self.follower_units(observed[:, LEADER], observed[:, FOLLOWER]).to(dtype))
