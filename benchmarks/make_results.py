@@ -61,6 +61,7 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
                   "dropped: `benchmarks/camera_profile.py`)",
     "serve_demonstrator": "WokServe-v1's 500-step episodes and the serve's rest labelled `return` (before the "
                           "800-step episode with room for a second serve)",
+    "serve_press": "the serve demonstrator's 6 mm press (before 9ea2102, which presses 4 mm)",
 }
 
 
@@ -654,7 +655,8 @@ def serve_section(name: str) -> str:
             + "The figures: the first content's shares over time, and its demonstrator (top) and still-wok (bottom) "
             f"episodes at {', '.join(f'{t:g}' for t in d.get('filmstrip_times', (0, 2, 3.5, 5, 6.5, 9.8)))} s." + camera)
     title = "WokServe-v1: the serve demonstrator" + (", fresh set" if fresh else "")
-    stale = "serve_demonstrator" if d.get("episode_steps", 500) != serve_steps() else ""
+    stale = ("serve_demonstrator" if d.get("episode_steps", 500) != serve_steps() else
+             "serve_press" if "demonstrator_press_6mm" not in d["methods"] else "")  # the ablation row came with 4 mm
     return section(title, d["command"], d["commit"], body + ("\n\n" + "\n".join(figures) if figures else ""), note,
                    stale=stale)
 
@@ -757,7 +759,9 @@ def serve_policy() -> str:
                    f"again while it reads more than {100 * first['residue_goal']:.0f} % of the portion left, up to "
                    f"{first['max_serves']} serves. The recipe from scratch: `stirfry-data generate --task WokServe-v1 "
                    "--root outputs/serve_data --demos 12 --content mixed --seed 500 --workers 2` (demo and content seeds "
-                   "500-511, none an evaluation seed), then `lerobot-train --policy.type=structured_transformer "
+                   "500-511, none an evaluation seed; the demonstrator presses the blade 4 mm into the bowl, "
+                   "`serve_demonstrator.SERVE_PRESS`: the 6 mm press before 9ea2102 peaked at 17 N in its own episodes, "
+                   "\"the serve demonstrator\"), then `lerobot-train --policy.type=structured_transformer "
                    "--policy.mse_weight=1.0` on it as in the README (3000 steps, batch 16: 20 min on 2 cores), then the "
                    "commands of the tables below. Its follower reads the leader's clock (`phase_input`, on for WokServe-v1: the phase and the progress "
                    "through it) beside the wok's pose, and is trained with an MSE term beside the soft-DTW loss, which "
@@ -804,7 +808,8 @@ def serve_ablation() -> str:
     return section("WokServe-v1: ablation, the follower without the leader's clock", commands, commits,
                    table(SERVE_POLICY_HEADER, rows),
                    f"Checkpoint `{tables[0]['policy_sha256']}`: the recipe above at the commits named, before the follower "
-                   "could read the leader's clock (to rerun it at today's code, add `--policy.phase_input=false` to its "
+                   "could read the leader's clock, on the serve dataset of the demonstrator's 6 mm press (before "
+                   "9ea2102; to rerun it at today's code, add `--policy.phase_input=false` to its "
                    "lerobot-train). Its files were written as `serve_closed_loop*.json` and are kept as "
                    f"`{NO_CLOCK}closed_loop*.json`."
                    + "".join(f" Seed {d['seed']} was its fresh set." for n, d in zip(names, tables) if "fresh" in n))
@@ -832,7 +837,9 @@ def serve_follower() -> str:
             + ". The blade's x in the wok's frame (toward the lip) while the wok is held tilted for the scrape: the "
             "follower generated from the demonstration's wok motion (`policy.rollout_follower`, with the demonstration's "
             "phase labels as the leader's clock) against the demonstrator's own blade. The wok moves by tremor alone then. "
-            "The soft-DTW-alone checkpoint: the recipe's lerobot-train without `--policy.mse_weight`, on the same dataset. "
+            "The soft-DTW-alone checkpoint: the recipe's lerobot-train without `--policy.mse_weight`. Both ablations' "
+            "checkpoints were trained on the serve dataset made before 9ea2102, whose demonstrator pressed the blade "
+            "6 mm into the bowl (4 mm since); their rows are their commits' runs, against that demonstrator's blade. "
             "The figure: the blade's x over a training and an unseen demonstration, with the leader's clock.")
     return section("WokServe-v1: the follower through the scrape", "\n".join(d["command"] for _, d in files),
                    ", ".join(dict.fromkeys(d["commit"] for _, d in files)), body, note)
