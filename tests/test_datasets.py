@@ -701,7 +701,8 @@ def test_generate_draws_a_portion_per_demonstration_and_refuses_one_the_wok_cann
     for e in episodes:
         assert 40 <= e["portion_grains"] <= 80 and e["particles"] == portion_particles(e["content"], e["portion_grains"])
     assert episodes[0]["portion_grains"] != episodes[1]["portion_grains"]
-    assert "particles" in (root / "README.md").read_text()
+    counts = sorted(e["particles"] for e in episodes)
+    assert f"{counts[0]}-{counts[-1]} (each episode's count" in (root / "README.md").read_text()  # the card says so
     capsys.readouterr()
     full = wok_capacity_grains()
     assert main(["generate", "--portion", "100", str(full + 1), "--root", str(tmp_path / "too_full")]) == 2
