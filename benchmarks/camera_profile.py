@@ -1,22 +1,31 @@
-"""Where one 96² top-camera frame's time goes on the CPU renderer (SAPIEN on lavapipe), and what
-`WokScene.top_image` saves against ManiSkill's own sensor path, in the same process in alternating rounds.
+"""Where one 96² top-camera frame's time goes on the CPU renderer (SAPIEN on lavapipe), and what the low-polygon
+visual meshes (`stirfry_tasks.render_meshes`) and the culls of `WokScene.top_image` save, in the same process in
+alternating rounds.
 
-Per particle count (StirFry-v1, rice, along the scripted motion), the median over `--rounds` rounds of
-`--frames` frames, each timed right after a control step (the scene moved, as in a rollout; a renderer redraws
-a scene that did not move for less), of:
-  maniskill_sensor_path   `_get_obs_sensor_data()["top"]["rgb"]` (update, capture, read back colour and depth)
-  top_image               `top_image()` (the arm links out of view hidden while it renders, colour only)
-and the two changes apart (every body drawn, colour only; the out-of-view links culled, colour and depth
-read), the render-scene update and the out-of-view test. The renderer draws when the picture is read
-(`capture()` only submits), so each path is timed whole. The triangles each group of
-bodies gives the rasteriser are counted, and the two paths' images compared bit for bit over the motion.
+Per particle count (StirFry-v1, rice, along the scripted motion), four scenes of the same episode are built side
+by side: every part at full detail (the Panda's meshes, SAPIEN's 960-triangle sphere), the decimated arms alone,
+the icosphere pieces alone, and both (now). Each path is the median over `--rounds` rounds of `--frames`
+frames, each frame timed right after a control step of its scene (the scene moved, as in a rollout; a renderer
+redraws a scene that did not move for less):
+  full detail    ManiSkill's sensor path (`_get_obs_sensor_data`, colour and depth read); the previous
+                 `top_image` (the arm links out of view hidden, colour read); `top_image` (the ground, which
+                 the table hides, hidden too)
+  ablations      `top_image` with the decimated arms alone, with the icosphere pieces alone
+  now            `top_image`; and, to trace what is left, the same with the pieces hidden, with every arm link
+                 hidden, with every body hidden (the frame's fixed cost), the render-scene update and the culls'
+                 tests
+The renderer draws when the picture is read (`capture()` only submits), so each path is timed whole. The
+triangles each group of bodies gives the rasteriser are counted, `top_image` is compared bit for bit with the
+sensor path of its own scene, and the low-polygon images with the full-detail ones over the motion.
 
-Writes benchmarks/results/camera_profile.json.   Usage: python benchmarks/camera_profile.py [--rounds 5]
+Writes benchmarks/results/camera_profile.json.   Usage: python benchmarks/camera_profile.py [--rounds 10]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import platform
 import statistics
 import time
@@ -29,84 +38,119 @@ from bench_common import save_result
 
 import stirfry_tasks  # noqa: F401  registers the suite
 from stirfry_tasks.motions import scripted_stir_fry
+from stirfry_tasks.render_meshes import ARM_FACES_KEPT, PIECE_SPHERE_SUBDIVISIONS, full_detail
 
 RESULTS = Path(__file__).parent / "results" / "camera_profile.json"
 GOAL_MS = 10.0  # issue 35: a 96² frame at 300 particles on the CPU renderer
+SCENES = dict(full=full_detail(), decimated_arms=full_detail(arms=False), icosphere_pieces=full_detail(pieces=False),
+              now=contextlib.nullcontext())
 
 
 def triangles(body) -> int:
     return sum(part.get_triangles().shape[0] for shape in body.render_shapes for part in getattr(shape, "parts", []))
 
 
-def profile(particles: int, rounds: int, frames: int) -> dict:
-    """One row: every path and part timed right after a control step (the scene moved, as in a rollout)."""
-    env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content="rice", num_particles=particles)
-    env.reset(seed=0)
-    task = env.unwrapped
-    actions, _, _ = scripted_stir_fry(n_cycles=2)
-    same = True
-    for t, action in enumerate(actions):  # the two paths' images over the whole motion
-        env.step(action)
-        if t % 10 == 0:
-            same &= bool(np.array_equal(task.top_image().cpu().numpy(),
-                                        task._get_obs_sensor_data()["top"]["rgb"].cpu().numpy()))
+def build(scene: str, particles: int):
+    with SCENES[scene]:  # each reset rebuilds the scene: reset inside
+        env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content="rice", num_particles=particles)
+        env.reset(seed=0)
+    return env
+
+
+def hiding(task, bodies_of):
+    """A frame (update, capture, colour read) with `bodies_of(task)` hidden while it renders."""
     camera = task.scene.sensors["top"]
 
-    def update():
+    def run():
+        hidden = bodies_of(task)
+        for body in hidden:
+            body.visibility = 0.0
         task.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        camera.capture()
+        camera.get_obs(rgb=True, depth=False, position=False, segmentation=False)
+        for body in hidden:
+            body.visibility = 1.0
+    return run
 
-    def frame(hide: bool, depth: bool):
-        def run():  # the renderer draws when the picture is read: capture() only submits
-            hidden = task.arm_links_out_of_view() if hide else []
-            for body in hidden:
-                body.visibility = 0.0
-            update()
-            camera.capture()
-            camera.get_obs(rgb=True, depth=depth, position=False, segmentation=False)
-            for body in hidden:
-                body.visibility = 1.0
-        return run
 
+def piece_bodies(task) -> list:
+    return [a._objs[0].find_component_by_type(sapien.render.RenderBodyComponent) for a in task.particles.actors]
+
+
+def all_bodies(task) -> list:
+    return list(task.scene.sub_scenes[0].render_system.render_bodies)
+
+
+def profile(particles: int, rounds: int, frames: int) -> dict:
+    envs = {name: build(name, particles) for name in SCENES}
+    tasks = {name: env.unwrapped for name, env in envs.items()}
+    actions, _, _ = scripted_stir_fry(n_cycles=2)
+    full, now = tasks["full"], tasks["now"]
+    same, changed, mean_abs = True, [], []
+    for t, action in enumerate(actions):  # the images over the whole motion
+        for env in envs.values():
+            env.step(action)
+        if t % 10 == 0:
+            low = now.top_image()[0].cpu().numpy()
+            same &= bool(np.array_equal(low, now._get_obs_sensor_data()["top"]["rgb"][0].cpu().numpy()))
+            diff = np.abs(low.astype(int) - full.top_image()[0].cpu().numpy().astype(int)).max(-1)
+            changed.append(float((diff > 16).mean()))
+            mean_abs.append(float(diff.mean()))
     parts = dict(
-        maniskill_sensor_path=lambda: task._get_obs_sensor_data()["top"]["rgb"],
-        every_body_colour_only=frame(hide=False, depth=False),
-        out_of_view_culled_colour_and_depth=frame(hide=True, depth=True),
-        top_image=task.top_image,
-        update_render=update,
-        cull_test=task.arm_links_out_of_view,
+        maniskill_sensor_path=("full", lambda: full._get_obs_sensor_data()["top"]["rgb"]),
+        full_detail_arm_links_culled=("full", hiding(full, lambda task: task.arm_links_out_of_view())),
+        full_detail_top_image=("full", full.top_image),
+        decimated_arms_top_image=("decimated_arms", tasks["decimated_arms"].top_image),
+        icosphere_pieces_top_image=("icosphere_pieces", tasks["icosphere_pieces"].top_image),
+        top_image=("now", now.top_image),
+        pieces_hidden=("now", hiding(now, lambda task: task.arm_links_out_of_view() + task.bodies_under_the_table()
+                                     + piece_bodies(task))),
+        arm_links_hidden=("now", hiding(now, lambda task: task.arm_render_bodies + task.bodies_under_the_table())),
+        nothing_drawn=("now", hiding(now, all_bodies)),
+        update_render=("now", lambda: now.scene.update_render(update_sensors=True, update_human_render_cameras=False)),
+        cull_tests=("now", lambda: (now.arm_links_out_of_view(), now.bodies_under_the_table())),
     )
     times = {k: [] for k in parts}
-    step = 0
+    steps = dict.fromkeys(SCENES, 0)
     for r in range(rounds):
         for name in (list(parts) if r % 2 == 0 else list(parts)[::-1]):  # alternating order
+            scene, run = parts[name]
             total = 0.0
             for _ in range(frames):
-                env.step(actions[step % len(actions)])
-                step += 1
+                envs[scene].step(actions[steps[scene] % len(actions)])
+                steps[scene] += 1
                 start = time.perf_counter()
-                parts[name]()
+                run()
                 total += time.perf_counter() - start
             times[name].append(total / frames * 1000)
-    hidden = task.arm_links_out_of_view()
-    arm_bodies = task.arm_render_bodies
-    others = sum(triangles(b) for b in task.scene.sub_scenes[0].render_system.render_bodies) - sum(triangles(b) for b in arm_bodies)
-    env.close()
+    drawn = {}
+    for name, task in tasks.items():
+        culled = set(map(id, task.arm_links_out_of_view() + task.bodies_under_the_table()))
+        arms = [b for b in task.arm_render_bodies if id(b) not in culled]
+        pieces = piece_bodies(task)
+        rest = [b for b in all_bodies(task) if id(b) not in culled and b not in task.arm_render_bodies and b not in pieces]
+        drawn[name] = dict(arm_links=sum(map(triangles, arms)), pieces=sum(map(triangles, pieces)),
+                           the_rest=sum(map(triangles, rest)), arm_links_drawn=len(arms), bodies_drawn=len(arms) + len(pieces) + len(rest))
+    for env in envs.values():
+        env.close()
     return dict(particles=particles, ms_per_frame={k: round(statistics.median(v), 2) for k, v in times.items()},
-                triangles=dict(arm_links=sum(triangles(b) for b in arm_bodies),
-                               arm_links_out_of_view=sum(triangles(b) for b in hidden), table_ground_particles=others),
-                arm_links_out_of_view=len(hidden), arm_links=len(arm_bodies), images_bit_identical=same)
+                triangles_drawn_by_top_image=drawn, top_image_is_the_sensor_image=same,
+                low_polygon_against_full_detail=dict(worst_frame_share_of_pixels_off_by_more_than_16=round(max(changed), 4),
+                                                     mean_share_of_pixels_off_by_more_than_16=round(float(np.mean(changed)), 4),
+                                                     mean_abs_difference=round(float(np.mean(mean_abs)), 3)))
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--particles", type=int, nargs="+", default=[50, 300])
     args = parser.parse_args()
     rows = [profile(n, args.rounds, args.frames) for n in args.particles]
     save_result(RESULTS, dict(rows=rows, rounds=args.rounds, frames_per_round=args.frames, image_size=96,
                               goal_ms_at_300_particles=GOAL_MS, renderer="SAPIEN CPU (lavapipe)",
-                              machine=f"{platform.machine()}, {len(__import__('os').sched_getaffinity(0))} cores",
+                              arm_faces_kept=ARM_FACES_KEPT, piece_sphere_subdivisions=PIECE_SPHERE_SUBDIVISIONS,
+                              machine=f"{platform.machine()}, {len(os.sched_getaffinity(0))} cores",
                               sapien=sapien.__version__))
     return 0
 

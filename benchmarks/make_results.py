@@ -355,44 +355,62 @@ def camera_profile() -> str:
     if not (RESULTS / "camera_profile.json").exists():
         return ""
     d = load("camera_profile")
-    names = {"maniskill_sensor_path": "ManiSkill's sensor path (`_get_obs_sensor_data`: colour and depth read): before",
-             "every_body_colour_only": "every body drawn, colour read (ablation: the read-back alone)",
-             "out_of_view_culled_colour_and_depth": "the arm links out of view culled, colour and depth read (ablation: the "
-                                                    "culling alone)",
-             "top_image": "**`top_image`: culled, colour read: now**",
+    names = {"maniskill_sensor_path": "full detail: ManiSkill's sensor path (`_get_obs_sensor_data`, colour and depth read)",
+             "full_detail_arm_links_culled": "full detail: the arm links out of view culled, colour read (the last round's `top_image`): before",
+             "full_detail_top_image": "full detail: the ground culled too (ablation: the ground's cull alone)",
+             "decimated_arms_top_image": "the decimated arms alone (ablation)",
+             "icosphere_pieces_top_image": "the icosphere pieces alone (ablation)",
+             "top_image": "**`top_image`, both: now**",
+             "pieces_hidden": "now, the pieces hidden (what is left without them)",
+             "arm_links_hidden": "now, every arm link hidden",
+             "nothing_drawn": "now, every body hidden (the frame's fixed cost)",
              "update_render": "of which: the render-scene update (every body's pose)",
-             "cull_test": "of which: the out-of-view test of the arm links"}
+             "cull_tests": "of which: the culls' tests (arm links out of view, the ground under the table)"}
     rows = [[names[k], *[r["ms_per_frame"][k] for r in d["rows"]]] for k in names]
-    counts = [["triangles: arm links (tools included)", *[r["triangles"]["arm_links"] for r in d["rows"]]],
-              ["triangles: the arm links out of view (culled)", *[r["triangles"]["arm_links_out_of_view"] for r in d["rows"]]],
-              ["triangles: table, ground and particles", *[r["triangles"]["table_ground_particles"] for r in d["rows"]]],
-              ["arm links out of view / all", *[f"{r['arm_links_out_of_view']} / {r['arm_links']}" for r in d["rows"]]]]
+    scenes = {"full": "full detail", "now": "now"}
+    counts = [[f"triangles drawn, {label}: arm links (tools included) / pieces / the rest",
+               *[" / ".join(f"{r['triangles_drawn_by_top_image'][k][g]:,}" for g in ("arm_links", "pieces", "the_rest"))
+                 for r in d["rows"]]] for k, label in scenes.items()]
+    counts += [["bodies drawn, full detail / now",
+                *[f"{r['triangles_drawn_by_top_image']['full']['bodies_drawn']} / {r['triangles_drawn_by_top_image']['now']['bodies_drawn']}"
+                  for r in d["rows"]]]]
+    images = [["pixels off by more than 16 of 255 against full detail: mean / worst frame",
+               *[f"{100 * r['low_polygon_against_full_detail']['mean_share_of_pixels_off_by_more_than_16']:.2f} % / "
+                 f"{100 * r['low_polygon_against_full_detail']['worst_frame_share_of_pixels_off_by_more_than_16']:.2f} %"
+                 for r in d["rows"]]],
+              ["mean absolute difference against full detail (of 255, largest channel)",
+               *[r["low_polygon_against_full_detail"]["mean_abs_difference"] for r in d["rows"]]]]
     last = d["rows"][-1]
-    same = all(r["images_bit_identical"] for r in d["rows"])
-    gain = last["ms_per_frame"]["maniskill_sensor_path"] / last["ms_per_frame"]["top_image"]
-    body = (f"One {d['image_size']}² frame of the top camera, {d['renderer']}, StirFry-v1 along the scripted motion, each "
-            f"frame timed right after a control step; medians of {d['rounds']} alternating rounds of "
-            f"{d['frames_per_round']} frames, {d['machine']}.\n\n"
-            + table(["ms per frame", *[f"{r['particles']} particles" for r in d["rows"]]], rows + counts)
-            + "\n\nThe drawing dominates, and it grows with the triangles the rasteriser is given. Against the sensor "
-            "path, at " + " / ".join(f"{r['particles']}" for r in d["rows"]) + " particles: the culling alone (" +
-            f"{last['triangles']['arm_links_out_of_view']:,} triangles fewer) saves " +
-            " / ".join(f"{r['ms_per_frame']['maniskill_sensor_path'] - r['ms_per_frame']['out_of_view_culled_colour_and_depth']:.1f}" for r in d["rows"]) +
-            " ms, reading colour alone " +
-            " / ".join(f"{r['ms_per_frame']['maniskill_sensor_path'] - r['ms_per_frame']['every_body_colour_only']:.1f}" for r in d["rows"]) +
-            " ms (rounds on this shared machine differ by about 10 %, so a gain of a few ms is within the noise), "
-            f"both "
-            + " / ".join(f"{r['ms_per_frame']['maniskill_sensor_path'] - r['ms_per_frame']['top_image']:.1f}" for r in d["rows"]) +
-            " ms. "
-            "What is left is the visible Panda links' visual meshes and the particles' "
-            "spheres, about a thousand triangles each for a grain one or two pixels wide. `top_image` hides the arm links "
-            "whose bounding box lies wholly outside the view and reads back colour only; the images are "
-            + ("bit-identical to the sensor path's over the motion (checked here and by "
-               "`test_the_top_image_is_maniskills_sensor_image_bit_for_bit_with_the_arm_links_out_of_view_culled`)"
-               if same else "**not** identical to the sensor path's")
-            + f". At {last['particles']} particles the frame is {gain:.2f}× faster; the goal, "
-            f"{d['goal_ms_at_300_particles']:.0f} ms, is not met: lower-polygon versions of those meshes change the "
-            "image, and with it every table the vision pipeline feeds.")
+    ms = last["ms_per_frame"]
+    same = all(r["top_image_is_the_sensor_image"] for r in d["rows"])
+    met = ms["top_image"] <= d["goal_ms_at_300_particles"]
+    per_piece = (ms["top_image"] - ms["pieces_hidden"]) / last["particles"] * 1000
+    body = (f"One {d['image_size']}² frame of the top camera, {d['renderer']}, StirFry-v1 (rice) along the scripted "
+            f"motion, four scenes of the same episode side by side, each frame timed right after a control step of its "
+            f"scene; medians of {d['rounds']} alternating rounds of {d['frames_per_round']} frames, {d['machine']}. Now: "
+            f"each Panda visual mesh decimated to {100 * d['arm_faces_kept']:.0f} % of its faces, each piece an "
+            f"icosphere of {d['piece_sphere_subdivisions']} subdivision ({20 * 4 ** d['piece_sphere_subdivisions']} "
+            "triangles), and the ground, which the table hides from the camera, culled "
+            "(`stirfry_tasks.render_meshes`, `WokScene.top_image`).\n\n"
+            + table(["ms per frame", *[f"{r['particles']} particles" for r in d["rows"]]], rows + counts + images)
+            + f"\n\nAt {last['particles']} particles the frame takes {ms['top_image']:.1f} ms against "
+            f"{ms['full_detail_arm_links_culled']:.1f} ms before ({ms['full_detail_arm_links_culled'] / ms['top_image']:.1f}×) and "
+            f"{ms['maniskill_sensor_path']:.1f} ms on ManiSkill's sensor path ({ms['maniskill_sensor_path'] / ms['top_image']:.1f}×). "
+            + (f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is met. " if met else
+               f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is **not met**. ")
+            + f"What is left is mostly the pieces: {ms['top_image'] - ms['pieces_hidden']:.1f} ms for "
+            f"{last['particles']} of them, about {per_piece:.0f} µs a piece, though each is now "
+            f"{20 * 4 ** d['piece_sphere_subdivisions']} triangles: the renderer draws every body with a call of its "
+            "own, and that call's fixed cost, not the triangles, is what a piece costs now. Fewer calls would need the "
+            "pieces drawn as one mesh or one point cloud, which SAPIEN's minimal shader does not draw. "
+            "Rounds on this shared machine differ by about 10 %, and the ablations' gains do not add: the two "
+            "meshes' costs overlap in the renderer's per-frame work. `top_image` is "
+            + ("bit-identical to its own scene's sensor path over the motion" if same else
+               "**not** identical to its own scene's sensor path")
+            + " (`test_the_top_image_is_maniskills_sensor_image_bit_for_bit_with_the_arm_links_out_of_view_culled`); "
+            "against the full-detail images it differs at the pieces' edges and in the arm links' shading, within the "
+            "tolerance `test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_move_nothing` "
+            "states, and the physics is the same bit for bit (the collision shapes are untouched).")
     return section("Top camera frame: where the time goes", "python benchmarks/camera_profile.py", d["commit"], body)
 
 

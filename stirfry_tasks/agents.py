@@ -15,9 +15,7 @@ import dataclasses
 import functools
 import hashlib
 import itertools
-import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +30,9 @@ from mani_skill.agents.registration import register_agent
 from mani_skill.utils import sapien_utils
 
 from .controllers import ToolPoseControllerConfig
+from .files import CACHE, atomic_write
 from .geometry import WOOD, Box, SpatulaGeometry, WokGeometry, box_urdf
+from .render_meshes import decimated_visual
 
 WOK = WokGeometry()
 SPATULA = SpatulaGeometry()
@@ -50,16 +50,17 @@ WOK_REST_POSITION = np.array([0.50, 0.0, 0.19])
 SPATULA_REST_POSITION = np.array([0.50, -0.06, 0.16])
 
 ARM_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
-CACHE = Path(os.environ.get("STIRFRY_CACHE", Path.home() / ".cache" / "stirfry"))
 
 
 def _panda_arm_urdf_body() -> str:
-    """panda_stick.urdf up to panda_link8 (hand and stick removed), mesh paths made absolute."""
+    """panda_stick.urdf up to panda_link8 (hand and stick removed), mesh paths made absolute, the visual meshes
+    decimated for the cameras (`render_meshes.decimated_visual`)."""
     src = Path(PACKAGE_ASSET_DIR) / "robots" / "panda" / "panda_stick.urdf"
     text = src.read_text()
     body = text[text.index("<robot"):text.index('<joint name="panda_hand_joint"')]
     body = body[body.index(">") + 1:]
     body = re.sub(r'filename="(franka_description/[^"]+)"', lambda m: f'filename="{src.parent / m.group(1)}"', body)
+    body = re.sub(r'filename="([^"]+/visual/[^"]+\.glb)"', lambda m: f'filename="{decimated_visual(m.group(1))}"', body)
     return _strip_dynamics(body)
 
 
@@ -183,14 +184,6 @@ def _srdf(tool: str) -> str:
     return f'<?xml version="1.0"?>\n<robot name="panda_{tool}">\n{rows}\n</robot>\n'
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def tool_urdf_path(tool: str) -> str:
     base, qpos, world = ((LEFT_BASE, LEFT_REST_QPOS, WOK_REST_POSITION) if tool == "wok"
                          else (RIGHT_BASE, RIGHT_REST_QPOS, SPATULA_REST_POSITION))
@@ -198,14 +191,15 @@ def tool_urdf_path(tool: str) -> str:
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     path = CACHE / f"panda_{tool}_{digest}.urdf"
     if not path.exists():
-        _write_atomic(path, text)
-        _write_atomic(path.with_suffix(".srdf"), _srdf(tool))
+        atomic_write(path, text)
+        atomic_write(path.with_suffix(".srdf"), _srdf(tool))
     return str(path)
 
 
 class _PandaTool(BaseAgent):
     """A Panda whose end-effector link is a rigidly mounted tool. Subclasses set uid/urdf/tool link."""
 
+    tool: str  # "wok" or "spatula"
     tool_link_name: str
     # Cookware steel is oiled: low friction, no bounce (PhysX averages it with the content's friction).
     urdf_config = dict(_materials=dict(oiled_steel=dict(static_friction=0.05, dynamic_friction=0.05, restitution=0.0)),
@@ -220,6 +214,11 @@ class _PandaTool(BaseAgent):
     compliant_stiffness: float | None = None
     compliant_damping: float | None = None
     compliant_force_limit: float | None = None
+
+    @property
+    def urdf_path(self) -> str:
+        """Read as the arm is built, so that the visual meshes follow `render_meshes.full_detail`."""
+        return tool_urdf_path(self.tool)
 
     @property
     def _controller_configs(self):
@@ -262,7 +261,7 @@ class _PandaTool(BaseAgent):
 @register_agent()
 class PandaWok(_PandaTool):
     uid = "panda_wok"
-    urdf_path = tool_urdf_path("wok")
+    tool = "wok"
     tool_link_name = "wok_frame"
     keyframes = dict(rest=Keyframe(qpos=LEFT_REST_QPOS, pose=LEFT_BASE))
 
@@ -270,7 +269,7 @@ class PandaWok(_PandaTool):
 @register_agent()
 class PandaSpatula(_PandaTool):
     uid = "panda_spatula"
-    urdf_path = tool_urdf_path("spatula")
+    tool = "spatula"
     tool_link_name = "spatula_frame"
     keyframes = dict(rest=Keyframe(qpos=RIGHT_REST_QPOS, pose=RIGHT_BASE))
     # pd_ee_pose_compliant, chosen by measurement against the goals of tracking in free space and resting

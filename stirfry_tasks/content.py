@@ -26,6 +26,8 @@ from scipy.spatial import cKDTree
 
 from mani_skill.utils.structs.actor import Actor
 
+from .render_meshes import piece_sphere
+
 GRAVITY = 9.81
 MAX_NEIGHBOURS = 12
 
@@ -94,13 +96,17 @@ class Particles:
         self.scene, self.params, self.count = scene, params, count
         material = sapien.pysapien.physx.PhysxMaterial(params.friction, params.friction, 0.05)
         colours = CONTENT_TYPES[params.kind].colours
+        sphere = piece_sphere()  # a low-polygon visual sphere (stirfry_tasks.render_meshes)
         actors = []
         for i in range(count):
             builder = scene.create_actor_builder()
             builder.add_sphere_collision(radius=params.radius, material=material, density=params.density)
             rgb = np.clip(np.array(colours[i % len(colours)]) + rng.normal(0, 0.03, 3), 0, 1)
-            builder.add_sphere_visual(radius=params.radius, material=sapien.render.RenderMaterial(
-                base_color=[*rgb, 1.0], roughness=0.8))
+            look = sapien.render.RenderMaterial(base_color=[*rgb, 1.0], roughness=0.8)
+            if sphere is None:
+                builder.add_sphere_visual(radius=params.radius, material=look)
+            else:
+                builder.add_visual_from_file(sphere, scale=[params.radius] * 3, material=look)
             builder.initial_pose = sapien.Pose(p=[0.0, 0.0, 1.0 + 0.03 * i])
             actors.append(builder.build(name=f"particle_{i}"))
         self.actors = actors

@@ -14,6 +14,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+CACHE = Path(os.environ.get("STIRFRY_CACHE", Path.home() / ".cache" / "stirfry"))  # generated URDFs and meshes
+
 
 def atomic_write(path: Path, data: bytes | str) -> None:
     """Write `data` to `path` atomically. On any failure (a full disk, a signal) the temporary file is removed

@@ -90,3 +90,32 @@ def test_image_displacement_follows_the_simulator(make_env, lighting):
     front, front_truth, back, back_truth = np.array(reaches).T
     for seen, truth in ((front, front_truth), (back, back_truth)):
         assert np.corrcoef(seen, truth)[0, 1] > 0.9 and np.abs(seen - truth).mean() < 0.045
+
+
+@pytest.mark.sim
+def test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_move_nothing(make_env):
+    """stirfry_tasks.render_meshes: the decimated Panda meshes and icosphere pieces against the full-detail scene,
+    the same episode side by side. The physics is the same bit for bit; the images differ at the pieces' edges
+    and in the arm links' shading, by at most these tolerances; the camera's measurements barely move."""
+    from stirfry_tasks.render_meshes import full_detail
+
+    with full_detail():  # each reset rebuilds the scene (a new content each episode): reset inside too
+        full = make_env(content="rice", num_particles=300)
+        full.reset(seed=2)
+    low = make_env(content="rice", num_particles=300)
+    low.reset(seed=2)
+    actions, *_ = scripted_stir_fry(n_cycles=2)
+    changed, mean_abs, deltas = [], [], []
+    for t, a in enumerate(actions):
+        steps = [env.step(a) for env in (full, low)]
+        assert np.array_equal(steps[0][0].numpy(), steps[1][0].numpy())  # the state observations
+        if t % 10 == 0:
+            images = [env.unwrapped.top_image()[0].numpy().astype(int) for env in (full, low)]
+            diff = np.abs(images[1] - images[0]).max(-1)
+            changed.append((diff > 16).mean())
+            mean_abs.append(diff.mean())
+            measured = [measure(image.astype(np.uint8)) for image in images]
+            deltas.append(measured[1].displacement - measured[0].displacement)
+    assert max(changed) < 0.03, max(changed)  # pixels off by more than 16 of 255 in any channel, worst frame
+    assert np.mean(mean_abs) < 2.0, np.mean(mean_abs)  # mean of the largest channel difference, of 255
+    assert np.abs(deltas).max() < 0.015, deltas  # the camera's displacement (vision_accuracy's goal: MAE 0.03)

@@ -172,6 +172,8 @@ class WokSceneEnv(BaseEnv):
 
     def _after_reconfigure(self, options: dict):
         super()._after_reconfigure(options)
+        for cached in ("_arm_bodies", "_under_table"):  # the render bodies of the scene this reconfiguration replaced
+            self.__dict__.pop(cached, None)
         if not self.gpu_sim_enabled:  # the tools' boxes for the spatula-wok contact broad phase
             self._tool_bodies = (self.left_agent.tool._bodies[0], self.right_agent.tool._bodies[0])
             self._tool_boxes = tuple(BoxSet(body) for body in self._tool_bodies)
@@ -559,9 +561,10 @@ class WokSceneEnv(BaseEnv):
         The same image as ManiSkill's sensor path (`_get_obs_sensor_data`), bit for bit, at less cost on the CPU
         renderer, which rasterises every triangle it is given: the arm links wholly outside the camera's view
         (`arm_links_out_of_view`; the scene casts no shadows, so they add nothing to the image) are hidden while
-        it renders, and only the colour texture is read back, not the depth beside it."""
+        it renders, and only the colour texture is read back, not the depth beside it. So is the ground, which the
+        table hides from the camera (`bodies_under_the_table`)."""
         camera = self.scene.sensors["top"]
-        hidden = [] if self.gpu_sim_enabled else self.arm_links_out_of_view()
+        hidden = [] if self.gpu_sim_enabled else self.arm_links_out_of_view() + self.bodies_under_the_table()
         for body in hidden:
             body.visibility = 0.0
         try:
@@ -600,6 +603,27 @@ class WokSceneEnv(BaseEnv):
             if outside:
                 out.append(body)
         return out
+
+    def bodies_under_the_table(self) -> list:
+        """The ground's render bodies (CPU sim) when the table top covers the top camera's whole view: the rays
+        through the image's four corners meet the top's plane inside it, so every ray meets the table before
+        anything below it. Otherwise none."""
+        if not hasattr(self, "_under_table"):
+            camera = self.scene.sensors["top"]
+            extrinsic = camera.camera.get_extrinsic_matrix()[0].cpu().numpy().astype(np.float64)  # world -> camera
+            k = camera.camera.get_intrinsic_matrix()[0].cpu().numpy().astype(np.float64)
+            rotation, eye = extrinsic[:, :3], -extrinsic[:, :3].T @ extrinsic[:, 3]
+            size = self.top_camera_size
+            corners = np.array([[u, v, 1.0] for u in (0, size) for v in (0, size)])
+            rays = (rotation.T @ np.linalg.solve(k, corners.T)).T                  # world directions
+            top = TABLE_HALF_SIZE[2] - 0.02                                          # the table top's height
+            reach = (top - eye[2]) / rays[:, 2]
+            hits = eye[:2] + reach[:, None] * rays[:, :2]
+            covered = bool(np.all(reach > 0) and np.all(np.abs(hits[:, 0] - TABLE_CENTRE_X) < TABLE_HALF_SIZE[0])
+                           and np.all(np.abs(hits[:, 1]) < TABLE_HALF_SIZE[1]))
+            self._under_table = [body for obj in self.ground._objs
+                                 if (body := obj.find_component_by_type(sapien.render.RenderBodyComponent))] if covered else []
+        return self._under_table
 
     def tool_poses(self) -> torch.Tensor:
         """(num_envs, 12) world [left | right] (x, y, z, roll, pitch, yaw) of the wok and spatula frames."""

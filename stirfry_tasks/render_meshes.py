@@ -1,0 +1,91 @@
+"""Visual meshes sized for the cameras that draw them.
+
+The CPU renderer (SAPIEN on lavapipe) spends a 96² top-camera frame on vertex work: it transforms and sets up
+every triangle it is given, though a food piece covers two or three pixels and a Panda link a few hundred.
+Drawn at full detail, the Panda's visual meshes hold 12-22 k triangles per link and SAPIEN's sphere 960 per
+piece: at 300 pieces, 440 k triangles for a 9216-pixel image (`benchmarks/camera_profile.py`). The suite draws
+instead:
+
+- each Panda visual mesh decimated to `ARM_FACES_KEPT` of its faces (quadric decimation, trimesh with
+  fast-simplification, after merging the vertices the glTF export split at seams), with its materials;
+- each food piece as an icosphere of `PIECE_SPHERE_SUBDIVISIONS` subdivisions (80 triangles).
+
+Collision shapes are untouched: the physics, and every state and force, are the same. The images differ from
+the full-detail ones at the pieces' edges and on the arm links' shading, within the tolerance
+`tests/test_vision.py` states, and the camera's measurements stay within `benchmarks/vision_accuracy.py`'s goal.
+The meshes are generated once into the cache (`stirfry_tasks.files.CACHE`), atomically, named by a digest of
+their source and settings.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from .files import CACHE, atomic_write
+
+ARM_FACES_KEPT = 0.10           # share of each Panda visual mesh's faces the cameras draw
+PIECE_SPHERE_SUBDIVISIONS = 1   # a food piece's visual sphere: icosphere, 20 * 4**n triangles
+_full_detail = dict(arms=False, pieces=False)
+
+
+@contextmanager
+def full_detail(arms: bool = True, pieces: bool = True) -> Iterator[None]:
+    """Scenes built inside draw these parts at full detail (the Panda's own meshes, SAPIEN's sphere): the baseline,
+    and the ablations, that the camera benchmark and the image test compare against."""
+    before = dict(_full_detail)
+    _full_detail.update(arms=arms, pieces=pieces)
+    try:
+        yield
+    finally:
+        _full_detail.update(before)
+
+
+def _digest(*parts) -> str:
+    versions = [importlib.metadata.version(p) for p in ("trimesh", "fast-simplification")]
+    return hashlib.sha256(repr((parts, versions)).encode()).hexdigest()[:12]
+
+
+def decimated_visual(source: str | Path, faces_kept: float = ARM_FACES_KEPT) -> str:
+    """The path of `source` (a glTF binary visual mesh) with each of its meshes decimated to `faces_kept` of
+    its faces (at least 12), materials and scene graph kept; made once into the cache. `source` itself under
+    `full_detail()`."""
+    source = Path(source)
+    if _full_detail["arms"]:
+        return str(source)
+    path = CACHE / "meshes" / f"{source.stem}_{_digest(source.read_bytes(), faces_kept)}.glb"
+    if not path.exists():
+        import trimesh
+        from trimesh.visual import TextureVisuals
+
+        scene = trimesh.load(source, force="scene")
+        for name, mesh in list(scene.geometry.items()):
+            target = max(12, int(len(mesh.faces) * faces_kept))
+            if target >= len(mesh.faces):
+                continue
+            merged = mesh.copy()
+            # glTF splits vertices at every normal seam; unmerged, the decimation tears the surface apart
+            merged.merge_vertices(merge_tex=True, merge_norm=True)
+            simple = merged.simplify_quadric_decimation(face_count=target)
+            simple.visual = TextureVisuals(material=mesh.visual.material)
+            scene.geometry[name] = simple
+        atomic_write(path, scene.export(file_type="glb"))
+    return str(path)
+
+
+def piece_sphere() -> str | None:
+    """The path of a unit icosphere (`PIECE_SPHERE_SUBDIVISIONS`) with vertex normals, for the food pieces'
+    visuals, scaled to each piece's radius; made once into the cache. None (SAPIEN's sphere) under
+    `full_detail()`."""
+    if _full_detail["pieces"]:
+        return None
+    path = CACHE / "meshes" / f"piece_sphere_{_digest(PIECE_SPHERE_SUBDIVISIONS)}.obj"
+    if not path.exists():
+        import trimesh
+
+        sphere = trimesh.creation.icosphere(subdivisions=PIECE_SPHERE_SUBDIVISIONS, radius=1.0)
+        atomic_write(path, trimesh.exchange.obj.export_obj(sphere, include_normals=True, include_texture=False))
+    return str(path)
