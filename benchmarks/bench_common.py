@@ -13,7 +13,9 @@ STARTED_AT = commit_stamp()  # the code a benchmark runs is the tree it started 
 def save_result(path: Path, result: dict) -> None:
     from stirfry_eval.results import save_json
 
-    result = {**result, "commit": STARTED_AT}
+    from stirfry_tasks.render_meshes import VISUAL_MESHES
+
+    result = {**result, "commit": STARTED_AT, "visual_meshes": VISUAL_MESHES}
     save_json(result, path)  # atomic: a half-written results file never replaces a whole one
     print(json.dumps(result, indent=2))
 

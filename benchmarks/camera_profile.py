@@ -42,8 +42,8 @@ from stirfry_tasks.render_meshes import ARM_FACES_KEPT, PIECE_SPHERE_SUBDIVISION
 
 RESULTS = Path(__file__).parent / "results" / "camera_profile.json"
 GOAL_MS = 10.0  # issue 35: a 96² frame at 300 particles on the CPU renderer
-SCENES = dict(full=full_detail(), decimated_arms=full_detail(arms=False), icosphere_pieces=full_detail(pieces=False),
-              now=contextlib.nullcontext())
+SCENES = dict(full=full_detail, decimated_arms=lambda: full_detail(arms=False),  # what each scene is built inside
+              icosphere_pieces=lambda: full_detail(pieces=False), now=contextlib.nullcontext)
 
 
 def triangles(body) -> int:
@@ -51,7 +51,7 @@ def triangles(body) -> int:
 
 
 def build(scene: str, particles: int):
-    with SCENES[scene]:  # each reset rebuilds the scene: reset inside
+    with SCENES[scene]():  # each reset rebuilds the scene: reset inside
         env = gym.make("StirFry-v1", obs_mode="state", render_backend="cpu", content="rice", num_particles=particles)
         env.reset(seed=0)
     return env

@@ -62,6 +62,10 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
     "serve_demonstrator": "WokServe-v1's 500-step episodes and the serve's rest labelled `return` (before the "
                           "800-step episode with room for a second serve)",
     "serve_press": "the serve demonstrator's 6 mm press (before 9ea2102, which presses 4 mm)",
+    "full_detail_meshes": "the top camera's full-detail visual meshes (before 52d11dc, which draws the Panda's meshes "
+                          "decimated and the pieces as icospheres: `stirfry_tasks.render_meshes`; the images moved within "
+                          "the tolerance `test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_"
+                          "move_nothing` states, and the camera's readings with them)",
 }
 
 
@@ -71,6 +75,12 @@ STALE_MADE_AT = {"demo": "8a4ade5", "throughput": "a6844b6"}  # the stale files 
 def stale_unless_rerun(name: str, d: dict) -> str:
     """`name` (a STALE key) while its file is still the one made at the commit it was marked stale at."""
     return name if d["commit"].split("+")[0] == STALE_MADE_AT[name] else ""
+
+
+def camera_fed(d: dict, stale: str = "") -> str:
+    """`stale`, else "full_detail_meshes" for a table fed by the top camera's images that was made before the
+    low-polygon meshes (its file records no `visual_meshes`)."""
+    return stale or ("" if "visual_meshes" in d else "full_detail_meshes")
 
 
 def load(name: str) -> dict:
@@ -138,7 +148,7 @@ def closed_loop(name: str, title: str) -> str:
     if (RESULTS / f"{name}_feedback.png").exists():
         figures.append(f"![{name} feedback](../benchmarks/results/{name}_feedback.png)")
     note = "\n\n".join(x for x in (NOTES.get(name, ""), "\n".join(figures)) if x)
-    return section(title, "\n".join(d["commands"]), d["commit"], setup + "\n\n" + body, note)
+    return section(title, "\n".join(d["commands"]), d["commit"], setup + "\n\n" + body, note, stale=camera_fed(d))
 
 
 SEED_SETS = ("closed_loop", *(f"closed_loop_seed{k}" for k in range(1, 5)))  # the five development sets
@@ -177,6 +187,8 @@ def closed_loop_pooled() -> str:
     setup = (f"The development sets (content seeds 0–4, 20 contents each) of the tables below, one checkpoint "
              f"({d.get('policy_sha256', 'unrecorded')}, target δ {d['target_displacement']}), each method's episodes "
              "pooled over the sets it ran on.")
+    if camera_fed(d):
+        setup += f" Made with {STALE['full_detail_meshes']}: not rerun since."
     return f"## Closed loop, development sets pooled\n\n{setup}\n\n{body}\n"
 
 
@@ -315,7 +327,7 @@ def sim_speed() -> str:
             "bare physics at 300 particles." if "goal_steps_per_s" in d else "")
     return section("Simulation speed", "python benchmarks/sim_speed.py", d["commit"],
                    f"Sim {d['sim_freq_hz']} Hz, control {d['control_freq_hz']} Hz, {rounds}, {d['machine']}, all rows "
-                   f"in one process.{goal}\n\n" + body)
+                   f"in one process.{goal}\n\n" + body, stale=camera_fed(d))
 
 
 def compliant_spatula() -> str:
@@ -530,7 +542,7 @@ def dataset_speed() -> str:
                   ["import of a 100 Hz two-hand CSV", d["import_hands_frames_per_s"], d["import_vs_bare_sim"]]])
     return section("Datasets", "python benchmarks/dataset_speed.py", d["commit"],
                    f"One demo of {d['frames']} frames, {d['particles']} particles, {d['image']}.\n\n{body}\n\n"
-                   f"Size: {d['mb_per_demo_minute']} MB per demo-minute.")
+                   f"Size: {d['mb_per_demo_minute']} MB per demo-minute.", stale=camera_fed(d))
 
 
 def spill_hazard() -> str:
@@ -550,7 +562,7 @@ def vision_accuracy() -> str:
     body = table(["case", "frames", "missed", "MAE", "bias", "r"], rows)
     return section("Camera accuracy", f"python benchmarks/vision_accuracy.py --seeds {d['seeds']}", d["commit"],
                    f"{d['motion']}, {d['camera']}; camera δ against the simulator's. Overall MAE "
-                   f"{d['overall']['mae']}, bias {d['overall']['bias']}.\n\n" + body)
+                   f"{d['overall']['mae']}, bias {d['overall']['bias']}.\n\n" + body, stale=camera_fed(d))
 
 
 def push_sensitivity() -> str:
@@ -561,7 +573,7 @@ def push_sensitivity() -> str:
     body = table(["content", "dδ/dpush (sim) [1/m]", "dδ/dpush (camera)", "dδ/dtilt (sim) [1/rad]",
                   "peak into the next cycle", f"sim δ at push {' / '.join(str(p) for p in push)} m"], rows)
     return section("Closed-loop prior", "python benchmarks/push_sensitivity.py", d["commit"],
-                   f"{d['motion']}, seed {d['seed']}.\n\n" + body)
+                   f"{d['motion']}, seed {d['seed']}.\n\n" + body, stale=camera_fed(d))
 
 
 def blade_in_wok_frame() -> str:
@@ -676,7 +688,7 @@ def serve_section(name: str) -> str:
     stale = ("serve_demonstrator" if d.get("episode_steps", 500) != serve_steps() else
              "serve_press" if "demonstrator_press_6mm" not in d["methods"] else "")  # the ablation row came with 4 mm
     return section(title, d["command"], d["commit"], body + ("\n\n" + "\n".join(figures) if figures else ""), note,
-                   stale=stale)
+                   stale=camera_fed(d, stale))
 
 
 def serve_steps() -> int:
@@ -789,7 +801,7 @@ def serve_policy() -> str:
                    "before (soft-DTW alone), whose follower reads the wok alone (its tables at the end of this part)."
                    + gain + " ACT: stock "
                    "`lerobot-train --policy.type=act --policy.pretrained_backbone_weights=null` on the serve dataset, 1000 steps at batch 8 (21 min on 2 cores, under one epoch: "
-                   "the CPU budget left), evaluated with `--act`; its row is that run's, not ACT at its best.")]
+                   "the CPU budget left), evaluated with `--act`; its row is that run's, not ACT at its best.", stale=camera_fed(first))]
     out.append(serve_follower())
     out += [serve_policy_section(name) for name in files]
     out.append(serve_ablation())
@@ -808,7 +820,8 @@ def serve_policy_section(name: str) -> str:
             + ("A fresh set, chosen before any of its results were seen. " if fresh else "")
             + "The figure: the first content's shares on the plate, in the wok and spilled over time, per method.")
     return section(f"WokServe-v1: the decoupled policy, seed {d['seed']}" + (" (fresh set)" if fresh else ""),
-                   "\n".join(d["commands"]), d["commit"], table(SERVE_POLICY_HEADER, rows) + figure, note)
+                   "\n".join(d["commands"]), d["commit"], table(SERVE_POLICY_HEADER, rows) + figure, note,
+                   stale=camera_fed(d))
 
 
 def serve_ablation() -> str:
@@ -830,7 +843,7 @@ def serve_ablation() -> str:
                    "9ea2102; to rerun it at today's code, add `--policy.phase_input=false` to its "
                    "lerobot-train). Its files were written as `serve_closed_loop*.json` and are kept as "
                    f"`{NO_CLOCK}closed_loop*.json`."
-                   + "".join(f" Seed {d['seed']} was its fresh set." for n, d in zip(names, tables) if "fresh" in n))
+                   + "".join(f" Seed {d['seed']} was its fresh set." for n, d in zip(names, tables) if "fresh" in n), stale=camera_fed(tables[0]))
 
 
 def serve_follower() -> str:

@@ -29,6 +29,8 @@ from .files import CACHE, atomic_write
 
 ARM_FACES_KEPT = 0.10           # share of each Panda visual mesh's faces the cameras draw
 PIECE_SPHERE_SUBDIVISIONS = 1   # a food piece's visual sphere: icosphere, 20 * 4**n triangles
+VISUAL_MESHES = (f"Panda visual meshes at {ARM_FACES_KEPT:.0%} of their faces, pieces as icospheres of "
+                 f"{PIECE_SPHERE_SUBDIVISIONS} subdivision")  # what results files record of the images they were fed
 _full_detail = dict(arms=False, pieces=False)
 
 

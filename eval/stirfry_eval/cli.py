@@ -24,6 +24,7 @@ from pathlib import Path
 from stirfry_datasets.shards import shard_arg
 from stirfry_tasks.files import raise_if_stopped, terminate_raises
 from stirfry_tasks.provenance import commit_stamp
+from stirfry_tasks.render_meshes import VISUAL_MESHES
 from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DEFAULT_TASK, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
 
 from .cases import sample_cases
@@ -180,7 +181,7 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
     commit = commit_stamp()
     setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
                  target_displacement=round(target, 4), target_displacement_camera=round(target_camera, 4), tolerance=tol,
-                 policy_sha256=checkpoint_fingerprint(args.policy))
+                 policy_sha256=checkpoint_fingerprint(args.policy), visual_meshes=VISUAL_MESHES)
     with RunJournal(out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
         cases = covered_cases(journal, args, methods, cases)
         jobs = [(m, c, settings, c.index < args.videos and METHODS[m].checkpoint == "policy")

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from stirfry_tasks.envs.wok_serve import SPILL_LIMIT, WokServeEnv
+from stirfry_tasks.render_meshes import VISUAL_MESHES
 from stirfry_tasks.spec import ACTION, CONTROL_FREQ
 
 from .cases import MATERIALS, EvalCase
@@ -177,7 +178,7 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
     start, commit = time.time(), commit_stamp()
     setup = dict(task=TASK, seed=args.seed, contents=args.contents, portion=list(args.portion),
                  episode_length=args.episode_length, policy_sha256=checkpoint_fingerprint(args.policy),
-                 residue_goal=policy.config.residue_goal, max_serves=policy.config.max_serves)
+                 residue_goal=policy.config.residue_goal, max_serves=policy.config.max_serves, visual_meshes=VISUAL_MESHES)
     first = {}
     with RunJournal(args.out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
         cases = covered_cases(journal, args, methods, cases)
