@@ -2,15 +2,16 @@
 visual meshes (`stirfry_tasks.render_meshes`) and the culls of `WokScene.top_image` save, in the same process in
 alternating rounds.
 
-Per particle count (StirFry-v1, rice, along the scripted motion), four scenes of the same episode are built side
+Per particle count (StirFry-v1, rice, along the scripted motion), five scenes of the same episode are built side
 by side: every part at full detail (the Panda's meshes, SAPIEN's 960-triangle sphere), the decimated arms alone,
-the icosphere pieces alone, and both (now). Each path is the median over `--rounds` rounds of `--frames`
+the icosphere pieces alone, both (now), and now with icosahedron pieces. Each path is the median over `--rounds` rounds of `--frames`
 frames, each frame timed right after a control step of its scene (the scene moved, as in a rollout; a renderer
 redraws a scene that did not move for less):
   full detail    ManiSkill's sensor path (`_get_obs_sensor_data`, colour and depth read); the previous
                  `top_image` (the arm links out of view hidden, colour read); `top_image` (the ground, which
                  the table hides, hidden too)
-  ablations      `top_image` with the decimated arms alone, with the icosphere pieces alone
+  ablations      `top_image` with the decimated arms alone, with the icosphere pieces alone, and now with the
+                 pieces as 20-triangle icosahedra (what the pieces' triangles cost, against their bodies)
   now            `top_image`; and, to trace what is left, the same with the pieces hidden, with every arm link
                  hidden, with every body hidden (the frame's fixed cost), the render-scene update and the culls'
                  tests
@@ -38,12 +39,13 @@ from bench_common import save_result
 
 import stirfry_tasks  # noqa: F401  registers the suite
 from stirfry_tasks.motions import scripted_stir_fry
-from stirfry_tasks.render_meshes import ARM_FACES_KEPT, PIECE_SPHERE_SUBDIVISIONS, full_detail
+from stirfry_tasks.render_meshes import ARM_FACES_KEPT, PIECE_SPHERE_SUBDIVISIONS, detail, full_detail
 
 RESULTS = Path(__file__).parent / "results" / "camera_profile.json"
 GOAL_MS = 10.0  # issue 35: a 96² frame at 300 particles on the CPU renderer
-SCENES = dict(full=full_detail, decimated_arms=lambda: full_detail(arms=False),  # what each scene is built inside
-              icosphere_pieces=lambda: full_detail(pieces=False), now=contextlib.nullcontext)
+SCENES = dict(full=full_detail, decimated_arms=lambda: detail(piece_subdivisions=None),  # what each scene is built inside
+              icosphere_pieces=lambda: detail(full_arms=True), now=contextlib.nullcontext,
+              icosahedron_pieces=lambda: detail(piece_subdivisions=0))
 
 
 def triangles(body) -> int:
@@ -102,6 +104,7 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
         full_detail_top_image=("full", full.top_image),
         decimated_arms_top_image=("decimated_arms", tasks["decimated_arms"].top_image),
         icosphere_pieces_top_image=("icosphere_pieces", tasks["icosphere_pieces"].top_image),
+        icosahedron_pieces_top_image=("icosahedron_pieces", tasks["icosahedron_pieces"].top_image),
         top_image=("now", now.top_image),
         pieces_hidden=("now", hiding(now, lambda task: task.arm_links_out_of_view() + task.bodies_under_the_table()
                                      + piece_bodies(task))),

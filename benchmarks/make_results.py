@@ -372,6 +372,7 @@ def camera_profile() -> str:
              "full_detail_top_image": "full detail: the ground culled too (ablation: the ground's cull alone)",
              "decimated_arms_top_image": "the decimated arms alone (ablation)",
              "icosphere_pieces_top_image": "the icosphere pieces alone (ablation)",
+             "icosahedron_pieces_top_image": "now with the pieces as 20-triangle icosahedra (ablation: the pieces' triangles)",
              "top_image": "**`top_image`, both: now**",
              "pieces_hidden": "now, the pieces hidden (what is left without them)",
              "arm_links_hidden": "now, every arm link hidden",
@@ -410,13 +411,13 @@ def camera_profile() -> str:
             f"{ms['maniskill_sensor_path']:.1f} ms on ManiSkill's sensor path ({ms['maniskill_sensor_path'] / ms['top_image']:.1f}×). "
             + (f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is met. " if met else
                f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is **not met**. ")
-            + f"What is left is mostly the pieces: {ms['top_image'] - ms['pieces_hidden']:.1f} ms for "
-            f"{last['particles']} of them, about {per_piece:.0f} µs a piece, though each is now "
-            f"{20 * 4 ** d['piece_sphere_subdivisions']} triangles: the renderer draws every body with a call of its "
-            "own, and that call's fixed cost, not the triangles, is what a piece costs now. Fewer calls would need the "
-            "pieces drawn as one mesh or one point cloud, which SAPIEN's minimal shader does not draw. "
-            "Rounds on this shared machine differ by about 10 %, and the ablations' gains do not add: the two "
-            "meshes' costs overlap in the renderer's per-frame work. `top_image` is "
+            + f"Of what is left, the pieces take {ms['top_image'] - ms['pieces_hidden']:.1f} ms (about {per_piece:.0f} µs "
+            f"a piece), every arm link {ms['top_image'] - ms['arm_links_hidden']:.1f} ms, and a frame with nothing "
+            f"drawn {ms['nothing_drawn']:.1f} ms. Drawn as 20-triangle icosahedra, the pieces would save "
+            f"{ms['top_image'] - ms['icosahedron_pieces_top_image']:.1f} ms, where three quarters of their cost would go "
+            "if it went with their triangles: the rest is the renderer's cost of drawing each body on its own, which "
+            "only drawing the pieces as one mesh or one point cloud would cut (SAPIEN's minimal shader draws neither). "
+            "Rounds on this shared machine differ by about 10 %. `top_image` is "
             + ("bit-identical to its own scene's sensor path over the motion" if same else
                "**not** identical to its own scene's sensor path")
             + " (`test_the_top_image_is_maniskills_sensor_image_bit_for_bit_with_the_arm_links_out_of_view_culled`); "
@@ -558,11 +559,15 @@ def spill_hazard() -> str:
 
 def vision_accuracy() -> str:
     d = load("vision_accuracy")
-    rows = [[case, r["frames"], r["missed"], r["mae"], r["bias"], r["r"]] for case, r in d["per_case"].items()]
-    body = table(["case", "frames", "missed", "MAE", "bias", "r"], rows)
+    full = d.get("full_detail")
+    rows = [[case, r["frames"], r["missed"], r["mae"], r["bias"], r["r"],
+             *([full["per_case"][case]["mae"], full["per_case"][case]["r"]] if full else [])] for case, r in d["per_case"].items()]
+    body = table(["case", "frames", "missed", "MAE", "bias", "r", *(["MAE, full detail", "r, full detail"] if full else [])], rows)
+    baseline = (f" Drawn at full detail in the same run (the Panda's own meshes, SAPIEN's sphere: the images before "
+                f"52d11dc), MAE {full['overall']['mae']}, bias {full['overall']['bias']}." if full else "")
     return section("Camera accuracy", f"python benchmarks/vision_accuracy.py --seeds {d['seeds']}", d["commit"],
                    f"{d['motion']}, {d['camera']}; camera δ against the simulator's. Overall MAE "
-                   f"{d['overall']['mae']}, bias {d['overall']['bias']}.\n\n" + body, stale=camera_fed(d))
+                   f"{d['overall']['mae']}, bias {d['overall']['bias']}.{baseline}\n\n" + body, stale=camera_fed(d))
 
 
 def push_sensitivity() -> str:

@@ -14,6 +14,7 @@ from .agents import WOK
 from .content import CONTENT_TYPES
 
 RICE = "rice"  # the unit's material
+USUAL_PORTION = 200  # rice grains' volume: the datasets' default portion (`--particles 200` of rice)
 
 
 def bowl_pack(radius: float) -> np.ndarray:

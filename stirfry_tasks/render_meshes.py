@@ -31,19 +31,25 @@ ARM_FACES_KEPT = 0.10           # share of each Panda visual mesh's faces the ca
 PIECE_SPHERE_SUBDIVISIONS = 1   # a food piece's visual sphere: icosphere, 20 * 4**n triangles
 VISUAL_MESHES = (f"Panda visual meshes at {ARM_FACES_KEPT:.0%} of their faces, pieces as icospheres of "
                  f"{PIECE_SPHERE_SUBDIVISIONS} subdivision")  # what results files record of the images they were fed
-_full_detail = dict(arms=False, pieces=False)
+_drawn = dict(full_arms=False, piece_subdivisions=PIECE_SPHERE_SUBDIVISIONS)  # what scenes built now draw
 
 
 @contextmanager
-def full_detail(arms: bool = True, pieces: bool = True) -> Iterator[None]:
-    """Scenes built inside draw these parts at full detail (the Panda's own meshes, SAPIEN's sphere): the baseline,
-    and the ablations, that the camera benchmark and the image test compare against."""
-    before = dict(_full_detail)
-    _full_detail.update(arms=arms, pieces=pieces)
+def detail(full_arms: bool = False, piece_subdivisions: int | None = PIECE_SPHERE_SUBDIVISIONS) -> Iterator[None]:
+    """Scenes built inside draw the Panda's own meshes if `full_arms`, and the pieces as icospheres of
+    `piece_subdivisions` (None: SAPIEN's 960-triangle sphere): the baseline and the ablations that the camera
+    benchmark and the image test compare against."""
+    before = dict(_drawn)
+    _drawn.update(full_arms=full_arms, piece_subdivisions=piece_subdivisions)
     try:
         yield
     finally:
-        _full_detail.update(before)
+        _drawn.update(before)
+
+
+def full_detail():
+    """`detail` of the full-detail scene: the Panda's own meshes and SAPIEN's sphere."""
+    return detail(full_arms=True, piece_subdivisions=None)
 
 
 def _digest(*parts) -> str:
@@ -54,9 +60,9 @@ def _digest(*parts) -> str:
 def decimated_visual(source: str | Path, faces_kept: float = ARM_FACES_KEPT) -> str:
     """The path of `source` (a glTF binary visual mesh) with each of its meshes decimated to `faces_kept` of
     its faces (at least 12), materials and scene graph kept; made once into the cache. `source` itself under
-    `full_detail()`."""
+    `full_detail()` (`detail(full_arms=True)`)."""
     source = Path(source)
-    if _full_detail["arms"]:
+    if _drawn["full_arms"]:
         return str(source)
     path = CACHE / "meshes" / f"{source.stem}_{_digest(source.read_bytes(), faces_kept)}.glb"
     if not path.exists():
@@ -79,15 +85,16 @@ def decimated_visual(source: str | Path, faces_kept: float = ARM_FACES_KEPT) -> 
 
 
 def piece_sphere() -> str | None:
-    """The path of a unit icosphere (`PIECE_SPHERE_SUBDIVISIONS`) with vertex normals, for the food pieces'
-    visuals, scaled to each piece's radius; made once into the cache. None (SAPIEN's sphere) under
-    `full_detail()`."""
-    if _full_detail["pieces"]:
+    """The path of a unit icosphere (`PIECE_SPHERE_SUBDIVISIONS`, or what `detail` sets) with vertex normals,
+    for the food pieces' visuals, scaled to each piece's radius; made once into the cache. None (SAPIEN's
+    sphere) under `full_detail()`."""
+    subdivisions = _drawn["piece_subdivisions"]
+    if subdivisions is None:
         return None
-    path = CACHE / "meshes" / f"piece_sphere_{_digest(PIECE_SPHERE_SUBDIVISIONS)}.obj"
+    path = CACHE / "meshes" / f"piece_sphere_{_digest(subdivisions)}.obj"
     if not path.exists():
         import trimesh
 
-        sphere = trimesh.creation.icosphere(subdivisions=PIECE_SPHERE_SUBDIVISIONS, radius=1.0)
+        sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
         atomic_write(path, trimesh.exchange.obj.export_obj(sphere, include_normals=True, include_texture=False))
     return str(path)

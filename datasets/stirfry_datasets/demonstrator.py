@@ -53,6 +53,7 @@ from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK_REST_POSITION, blade
 from stirfry_tasks.motions import DEMO_TEMPO_RANGE, PHASES, CycleShape, connection_points, min_jerk, phase_progress
 
 TILT, PULL_BACK = PHASES.index("c"), PHASES.index("d")
+FULL_WOK_PUSH = 0.8  # the push at twice the usual portion, a share of the usual push (`portion_push`)
 
 
 @dataclass(frozen=True)
@@ -93,11 +94,21 @@ def tremor(rng: np.random.Generator, n: int, dt: float, pos_rms: float = 0.001, 
     return x * np.array([pos_rms] * 3 + [rot_rms] * 3)
 
 
-def wok_motion(rng: np.random.Generator, n_cycles: int, dt: float, tempo: float | None = None) -> tuple:
-    """A human-like wok trajectory: (left[T, 6], phase[T], cycle[T])."""
+def portion_push(fill: float) -> float:
+    """The cook's push for a wok `fill` times the usual portion (`portions.USUAL_PORTION`), as a share of the usual
+    push: the usual push up to the usual portion, then less in proportion to the fill over it, down to
+    `FULL_WOK_PUSH` at twice the usual portion and no less beyond it. The cue is the portion, what a cook sees
+    of how full the wok is. A fuller pile starts nearer the back rim, and the pull-back throws its top layer
+    back over it; the push, not the tilt, sets how far (docs/design.md, "Portions")."""
+    return float(np.interp(fill, [1.0, 2.0], [1.0, FULL_WOK_PUSH]))
+
+
+def wok_motion(rng: np.random.Generator, n_cycles: int, dt: float, tempo: float | None = None,
+               push_share: float = 1.0) -> tuple:
+    """A human-like wok trajectory: (left[T, 6], phase[T], cycle[T]); every push `push_share` of its draw."""
     tempo = rng.uniform(*DEMO_TEMPO_RANGE) if tempo is None else tempo
     base = CycleShape()
-    shape = CycleShape(push=base.push * rng.uniform(0.85, 1.15), lift=base.lift * rng.uniform(0.85, 1.15),
+    shape = CycleShape(push=base.push * rng.uniform(0.85, 1.15) * push_share, lift=base.lift * rng.uniform(0.85, 1.15),
                        tilt=base.tilt * rng.uniform(0.85, 1.15), static=rng.uniform(0.4, 0.8)).scaled(tempo)
     n_static = int(round(shape.static / dt))
     rest = connection_points(shape)[0]
@@ -191,10 +202,11 @@ def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Gene
     return out + (tremor(rng, len(out), dt) if noise else 0.0)
 
 
-def sample_demo(seed: int, n_cycles: int = 4, dt: float = 0.02) -> Demo:
-    """One demonstration; the wok and the spatula draw from independent streams of `seed`."""
+def sample_demo(seed: int, n_cycles: int = 4, dt: float = 0.02, fill: float = 1.0) -> Demo:
+    """One demonstration for a wok `fill` times the usual portion (`portion_push`); the wok and the spatula draw
+    from independent streams of `seed`, so the same seed at another fill is the same cook with another portion."""
     wok_rng, spatula_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    left, phase, cycle = wok_motion(wok_rng, n_cycles, dt)
+    left, phase, cycle = wok_motion(wok_rng, n_cycles, dt, push_share=portion_push(fill))
     return Demo(left, follower(left, phase, dt, spatula_rng), phase, cycle)
 
 
