@@ -399,7 +399,7 @@ def camera_profile() -> str:
     met = ms["top_image"] <= d["goal_ms_at_300_particles"]
     per_piece = (ms["top_image"] - ms["pieces_hidden"]) / last["particles"] * 1000
     body = (f"One {d['image_size']}² frame of the top camera, {d['renderer']}, StirFry-v1 (rice) along the scripted "
-            f"motion, four scenes of the same episode side by side, each frame timed right after a control step of its "
+            f"motion, five scenes of the same episode side by side, each frame timed right after a control step of its "
             f"scene; medians of {d['rounds']} alternating rounds of {d['frames_per_round']} frames, {d['machine']}. Now: "
             f"each Panda visual mesh decimated to {100 * d['arm_faces_kept']:.0f} % of its faces, each piece an "
             f"icosphere of {d['piece_sphere_subdivisions']} subdivision ({20 * 4 ** d['piece_sphere_subdivisions']} "
@@ -413,10 +413,11 @@ def camera_profile() -> str:
                f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is **not met**. ")
             + f"Of what is left, the pieces take {ms['top_image'] - ms['pieces_hidden']:.1f} ms (about {per_piece:.0f} µs "
             f"a piece), every arm link {ms['top_image'] - ms['arm_links_hidden']:.1f} ms, and a frame with nothing "
-            f"drawn {ms['nothing_drawn']:.1f} ms. Drawn as 20-triangle icosahedra, the pieces would save "
-            f"{ms['top_image'] - ms['icosahedron_pieces_top_image']:.1f} ms, where three quarters of their cost would go "
-            "if it went with their triangles: the rest is the renderer's cost of drawing each body on its own, which "
-            "only drawing the pieces as one mesh or one point cloud would cut (SAPIEN's minimal shader draws neither). "
+            f"drawn {ms['nothing_drawn']:.1f} ms. Drawn as 20-triangle icosahedra (a quarter of the triangles), the "
+            f"pieces would cost {ms['top_image'] - ms['icosahedron_pieces_top_image']:.1f} ms less, "
+            f"{(ms['top_image'] - ms['icosahedron_pieces_top_image']) / (ms['top_image'] - ms['pieces_hidden']):.0%} of "
+            "their cost: the rest goes with drawing each body on its own, which only drawing the pieces as one mesh or "
+            "one point cloud would cut (SAPIEN's minimal shader draws neither). "
             "Rounds on this shared machine differ by about 10 %. `top_image` is "
             + ("bit-identical to its own scene's sensor path over the motion" if same else
                "**not** identical to its own scene's sensor path")
