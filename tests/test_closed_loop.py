@@ -293,6 +293,27 @@ def test_stirfry_eval_scores_an_episode_and_counts_unreached_steps():
     assert summary["spilled_by_side"] == dict(front=2, spatula_side=4, back=0, far_side=0)
 
 
+def test_stirfry_eval_reports_success_and_spill_by_portion_bin_and_by_material():
+    from stirfry_eval.cases import sample_cases
+    from stirfry_eval.scoring import portion_bin, summarise
+
+    assert [portion_bin(g) for g in (100, 149.9, 150, 250, 319, 320, 400)] == \
+        ["<0.75x", "<0.75x", "0.75-1.25x", "1.25-1.6x", "1.25-1.6x", ">=1.6x", ">=1.6x"]
+    cases = sample_cases(6, 0, (100, 400))
+    assert all(100 <= c.grains <= 400 for c in cases) and len({c.grains for c in cases}) == 6
+    rows = [dict(content=m, portion_grains=g, success=ok, spilled_particles=spill, **{"final_abs_error": 0.0})
+            for m, g, ok, spill in (("rice", 100, True, 0), ("sauce", 390, False, 3), ("sauce", 330, True, 0),
+                                     ("rice", 200, True, 0))]
+    rows = [dict(r, rounds_to_success=0, success_within_3_rounds=r["success"], peak_spatula_wok_force_N=1.0)
+            for r in rows]
+    summary = summarise(rows)
+    assert list(summary["by_portion_bin"]) == ["<0.75x", "0.75-1.25x", ">=1.6x"]  # in order, empty bins left out
+    full = summary["by_portion_bin"][">=1.6x"]
+    assert full["episodes"] == 2 and full["success_pc"] == 50.0 and full["spill_episodes_pc"] == 50.0
+    assert full["success_pc_ci95"][0] < 50 < full["success_pc_ci95"][1]
+    assert summary["by_content"]["sauce"]["spill_episodes_pc"] == 50.0 and summary["by_content"]["rice"]["success_pc"] == 100.0
+
+
 def test_stirfry_eval_keeps_rows_of_other_methods_only_from_the_same_checkpoint(tmp_path):
     import json
 

@@ -47,6 +47,18 @@ def test_demonstrator_is_seeded_and_varies_like_a_human():
     assert set(np.unique(a.phase)) == {0, 1, 2, 3} and a.cycle.max() == 4
 
 
+def test_the_demonstrator_pushes_less_with_a_fuller_wok_and_keeps_the_rest_of_its_motion():
+    """demonstrator.portion_push: the usual push up to the usual portion, FULL_WOK_PUSH of it at twice that."""
+    assert demonstrator.portion_push(0.5) == demonstrator.portion_push(1.0) == 1.0
+    assert demonstrator.portion_push(2.0) == demonstrator.portion_push(2.5) == demonstrator.FULL_WOK_PUSH < 1.0
+    assert 1.0 > demonstrator.portion_push(1.5) > demonstrator.FULL_WOK_PUSH
+    usual, half, full = (demonstrator.sample_demo(4, n_cycles=2, fill=f) for f in (1.0, 0.5, 2.0))
+    assert np.array_equal(usual.actions, half.actions) and np.array_equal(usual.phase, full.phase)
+    push = lambda demo: np.ptp(demo.left[:, 0])  # noqa: E731  the wok's travel along the push
+    assert push(full) / push(usual) == pytest.approx(demonstrator.FULL_WOK_PUSH, rel=0.08)  # the tilt's lift and tremor too
+    np.testing.assert_array_equal(full.left[:, 4], usual.left[:, 4])  # the same tilt
+
+
 def test_spatula_is_not_a_function_of_the_current_wok_pose():
     """Equal wok poses at different times must map to different spatula poses (lag + memory + contact modes)."""
     demo = demonstrator.sample_demo(3)

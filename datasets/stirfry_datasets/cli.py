@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from stirfry_tasks.content import CONTENT_TYPES
+from stirfry_tasks.portions import USUAL_PORTION
 from stirfry_tasks.spec import DEFAULT_TASK, SPATULA, WOK
 
 from . import demonstrator, importers, mvnx, serve_demonstrator
@@ -127,13 +128,17 @@ def refuse_scaling(task: str, what: str, fix: str = "takes --splits none (every 
                          f"plate; {task} {fix}")
 
 
-def with_portions(specs: list[EpisodeSpec], per_demo: int, portion: tuple[int, int], seed: int) -> list[EpisodeSpec]:
-    """`specs` (`per_demo` consecutive episodes per base demonstration) with a portion drawn uniformly in
-    `portion` (rice grains' volume, as stirfry-eval draws them) per demonstration, and each episode's piece count
-    for its own content (`stirfry_tasks.portions`)."""
+def portion_draws(demos: int, portion: tuple[int, int], seed: int) -> np.ndarray:
+    """(demos,) a portion per demonstration, drawn uniformly in `portion` (rice grains' volume, as stirfry-eval
+    draws them)."""
+    return np.random.default_rng(seed).uniform(portion[0], portion[1], demos)
+
+
+def with_portions(specs: list[EpisodeSpec], per_demo: int, grains: np.ndarray) -> list[EpisodeSpec]:
+    """`specs` (`per_demo` consecutive episodes per base demonstration) with their demonstration's portion
+    `grains[demo]`, and each episode's piece count for its own content (`stirfry_tasks.portions`)."""
     from stirfry_tasks.portions import portion_particles
 
-    grains = np.random.default_rng(seed).uniform(portion[0], portion[1], -(-len(specs) // per_demo))
     return [dataclasses.replace(spec, particles=portion_particles(spec.content, grains[j // per_demo]),
                                 extra={**spec.extra, "portion_grains": float(grains[j // per_demo])})
             for j, spec in enumerate(specs)]
@@ -152,19 +157,21 @@ def cmd_generate(args) -> None:
     splits_choice = args.splits or ("paper" if args.task in SCALED_TASKS else "none")
     if splits_choice == "paper":
         refuse_scaling(args.task, "--splits paper")
+    grains = None if args.portion is None else portion_draws(args.demos, args.portion, args.seed)
     base = []
     for i in range(args.demos):
         if args.task == "WokServe-v1":
             demo, model = serve_demonstrator.sample_serve_demo(args.seed + i), "stirfry_datasets.serve_demonstrator"
-        else:
-            demo, model = demonstrator.sample_demo(args.seed + i, n_cycles=args.cycles), "stirfry_datasets.demonstrator"
+        else:  # the cook reads the portion (`demonstrator.portion_push`)
+            fill = 1.0 if grains is None else grains[i] / USUAL_PORTION
+            demo, model = demonstrator.sample_demo(args.seed + i, n_cycles=args.cycles, fill=fill), "stirfry_datasets.demonstrator"
         base.append(EpisodeSpec(demo.actions, demo.phase, demo.cycle, env_seed=args.seed + i, task=args.task,
                                 source="demonstrator", extra=dict(demo_seed=args.seed + i)))
     splits = PAPER_SPLITS if splits_choice == "paper" else [("train", 1.0)]
     specs = scaled_specs(base, splits, args.content)
     portion = ""
     if args.portion is not None:
-        specs = with_portions(specs, len(splits), args.portion, args.seed)
+        specs = with_portions(specs, len(splits), grains)
         portion = f" --portion {args.portion[0]} {args.portion[1]}"
     cycles = f" --cycles {args.cycles}" if args.task in SCALED_TASKS else ""
     card = (f"`stirfry-data generate --task {args.task} --demos {args.demos}{cycles} --seed {args.seed} "

@@ -18,6 +18,7 @@ class EvalCase:
     material: str
     particles: int
     seed: int
+    grains: float | None = None  # the portion drawn, in rice grains' volume
 
 
 def sample_cases(n: int, seed: int, portion: tuple[int, int]) -> list[EvalCase]:
@@ -30,5 +31,5 @@ def sample_cases(n: int, seed: int, portion: tuple[int, int]) -> list[EvalCase]:
     for i in range(n):
         material = MATERIALS[i % len(MATERIALS)]
         grains = rng.uniform(portion[0], portion[1])
-        out.append(EvalCase(i, material, portion_particles(material, grains), seed * 1000 + i))
+        out.append(EvalCase(i, material, portion_particles(material, grains), seed * 1000 + i, round(float(grains), 2)))
     return out

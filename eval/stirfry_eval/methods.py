@@ -40,6 +40,7 @@ METHODS = {
     "closed_loop_clearance": Method("policy", feedback=True, overrides=(("spatula_clearance", CLEARANCE_ABLATION),)),
     "closed_loop_no_band": Method("policy", feedback=True, overrides=(("blade_band", False),)),
     "closed_loop_parked": Method("policy", feedback=True, parked_spatula=True),
+    "closed_loop_reach_guard": Method("policy", feedback=True, overrides=(("reach_guard", True),)),
     "open_loop": Method("policy", feedback=False),
     "act": Method("act"),
     "replay": Method("replay"),

@@ -49,7 +49,7 @@ def score(ep: EpisodeRun, target: float, pose_range) -> dict:
     seen = np.isfinite(vision)
     spilled = np.flatnonzero(np.asarray(s["spill"]) > 0)
     return dict(
-        content=ep.case.material, particles=ep.case.particles, seed=ep.case.seed,
+        content=ep.case.material, particles=ep.case.particles, seed=ep.case.seed, portion_grains=ep.case.grains,
         success=success, rounds_to_success=rounds, success_within_3_rounds=success and rounds is not None and rounds <= 3,
         final_abs_error=round(float(np.abs(last - target).mean()), 4) if len(last) else None,
         cycle_maxima=[round(x, 3) for x in ep.cycle_maxima], spilled_particles=int(ep.spill),
@@ -88,6 +88,41 @@ def contact_by_phase(contact: np.ndarray, wok: list | None) -> dict:
             for i, key in enumerate(PHASE_CONTACT_KEYS)}
 
 
+PORTION_BINS = ((0.0, 0.75), (0.75, 1.25), (1.25, 1.6), (1.6, float("inf")))  # the portion over the usual one
+
+
+def portion_bin(grains: float) -> str:
+    """The bin ('0.75-1.25x', ...) of a portion of `grains` rice grains' volume, against the usual portion."""
+    from stirfry_tasks.portions import USUAL_PORTION
+
+    fill = grains / USUAL_PORTION
+    low, high = next(b for b in PORTION_BINS if b[0] <= fill < b[1])
+    return f"<{high:g}x" if low == 0 else f">={low:g}x" if high == float("inf") else f"{low:g}-{high:g}x"
+
+
+def rates(rows: list[dict]) -> dict:
+    """Success and spill episodes of `rows`, each with its 95 % Wilson interval."""
+    from scipy.stats import binomtest
+
+    out = dict(episodes=len(rows))
+    for name, hits in (("success", sum(r["success"] for r in rows)),
+                       ("spill_episodes", sum(r["spilled_particles"] > 0 for r in rows))):
+        ci = binomtest(hits, len(rows)).proportion_ci(0.95, method="wilson")
+        out |= {f"{name}_pc": round(100 * hits / len(rows), 1), f"{name}_pc_ci95": [round(100 * ci.low, 1), round(100 * ci.high, 1)]}
+    return out
+
+
+def by_portion(rows: list[dict]) -> dict:
+    """`rates` per portion bin (PORTION_BINS, in order) and per material: what `--portion` spreads."""
+    drawn = [r for r in rows if r.get("portion_grains") is not None]
+    bins = {}
+    for r in sorted(drawn, key=lambda r: r["portion_grains"]):
+        bins.setdefault(portion_bin(r["portion_grains"]), []).append(r)
+    return dict(by_portion_bin={k: rates(v) for k, v in bins.items()},
+                by_content={k: rates([r for r in rows if r["content"] == k]) for k in MATERIALS
+                            if any(r["content"] == k for r in rows)})
+
+
 def summarise(rows: list[dict]) -> dict:
     def mean(key):
         vals = [r[key] for r in rows if r.get(key) is not None]
@@ -113,4 +148,5 @@ def summarise(rows: list[dict]) -> dict:
                 **{k: mean(k) for k in QUALITY_KEYS if all(k in r for r in rows)},
                 vision_mae=mean("vision_mae"), unreached_steps=sum(r.get("unreached_steps", 0) for r in rows),
                 success_pc_by_content={k: round(100 * np.mean([r["success"] for r in rows if r["content"] == k]), 1)
-                                       for k in MATERIALS if any(r["content"] == k for r in rows)})
+                                       for k in MATERIALS if any(r["content"] == k for r in rows)},
+                **by_portion(rows))
