@@ -48,10 +48,10 @@ def test_demonstrator_is_seeded_and_varies_like_a_human():
 
 
 def test_the_demonstrator_pushes_less_with_a_fuller_wok_and_keeps_the_rest_of_its_motion():
-    """demonstrator.portion_push: the usual push up to the usual portion, FULL_WOK_PUSH of it at twice that."""
+    """demonstrator.portion_push: the usual push up to the usual portion, FULL_WOK_PUSH of it from 1.5 times that."""
     assert demonstrator.portion_push(0.5) == demonstrator.portion_push(1.0) == 1.0
-    assert demonstrator.portion_push(2.0) == demonstrator.portion_push(2.5) == demonstrator.FULL_WOK_PUSH < 1.0
-    assert 1.0 > demonstrator.portion_push(1.5) > demonstrator.FULL_WOK_PUSH
+    assert demonstrator.portion_push(1.5) == demonstrator.portion_push(2.0) == demonstrator.FULL_WOK_PUSH < 1.0
+    assert 1.0 > demonstrator.portion_push(1.25) > demonstrator.FULL_WOK_PUSH
     usual, half, full = (demonstrator.sample_demo(4, n_cycles=2, fill=f) for f in (1.0, 0.5, 2.0))
     assert np.array_equal(usual.actions, half.actions) and np.array_equal(usual.phase, full.phase)
     push = lambda demo: np.ptp(demo.left[:, 0])  # noqa: E731  the wok's travel along the push

@@ -53,7 +53,8 @@ from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK_REST_POSITION, blade
 from stirfry_tasks.motions import DEMO_TEMPO_RANGE, PHASES, CycleShape, connection_points, min_jerk, phase_progress
 
 TILT, PULL_BACK = PHASES.index("c"), PHASES.index("d")
-FULL_WOK_PUSH = 0.8  # the push at twice the usual portion, a share of the usual push (`portion_push`)
+FULL_WOK_PUSH = 0.8  # the push from FULL_WOK_FILL times the usual portion up, a share of the usual push (`portion_push`)
+FULL_WOK_FILL = 1.5
 
 
 @dataclass(frozen=True)
@@ -97,10 +98,10 @@ def tremor(rng: np.random.Generator, n: int, dt: float, pos_rms: float = 0.001, 
 def portion_push(fill: float) -> float:
     """The cook's push for a wok `fill` times the usual portion (`portions.USUAL_PORTION`), as a share of the usual
     push: the usual push up to the usual portion, then less in proportion to the fill over it, down to
-    `FULL_WOK_PUSH` at twice the usual portion and no less beyond it. The cue is the portion, what a cook sees
-    of how full the wok is. A fuller pile starts nearer the back rim, and the pull-back throws its top layer
-    back over it; the push, not the tilt, sets how far (docs/design.md, "Portions")."""
-    return float(np.interp(fill, [1.0, 2.0], [1.0, FULL_WOK_PUSH]))
+    `FULL_WOK_PUSH` at 1.5 times the usual portion and no less beyond it. The cue is the portion, what a cook
+    sees of how full the wok is. A fuller pile starts nearer the back rim, and the pull-back throws its top layer
+    back over it; the push, not the tilt, sets how far (docs/design.md, "Portions and the content's reach")."""
+    return float(np.interp(fill, [1.0, FULL_WOK_FILL], [1.0, FULL_WOK_PUSH]))
 
 
 def wok_motion(rng: np.random.Generator, n_cycles: int, dt: float, tempo: float | None = None,
