@@ -352,15 +352,26 @@ def throughput() -> str:
     if not (RESULTS / "throughput.json").exists():
         return ""
     d = load("throughput")
-    rows = [[f"`{'stirfry-data generate' if c == 'generate' else 'stirfry-eval'}`", r["1_workers"]["episodes_per_min"],
-             r["2_workers"]["episodes_per_min"], r["speedup_2_vs_1"]] for c, r in d["rows"].items()]
+    name = lambda c: f"`{'stirfry-data generate' if c == 'generate' else 'stirfry-eval'}`"  # noqa: E731
     g, e = d["generate"], d["eval"]
-    return section("Throughput with worker processes", "python benchmarks/throughput.py", d["commit"], stale=stale_unless_rerun("throughput", d),
-                   body=
-                   f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
-                   f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
-                   f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n"
-                   + table(["command", "episodes/min, 1 worker", "2 workers", "2 vs 1"], rows))
+    setup = (f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
+             f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
+             f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n")
+    if "1_workers" in next(iter(d["rows"].values())):  # before the full-detail baseline row
+        rows = [[name(c), r["1_workers"]["episodes_per_min"], r["2_workers"]["episodes_per_min"], r["speedup_2_vs_1"]]
+                for c, r in d["rows"].items()]
+        body = table(["command", "episodes/min, 1 worker", "2 workers", "2 vs 1"], rows)
+    else:
+        rows = [[name(c), r["low_visuals_1_workers"]["episodes_per_min"], r["low_visuals_2_workers"]["episodes_per_min"],
+                 r["full_visuals_2_workers"]["episodes_per_min"], r["speedup_2_vs_1"], r["speedup_low_vs_full_visuals"]]
+                for c, r in d["rows"].items()]
+        body = table(["command", "episodes/min, 1 worker", "2 workers", "2 workers, full-detail visuals (before 52d11dc)",
+                      "2 vs 1 worker", "low-polygon vs full-detail visuals"], rows) + (
+            f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round; "
+            "the full-detail row is that code's camera in the same run.")
+    return section("Throughput with worker processes", "python benchmarks/throughput.py" + (
+        f" --policy {d['policy']} --dataset {d['dataset']}" if "policy" in d else ""), d["commit"],
+        stale=stale_unless_rerun("throughput", d), body=setup + body)
 
 
 def camera_profile() -> str:
@@ -600,19 +611,107 @@ def blade_in_wok_frame() -> str:
                    "same plan in brackets.\n\n" + body)
 
 
+PORTIONS = "closed_loop_portions"  # stirfry-eval --portion 100 400: the development sets and the fresh ones
+PORTION_ROWS = dict(closed_loop_reach_guard="closed loop with the reach guard", closed_loop="closed loop without it (ablation)",
+                    open_loop="open loop", replay="demo replay", act="ACT")
+
+
+def portion_files() -> tuple[list[str], list[str]]:
+    """(development sets, fresh sets) of the portion evaluation."""
+    names = sorted(p.stem for p in RESULTS.glob(f"{PORTIONS}_*.json"))
+    return [n for n in names if "fresh" not in n], [n for n in names if "fresh" in n]
+
+
+def pooled_portions(names: list[str]) -> dict[str, tuple[list[int], list[dict]]]:
+    """method -> (content seeds, its episodes pooled over the sets `names`)."""
+    sets = [load(n) for n in names]
+    methods = dict.fromkeys(m for d in sets for m in d["episodes"])
+    return {m: ([d["seed"] for d in sets if m in d["episodes"]], [r for d in sets if m in d["episodes"] for r in d["episodes"][m]])
+            for m in methods}
+
+
+def portion_table(pooled: dict) -> str:
+    """A row per method: success and spill episodes, with their intervals, over all, per portion bin and per
+    material; and the usual-portion guard's contact share and peak force."""
+    from stirfry_eval.scoring import PORTION_BINS, by_portion, portion_bin, rates, summarise
+    from stirfry_tasks.portions import USUAL_PORTION
+
+    bins = [portion_bin(USUAL_PORTION * (lo if lo else hi / 2)) for lo, hi in PORTION_BINS]
+    cell = lambda r: (f"{r['success_pc']:.0f} % ({ci(r['success_pc_ci95'])}); spill {r['spill_episodes_pc']:.0f} % "  # noqa: E731
+                      f"({ci(r['spill_episodes_pc_ci95'])}); n {r['episodes']}") if r else None
+    rows = []
+    for m, (seeds, episodes) in pooled.items():
+        split, s = by_portion(episodes), summarise(episodes)
+        rows.append([PORTION_ROWS.get(m, m), ", ".join(map(str, seeds)), cell(rates(episodes)),
+                     *[cell(split["by_portion_bin"].get(b)) for b in bins],
+                     *[cell(split["by_content"].get(k)) for k in ("rice", "vegetables", "sauce")],
+                     s.get("spatula_contact_share"), s.get("peak_spatula_wok_force_N")])
+    return table(["method", "content seeds", "all: success (95 % CI); spill episodes (95 % CI)",
+                  *[f"portion {b}" for b in bins], "rice", "vegetables", "sauce", "spatula–wok contact share",
+                  "peak spatula–wok force [N]"], rows)
+
+
+def closed_loop_portions() -> str:
+    from stirfry_tasks.portions import USUAL_PORTION
+
+    development, fresh = portion_files()
+    if not development:
+        return ""
+    first = load(development[0])
+    out = []
+    for title, names in (("development sets pooled", development), *((f"fresh set, seed {load(n)['seed']}", [n]) for n in fresh)):
+        d = [load(n) for n in names]
+        body = (f"{', '.join(str(x['contents']) for x in d)} contents per set (content seeds "
+                f"{', '.join(str(x['seed']) for x in d)}), portions drawn over {d[0]['portion'][0]}–{d[0]['portion'][1]} "
+                f"rice grains' volume ({d[0]['portion'][0] / USUAL_PORTION:g}–{d[0]['portion'][1] / USUAL_PORTION:g}× "
+                f"the usual {USUAL_PORTION}), checkpoint `{d[0].get('policy_sha256')}`, target δ "
+                f"{d[0]['target_displacement']} ± {d[0]['tolerance']}. Success is StirFry-v1's (the last cycles on target, "
+                "no spill). Bins: the portion over the usual one."
+                + (" A fresh set, chosen in dd1d6d4's commit message before any result." if "fresh" in names[0] else "")
+                + "\n\n" + portion_table(pooled_portions(names)))
+        out.append(section(f"Closed loop across portions: {title}", "\n".join(c for x in d for c in x["commands"]),
+                           ", ".join(dict.fromkeys(x["commit"] for x in d)), body, stale=camera_fed(first)))
+    out[0] += ("\nThe recipe from scratch: `stirfry-data generate --root outputs/portion_data --demos 6 --cycles 4 "
+               "--seed 600 --portion 100 400 --workers 2` (demo seeds 600-605, none an evaluation seed; each "
+               "demonstration's portion drawn, and the demonstrator's push `demonstrator.portion_push` of it), then "
+               "`lerobot-train --policy.type=structured_transformer` on its train split as in the README (3000 steps, "
+               "batch 16), then the commands above. The reach guard (`--policy.reach_guard=true`, the method "
+               "`closed_loop_reach_guard`) lowers the push when the camera sees the content reach past the "
+               "demonstrations' envelope toward a rim; `closed_loop` is the same checkpoint without it.\n")
+    return "\n".join(out)
+
+
+def portion_demonstrator() -> str:
+    if not (RESULTS / "portion_demonstrator.json").exists():
+        return ""
+    d = load("portion_demonstrator")
+    names = dict(portion_push="the demonstrator (its push read from the portion)",
+                 usual_push="the usual push at every portion (ablation)")
+    rows = [[names[m], f"{float(g):g} ({float(g) / d['usual_portion']:g}×)", f"{s['push_share']:.2f}",
+             f"{s['spill_episodes']} of {s['episodes']} ({ci(s['spill_episodes_pc_ci95'])} %)", s["spilled_particles"],
+             " / ".join(str(s["spill_by_material"][k]) for k in d["materials"]), s["max_reach_back"], s["max_reach_front"],
+             s["mean_max_displacement"]] for m, per in d["methods"].items() for g, s in per.items()]
+    body = table(["demonstrator", "portion [rice grains' volume]", "push share", "spill episodes (95 % CI)",
+                  "spilled particles", "spill episodes: " + " / ".join(d["materials"]), "largest reach, back rim",
+                  "largest reach, front rim", "mean of episode peaks, δ"], rows)
+    return section("The StirFry demonstrator across portions", f"python benchmarks/portion_demonstrator.py --seeds {d['seeds']}",
+                   d["commit"], f"Demo seeds 0–{d['seeds'] - 1} × {', '.join(d['materials'])}, {d['cycles']} cycles at "
+                   "scale 1, no camera; reach: the simulator's, over the rim radius.\n\n" + body)
+
+
 def render() -> str:
     parts = [HEADER, closed_loop_pooled(), closed_loop("closed_loop", "Closed loop, seed 0")]
     for seed in range(1, 5):
         if (RESULTS / f"closed_loop_seed{seed}.json").exists():
             parts.append(closed_loop(f"closed_loop_seed{seed}", f"Closed loop, seed {seed}"))
-    extra = sorted(p.stem for p in RESULTS.glob("closed_loop_*.json") if not p.stem.startswith("closed_loop_seed")
-                   or "_" in p.stem.removeprefix("closed_loop_seed"))
+    extra = sorted(p.stem for p in RESULTS.glob("closed_loop_*.json")
+                   if not p.stem.startswith(("closed_loop_seed", PORTIONS)) or "_" in p.stem.removeprefix("closed_loop_seed"))
     for name in extra:
         key = name.removeprefix("closed_loop_")
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [portion_demonstrator(), closed_loop_portions(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
@@ -648,7 +747,28 @@ def headline() -> str:
     loop = table(["method", "content seeds", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|",
                   "spatula–wok contact share", "peak spatula–wok force [N]", "mixing index (Lacey)", "heat exposure CV"], rows)
     follower = follower_line(c) + blade_line() + f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads."
-    return loop + "\n\n" + follower + "\n"
+    stale = ("These rows were made with the top camera's full-detail meshes (before 52d11dc) and are marked stale in "
+             "docs/results.md until rerun.\n\n" if camera_fed(load("closed_loop")) else "")
+    return loop + "\n\n" + stale + portions_line() + follower + "\n"
+
+
+def portions_line() -> str:
+    """The README's line on portions from half to double the usual: the closed loop's success and spill, pooled."""
+    from stirfry_eval.scoring import rates
+
+    development, fresh = portion_files()
+    if not development:
+        return ""
+    parts = []
+    for label, names in (("development sets", development), ("fresh set", fresh)):
+        pooled = pooled_portions(names) if names else {}
+        for m in ("closed_loop_reach_guard", "closed_loop"):
+            if m in pooled:
+                r = rates(pooled[m][1])
+                parts.append(f"{PORTION_ROWS[m]}, {label}: {r['success_pc']:.0f} % ({ci(r['success_pc_ci95'])}), spill in "
+                             f"{r['spill_episodes_pc']:.0f} % of {r['episodes']} episodes")
+    return ("Portions from half to twice the usual (a checkpoint trained on demonstrations across them; by bin in "
+            "[docs/results.md](docs/results.md#closed-loop-across-portions-development-sets-pooled)): " + "; ".join(parts) + ".\n\n")
 
 
 SERVE_ROWS = dict(demonstrator="serve demonstrator (wok and spatula)",

@@ -14,13 +14,15 @@ Collision shapes are untouched: the physics, and every state and force, are the 
 the full-detail ones at the pieces' edges and on the arm links' shading, within the tolerance
 `tests/test_vision.py` states, and the camera's measurements stay within `benchmarks/vision_accuracy.py`'s goal.
 The meshes are generated once into the cache (`stirfry_tasks.files.CACHE`), atomically, named by a digest of
-their source and settings.
+their source and settings. `STIRFRY_VISUALS=full` draws every scene at full detail, as before 52d11dc (a run
+started then, a baseline for a benchmark).
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib.metadata
+import os
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -29,9 +31,15 @@ from .files import CACHE, atomic_write
 
 ARM_FACES_KEPT = 0.10           # share of each Panda visual mesh's faces the cameras draw
 PIECE_SPHERE_SUBDIVISIONS = 1   # a food piece's visual sphere: icosphere, 20 * 4**n triangles
-VISUAL_MESHES = (f"Panda visual meshes at {ARM_FACES_KEPT:.0%} of their faces, pieces as icospheres of "
+VISUALS = os.environ.get("STIRFRY_VISUALS", "low")  # "full": every scene at full detail (the images before 52d11dc)
+if VISUALS not in ("low", "full"):
+    raise ValueError(f"STIRFRY_VISUALS={VISUALS!r}: use 'low' (the default: the meshes sized for the cameras) or 'full' "
+                     "(the Panda's own meshes and SAPIEN's sphere, the images of results made before 52d11dc)")
+VISUAL_MESHES = ("full detail: the Panda's own visual meshes, SAPIEN's sphere" if VISUALS == "full" else
+                 f"Panda visual meshes at {ARM_FACES_KEPT:.0%} of their faces, pieces as icospheres of "
                  f"{PIECE_SPHERE_SUBDIVISIONS} subdivision")  # what results files record of the images they were fed
-_drawn = dict(full_arms=False, piece_subdivisions=PIECE_SPHERE_SUBDIVISIONS)  # what scenes built now draw
+_drawn = (dict(full_arms=True, piece_subdivisions=None) if VISUALS == "full" else   # what scenes built now draw
+          dict(full_arms=False, piece_subdivisions=PIECE_SPHERE_SUBDIVISIONS))
 
 
 @contextmanager
