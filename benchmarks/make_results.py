@@ -748,7 +748,7 @@ def headline() -> str:
                   "spatula–wok contact share", "peak spatula–wok force [N]", "mixing index (Lacey)", "heat exposure CV"], rows)
     follower = follower_line(c) + blade_line() + f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads."
     stale = ("These rows were made with the top camera's full-detail meshes (before 52d11dc) and are marked stale in "
-             "docs/results.md until rerun.\n\n" if camera_fed(load("closed_loop")) else "")
+             "docs/results.md until rerun. " if camera_fed(load("closed_loop")) else "")
     return loop + "\n\n" + stale + portions_line() + follower + "\n"
 
 
@@ -768,7 +768,7 @@ def portions_line() -> str:
                 parts.append(f"{PORTION_ROWS[m]}, {label}: {r['success_pc']:.0f} % ({ci(r['success_pc_ci95'])}), spill in "
                              f"{r['spill_episodes_pc']:.0f} % of {r['episodes']} episodes")
     return ("Portions from half to twice the usual (a checkpoint trained on demonstrations across them; by bin in "
-            "[docs/results.md](docs/results.md#closed-loop-across-portions-development-sets-pooled)): " + "; ".join(parts) + ".\n\n")
+            "[docs/results.md](docs/results.md#closed-loop-across-portions-development-sets-pooled)): " + "; ".join(parts) + ". ")
 
 
 SERVE_ROWS = dict(demonstrator="serve demonstrator (wok and spatula)",
