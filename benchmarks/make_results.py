@@ -625,7 +625,8 @@ def portion_files() -> tuple[list[str], list[str]]:
 def pooled_portions(names: list[str]) -> dict[str, tuple[list[int], list[dict]]]:
     """method -> (content seeds, its episodes pooled over the sets `names`)."""
     sets = [load(n) for n in names]
-    methods = dict.fromkeys(m for d in sets for m in d["episodes"])
+    found = {m for d in sets for m in d["episodes"]}
+    methods = [m for m in PORTION_ROWS if m in found] + sorted(found - set(PORTION_ROWS))
     return {m: ([d["seed"] for d in sets if m in d["episodes"]], [r for d in sets if m in d["episodes"] for r in d["episodes"][m]])
             for m in methods}
 
@@ -677,7 +678,8 @@ def closed_loop_portions() -> str:
                "`lerobot-train --policy.type=structured_transformer` on its train split as in the README (3000 steps, "
                "batch 16), then the commands above. The reach guard (`--policy.reach_guard=true`, the method "
                "`closed_loop_reach_guard`) lowers the push when the camera sees the content reach past the "
-               "demonstrations' envelope toward a rim; `closed_loop` is the same checkpoint without it.\n")
+               "demonstrations' envelope toward a rim; `closed_loop` is the same checkpoint without it. The runs were "
+               "made in a git worktree of dd1d6d4 (the paths in the commands are as recorded).\n")
     return "\n".join(out)
 
 
