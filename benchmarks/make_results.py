@@ -634,7 +634,7 @@ def pooled_portions(names: list[str]) -> dict[str, tuple[list[int], list[dict]]]
 def portion_table(pooled: dict) -> str:
     """A row per method: success and spill episodes, with their intervals, over all, per portion bin and per
     material; and the usual-portion guard's contact share and peak force."""
-    from stirfry_eval.scoring import PORTION_BINS, by_portion, portion_bin, rates, summarise
+    from stirfry_eval.scoring import PORTION_BINS, portion_bin, rates, summarise
     from stirfry_tasks.portions import USUAL_PORTION
 
     bins = [portion_bin(USUAL_PORTION * (lo if lo else hi / 2)) for lo, hi in PORTION_BINS]
@@ -642,10 +642,10 @@ def portion_table(pooled: dict) -> str:
                       f"({ci(r['spill_episodes_pc_ci95'])}); n {r['episodes']}") if r else None
     rows = []
     for m, (seeds, episodes) in pooled.items():
-        split, s = by_portion(episodes), summarise(episodes)
+        s = summarise(episodes)  # with its rates by portion bin and material
         rows.append([PORTION_ROWS.get(m, m), ", ".join(map(str, seeds)), cell(rates(episodes)),
-                     *[cell(split["by_portion_bin"].get(b)) for b in bins],
-                     *[cell(split["by_content"].get(k)) for k in ("rice", "vegetables", "sauce")],
+                     *[cell(s["by_portion_bin"].get(b)) for b in bins],
+                     *[cell(s["by_content"].get(k)) for k in ("rice", "vegetables", "sauce")],
                      s.get("spatula_contact_share"), s.get("peak_spatula_wok_force_N")])
     return table(["method", "content seeds", "all: success (95 % CI); spill episodes (95 % CI)",
                   *[f"portion {b}" for b in bins], "rice", "vegetables", "sauce", "spatula–wok contact share",

@@ -32,7 +32,7 @@ from mani_skill.utils import sapien_utils
 from .controllers import ToolPoseControllerConfig
 from .files import CACHE, atomic_write
 from .geometry import WOOD, Box, SpatulaGeometry, WokGeometry, box_urdf
-from .render_meshes import decimated_visual
+from .render_meshes import decimated_visual, drawn_full_arms
 
 WOK = WokGeometry()
 SPATULA = SpatulaGeometry()
@@ -185,6 +185,14 @@ def _srdf(tool: str) -> str:
 
 
 def tool_urdf_path(tool: str) -> str:
+    """The cached URDF of the arm holding `tool`, with the visual meshes `render_meshes` draws now."""
+    return _tool_urdf_path(tool, drawn_full_arms())
+
+
+@functools.lru_cache(maxsize=4)
+def _tool_urdf_path(tool: str, full_arms: bool) -> str:
+    """Made once per tool and visual detail (`full_arms`, the key: the URDF names other meshes): every reset
+    builds the arms, and the URDF's text takes forward kinematics and a hash of every visual mesh."""
     base, qpos, world = ((LEFT_BASE, LEFT_REST_QPOS, WOK_REST_POSITION) if tool == "wok"
                          else (RIGHT_BASE, RIGHT_REST_QPOS, SPATULA_REST_POSITION))
     text = _tool_urdf(tool, base, qpos, world)

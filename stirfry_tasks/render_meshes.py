@@ -60,6 +60,11 @@ def full_detail():
     return detail(full_arms=True, piece_subdivisions=None)
 
 
+def drawn_full_arms() -> bool:
+    """Whether scenes built now draw the Panda's own visual meshes (`detail`)."""
+    return _drawn["full_arms"]
+
+
 def _digest(*parts) -> str:
     versions = [importlib.metadata.version(p) for p in ("trimesh", "fast-simplification")]
     return hashlib.sha256(repr((parts, versions)).encode()).hexdigest()[:12]
@@ -70,7 +75,7 @@ def decimated_visual(source: str | Path, faces_kept: float = ARM_FACES_KEPT) -> 
     its faces (at least 12), materials and scene graph kept; made once into the cache. `source` itself under
     `full_detail()` (`detail(full_arms=True)`)."""
     source = Path(source)
-    if _drawn["full_arms"]:
+    if drawn_full_arms():
         return str(source)
     path = CACHE / "meshes" / f"{source.stem}_{_digest(source.read_bytes(), faces_kept)}.glb"
     if not path.exists():

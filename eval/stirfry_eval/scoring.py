@@ -128,13 +128,9 @@ def summarise(rows: list[dict]) -> dict:
         vals = [r[key] for r in rows if r.get(key) is not None]
         return round(float(np.mean(vals)), 4) if vals else None
 
-    from scipy.stats import binomtest
-
     rounds = [r["rounds_to_success"] for r in rows if r["success"] and r["rounds_to_success"] is not None]
-    successes = sum(r["success"] for r in rows)
-    ci = binomtest(successes, len(rows)).proportion_ci(0.95, method="wilson")
-    return dict(episodes=len(rows), success_pc=round(100 * successes / len(rows), 1),
-                success_pc_ci95=[round(100 * ci.low, 1), round(100 * ci.high, 1)],
+    overall = rates(rows)
+    return dict(**{k: overall[k] for k in ("episodes", "success_pc", "success_pc_ci95")},
                 success_within_3_rounds_pc=round(100 * np.mean([r["success_within_3_rounds"] for r in rows]), 1),
                 mean_rounds_to_success=round(float(np.mean(rounds)), 2) if rounds else None,
                 final_abs_error=mean("final_abs_error"), spill_episodes=sum(r["spilled_particles"] > 0 for r in rows),

@@ -49,6 +49,7 @@ POSE_MODES = ("pd_ee_pose", "pd_ee_pose_compliant")  # 12-D world-frame tool pos
 CONTROL_MODES = (*POSE_MODES, "pd_joint_pos")
 TABLE_HALF_SIZE = (0.7, 0.8, 0.02)  # [m] a 1.4 x 1.6 m kitchen table, top at z = 0
 TABLE_CENTRE_X = 0.3
+TABLE_POSE = sapien.Pose([TABLE_CENTRE_X, 0, -TABLE_HALF_SIZE[2]])  # the top at z = 0
 
 
 class WokSceneEnv(BaseEnv):
@@ -155,8 +156,8 @@ class WokSceneEnv(BaseEnv):
 
     def _load_scene(self, options: dict):
         table = self.scene.create_actor_builder()
-        table.add_box_collision(sapien.Pose([TABLE_CENTRE_X, 0, -0.02]), half_size=list(TABLE_HALF_SIZE))
-        table.add_box_visual(sapien.Pose([TABLE_CENTRE_X, 0, -0.02]), half_size=list(TABLE_HALF_SIZE),
+        table.add_box_collision(TABLE_POSE, half_size=list(TABLE_HALF_SIZE))
+        table.add_box_visual(TABLE_POSE, half_size=list(TABLE_HALF_SIZE),
                              material=sapien.render.RenderMaterial(base_color=[0.72, 0.72, 0.70, 1]))
         table.initial_pose = sapien.Pose()
         self.table = table.build_static(name="table")
@@ -583,13 +584,17 @@ class WokSceneEnv(BaseEnv):
                                 if (body := obj.entity.find_component_by_type(sapien.render.RenderBodyComponent))]
         return self._arm_bodies
 
+    def top_camera_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """The top camera's (3, 4) world -> OpenCV camera extrinsic and (3, 3) intrinsic matrices, float64."""
+        camera = self.scene.sensors["top"].camera
+        return tuple(m[0].cpu().numpy().astype(np.float64) for m in (camera.get_extrinsic_matrix(), camera.get_intrinsic_matrix()))
+
     def arm_links_out_of_view(self) -> list:
         """The render bodies of the arms' links (CPU sim) whose bounding box lies wholly outside the top camera's
         view, one pixel of margin: every corner beyond the same side of the view frustum, or nearer than its
         near plane. The test is conservative: a link that might show is never among them."""
         camera = self.scene.sensors["top"]
-        extrinsic = camera.camera.get_extrinsic_matrix()[0].cpu().numpy().astype(np.float64)  # world -> OpenCV camera
-        k = camera.camera.get_intrinsic_matrix()[0].cpu().numpy().astype(np.float64)
+        extrinsic, k = self.top_camera_matrices()
         size = self.top_camera_size
         out = []
         for body in self.arm_render_bodies:
@@ -609,14 +614,12 @@ class WokSceneEnv(BaseEnv):
         through the image's four corners meet the top's plane inside it, so every ray meets the table before
         anything below it. Otherwise none."""
         if not hasattr(self, "_under_table"):
-            camera = self.scene.sensors["top"]
-            extrinsic = camera.camera.get_extrinsic_matrix()[0].cpu().numpy().astype(np.float64)  # world -> camera
-            k = camera.camera.get_intrinsic_matrix()[0].cpu().numpy().astype(np.float64)
+            extrinsic, k = self.top_camera_matrices()
             rotation, eye = extrinsic[:, :3], -extrinsic[:, :3].T @ extrinsic[:, 3]
             size = self.top_camera_size
             corners = np.array([[u, v, 1.0] for u in (0, size) for v in (0, size)])
             rays = (rotation.T @ np.linalg.solve(k, corners.T)).T                  # world directions
-            top = TABLE_HALF_SIZE[2] - 0.02                                          # the table top's height
+            top = TABLE_POSE.p[2] + TABLE_HALF_SIZE[2]                               # the table top's height
             reach = (top - eye[2]) / rays[:, 2]
             hits = eye[:2] + reach[:, None] * rays[:, :2]
             covered = bool(np.all(reach > 0) and np.all(np.abs(hits[:, 0] - TABLE_CENTRE_X) < TABLE_HALF_SIZE[0])
