@@ -679,7 +679,11 @@ def closed_loop_portions() -> str:
                "batch 16), then the commands above. The reach guard (`--policy.reach_guard=true`, the method "
                "`closed_loop_reach_guard`) lowers the push when the camera sees the content reach past the "
                "demonstrations' envelope toward a rim; `closed_loop` is the same checkpoint without it. The runs were "
-               "made in a git worktree of dd1d6d4 (the paths in the commands are as recorded).\n")
+               "made in a git worktree of dd1d6d4 (the paths in the commands are as recorded); the ACT rows, and the open-loop "
+               "and replay rows of seeds 1-4, at 9cbe6fa on the same checkpoint and contents. ACT is stock `lerobot-train "
+               "--policy.type=act --policy.pretrained_backbone_weights=null` on the same train split, 1000 steps at batch 8 "
+               "(21 min on 2 cores, 0.55 of an epoch: the CPU budget), evaluated with `--act`: its row is that run's, not "
+               "ACT at its best.\n")
     return "\n".join(out)
 
 
