@@ -1,6 +1,15 @@
-import gymnasium as gym
-import pytest
-import torch
+import os
+
+# `make test` runs two workers on two cores: each worker, and every process it starts (the CLIs under test),
+# keeps to one thread (torch, OpenMP, lavapipe's rasteriser), so the two do not contend for the cores. Set
+# before torch or the renderer is loaded; a user's own setting is kept.
+if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS"):
+        os.environ.setdefault(name, "1")
+
+import gymnasium as gym  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 import stirfry_tasks  # noqa: F401  registers StirFry-v1
 
