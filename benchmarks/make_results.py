@@ -687,6 +687,22 @@ def closed_loop_portions() -> str:
     return "\n".join(out)
 
 
+def joint_speed() -> str:
+    """The recorded motions' joint speeds against the Panda's q_dot_max, per group of scales and arm."""
+    if not (RESULTS / "joint_speed.json").exists():
+        return ""
+    d = load("joint_speed")
+    rows = [[group, arm, r["episodes"], r["median_peak_ratio"], r["largest_peak_ratio"], f"joint {r['joint_peaking_most']}",
+             f"{100 * r['steps_over_share']:.1f} %", f"{r['episodes_within']} of {r['episodes']}"]
+            for group, arms in d["rows"].items() for arm, r in arms.items()]
+    body = (f"Dataset: {d['made']['card'].strip()} Joint speeds by central differences of the recorded `joints.position` "
+            "at 50 Hz, over each joint's published q_dot_max (`stirfry_tasks.limits`); a ratio over 1 is a motion a "
+            "real Panda refuses. Goal: within the limits (ratio <= 1) in every episode.\n\n"
+            + table(["episodes", "arm", "n", "median of episode peaks [x q_dot_max]", "largest peak [x q_dot_max]",
+                     "peaking most at", "control steps over the limit", "episodes within it"], rows))
+    return section("Joint speeds of the recorded motions", d["command"], d["commit"], body)
+
+
 def portion_demonstrator() -> str:
     if not (RESULTS / "portion_demonstrator.json").exists():
         return ""
@@ -717,7 +733,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [portion_demonstrator(), closed_loop_portions(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [portion_demonstrator(), closed_loop_portions(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
@@ -750,31 +766,37 @@ def headline() -> str:
         d = load("closed_loop_world_follower")
         rows.append(row("closed loop, follower in the world frame (ablation: the paper's frame)", [d["seed"]],
                         d["methods"]["closed_loop"]))
+    rows += portion_rows(row)
     loop = table(["method", "content seeds", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|",
                   "spatula–wok contact share", "peak spatula–wok force [N]", "mixing index (Lacey)", "heat exposure CV"], rows)
     follower = follower_line(c) + blade_line() + f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads."
-    stale = ("These rows were made with the top camera's full-detail meshes (before 52d11dc) and are marked stale in "
-             "docs/results.md until rerun. " if camera_fed(load("closed_loop")) else "")
-    return loop + "\n\n" + stale + portions_line() + follower + "\n"
+    stale = ("The first checkpoint's rows were made with the top camera's full-detail meshes (before 52d11dc) and are "
+             "marked stale in docs/results.md until rerun." if camera_fed(load("closed_loop")) else "")
+    portions = (" The portion rows are another checkpoint's, trained on demonstrations across portions (by bin in "
+                "[docs/results.md](docs/results.md#closed-loop-across-portions-development-sets-pooled))." if portion_files()[0] else "")
+    return loop + "\n\n" + stale + portions + follower + "\n"
 
 
-def portions_line() -> str:
-    """The README's line on portions from half to double the usual: the closed loop's success and spill, pooled."""
-    from stirfry_eval.scoring import rates
+def portion_rows(row) -> list[list[str]]:
+    """The headline's rows for portions from half to twice the usual: the portion checkpoint's closed loop and
+    open loop pooled over the development sets, and its closed loop on each fresh set (`row` lays them out)."""
+    from stirfry_eval.scoring import summarise
+    from stirfry_tasks.portions import USUAL_PORTION
 
     development, fresh = portion_files()
     if not development:
-        return ""
-    parts = []
-    for label, names in (("development sets", development), ("fresh set", fresh)):
-        pooled = pooled_portions(names) if names else {}
-        for m in ("closed_loop_reach_guard", "closed_loop"):
-            if m in pooled:
-                r = rates(pooled[m][1])
-                parts.append(f"{PORTION_ROWS[m]}, {label}: {r['success_pc']:.0f} % ({ci(r['success_pc_ci95'])}), spill in "
-                             f"{r['spill_episodes_pc']:.0f} % of {r['episodes']} episodes")
-    return ("Portions from half to twice the usual (a checkpoint trained on demonstrations across them; by bin in "
-            "[docs/results.md](docs/results.md#closed-loop-across-portions-development-sets-pooled)): " + "; ".join(parts) + ". ")
+        return []
+    lo, hi = load(development[0])["portion"]
+    span = f"portions {lo / USUAL_PORTION:g}–{hi / USUAL_PORTION:g}×"
+    sets = [(f"{label}, {span}", development, m) for m, label in (("closed_loop", "closed loop (ours)"), ("open_loop", "open loop"))]
+    sets += [(f"closed loop (ours), {span}, fresh test set", [name], "closed_loop") for name in fresh]
+    out = []
+    for label, names, method in sets:
+        pooled = pooled_portions(names)
+        if method in pooled:
+            seeds, episodes = pooled[method]
+            out.append(row(label, seeds, summarise(episodes)))
+    return out
 
 
 SERVE_ROWS = dict(demonstrator="serve demonstrator (wok and spatula)",
