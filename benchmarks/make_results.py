@@ -773,7 +773,7 @@ def headline() -> str:
     stale = ("The first checkpoint's rows were made with the top camera's full-detail meshes (before 52d11dc) and are "
              "marked stale in docs/results.md until rerun." if camera_fed(load("closed_loop")) else "")
     portions = (" The portion rows are another checkpoint's, trained on demonstrations across portions (by bin in "
-                "[docs/results.md](docs/results.md#closed-loop-across-portions-development-sets-pooled))." if portion_files()[0] else "")
+                "[docs/results.md](docs/results.md#closed-loop-across-portions-development-sets-pooled)). " if portion_files()[0] else "")
     return loop + "\n\n" + stale + portions + follower + "\n"
 
 
