@@ -693,13 +693,15 @@ def joint_speed() -> str:
         return ""
     d = load("joint_speed")
     rows = [[group, arm, r["episodes"], r["median_peak_ratio"], r["largest_peak_ratio"], f"joint {r['joint_peaking_most']}",
-             f"{100 * r['steps_over_share']:.1f} %", f"{r['episodes_within']} of {r['episodes']}"]
+             f"{100 * r['steps_over_share']:.1f} %", f"{r['episodes_within']} of {r['episodes']}",
+             r.get("median_commanded_angular_ratio")]
             for group, arms in d["rows"].items() for arm, r in arms.items()]
     body = (f"Dataset: {d['made']['card'].strip()} Joint speeds by central differences of the recorded `joints.position` "
             "at 50 Hz, over each joint's published q_dot_max (`stirfry_tasks.limits`); a ratio over 1 is a motion a "
             "real Panda refuses. Goal: within the limits (ratio <= 1) in every episode.\n\n"
             + table(["episodes", "arm", "n", "median of episode peaks [x q_dot_max]", "largest peak [x q_dot_max]",
-                     "peaking most at", "control steps over the limit", "episodes within it"], rows))
+                     "peaking most at", "control steps over the limit", "episodes within it",
+                     "commanded tool's angular speed, median of episode peaks [x 2.5 rad/s]"], rows))
     return section("Joint speeds of the recorded motions", d["command"], d["commit"], body)
 
 
