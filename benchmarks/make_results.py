@@ -613,7 +613,10 @@ def blade_in_wok_frame() -> str:
 
 PORTIONS = "closed_loop_portions"  # stirfry-eval --portion 100 400: the development sets and the fresh ones
 PORTION_ROWS = dict(closed_loop_reach_guard="closed loop with the reach guard", closed_loop="closed loop without it (ablation)",
+                    single_portion_closed_loop="closed loop of the single-portion checkpoint (baseline: the benchmark "
+                                               "recipe, its demonstrations all at the usual portion)",
                     open_loop="open loop", replay="demo replay", act="ACT")
+SINGLE_PORTION = "single_portion_closed_loop"  # the benchmark recipe's checkpoint on the development sets' contents
 
 
 def portion_files() -> tuple[list[str], list[str]]:
@@ -629,6 +632,19 @@ def pooled_portions(names: list[str]) -> dict[str, tuple[list[int], list[dict]]]
     methods = [m for m in PORTION_ROWS if m in found] + sorted(found - set(PORTION_ROWS))
     return {m: ([d["seed"] for d in sets if m in d["episodes"]], [r for d in sets if m in d["episodes"] for r in d["episodes"][m]])
             for m in methods}
+
+
+def single_portion_sets(development: list[str]) -> list[str]:
+    """The single-portion checkpoint's files on the development sets' contents (same seeds, counts, portions)."""
+    same = {(load(n)["seed"], load(n)["contents"], tuple(load(n)["portion"])) for n in development}
+    return [p.stem for p in sorted(RESULTS.glob(f"{SINGLE_PORTION}_seed*.json"))
+            if (load(p.stem)["seed"], load(p.stem)["contents"], tuple(load(p.stem)["portion"])) in same]
+
+
+def single_portion_rows(names: list[str]) -> dict[str, tuple[list[int], list[dict]]]:
+    """The single-portion checkpoint's closed loop, pooled over `names`, under its own row name."""
+    pooled = pooled_portions(names) if names else {}
+    return {SINGLE_PORTION: pooled["closed_loop"]} if "closed_loop" in pooled else {}
 
 
 def portion_table(pooled: dict) -> str:
@@ -662,6 +678,10 @@ def closed_loop_portions() -> str:
     out = []
     for title, names in (("development sets pooled", development), *((f"fresh set, seed {load(n)['seed']}", [n]) for n in fresh)):
         d = [load(n) for n in names]
+        single = single_portion_sets(names) if "fresh" not in names[0] else []
+        pooled = pooled_portions(names)
+        pooled = {m: pooled[m] for m in list(pooled)[:2]} | single_portion_rows(single) | {m: pooled[m] for m in list(pooled)[2:]}
+        d_single = [load(n) for n in single]
         body = (f"{', '.join(str(x['contents']) for x in d)} contents per set (content seeds "
                 f"{', '.join(str(x['seed']) for x in d)}), portions drawn over {d[0]['portion'][0]}–{d[0]['portion'][1]} "
                 f"rice grains' volume ({d[0]['portion'][0] / USUAL_PORTION:g}–{d[0]['portion'][1] / USUAL_PORTION:g}× "
@@ -669,9 +689,11 @@ def closed_loop_portions() -> str:
                 f"{d[0]['target_displacement']} ± {d[0]['tolerance']}. Success is StirFry-v1's (the last cycles on target, "
                 "no spill). Bins: the portion over the usual one."
                 + (" A fresh set, chosen in dd1d6d4's commit message before any result." if "fresh" in names[0] else "")
-                + "\n\n" + portion_table(pooled_portions(names)))
-        out.append(section(f"Closed loop across portions: {title}", "\n".join(c for x in d for c in x["commands"]),
-                           ", ".join(dict.fromkeys(x["commit"] for x in d)), body, stale=camera_fed(first)))
+                + (f" The single-portion checkpoint is `{d_single[0].get('policy_sha256')}`, its target δ "
+                   f"{d_single[0]['target_displacement']}." if d_single else "")
+                + "\n\n" + portion_table(pooled))
+        out.append(section(f"Closed loop across portions: {title}", "\n".join(c for x in d + d_single for c in x["commands"]),
+                           ", ".join(dict.fromkeys(x["commit"] for x in d + d_single)), body, stale=camera_fed(first)))
     out[0] += ("\nThe recipe from scratch: `stirfry-data generate --root outputs/portion_data --demos 6 --cycles 4 "
                "--seed 600 --portion 100 400 --workers 2` (demo seeds 600-605, none an evaluation seed; each "
                "demonstration's portion drawn, and the demonstrator's push `demonstrator.portion_push` of it), then "
@@ -684,6 +706,11 @@ def closed_loop_portions() -> str:
                "--policy.type=act --policy.pretrained_backbone_weights=null` on the same train split, 1000 steps at batch 8 "
                "(21 min on 2 cores, 0.55 of an epoch: the CPU budget), evaluated with `--act`: its row is that run's, not "
                "ACT at its best.\n")
+    if single_portion_sets(development):
+        out[0] += ("The single-portion baseline is the benchmark recipe trained from scratch: `stirfry-data generate --root "
+                   "outputs/single_data --demos 3 --cycles 4 --seed 0 --workers 2` (every demonstration at 200 particles "
+                   "of rice), `lerobot-train --policy.type=structured_transformer` on its train split (3000 steps, batch "
+                   "16), then its commands above, on the same contents.\n")
     return "\n".join(out)
 
 
