@@ -29,13 +29,12 @@ GROUPS = {"scale 1 (the demonstrations)": lambda s: s == 1.0, "scaled copies, sc
 def episode_loads(qpos: np.ndarray, actions: np.ndarray, dt: float) -> dict[str, dict]:
     """Per arm: the peak of |q_dot| / q_dot_max over the episode, the joint (1-7) where it peaks, the share of
     steps with some joint over its limit, and the commanded tool's peak angular speed over its limit."""
-    from stirfry_tasks.limits import JOINT_VELOCITY, TOOL_ANGULAR_SPEED, tool_rates
+    from stirfry_tasks.limits import TOOL_ANGULAR_SPEED, joint_speed_ratios, tool_rates
     from stirfry_tasks.spec import SPATULA, WOK
 
-    ratio = np.abs(np.gradient(qpos, dt, axis=0)) / np.concatenate([JOINT_VELOCITY, JOINT_VELOCITY])
     out = {}
     for (arm, joints), tool in zip(ARMS.items(), (WOK, SPATULA)):
-        r = ratio[:, joints]
+        r = joint_speed_ratios(qpos[:, joints], dt)
         angular = tool_rates(actions[:, tool], dt)[2]
         out[arm] = dict(peak=float(r.max()), joint=int(np.unravel_index(r.argmax(), r.shape)[1]) + 1,
                         over_share=float((r.max(1) > 1).mean()), commanded_angular=float(angular.max() / TOOL_ANGULAR_SPEED))

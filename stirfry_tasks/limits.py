@@ -74,6 +74,12 @@ def tool_rates(poses: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
             np.linalg.norm(alpha, axis=1))
 
 
+def joint_speed_ratios(qpos: np.ndarray, dt: float) -> np.ndarray:
+    """(T, 7) |q_dot| / q_dot_max of one arm's joint path (T, 7) sampled every `dt` (central differences):
+    above 1, a joint turns faster than a Panda's."""
+    return np.abs(np.gradient(qpos, dt, axis=0)) / JOINT_VELOCITY
+
+
 def joint_torques(model, tool_link: int, qpos: np.ndarray, dt: float, payload_kg: float = 0.0,
                   tool_acceleration: np.ndarray | None = None) -> np.ndarray:
     """(T, 7) joint torques that the executed joint path (T, 7) needs: Pinocchio's inverse dynamics of the arm

@@ -146,3 +146,15 @@ def test_a_piece_that_leaves_the_wok_during_a_toss_is_counted_against_that_toss_
         _, _, terminated, _, info = env.step(rest)
     outcome = task.toss_outcomes()[0].numpy()
     assert outcome[0, 2] == 1 and bool(terminated) and bool(info["fail"]) and not bool(info["success"])
+
+
+def test_joint_speed_ratios_read_each_joint_against_its_own_limit():
+    dt = 0.02
+    t = np.arange(50)[:, None] * dt
+    path = np.zeros((50, 7)) + t * np.array([0.0, 0.0, 0.0, 0.0, 0.0, 2 * 2.61, 0.0])  # joint 6 at twice its q_dot_max
+    path[:, 0] = 0.5 * 2.175 * t[:, 0]  # joint 1 at half of its own
+    ratio = limits.joint_speed_ratios(path, dt)
+    np.testing.assert_allclose(ratio[:, 5], 2.0)
+    np.testing.assert_allclose(ratio[:, 0], 0.5)
+    assert ratio[:, [1, 2, 3, 4, 6]].max() == 0.0
+    assert limits.joint_speed_ratios(np.ones((10, 7)), dt).max() == 0.0  # a still arm
