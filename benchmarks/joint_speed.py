@@ -58,7 +58,8 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", type=Path, required=True, help="a StirFry-v1 dataset (stirfry-data generate)")
     args = p.parse_args(argv)
-    meta = {e["episode_index"]: e for e in read_splits(args.dataset)["episodes"]}
+    splits = read_splits(args.dataset)
+    meta = {e["episode_index"]: e for e in splits["episodes"]}
     loads = {e: episode_loads(cols["joints.position"], cols[ACTION], 1 / CONTROL_FREQ)
              for e, cols in read_episodes(args.dataset, ("joints.position", ACTION)).items()}
     rows = {}
@@ -66,7 +67,7 @@ def main(argv=None) -> None:
         chosen = [e for e in loads if member(float(meta[e]["scale"]))]
         if chosen:
             rows[group] = {arm: group_summary([loads[e][arm] for e in chosen]) for arm in ARMS}
-    save_result(RESULTS, dict(dataset=str(args.dataset), made=read_splits(args.dataset).get("made"), rows=rows,
+    save_result(RESULTS, dict(dataset=str(args.dataset), made=splits.get("made"), rows=rows,
                               command=f"python benchmarks/joint_speed.py --dataset {args.dataset}"))
 
 

@@ -629,21 +629,27 @@ def pooled_portions(names: list[str]) -> dict[str, tuple[list[int], list[dict]]]
     """method -> (content seeds, its episodes pooled over the sets `names`)."""
     sets = [load(n) for n in names]
     found = {m for d in sets for m in d["episodes"]}
-    methods = [m for m in PORTION_ROWS if m in found] + sorted(found - set(PORTION_ROWS))
-    return {m: ([d["seed"] for d in sets if m in d["episodes"]], [r for d in sets if m in d["episodes"] for r in d["episodes"][m]])
-            for m in methods}
+    return in_row_order({m: ([d["seed"] for d in sets if m in d["episodes"]],
+                             [r for d in sets if m in d["episodes"] for r in d["episodes"][m]]) for m in found})
+
+
+def in_row_order(rows: dict) -> dict:
+    """`rows` keyed by method, in PORTION_ROWS' order, any other method after them by name."""
+    return {m: rows[m] for m in [m for m in PORTION_ROWS if m in rows] + sorted(set(rows) - set(PORTION_ROWS))}
 
 
 def single_portion_sets(development: list[str]) -> list[str]:
     """The single-portion checkpoint's files on the development sets' contents (same seeds, counts, portions)."""
-    same = {(load(n)["seed"], load(n)["contents"], tuple(load(n)["portion"])) for n in development}
-    return [p.stem for p in sorted(RESULTS.glob(f"{SINGLE_PORTION}_seed*.json"))
-            if (load(p.stem)["seed"], load(p.stem)["contents"], tuple(load(p.stem)["portion"])) in same]
+    def contents(d: dict) -> tuple:
+        return d["seed"], d["contents"], tuple(d["portion"])
+
+    same = {contents(load(n)) for n in development}
+    return [p.stem for p in sorted(RESULTS.glob(f"{SINGLE_PORTION}_seed*.json")) if contents(load(p.stem)) in same]
 
 
 def single_portion_rows(names: list[str]) -> dict[str, tuple[list[int], list[dict]]]:
     """The single-portion checkpoint's closed loop, pooled over `names`, under its own row name."""
-    pooled = pooled_portions(names) if names else {}
+    pooled = pooled_portions(names)
     return {SINGLE_PORTION: pooled["closed_loop"]} if "closed_loop" in pooled else {}
 
 
@@ -675,13 +681,12 @@ def closed_loop_portions() -> str:
     if not development:
         return ""
     first = load(development[0])
-    out = []
+    out, single = [], single_portion_sets(development)
     for title, names in (("development sets pooled", development), *((f"fresh set, seed {load(n)['seed']}", [n]) for n in fresh)):
         d = [load(n) for n in names]
-        single = single_portion_sets(names) if "fresh" not in names[0] else []
-        pooled = pooled_portions(names)
-        pooled = {m: pooled[m] for m in list(pooled)[:2]} | single_portion_rows(single) | {m: pooled[m] for m in list(pooled)[2:]}
-        d_single = [load(n) for n in single]
+        baseline = single if names is development else []  # the single-portion rows ran on the development sets
+        pooled = in_row_order(pooled_portions(names) | single_portion_rows(baseline))
+        d_single = [load(n) for n in baseline]
         body = (f"{', '.join(str(x['contents']) for x in d)} contents per set (content seeds "
                 f"{', '.join(str(x['seed']) for x in d)}), portions drawn over {d[0]['portion'][0]}–{d[0]['portion'][1]} "
                 f"rice grains' volume ({d[0]['portion'][0] / USUAL_PORTION:g}–{d[0]['portion'][1] / USUAL_PORTION:g}× "
@@ -706,7 +711,7 @@ def closed_loop_portions() -> str:
                "--policy.type=act --policy.pretrained_backbone_weights=null` on the same train split, 1000 steps at batch 8 "
                "(21 min on 2 cores, 0.55 of an epoch: the CPU budget), evaluated with `--act`: its row is that run's, not "
                "ACT at its best.\n")
-    if single_portion_sets(development):
+    if single:
         out[0] += ("The single-portion baseline is the benchmark recipe trained from scratch: `stirfry-data generate --root "
                    "outputs/single_data --demos 3 --cycles 4 --seed 0 --workers 2` (every demonstration at 200 particles "
                    "of rice), `lerobot-train --policy.type=structured_transformer` on its train split (3000 steps, batch "

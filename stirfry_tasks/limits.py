@@ -77,7 +77,7 @@ def tool_rates(poses: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
 def joint_speed_ratios(qpos: np.ndarray, dt: float) -> np.ndarray:
     """(T, 7) |q_dot| / q_dot_max of one arm's joint path (T, 7) sampled every `dt` (central differences):
     above 1, a joint turns faster than a Panda's."""
-    return np.abs(np.gradient(qpos, dt, axis=0)) / JOINT_VELOCITY
+    return np.abs(np.gradient(np.asarray(qpos, dtype=np.float64), dt, axis=0)) / JOINT_VELOCITY
 
 
 def joint_torques(model, tool_link: int, qpos: np.ndarray, dt: float, payload_kg: float = 0.0,
@@ -104,9 +104,8 @@ def motion_load(qpos: np.ndarray, tool_poses: np.ndarray, dt: float, model, tool
     speed, acc, omega, alpha = tool_rates(tool_poses, dt)
     acceleration = np.gradient(np.gradient(tool_poses[:, :3], dt, axis=0), dt, axis=0)
     tau = joint_torques(model, tool_link, qpos, dt, payload_kg, acceleration)
-    qvel = np.gradient(np.asarray(qpos, dtype=np.float64), dt, axis=0)
     return MotionLoad(
-        joint_velocity=float((np.abs(qvel) / JOINT_VELOCITY).max()),
+        joint_velocity=float(joint_speed_ratios(qpos, dt).max()),
         joint_torque=float((np.abs(tau) / JOINT_TORQUE).max()),
         tool_speed=float(speed.max() / TOOL_SPEED), tool_acceleration=float(acc.max() / TOOL_ACCELERATION),
         tool_angular_speed=float(omega.max() / TOOL_ANGULAR_SPEED),
