@@ -1,0 +1,132 @@
+"""Where a closed-loop episode's peak spatula-wok force comes from: the episodes of a `stirfry-eval` results file
+that peaked highest, run again step by step.
+
+For the `--episodes` highest-peaking episodes of `--method` in `--results` (their contents drawn again from the
+file's seed and portion range, as `stirfry-eval` drew them), each listed method runs the same content. Per
+control step it records the force (`StepInfo.spatula_wok_force`, the last physics step's), the leader's planned
+phase and its progress, the blade's height above where it first meets the bowl (`agents.blade_height_above_bowl`)
+as commanded (under the achieved wok, and under the wok the leader planned for the step) and as achieved, the
+wok's speed, and how far the blade band moved the follower's blade
+(`commanded_spatula` against the follower's own pose). Every step whose force passes `--over` is an event; an
+event reports the step's phase and progress, the force of the steps around it, the achieved blade's approach
+speed toward the bowl over the step before it, the commanded blade's height change over that step, the band's
+shift, and the height series of the steps before it. The first method's peak is checked against the results file's (the same checkpoint, content and code give
+the same episode).
+
+Writes benchmarks/results/force_peaks.json.
+Usage: python benchmarks/force_peaks.py --policy CKPT --dataset DIR --results benchmarks/results/closed_loop_portions_seed4.json
+       [--method closed_loop --episodes 2 --methods closed_loop,closed_loop_no_band,open_loop --over 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from bench_common import save_result
+
+from stirfry_eval.cases import sample_cases
+from stirfry_eval.methods import METHODS, Actor
+from stirfry_tasks.agents import blade_height_above_bowl
+from stirfry_tasks.rollout import TaskRollout
+from stirfry_tasks.spec import CONTROL_FREQ, SPATULA, WOK
+
+RESULTS = Path(__file__).parent / "results" / "force_peaks.json"
+AROUND = 2  # steps either side of an event in its force window
+WINDOW = 4  # steps before an event (and one after) in its height series
+
+
+def run(method: str, case, policy: str, dataset: str, length: int, target: float) -> dict[str, np.ndarray]:
+    """One episode, per-step series (the loop of stirfry_eval.running.run_episode, with the band's shift)."""
+    from stirfry_datasets.record import task_string
+
+    how = METHODS[method]
+    actor = Actor(how, policy, None, (), None, length, task_string(case.material))
+    shifts, phases, planned = [], [], []
+    band = actor.policy.commanded_spatula
+
+    def recorded(wok, spatula, t):  # the follower's blade before and after the band, under the planned wok
+        out = band(wok, spatula, t)
+        shifts.append(float((out - spatula)[0, 2]))
+        phases.append(actor.policy.closed_loops[0].phase_at(t))
+        planned.append(wok[0].cpu().numpy().astype(np.float64))
+        return out
+
+    actor.policy.commanded_spatula = recorded
+    series = {k: [] for k in ("force", "commanded", "achieved", "wok")}
+    with TaskRollout(content=case.material, num_particles=case.particles, max_episode_steps=length) as rollout:
+        obs, info = rollout.reset(seed=case.seed, target_displacement=target)
+        actor.reset(case.seed)
+        for t in range(length):
+            action = actor(t, obs)
+            obs, info = rollout.step(action)
+            series["force"].append(info.spatula_wok_force)
+            series["commanded"].append(action[SPATULA])
+            series["achieved"].append(obs.tool_poses[SPATULA].astype(np.float64))
+            series["wok"].append(obs.tool_poses[WOK].astype(np.float64))
+    del actor.policy.commanded_spatula  # the cached policy is shared by later runs
+    s = {k: np.asarray(v, dtype=np.float64) for k, v in series.items()}
+    s["height_commanded"] = np.array([blade_height_above_bowl(w, c) for w, c in zip(s["wok"], s["commanded"])])
+    # the same command against the wok the leader planned (what the follower placed the blade under)
+    s["height_commanded_planned_wok"] = np.array([blade_height_above_bowl(w, c) for w, c in zip(planned, s["commanded"])])
+    s["height_achieved"] = np.array([blade_height_above_bowl(w, a) for w, a in zip(s["wok"], s["achieved"])])
+    s["band_shift"] = np.asarray(shifts)
+    s["phase"] = np.array([p for p, _ in phases])
+    s["progress"] = np.array([q for _, q in phases])
+    s["wok_speed"] = np.linalg.norm(np.gradient(s["wok"][:, :3], axis=0), axis=1) * CONTROL_FREQ
+    return s
+
+
+def events(s: dict[str, np.ndarray], over: float) -> list[dict]:
+    out = []
+    for t in np.nonzero(s["force"] > over)[0]:
+        before = max(t - 1, 0)
+        out.append(dict(
+            step=int(t), phase=int(s["phase"][t]), progress=round(float(s["progress"][t]), 3),
+            force_N=[round(float(f), 2) for f in s["force"][max(t - AROUND, 0):t + AROUND + 1]],
+            approach_speed_m_s=round(float(s["height_achieved"][before] - s["height_achieved"][t]) * CONTROL_FREQ, 4),
+            commanded_height_change_mm=round(float(s["height_commanded"][t] - s["height_commanded"][before]) * 1e3, 2),
+            achieved_height_before_mm=round(float(s["height_achieved"][before]) * 1e3, 2),
+            band_shift_mm=round(float(s["band_shift"][t]) * 1e3, 2),
+            wok_speed_m_s=round(float(s["wok_speed"][t]), 3),
+            **{f"{k}_mm": [round(float(h) * 1e3, 2) for h in s[k][max(t - WINDOW, 0):t + 2]]
+               for k in ("height_commanded", "height_commanded_planned_wok", "height_achieved", "band_shift")}))
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--policy", required=True)
+    p.add_argument("--dataset", required=True)
+    p.add_argument("--results", type=Path, required=True, help="a stirfry-eval results file (StirFry-v1)")
+    p.add_argument("--method", default="closed_loop", help="whose highest-peaking episodes to run again")
+    p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--methods", default="closed_loop,closed_loop_no_band,open_loop")
+    p.add_argument("--over", type=float, default=15.0, help="[N] a step over it is an event")
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args()
+    table = json.loads(args.results.read_text())
+    methods = args.methods.split(",")
+    if args.method not in table["episodes"] or methods[0] != args.method:
+        raise SystemExit(f"--method {args.method!r} must be in {args.results} ({', '.join(table['episodes'])}) and "
+                         f"first in --methods")
+    cases = sample_cases(table["contents"], table["seed"], tuple(table["portion"]))
+    rows = sorted(enumerate(table["episodes"][args.method]), key=lambda r: -r[1]["peak_spatula_wok_force_N"])
+    result = dict(source=str(args.results), seed=table["seed"], over_N=args.over, episodes=[])
+    for index, recorded in rows[:args.episodes]:
+        case = cases[index]
+        entry = dict(index=index, content=case.material, portion_grains=case.grains,
+                     peak_in_results_N=recorded["peak_spatula_wok_force_N"], methods={})
+        for method in methods:
+            s = run(method, case, args.policy, args.dataset, table["episode_length"], table["target_displacement"])
+            entry["methods"][method] = dict(peak_N=round(float(s["force"].max()), 2),
+                                            peak_step=int(s["force"].argmax()), events=events(s, args.over))
+            print(method, case, entry["methods"][method]["peak_N"], flush=True)
+        result["episodes"].append(entry)
+    save_result(args.out, result)
+
+
+if __name__ == "__main__":
+    main()
