@@ -89,7 +89,7 @@ def events(s: dict[str, np.ndarray], over: float) -> list[dict]:
             approach_speed_m_s=round(float(s["height_achieved"][before] - s["height_achieved"][t]) * CONTROL_FREQ, 4),
             commanded_height_change_mm=round(float(s["height_commanded"][t] - s["height_commanded"][before]) * 1e3, 2),
             achieved_height_before_mm=round(float(s["height_achieved"][before]) * 1e3, 2),
-            band_shift_mm=round(float(s["band_shift"][t]) * 1e3, 2),
+            band_shift_at_event_mm=round(float(s["band_shift"][t]) * 1e3, 2),
             wok_speed_m_s=round(float(s["wok_speed"][t]), 3),
             **{f"{k}_mm": [round(float(h) * 1e3, 2) for h in s[k][max(t - WINDOW, 0):t + 2]]
                for k in ("height_commanded", "height_commanded_planned_wok", "height_achieved", "band_shift")}))
