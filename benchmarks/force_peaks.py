@@ -2,16 +2,19 @@
 that peaked highest, run again step by step.
 
 For the `--episodes` highest-peaking episodes of `--method` in `--results` (their contents drawn again from the
-file's seed and portion range, as `stirfry-eval` drew them), each listed method runs the same content. Per
+file's seed and portion range, as `stirfry-eval` drew them), each of `--methods` runs the same content. Per
 control step it records the force (`StepInfo.spatula_wok_force`, the last physics step's), the leader's planned
-phase and its progress, the blade's height above where it first meets the bowl (`agents.blade_height_above_bowl`)
-as commanded (under the achieved wok, and under the wok the leader planned for the step) and as achieved, the
-wok's speed, and how far the blade band moved the follower's blade
-(`commanded_spatula` against the follower's own pose). Every step whose force passes `--over` is an event; an
-event reports the step's phase and progress, the force of the steps around it, the achieved blade's approach
-speed toward the bowl over the step before it, the commanded blade's height change over that step, the band's
-shift, and the height series of the steps before it. The first method's peak is checked against the results file's (the same checkpoint, content and code give
-the same episode).
+phase and its progress, the follower's window slides (`inference.IncrementalFollower` re-primes on the last half
+window when its window is full), the blade's height above where it first meets the bowl
+(`agents.blade_height_above_bowl`) as commanded (under the achieved wok, and under the wok the leader planned for
+the step) and as achieved, the wok's speed, and how far the blade band moved the follower's blade.
+
+Every step whose force passes `--over` is an event. An event reports its phase and progress, how many steps after
+the follower's last window slide it came, the forces around it, the achieved blade's approach speed toward the
+bowl over the step before it, the commanded height change over that step, the band's shift, and the height series
+of the steps before it. Per method: the events, how many came within one step of a slide, and the share of all
+steps that lie within one step of a slide (what chance alone would give). Each episode's peak in the results
+file is reported beside its rerun (a checkpoint retrained from the same recipe may differ a little).
 
 Writes benchmarks/results/force_peaks.json.
 Usage: python benchmarks/force_peaks.py --policy CKPT --dataset DIR --results benchmarks/results/closed_loop_portions_seed4.json
@@ -44,7 +47,7 @@ def run(method: str, case, policy: str, dataset: str, length: int, target: float
 
     how = METHODS[method]
     actor = Actor(how, policy, None, (), None, length, task_string(case.material))
-    shifts, phases, planned = [], [], []
+    shifts, phases, planned, starts = [], [], [], []
     band = actor.policy.commanded_spatula
 
     def recorded(wok, spatula, t):  # the follower's blade before and after the band, under the planned wok
@@ -52,6 +55,7 @@ def run(method: str, case, policy: str, dataset: str, length: int, target: float
         shifts.append(float((out - spatula)[0, 2]))
         phases.append(actor.policy.closed_loops[0].phase_at(t))
         planned.append(wok[0].cpu().numpy().astype(np.float64))
+        starts.append(actor.policy._follower.start)  # the follower's window start: it moves when the window slides
         return out
 
     actor.policy.commanded_spatula = recorded
@@ -73,6 +77,7 @@ def run(method: str, case, policy: str, dataset: str, length: int, target: float
     s["height_commanded_planned_wok"] = np.array([blade_height_above_bowl(w, c) for w, c in zip(planned, s["commanded"])])
     s["height_achieved"] = np.array([blade_height_above_bowl(w, a) for w, a in zip(s["wok"], s["achieved"])])
     s["band_shift"] = np.asarray(shifts)
+    s["window_slide"] = np.diff(np.asarray(starts), prepend=0) != 0  # the follower re-primed its window at this step
     s["phase"] = np.array([p for p, _ in phases])
     s["progress"] = np.array([q for _, q in phases])
     s["wok_speed"] = np.linalg.norm(np.gradient(s["wok"][:, :3], axis=0), axis=1) * CONTROL_FREQ
@@ -84,7 +89,8 @@ def events(s: dict[str, np.ndarray], over: float) -> list[dict]:
     for t in np.nonzero(s["force"] > over)[0]:
         before = max(t - 1, 0)
         out.append(dict(
-            step=int(t), phase=int(s["phase"][t]), progress=round(float(s["progress"][t]), 3),
+            step=int(t), phase=int(s["phase"][t]),
+            window_slide_steps_before=int(t - np.nonzero(s["window_slide"][:t + 1])[0].max()) if s["window_slide"][:t + 1].any() else None, progress=round(float(s["progress"][t]), 3),
             force_N=[round(float(f), 2) for f in s["force"][max(t - AROUND, 0):t + AROUND + 1]],
             approach_speed_m_s=round(float(s["height_achieved"][before] - s["height_achieved"][t]) * CONTROL_FREQ, 4),
             commanded_height_change_mm=round(float(s["height_commanded"][t] - s["height_commanded"][before]) * 1e3, 2),
@@ -94,6 +100,19 @@ def events(s: dict[str, np.ndarray], over: float) -> list[dict]:
             **{f"{k}_mm": [round(float(h) * 1e3, 2) for h in s[k][max(t - WINDOW, 0):t + 2]]
                for k in ("height_commanded", "height_commanded_planned_wok", "height_achieved", "band_shift")}))
     return out
+
+
+def near_slide(slide: np.ndarray) -> np.ndarray:
+    """(T,) the steps at a window slide or one step after it."""
+    return slide | np.concatenate([[False], slide[:-1]])
+
+
+def summary(runs: list[dict]) -> dict:
+    found = [e for r in runs for e in r["events"]]
+    return dict(events=len(found), events_within_1_step_of_a_slide=sum(
+        e["window_slide_steps_before"] is not None and e["window_slide_steps_before"] <= 1 for e in found),
+        steps_within_1_step_of_a_slide_share=round(float(np.mean([r["near_slide_step_share"] for r in runs])), 4),
+        highest_peak_N=max(r["peak_N"] for r in runs))
 
 
 def main() -> None:
@@ -123,8 +142,10 @@ def main() -> None:
             s = run(method, case, args.policy, args.dataset, table["episode_length"], table["target_displacement"])
             entry["methods"][method] = dict(peak_N=round(float(s["force"].max()), 2),
                                             peak_step=int(s["force"].argmax()), events=events(s, args.over))
+            entry["methods"][method]["near_slide_step_share"] = round(float(near_slide(s["window_slide"]).mean()), 4)
             print(method, case, entry["methods"][method]["peak_N"], flush=True)
         result["episodes"].append(entry)
+    result["by_method"] = {m: summary([e["methods"][m] for e in result["episodes"]]) for m in methods}
     save_result(args.out, result)
 
 
