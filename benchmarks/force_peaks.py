@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -133,7 +135,8 @@ def main() -> None:
                          f"first in --methods")
     cases = sample_cases(table["contents"], table["seed"], tuple(table["portion"]))
     rows = sorted(enumerate(table["episodes"][args.method]), key=lambda r: -r[1]["peak_spatula_wok_force_N"])
-    result = dict(source=str(args.results), seed=table["seed"], over_N=args.over, episodes=[])
+    result = dict(command=shlex.join(["python", "benchmarks/force_peaks.py", *sys.argv[1:]]), source=str(args.results),
+                  seed=table["seed"], portion=table["portion"], over_N=args.over, episodes=[])
     for index, recorded in rows[:args.episodes]:
         case = cases[index]
         entry = dict(index=index, content=case.material, portion_grains=case.grains,
