@@ -737,6 +737,43 @@ def joint_speed() -> str:
     return section("Joint speeds of the recorded motions", d["command"], d["commit"], body)
 
 
+def force_peaks() -> str:
+    """The highest-peaking closed-loop episodes of a portions file run again step by step: each force event and
+    what came before it (the follower's window slides, the band, the commanded blade's height)."""
+    if not (RESULTS / "force_peaks.json").exists():
+        return ""
+    d = load("force_peaks")
+    names = dict(closed_loop="closed loop", closed_loop_no_band="closed loop without the blade band (ablation)",
+                 open_loop="open loop (baseline)")
+    summary = [[names.get(m, m), s["events"], f"{s['events_within_1_step_of_a_slide']} of {s['events']}",
+                f"{100 * s['steps_within_1_step_of_a_slide_share']:.1f} %", s["highest_peak_N"]]
+               for m, s in d["by_method"].items()]
+    events = [[f"{e['content']}, {e['portion_grains']:g} grains (#{e['index']})", names.get(m, m), ev["step"],
+               f"{'abcd'[ev['phase']]} {ev['progress']:.2f}", "–" if ev["window_slide_steps_before"] is None
+               else ev["window_slide_steps_before"], max(ev["force_N"]), ev["approach_speed_m_s"],
+               " → ".join(f"{h:g}" for h in ev["height_commanded_planned_wok_mm"][-3:-1]),
+               ev["band_shift_at_event_mm"], ev["wok_speed_m_s"]]
+              for e in d["episodes"] for m, r in e["methods"].items() for ev in r["events"]]
+    over = [(ev, m) for e in d["episodes"] for m, r in e["methods"].items() for ev in r["events"] if max(ev["force_N"]) > 15]
+    at_slide = sum(ev["window_slide_steps_before"] is not None and ev["window_slide_steps_before"] <= 1 for ev, _ in over)
+    strikes = f" Of the {len(over)} events over 15 N, {at_slide} came within one step of a window slide." if over else ""
+    peaks = ", ".join(f"#{e['index']} {e['methods'][next(iter(e['methods']))]['peak_N']} N (results file: "
+                      f"{e['peak_in_results_N']} N)" for e in d["episodes"])
+    body = (f"The {len(d['episodes'])} highest-peaking closed-loop episodes of `{Path(d['source']).name}` (content seed "
+            f"{d['seed']}, portions {d['portion'][0]}–{d['portion'][1]}), each method on the same content; an event is a "
+            f"control step over {d['over_N']:g} N. Peaks rerun: {peaks}. A window slide: the follower's incremental "
+            "engine re-primes on the last half of its 64-step window (`inference.IncrementalFollower`), every 33 steps."
+            f"{strikes} "
+            "Heights: the blade above where it first meets the bowl, commanded under the wok the leader planned, in "
+            "the step before the event and at it.\n\n"
+            + table(["method", "events", "within 1 step of a window slide", "steps within 1 step of a slide",
+                     "highest peak [N]"], summary) + "\n\n"
+            + table(["episode", "method", "step", "phase, progress", "steps after a window slide", "peak [N]",
+                     "approach speed [m/s]", "commanded height [mm], the step before → the event's step",
+                     "band's shift at the event [mm]", "wok speed [m/s]"], events))
+    return section("Peak force: where the strikes come from", d["command"], d["commit"], body)
+
+
 def portion_demonstrator() -> str:
     if not (RESULTS / "portion_demonstrator.json").exists():
         return ""
@@ -767,7 +804,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [portion_demonstrator(), closed_loop_portions(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [portion_demonstrator(), closed_loop_portions(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
