@@ -16,9 +16,13 @@ of the steps before it. Per method: the events, how many came within one step of
 steps that lie within one step of a slide (what chance alone would give). Each episode's peak in the results
 file is reported beside its rerun (a checkpoint retrained from the same recipe may differ a little).
 
-Writes benchmarks/results/force_peaks.json.
+`--set FIELD=VALUE` changes a config field for every method, e.g. `--set window_keep=48` (the follower's window
+keeps 48 of its 64 steps when it slides, instead of half).
+
+Writes benchmarks/results/force_peaks.json (or --out).
 Usage: python benchmarks/force_peaks.py --policy CKPT --dataset DIR --results benchmarks/results/closed_loop_portions_seed4.json
        [--method closed_loop --episodes 2 --methods closed_loop,closed_loop_no_band,open_loop --over 15]
+       [--set window_keep=48 --out benchmarks/results/force_peaks_window_keep48.json]
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ import numpy as np
 from bench_common import save_result
 
 from stirfry_eval.cases import sample_cases
+from stirfry_eval.cli import parse_overrides
 from stirfry_eval.methods import METHODS, Actor
 from stirfry_tasks.agents import blade_height_above_bowl
 from stirfry_tasks.rollout import TaskRollout
@@ -43,12 +48,13 @@ AROUND = 2  # steps either side of an event in its force window
 WINDOW = 4  # steps before an event (and one after) in its height series
 
 
-def run(method: str, case, policy: str, dataset: str, length: int, target: float) -> dict[str, np.ndarray]:
+def run(method: str, case, policy: str, dataset: str, length: int, target: float,
+        overrides: tuple = ()) -> dict[str, np.ndarray]:
     """One episode, per-step series (the loop of stirfry_eval.running.run_episode, with the band's shift)."""
     from stirfry_datasets.record import task_string
 
     how = METHODS[method]
-    actor = Actor(how, policy, None, (), None, length, task_string(case.material))
+    actor = Actor(how, policy, None, overrides, None, length, task_string(case.material))
     shifts, phases, planned, starts = [], [], [], []
     band = actor.policy.commanded_spatula
 
@@ -126,8 +132,11 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--methods", default="closed_loop,closed_loop_no_band,open_loop")
     p.add_argument("--over", type=float, default=15.0, help="[N] a step over it is an event")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                   help="a structured_transformer config field for every method (an ablation: give it its own --out)")
     p.add_argument("--out", type=Path, default=RESULTS)
     args = p.parse_args()
+    overrides = parse_overrides(p, args.overrides)
     table = json.loads(args.results.read_text())
     methods = args.methods.split(",")
     if args.method not in table["episodes"] or methods[0] != args.method:
@@ -136,13 +145,13 @@ def main() -> None:
     cases = sample_cases(table["contents"], table["seed"], tuple(table["portion"]))
     rows = sorted(enumerate(table["episodes"][args.method]), key=lambda r: -r[1]["peak_spatula_wok_force_N"])
     result = dict(command=shlex.join(["python", "benchmarks/force_peaks.py", *sys.argv[1:]]), source=str(args.results),
-                  seed=table["seed"], portion=table["portion"], over_N=args.over, episodes=[])
+                  seed=table["seed"], portion=table["portion"], over_N=args.over, overrides=dict(overrides), episodes=[])
     for index, recorded in rows[:args.episodes]:
         case = cases[index]
         entry = dict(index=index, content=case.material, portion_grains=case.grains,
                      peak_in_results_N=recorded["peak_spatula_wok_force_N"], methods={})
         for method in methods:
-            s = run(method, case, args.policy, args.dataset, table["episode_length"], table["target_displacement"])
+            s = run(method, case, args.policy, args.dataset, table["episode_length"], table["target_displacement"], overrides)
             entry["methods"][method] = dict(peak_N=round(float(s["force"].max()), 2),
                                             peak_step=int(s["force"].argmax()), events=events(s, args.over))
             entry["methods"][method]["near_slide_step_share"] = round(float(near_slide(s["window_slide"]).mean()), 4)

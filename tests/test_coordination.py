@@ -192,6 +192,28 @@ def test_follower_reading_the_leaders_plan_ahead_equals_the_step_by_step_one(lay
             torch.testing.assert_close(ahead.step(plan[:, t]), stepwise.step(plan[:, t]), atol=1e-5, rtol=1e-5)
 
 
+def test_a_follower_window_that_keeps_more_steps_slides_more_often_and_still_reads_the_plan_ahead_exactly():
+    torch.manual_seed(0)
+    model = StructuredTransformer(tiny_config()).eval()  # context 16
+    plan = torch.randn(2, 30, 6)
+    ahead = IncrementalFollower(model, plan=lambda first, end: plan[:, first:end], keep=12)
+    stepwise = IncrementalFollower(model, keep=12)
+    ahead.reset(torch.zeros(2, 6))
+    stepwise.reset(torch.zeros(2, 6))
+    starts = []
+    with torch.no_grad():
+        for t in range(30):
+            torch.testing.assert_close(ahead.step(plan[:, t]), stepwise.step(plan[:, t]), atol=1e-5, rtol=1e-5)
+            starts.append(ahead.start)
+    # full at 16 steps, it keeps the last 12 and fills again 5 steps later: slides at steps 16, 21, 26
+    assert [t for t in range(1, 30) if starts[t] != starts[t - 1]] == [16, 21, 26] and starts[16] == 17 - 12
+    assert IncrementalFollower(model).keep == 8  # by default, half the window
+    with pytest.raises(ValueError, match="keeps 1 to 15 of its 16 steps"):
+        IncrementalFollower(model, keep=16)
+    with pytest.raises(ValueError, match="window_keep=64"):
+        StructuredTransformerConfig(window_keep=64)
+
+
 def run_follower(follower: IncrementalFollower, plan: torch.Tensor) -> torch.Tensor:
     follower.reset(torch.zeros(len(plan), 6))
     with torch.no_grad():

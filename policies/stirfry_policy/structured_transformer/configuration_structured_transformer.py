@@ -62,6 +62,10 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # as the paper; a lag then slides the bowl under the blade at the wok's speed (docs/design.md, "Follower")
     follower_frame: str = "wok"
     context: int = 64               # window length in control steps (training chunk and inference context)
+    # steps the follower's window keeps when it is full and slides (inference.IncrementalFollower re-primes on
+    # them): the fewer it keeps, the more context a re-primed step loses and the larger the command's step there
+    # (benchmarks/force_peaks.py). None: half the window
+    window_keep: int | None = None
     # the follower reads, beside the wok's pose, the leader's clock: its phase and the progress through it
     # (features.leader_clock), from the leader's plan at run time and the demonstrations' phase labels in
     # training. In WokServe-v1 the spatula strokes while the wok holds still (the scrape), so nothing in the
@@ -149,6 +153,9 @@ class StructuredTransformerConfig(PreTrainedConfig):
             raise ValueError(f"follower_frame={self.follower_frame!r}: choose one of {', '.join(FOLLOWER_FRAMES)}")
         if self.context < 2:
             raise ValueError("context must be >= 2 control steps")
+        if self.window_keep is not None and not 1 <= self.window_keep < self.context:
+            raise ValueError(f"window_keep={self.window_keep}: the follower's window keeps 1 to context - 1 = "
+                             f"{self.context - 1} steps when it slides")
         if not 0.0 <= self.spatula_clearance <= 0.1:
             raise ValueError(f"spatula_clearance={self.spatula_clearance} m: use 0 (the demonstrated height) to 0.1; "
                              "below 0 the blade would be driven into the wok")

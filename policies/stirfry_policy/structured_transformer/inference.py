@@ -84,8 +84,9 @@ class FrozenWindow:
 
 class IncrementalFollower:
     """Step-by-step generation with cached keys/values. The context is a sliding window of `cfg.context`
-    steps: when it is full, the cache is rebuilt from the last half window (one batched pass), so the model
-    always runs at the positions it was trained on and the cost per step stays bounded.
+    steps: when it is full, the cache is rebuilt from its last `keep` steps (one batched pass; by default half
+    the window), so the model always runs at the positions it was trained on and the cost per step stays
+    bounded.
 
     `plan(first, end) -> (B, <= end - first, 6)`: the leader's planned (normalised) poses of those steps, when
     they are known ahead (the DMP leader's are). The encoder then runs once per window over the plan, in one
@@ -94,8 +95,11 @@ class IncrementalFollower:
     left pose must be the plan's."""
 
     def __init__(self, model: StructuredTransformer, plan: Callable[[int, int], Tensor] | None = None,
-                 frozen: bool = True):
+                 frozen: bool = True, keep: int | None = None):
         self.model, self.context, self.plan = model, model.cfg.context, plan
+        self.keep = self.context // 2 if keep is None else keep
+        if not 1 <= self.keep < self.context:
+            raise ValueError(f"keep={self.keep}: a sliding window keeps 1 to {self.context - 1} of its {self.context} steps")
         # with a plan, the window runs traced and frozen (FrozenWindow), unless the model is training (dropout);
         # frozen=False keeps it eager (the latency benchmark's baseline)
         self.frozen = frozen_window(model) if frozen and plan is not None and not model.training else None
@@ -121,8 +125,8 @@ class IncrementalFollower:
     def step(self, left_t: Tensor) -> Tensor:
         self.left_hist.append(left_t)
         n = len(self.left_hist) - self.start
-        if n > self.context:  # slide: re-prime on the last half window
-            self.start = len(self.left_hist) - self.context // 2
+        if n > self.context:  # slide: re-prime on the last `keep` steps
+            self.start = len(self.left_hist) - self.keep
             self.cache, self.memory = self.new_cache(), None
             right_in = torch.stack(self.right_hist[self.start:len(self.left_hist)], 1)
             out = self.run(torch.stack(self.left_hist[self.start:], 1), right_in, 0)[:, -1]
