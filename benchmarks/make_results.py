@@ -738,11 +738,16 @@ def joint_speed() -> str:
 
 
 def force_peaks() -> str:
+    return "\n".join(force_peaks_section(name, title) for name, title in (
+        ("force_peaks", "Peak force: where the strikes come from"),
+        ("force_peaks_window_keep48", "Peak force: the follower's window keeping 48 of its 64 steps when it slides "
+                                      "(`--set window_keep=48`; the default keeps half)")) if (RESULTS / f"{name}.json").exists())
+
+
+def force_peaks_section(name: str, title: str) -> str:
     """The highest-peaking closed-loop episodes of a portions file run again step by step: each force event and
     what came before it (the follower's window slides, the band, the commanded blade's height)."""
-    if not (RESULTS / "force_peaks.json").exists():
-        return ""
-    d = load("force_peaks")
+    d = load(name)
     names = dict(closed_loop="closed loop", closed_loop_no_band="closed loop without the blade band (ablation)",
                  open_loop="open loop (baseline)")
     summary = [[names.get(m, m), s["events"], f"{s['events_within_1_step_of_a_slide']} of {s['events']}",
@@ -757,12 +762,14 @@ def force_peaks() -> str:
     over = [(ev, m) for e in d["episodes"] for m, r in e["methods"].items() for ev in r["events"] if max(ev["force_N"]) > 15]
     at_slide = sum(ev["window_slide_steps_before"] is not None and ev["window_slide_steps_before"] <= 1 for ev, _ in over)
     strikes = f" Of the {len(over)} events over 15 N, {at_slide} came within one step of a window slide." if over else ""
+    keep = int(d.get("overrides", {}).get("window_keep", 32))
     peaks = ", ".join(f"#{e['index']} {e['methods'][next(iter(e['methods']))]['peak_N']} N (results file: "
                       f"{e['peak_in_results_N']} N)" for e in d["episodes"])
     body = (f"The {len(d['episodes'])} highest-peaking closed-loop episodes of `{Path(d['source']).name}` (content seed "
             f"{d['seed']}, portions {d['portion'][0]}–{d['portion'][1]}), each method on the same content; an event is a "
             f"control step over {d['over_N']:g} N. Peaks rerun: {peaks}. A window slide: the follower's incremental "
-            "engine re-primes on the last half of its 64-step window (`inference.IncrementalFollower`), every 33 steps."
+            f"engine re-primes on the last {keep} steps of its 64-step window (`inference.IncrementalFollower`), every "
+            f"{65 - keep} steps."
             f"{strikes} "
             "Heights: the blade above where it first meets the bowl, commanded under the wok the leader planned, in "
             "the step before the event and at it.\n\n"
@@ -771,7 +778,7 @@ def force_peaks() -> str:
             + table(["episode", "method", "step", "phase, progress", "steps after a window slide", "peak [N]",
                      "approach speed [m/s]", "commanded height [mm], the step before → the event's step",
                      "band's shift at the event [mm]", "wok speed [m/s]"], events))
-    return section("Peak force: where the strikes come from", d["command"], d["commit"], body)
+    return section(title, d["command"], d["commit"], body)
 
 
 def portion_demonstrator() -> str:
