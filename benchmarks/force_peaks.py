@@ -92,13 +92,19 @@ def run(method: str, case, policy: str, dataset: str, length: int, target: float
     return s
 
 
+def steps_since_slide(slide: np.ndarray, t: int) -> int | None:
+    """Steps from the follower's last window slide at or before step t to t (None: no slide yet)."""
+    slides = np.nonzero(slide[:t + 1])[0]
+    return int(t - slides[-1]) if len(slides) else None
+
+
 def events(s: dict[str, np.ndarray], over: float) -> list[dict]:
     out = []
     for t in np.nonzero(s["force"] > over)[0]:
         before = max(t - 1, 0)
         out.append(dict(
-            step=int(t), phase=int(s["phase"][t]),
-            window_slide_steps_before=int(t - np.nonzero(s["window_slide"][:t + 1])[0].max()) if s["window_slide"][:t + 1].any() else None, progress=round(float(s["progress"][t]), 3),
+            step=int(t), phase=int(s["phase"][t]), progress=round(float(s["progress"][t]), 3),
+            window_slide_steps_before=steps_since_slide(s["window_slide"], t),
             force_N=[round(float(f), 2) for f in s["force"][max(t - AROUND, 0):t + AROUND + 1]],
             approach_speed_m_s=round(float(s["height_achieved"][before] - s["height_achieved"][t]) * CONTROL_FREQ, 4),
             commanded_height_change_mm=round(float(s["height_commanded"][t] - s["height_commanded"][before]) * 1e3, 2),
