@@ -4,8 +4,8 @@ that peaked highest, run again step by step.
 For the `--episodes` highest-peaking episodes of `--method` in `--results` (their contents drawn again from the
 file's seed and portion range, as `stirfry-eval` drew them), each of `--methods` runs the same content. Per
 control step it records the force (`StepInfo.spatula_wok_force`, the last physics step's), the leader's planned
-phase and its progress, the follower's window slides (`inference.IncrementalFollower` re-primes on the last half
-window when its window is full), the blade's height above where it first meets the bowl
+phase and its progress, the follower's window slides (`inference.IncrementalFollower` re-primes on the last
+`window_keep` steps when its window is full), the blade's height above where it first meets the bowl
 (`agents.blade_height_above_bowl`) as commanded (under the achieved wok, and under the wok the leader planned for
 the step) and as achieved, the wok's speed, and how far the blade band moved the follower's blade.
 
@@ -16,13 +16,14 @@ of the steps before it. Per method: the events, how many came within one step of
 steps that lie within one step of a slide (what chance alone would give). Each episode's peak in the results
 file is reported beside its rerun (a checkpoint retrained from the same recipe may differ a little).
 
-`--set FIELD=VALUE` changes a config field for every method, e.g. `--set window_keep=48` (the follower's window
-keeps 48 of its 64 steps when it slides, instead of half).
+`--set FIELD=VALUE` changes a config field for every method, e.g. `--set window_keep=32` (the follower's window
+keeps half its 64 steps when it slides, instead of 48) or `--set blade_band_smooth=0` (the band constant over
+each bin of phase progress): the ablations.
 
 Writes benchmarks/results/force_peaks.json (or --out).
 Usage: python benchmarks/force_peaks.py --policy CKPT --dataset DIR --results benchmarks/results/closed_loop_portions_seed4.json
        [--method closed_loop --episodes 2 --methods closed_loop,closed_loop_no_band,open_loop --over 15]
-       [--set window_keep=48 --out benchmarks/results/force_peaks_window_keep48.json]
+       [--set window_keep=32 --set blade_band_smooth=0 --out benchmarks/results/force_peaks_before.json]
 """
 
 from __future__ import annotations
@@ -38,48 +39,42 @@ from bench_common import save_result
 
 from stirfry_eval.cases import sample_cases
 from stirfry_eval.cli import parse_overrides
-from stirfry_eval.methods import METHODS, Actor
+from stirfry_eval.methods import METHODS, load_policy
+from stirfry_eval.running import RunSettings, run_episode
 from stirfry_tasks.agents import blade_height_above_bowl
-from stirfry_tasks.rollout import TaskRollout
-from stirfry_tasks.spec import CONTROL_FREQ, SPATULA, WOK
+from stirfry_tasks.spec import CONTROL_FREQ, IMAGE
 
 RESULTS = Path(__file__).parent / "results" / "force_peaks.json"
 AROUND = 2  # steps either side of an event in its force window
 WINDOW = 4  # steps before an event (and one after) in its height series
 
 
-def run(method: str, case, policy: str, dataset: str, length: int, target: float,
-        overrides: tuple = ()) -> dict[str, np.ndarray]:
-    """One episode, per-step series (the loop of stirfry_eval.running.run_episode, with the band's shift)."""
-    from stirfry_datasets.record import task_string
-
+def run(method: str, case, settings: RunSettings) -> tuple[dict[str, np.ndarray], dict]:
+    """One episode of `method` as stirfry-eval runs it (`running.run_episode`), with what the blade band and the
+    follower's window did at each step -> (per-step series, the follower's window and band settings, the same for every method of a run)."""
     how = METHODS[method]
-    actor = Actor(how, policy, None, overrides, None, length, task_string(case.material))
+    policy = load_policy(settings.policy, how.feedback, settings.overrides + how.overrides)[0]  # the episode's own
     shifts, phases, planned, starts = [], [], [], []
-    band = actor.policy.commanded_spatula
+    band = policy.commanded_spatula
 
     def recorded(wok, spatula, t):  # the follower's blade before and after the band, under the planned wok
         out = band(wok, spatula, t)
         shifts.append(float((out - spatula)[0, 2]))
-        phases.append(actor.policy.closed_loops[0].phase_at(t))
+        phases.append(policy.closed_loops[0].phase_at(t))
         planned.append(wok[0].cpu().numpy().astype(np.float64))
-        starts.append(actor.policy._follower.start)  # the follower's window start: it moves when the window slides
+        starts.append(policy._follower.start)  # the follower's window start: it moves when the window slides
         return out
 
-    actor.policy.commanded_spatula = recorded
-    series = {k: [] for k in ("force", "commanded", "achieved", "wok")}
-    with TaskRollout(content=case.material, num_particles=case.particles, max_episode_steps=length) as rollout:
-        obs, info = rollout.reset(seed=case.seed, target_displacement=target)
-        actor.reset(case.seed)
-        for t in range(length):
-            action = actor(t, obs)
-            obs, info = rollout.step(action)
-            series["force"].append(info.spatula_wok_force)
-            series["commanded"].append(action[SPATULA])
-            series["achieved"].append(obs.tool_poses[SPATULA].astype(np.float64))
-            series["wok"].append(obs.tool_poses[WOK].astype(np.float64))
-    del actor.policy.commanded_spatula  # the cached policy is shared by later runs
-    s = {k: np.asarray(v, dtype=np.float64) for k, v in series.items()}
+    policy.commanded_spatula = recorded
+    try:
+        episode = run_episode(method, case, settings, record=False)
+    finally:
+        del policy.commanded_spatula  # the cached policy is shared by later runs
+    follower = dict(context=policy.config.context, window_keep=policy._follower.keep,
+                    blade_band_smooth=bool(policy.config.blade_band_smooth))
+    series = episode.series
+    s = dict(force=np.asarray(series["force"], np.float64), commanded=np.asarray(series["commanded_spatula"]),
+             achieved=np.asarray(series["achieved_spatula"]), wok=np.asarray(series["achieved_wok"]))
     s["height_commanded"] = np.array([blade_height_above_bowl(w, c) for w, c in zip(s["wok"], s["commanded"])])
     # the same command against the wok the leader planned (what the follower placed the blade under)
     s["height_commanded_planned_wok"] = np.array([blade_height_above_bowl(w, c) for w, c in zip(planned, s["commanded"])])
@@ -89,7 +84,7 @@ def run(method: str, case, policy: str, dataset: str, length: int, target: float
     s["phase"] = np.array([p for p, _ in phases])
     s["progress"] = np.array([q for _, q in phases])
     s["wok_speed"] = np.linalg.norm(np.gradient(s["wok"][:, :3], axis=0), axis=1) * CONTROL_FREQ
-    return s
+    return s, follower
 
 
 def steps_since_slide(slide: np.ndarray, t: int) -> int | None:
@@ -152,12 +147,15 @@ def main() -> None:
     rows = sorted(enumerate(table["episodes"][args.method]), key=lambda r: -r[1]["peak_spatula_wok_force_N"])
     result = dict(command=shlex.join(["python", "benchmarks/force_peaks.py", *sys.argv[1:]]), source=str(args.results),
                   seed=table["seed"], portion=table["portion"], over_N=args.over, overrides=dict(overrides), episodes=[])
+    image_size = load_policy(args.policy, None)[0].config.input_features[IMAGE].shape[-1]
+    settings = RunSettings(policy=args.policy, act=None, dataset=args.dataset, length=table["episode_length"],
+                           target=table["target_displacement"], image_size=image_size, overrides=overrides)
     for index, recorded in rows[:args.episodes]:
         case = cases[index]
         entry = dict(index=index, content=case.material, portion_grains=case.grains,
                      peak_in_results_N=recorded["peak_spatula_wok_force_N"], methods={})
         for method in methods:
-            s = run(method, case, args.policy, args.dataset, table["episode_length"], table["target_displacement"], overrides)
+            s, result["follower"] = run(method, case, settings)
             entry["methods"][method] = dict(peak_N=round(float(s["force"].max()), 2),
                                             peak_step=int(s["force"].argmax()), events=events(s, args.over))
             entry["methods"][method]["near_slide_step_share"] = round(float(near_slide(s["window_slide"]).mean()), 4)

@@ -740,8 +740,11 @@ def joint_speed() -> str:
 def force_peaks() -> str:
     return "\n".join(force_peaks_section(name, title) for name, title in (
         ("force_peaks", "Peak force: where the strikes come from"),
-        ("force_peaks_window_keep48", "Peak force: the follower's window keeping 48 of its 64 steps when it slides "
-                                      "(`--set window_keep=48`; the default keeps half)")) if (RESULTS / f"{name}.json").exists())
+        ("force_peaks_stepped_band", "Peak force: the blade band constant over each bin of phase progress (ablation, "
+                                     "`--set blade_band_smooth=0`)"),
+        ("force_peaks_before", "Peak force: the window keeping half its steps and the band stepped, the defaults "
+                               "before (baseline, `--set window_keep=32 --set blade_band_smooth=0`)"))
+        if (RESULTS / f"{name}.json").exists())
 
 
 def force_peaks_section(name: str, title: str) -> str:
@@ -762,14 +765,17 @@ def force_peaks_section(name: str, title: str) -> str:
     over = [(ev, m) for e in d["episodes"] for m, r in e["methods"].items() for ev in r["events"] if max(ev["force_N"]) > 15]
     at_slide = sum(ev["window_slide_steps_before"] is not None and ev["window_slide_steps_before"] <= 1 for ev, _ in over)
     strikes = f" Of the {len(over)} events over 15 N, {at_slide} came within one step of a window slide." if over else ""
-    keep = int(d.get("overrides", {}).get("window_keep", 32))
+    follower = d["follower"]
+    keep, context = follower["window_keep"], follower["context"]
+    band = ("interpolated between the centres of its bins of phase progress" if follower["blade_band_smooth"]
+            else "constant over each bin of phase progress")
     peaks = ", ".join(f"#{e['index']} {e['methods'][next(iter(e['methods']))]['peak_N']} N (results file: "
                       f"{e['peak_in_results_N']} N)" for e in d["episodes"])
     body = (f"The {len(d['episodes'])} highest-peaking closed-loop episodes of `{Path(d['source']).name}` (content seed "
             f"{d['seed']}, portions {d['portion'][0]}–{d['portion'][1]}), each method on the same content; an event is a "
             f"control step over {d['over_N']:g} N. Peaks rerun: {peaks}. A window slide: the follower's incremental "
-            f"engine re-primes on the last {keep} steps of its 64-step window (`inference.IncrementalFollower`), every "
-            f"{65 - keep} steps."
+            f"engine re-primes on the last {keep} steps of its {context}-step window (`inference.IncrementalFollower`), "
+            f"every {context + 1 - keep} steps. The blade band: {band} (`leader_data.band_at`)."
             f"{strikes} "
             "Heights: the blade above where it first meets the bowl, commanded under the wok the leader planned, in "
             "the step before the event and at it.\n\n"

@@ -239,6 +239,31 @@ def test_the_commanded_blade_height_is_kept_within_the_demonstrated_band_of_its_
     assert heights(commanded(spatula + [0, 0, -0.03, 0, 0, 0])).max() < -0.01  # off: into the bowl as commanded
 
 
+def test_the_band_moves_smoothly_between_the_centres_of_its_bins_and_holds_at_a_phase_s_ends():
+    """Bounds stepping by 1 mm a bin: at a bin's centre the band is that bin's, halfway between two centres (a bin's
+    edge) it is their mean, over the first and last half bin it holds; a bin with no demonstrated step is not
+    blended; unsmoothed, the band is the progress's own bin."""
+    from stirfry_policy.structured_transformer.leader_data import BAND_BINS, band_at
+
+    band = np.zeros((2, BAND_BINS, 2))
+    band[0, :, 0] = -0.001 * np.arange(BAND_BINS)
+    band[0, :, 1] = band[0, :, 0] + 0.004
+    band[1, 3] = (-np.inf, np.inf)
+    centre = lambda i: (i + 0.5) / BAND_BINS  # noqa: E731
+    for i in range(BAND_BINS):
+        np.testing.assert_allclose(band_at(band, 0, centre(i)), band[0, i])
+    np.testing.assert_allclose(band_at(band, 0, 0.4), (band[0, 3] + band[0, 4]) / 2)  # the edge of bins 3 and 4
+    np.testing.assert_allclose(band_at(band, 0, 0.4, smooth=False), band[0, 4])
+    np.testing.assert_allclose(band_at(band, 0, 0.01), band[0, 0])
+    np.testing.assert_allclose(band_at(band, 0, 1.0), band[0, -1])
+    progress = np.linspace(0.001, 1.0, 1000)
+    smooth = np.abs(np.diff([band_at(band, 0, p)[0] for p in progress])).max()
+    stepped = np.abs(np.diff([band_at(band, 0, p, False)[0] for p in progress])).max()
+    assert smooth < 1.1e-5 and stepped > 0.001 - 1e-9  # 1 mm a bin over 100 grid steps, against 1 mm in one
+    np.testing.assert_array_equal(band_at(band, 1, 0.38), band[1, 3])  # next to the empty bin: its own bounds
+    np.testing.assert_array_equal(band_at(band, 1, 0.42), band[1, 4])
+
+
 def test_closed_loop_without_a_camera_says_how_to_run_open_loop():
     policy, demo = closed_loop_policy()
     with pytest.raises(ValueError, match="feedback=false"):

@@ -207,7 +207,7 @@ def test_a_follower_window_that_keeps_more_steps_slides_more_often_and_still_rea
             starts.append(ahead.start)
     # full at 16 steps, it keeps the last 12 and fills again 5 steps later: slides at steps 16, 21, 26
     assert [t for t in range(1, 30) if starts[t] != starts[t - 1]] == [16, 21, 26] and starts[16] == 17 - 12
-    assert IncrementalFollower(model).keep == 8  # by default, half the window
+    assert IncrementalFollower(model).keep == 12  # by default, three quarters of the window
     with pytest.raises(ValueError, match="keeps 1 to 15 of its 16 steps"):
         IncrementalFollower(model, keep=16)
     with pytest.raises(ValueError, match="window_keep=64"):

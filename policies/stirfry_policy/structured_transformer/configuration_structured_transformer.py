@@ -64,7 +64,8 @@ class StructuredTransformerConfig(PreTrainedConfig):
     context: int = 64               # window length in control steps (training chunk and inference context)
     # steps the follower's window keeps when it is full and slides (inference.IncrementalFollower re-primes on
     # them): the fewer it keeps, the more context a re-primed step loses and the larger the command's step there
-    # (benchmarks/force_peaks.py). None: half the window
+    # (benchmarks/force_peaks.py: keeping half, a slide drops the commanded blade 1.5-2 mm in a step and the
+    # compliant arm strikes the bowl at up to 19 N). None: three quarters of the window
     window_keep: int | None = None
     # the follower reads, beside the wok's pose, the leader's clock: its phase and the progress through it
     # (features.leader_clock), from the leader's plan at run time and the demonstrations' phase labels in
@@ -117,6 +118,10 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # bowl the compliant arm presses with its full torque, where it misses the lift the bowl tilts into the
     # blade, and where it floats it never touches. False: the follower's pose as it is (closed_loop_no_band)
     blade_band: bool = True
+    # the band's bounds interpolated between the centres of its bins of phase progress (leader_data.band_at), so
+    # that they do not step at a bin's edge; False: constant over each bin (steps of up to 0.7 mm where the blade
+    # is on the bowl, each a 12-14 N strike: benchmarks/force_peaks.py)
+    blade_band_smooth: bool = True
     # WokServe-v1's closed loop: after a serve, the wok back at rest for `residue_settle` [s], the share of the
     # portion left in it is read from the top camera (the covered share of the rim's interior, times
     # `residue_per_coverage`, the camera's calibration: benchmarks/serve.py, camera_residue); above

@@ -107,6 +107,23 @@ def band_bin(progress: np.ndarray) -> np.ndarray:
     return np.minimum((np.asarray(progress) * BAND_BINS).astype(int), BAND_BINS - 1)
 
 
+def band_at(band: np.ndarray, phase: int, progress: float, smooth: bool = True) -> np.ndarray:
+    """(2,) [m] the bounds (low, high) of the blade's height band (phases, BAND_BINS, 2) at a phase and its progress
+    in (0, 1]. `smooth`: interpolated linearly between the centres of the phase's bins and held over its first and
+    last half bin, so that a bound does not step where one bin meets the next (a step in the command that the
+    compliant arm's feed-forward turns into a strike on the bowl: benchmarks/force_peaks.py); a bin that held no
+    demonstrated step (infinite bounds) is not blended. Otherwise the bounds of the progress's own bin."""
+    own = band[phase, int(band_bin(progress))]
+    if not smooth:
+        return own
+    x = float(np.clip(progress * BAND_BINS - 0.5, 0.0, BAND_BINS - 1))
+    i = min(int(x), BAND_BINS - 2)
+    pair = band[phase, i:i + 2]
+    if not np.isfinite(pair).all():
+        return own
+    return pair[0] + (x - i) * (pair[1] - pair[0])
+
+
 def demonstrated_blade_band(demos: Demonstrations, phases: int = len(PHASES)) -> np.ndarray:
     """(phases, BAND_BINS, 2) [m] (`phases`: how many phase labels the task has, StirFry-v1's four by default): the band of heights at which the demonstrations command the spatula's blade
     above where it first meets the bowl under the commanded wok (`stirfry_tasks.agents.blade_resting_height`;

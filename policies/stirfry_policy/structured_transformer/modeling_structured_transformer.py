@@ -28,7 +28,7 @@ from .closed_loop import FeedbackRound, LeaderLoop, ResidueCheck, ServeLoop, lea
 from .configuration_structured_transformer import StructuredTransformerConfig
 from .features import ACTION, FOLLOWER, IMAGE, LEADER, POSE_DIM, POSES, STATE, labelled_clock, leader_clock
 from .inference import IncrementalFollower
-from .leader_data import BAND_BINS, DatasetClock, band_bin
+from .leader_data import BAND_BINS, DatasetClock, band_at
 from .network import StructuredTransformer, follower_loss
 
 
@@ -290,7 +290,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         kept = []
         for loop, w, s in zip(self.closed_loops, wok.cpu().numpy(), spatula.cpu().numpy()):
             phase, progress = loop.phase_at(t)
-            kept.append(blade_height_clipped(w, s, *band[phase, band_bin(progress)]))
+            kept.append(blade_height_clipped(w, s, *band_at(band, phase, progress, self.config.blade_band_smooth)))
         return torch.as_tensor(np.stack(kept), dtype=spatula.dtype, device=spatula.device)
 
     def _start_episode(self, state: Tensor) -> None:
