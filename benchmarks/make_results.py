@@ -66,6 +66,10 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
                           "decimated and the pieces as icospheres: `stirfry_tasks.render_meshes`; the images moved within "
                           "the tolerance `test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_"
                           "move_nothing` states, and the camera's readings with them)",
+    "stepped_follower_command": "the follower's window keeping half its steps when it slides and the blade band "
+                                "constant over each bin of phase progress (before f6d672c, which keeps three quarters "
+                                "and interpolates the band: each step of the spatula command was a strike on the bowl, "
+                                "\"Peak force: where the strikes come from\")",
 }
 
 
@@ -81,6 +85,13 @@ def camera_fed(d: dict, stale: str = "") -> str:
     """`stale`, else "full_detail_meshes" for a table fed by the top camera's images that was made before the
     low-polygon meshes (its file records no `visual_meshes`)."""
     return stale or ("" if "visual_meshes" in d else "full_detail_meshes")
+
+
+def policy_fed(d: dict, stale: str = "") -> str:
+    """`camera_fed`, else "stepped_follower_command" for a table of a structured_transformer policy's episodes made
+    before the follower's window and blade band stopped stepping the command (its file records no
+    `follower_command`)."""
+    return camera_fed(d, stale) or ("" if "follower_command" in d else "stepped_follower_command")
 
 
 def load(name: str) -> dict:
@@ -148,7 +159,7 @@ def closed_loop(name: str, title: str) -> str:
     if (RESULTS / f"{name}_feedback.png").exists():
         figures.append(f"![{name} feedback](../benchmarks/results/{name}_feedback.png)")
     note = "\n\n".join(x for x in (NOTES.get(name, ""), "\n".join(figures)) if x)
-    return section(title, "\n".join(d["commands"]), d["commit"], setup + "\n\n" + body, note, stale=camera_fed(d))
+    return section(title, "\n".join(d["commands"]), d["commit"], setup + "\n\n" + body, note, stale=policy_fed(d))
 
 
 SEED_SETS = ("closed_loop", *(f"closed_loop_seed{k}" for k in range(1, 5)))  # the five development sets
@@ -696,9 +707,11 @@ def closed_loop_portions() -> str:
                 + (" A fresh set, chosen in dd1d6d4's commit message before any result." if "fresh" in names[0] else "")
                 + (f" The single-portion checkpoint is `{d_single[0].get('policy_sha256')}`, its target δ "
                    f"{d_single[0]['target_displacement']}." if d_single else "")
+                + (f" The single-portion rows were made with {STALE['stepped_follower_command']}: not rerun since."
+                   if any(policy_fed(x) for x in d_single) else "")
                 + "\n\n" + portion_table(pooled))
         out.append(section(f"Closed loop across portions: {title}", "\n".join(c for x in d + d_single for c in x["commands"]),
-                           ", ".join(dict.fromkeys(x["commit"] for x in d + d_single)), body, stale=camera_fed(first)))
+                           ", ".join(dict.fromkeys(x["commit"] for x in d + d_single)), body, stale=policy_fed(d[0])))
     out[0] += ("\nThe recipe from scratch: `stirfry-data generate --root outputs/portion_data --demos 6 --cycles 4 "
                "--seed 600 --portion 100 400 --workers 2` (demo seeds 600-605, none an evaluation seed; each "
                "demonstration's portion drawn, and the demonstrator's push `demonstrator.portion_push` of it), then "
@@ -1039,7 +1052,7 @@ def serve_policy() -> str:
                    "before (soft-DTW alone), whose follower reads the wok alone (its tables at the end of this part)."
                    + gain + " ACT: stock "
                    "`lerobot-train --policy.type=act --policy.pretrained_backbone_weights=null` on the serve dataset, 1000 steps at batch 8 (21 min on 2 cores, under one epoch: "
-                   "the CPU budget left), evaluated with `--act`; its row is that run's, not ACT at its best.", stale=camera_fed(first))]
+                   "the CPU budget left), evaluated with `--act`; its row is that run's, not ACT at its best.", stale=policy_fed(first))]
     out.append(serve_follower())
     out += [serve_policy_section(name) for name in files]
     out.append(serve_ablation())
@@ -1059,7 +1072,7 @@ def serve_policy_section(name: str) -> str:
             + "The figure: the first content's shares on the plate, in the wok and spilled over time, per method.")
     return section(f"WokServe-v1: the decoupled policy, seed {d['seed']}" + (" (fresh set)" if fresh else ""),
                    "\n".join(d["commands"]), d["commit"], table(SERVE_POLICY_HEADER, rows) + figure, note,
-                   stale=camera_fed(d))
+                   stale=policy_fed(d))
 
 
 def serve_ablation() -> str:
@@ -1081,7 +1094,7 @@ def serve_ablation() -> str:
                    "9ea2102; to rerun it at today's code, add `--policy.phase_input=false` to its "
                    "lerobot-train). Its files were written as `serve_closed_loop*.json` and are kept as "
                    f"`{NO_CLOCK}closed_loop*.json`."
-                   + "".join(f" Seed {d['seed']} was its fresh set." for n, d in zip(names, tables) if "fresh" in n), stale=camera_fed(tables[0]))
+                   + "".join(f" Seed {d['seed']} was its fresh set." for n, d in zip(names, tables) if "fresh" in n), stale=policy_fed(tables[0]))
 
 
 def serve_follower() -> str:

@@ -28,7 +28,7 @@ from stirfry_tasks.render_meshes import VISUAL_MESHES
 from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DEFAULT_TASK, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
 
 from .cases import sample_cases
-from .methods import METHODS, checkpoint_fingerprint, load_policy
+from .methods import METHODS, checkpoint_fingerprint, follower_command, load_policy
 from .plots import plot_cycles, plot_feedback, save_video
 from .journal import FOLDER, JournalError, RunJournal, covered_cases, finish_run, journal_setup
 from .results import print_table
@@ -181,7 +181,8 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
     commit = commit_stamp()
     setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
                  target_displacement=round(target, 4), target_displacement_camera=round(target_camera, 4), tolerance=tol,
-                 policy_sha256=checkpoint_fingerprint(args.policy), visual_meshes=VISUAL_MESHES)
+                 policy_sha256=checkpoint_fingerprint(args.policy), visual_meshes=VISUAL_MESHES,
+                 follower_command=follower_command(policy))
     with RunJournal(out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
         cases = covered_cases(journal, args, methods, cases)
         jobs = [(m, c, settings, c.index < args.videos and METHODS[m].checkpoint == "policy")

@@ -92,6 +92,16 @@ def policy_action(policy, pre, post, obs: dict, task: str) -> np.ndarray:
         return post(policy.select_action(pre(batch)))[0].numpy().astype(np.float64)
 
 
+def follower_command(policy) -> dict:
+    """How a structured_transformer policy shapes the spatula command it sends, for a results file's setup: the
+    steps the follower's window keeps when it slides and whether the blade band is interpolated across its bins."""
+    from stirfry_policy.structured_transformer.inference import default_keep
+
+    cfg = policy.config
+    keep = default_keep(cfg.context) if cfg.window_keep is None else int(cfg.window_keep)
+    return dict(window_keep=keep, blade_band_smooth=bool(cfg.blade_band_smooth))
+
+
 class Actor:
     """How one method chooses the actions of an episode: a checkpoint's policy as lerobot-eval runs it, or a
     recorded motion (`replay`, held at its last pose past its end); the spatula parked when the method says so."""

@@ -28,7 +28,7 @@ from stirfry_tasks.render_meshes import VISUAL_MESHES
 from stirfry_tasks.spec import ACTION, CONTROL_FREQ
 
 from .cases import MATERIALS, EvalCase
-from .methods import Actor, Method
+from .methods import Actor, Method, follower_command
 
 TASK = WokServeEnv.TASK_ID
 SERVE_METHODS = {  # the serve's own first: its closed loop runs with the blade band off (docs/design.md, WokServe-v1)
@@ -178,7 +178,8 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
     start, commit = time.time(), commit_stamp()
     setup = dict(task=TASK, seed=args.seed, contents=args.contents, portion=list(args.portion),
                  episode_length=args.episode_length, policy_sha256=checkpoint_fingerprint(args.policy),
-                 residue_goal=policy.config.residue_goal, max_serves=policy.config.max_serves, visual_meshes=VISUAL_MESHES)
+                 residue_goal=policy.config.residue_goal, max_serves=policy.config.max_serves, visual_meshes=VISUAL_MESHES,
+                 follower_command=follower_command(policy))
     first = {}
     with RunJournal(args.out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
         cases = covered_cases(journal, args, methods, cases)
