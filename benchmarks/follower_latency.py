@@ -4,6 +4,9 @@
                     window (one batched pass), so a step runs the decoder alone, both traced and frozen by
                     TorchScript (IncrementalFollower(plan=...), FrozenWindow)
   plan_ahead_eager  the same in eager PyTorch (the policy's path before the frozen window)
+  plan_ahead_keep_half  plan ahead, frozen, its window keeping half its steps when it slides (the default before
+                    f6d672c; the default keeps three quarters: a slide every 17 steps instead of 33, each a
+                    48-step pass instead of 32)
   incremental       cached keys/values, the encoder one step at a time (IncrementalFollower() without a plan)
   recompute         the baseline: the whole context window through the model every step
   ff840, dec2       plan ahead, frozen, for other followers (random weights; not trained): the feed-forward of
@@ -72,6 +75,7 @@ def main() -> None:
 
     variants = dict(plan_ahead=lambda x: step_times_ms(IncrementalFollower(model, plan=plan), x),
                     plan_ahead_eager=lambda x: step_times_ms(IncrementalFollower(model, plan=plan, frozen=False), x),
+                    plan_ahead_keep_half=lambda x: step_times_ms(IncrementalFollower(model, plan=plan, keep=cfg.context // 2), x),
                     incremental=lambda x: step_times_ms(IncrementalFollower(model), x),
                     recompute=recompute,
                     **{name: (lambda x, m=m: step_times_ms(IncrementalFollower(m, plan=plan), x)) for name, m in smaller.items()})
@@ -95,8 +99,9 @@ def main() -> None:
             "plan_ahead_median_step_ms": round(float(np.median(typical["plan_ahead"])), 3),  # no slide
             "plan_ahead_worst_step_ms": round(float(np.median(worst["plan_ahead"])), 2),  # a window slide
             "speedup_frozen_vs_eager": round(float(np.median(m["plan_ahead_eager"] / m["plan_ahead"])), 2),
+            "cost_vs_keeping_half": round(float(np.median(m["plan_ahead"] / m["plan_ahead_keep_half"])), 2),
             "speedup_vs_recompute": round(float(np.median(m["recompute"] / m["plan_ahead"])), 1)}
-    result = dict(context=cfg.context, hidden=cfg.hidden_dim, layers=[cfg.n_encoder_layers, cfg.n_decoder_layers],
+    result = dict(context=cfg.context, window_keep=IncrementalFollower(model).keep, hidden=cfg.hidden_dim, layers=[cfg.n_encoder_layers, cfg.n_decoder_layers],
                   rounds=args.rounds, rows=rows, goal_ms=1.0)
     save_result(RESULTS, result)
 

@@ -309,14 +309,17 @@ def demo() -> str:
 
 def follower_latency() -> str:
     d = load("follower_latency")
-    rows = [[threads, r["plan_ahead_ms_per_step"], r["plan_ahead_eager_ms_per_step"], r["incremental_ms_per_step"],
-             r["recompute_ms_per_step"], r.get("ff840_ms_per_step"), r.get("dec2_ms_per_step"),
-             r["speedup_frozen_vs_eager"]] for threads, r in d["rows"].items()]
-    body = table(["threads", "frozen plan-ahead [ms/step]", "eager plan-ahead", "incremental (no plan)", "recompute",
-                  "feed-forward 840", "2 decoder layers", "frozen vs eager"], rows)
+    rows = [[threads, r["plan_ahead_ms_per_step"], r["plan_ahead_eager_ms_per_step"], r.get("plan_ahead_keep_half_ms_per_step"),
+             r["incremental_ms_per_step"], r["recompute_ms_per_step"], r.get("ff840_ms_per_step"), r.get("dec2_ms_per_step"),
+             r["speedup_frozen_vs_eager"], r.get("cost_vs_keeping_half")] for threads, r in d["rows"].items()]
+    body = table(["threads", "frozen plan-ahead [ms/step]", "eager plan-ahead", "plan-ahead, the window keeping half",
+                  "incremental (no plan)", "recompute", "feed-forward 840", "2 decoder layers", "frozen vs eager",
+                  "default vs keeping half"], rows)
+    keep = f", the window keeping {d['window_keep']} steps when it slides" if "window_keep" in d else ""
     return section("Follower latency", f"python benchmarks/follower_latency.py --rounds {d['rounds']}", d["commit"],
-                   f"Context {d['context']}, hidden {d['hidden']}, layers {d['layers']}; goal {d['goal_ms']} ms per "
-                   "control step; medians over alternating rounds in one process.\n\n" + body)
+                   f"Context {d['context']}{keep}, hidden {d['hidden']}, layers {d['layers']}; goal {d['goal_ms']} ms "
+                   "per control step; medians over alternating rounds in one process.\n\n" + body,
+                   stale="" if "window_keep" in d else "stepped_follower_command")
 
 
 def sim_speed() -> str:
@@ -624,6 +627,8 @@ def blade_in_wok_frame() -> str:
 
 PORTIONS = "closed_loop_portions"  # stirfry-eval --portion 100 400: the development sets and the fresh ones
 PORTION_ROWS = dict(closed_loop_reach_guard="closed loop with the reach guard", closed_loop="closed loop without it (ablation)",
+                    closed_loop_no_band="closed loop without the reach guard and the blade band (ablation: the "
+                                        "follower's own blade)",
                     single_portion_closed_loop="closed loop of the single-portion checkpoint (baseline: the benchmark "
                                                "recipe, its demonstrations all at the usual portion)",
                     open_loop="open loop", replay="demo replay", act="ACT")
@@ -719,11 +724,15 @@ def closed_loop_portions() -> str:
                "batch 16), then the commands above. The reach guard (`--policy.reach_guard=true`, the method "
                "`closed_loop_reach_guard`) lowers the push when the camera sees the content reach past the "
                "demonstrations' envelope toward a rim; `closed_loop` is the same checkpoint without it. The runs were "
-               "made in a git worktree of dd1d6d4 (the paths in the commands are as recorded); the ACT rows, and the open-loop "
-               "and replay rows of seeds 1-4, at 9cbe6fa on the same checkpoint and contents. ACT is stock `lerobot-train "
-               "--policy.type=act --policy.pretrained_backbone_weights=null` on the same train split, 1000 steps at batch 8 "
-               "(21 min on 2 cores, 0.55 of an epoch: the CPU budget), evaluated with `--act`: its row is that run's, not "
-               "ACT at its best.\n")
+               f"made in a git worktree of {', '.join(dict.fromkeys(load(n)['commit'] for n in development))} (the paths "
+               "in the commands are as recorded). "
+               + ("ACT is stock `lerobot-train --policy.type=act --policy.pretrained_backbone_weights=null` on the same "
+                  "train split, 1000 steps at batch 8 (21 min on 2 cores, 0.55 of an epoch: the CPU budget), evaluated "
+                  "with `--act`: its row is that run's, not ACT at its best.\n"
+                  if "act" in pooled_portions(development) else
+                  "ACT has no row: it was not retrained for this checkpoint (stock `lerobot-train --policy.type=act "
+                  "--policy.pretrained_backbone_weights=null`, 1000 steps at batch 8, took 21 min on 2 cores alone and "
+                  "did not fit beside these runs).\n"))
     if single:
         out[0] += ("The single-portion baseline is the benchmark recipe trained from scratch: `stirfry-data generate --root "
                    "outputs/single_data --demos 3 --cycles 4 --seed 0 --workers 2` (every demonstration at 200 particles "
@@ -885,7 +894,8 @@ def portion_rows(row) -> list[list[str]]:
         return []
     lo, hi = load(development[0])["portion"]
     span = f"portions {lo / USUAL_PORTION:g}–{hi / USUAL_PORTION:g}×"
-    sets = [(f"{label}, {span}", development, m) for m, label in (("closed_loop", "closed loop (ours)"), ("open_loop", "open loop"))]
+    sets = [(f"{label}, {span}", development, m) for m, label in (
+        ("closed_loop", "closed loop (ours)"), ("closed_loop_no_band", "closed loop without the blade band"), ("open_loop", "open loop"))]
     sets += [(f"closed loop (ours), {span}, fresh test set", [name], "closed_loop") for name in fresh]
     out = []
     for label, names, method in sets:
