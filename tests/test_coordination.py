@@ -214,6 +214,17 @@ def test_a_follower_window_that_keeps_more_steps_slides_more_often_and_still_rea
         StructuredTransformerConfig(window_keep=64)
 
 
+def test_a_results_file_names_how_many_steps_the_follower_s_window_keeps_and_whether_the_band_is_smooth():
+    from types import SimpleNamespace
+
+    from stirfry_eval.methods import follower_command
+
+    cfg = StructuredTransformerConfig()
+    assert follower_command(SimpleNamespace(config=cfg)) == dict(window_keep=48, blade_band_smooth=True)
+    cfg.window_keep, cfg.blade_band_smooth = 32.0, 0.0  # as `--set` gives them
+    assert follower_command(SimpleNamespace(config=cfg)) == dict(window_keep=32, blade_band_smooth=False)
+
+
 def run_follower(follower: IncrementalFollower, plan: torch.Tensor) -> torch.Tensor:
     follower.reset(torch.zeros(len(plan), 6))
     with torch.no_grad():
