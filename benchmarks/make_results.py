@@ -632,6 +632,7 @@ PORTION_ROWS = dict(closed_loop_reach_guard="closed loop with the reach guard", 
                     single_portion_closed_loop="closed loop of the single-portion checkpoint (baseline: the benchmark "
                                                "recipe, its demonstrations all at the usual portion)",
                     open_loop="open loop", replay="demo replay", act="ACT")
+FRESH_PORTIONS_CHOSEN_IN = {21: "dd1d6d4", 22: "cf9ed95"}  # content seed of a fresh portion set -> the commit that named it
 SINGLE_PORTION = "single_portion_closed_loop"  # the benchmark recipe's checkpoint on the development sets' contents
 
 
@@ -709,7 +710,8 @@ def closed_loop_portions() -> str:
                 f"the usual {USUAL_PORTION}), checkpoint `{d[0].get('policy_sha256')}`, target δ "
                 f"{d[0]['target_displacement']} ± {d[0]['tolerance']}. Success is StirFry-v1's (the last cycles on target, "
                 "no spill). Bins: the portion over the usual one."
-                + (" A fresh set, chosen in dd1d6d4's commit message before any result." if "fresh" in names[0] else "")
+                + (f" A fresh set, chosen in {FRESH_PORTIONS_CHOSEN_IN[d[0]['seed']]}'s commit message before any result."
+                   if "fresh" in names[0] else "")
                 + (f" The single-portion checkpoint is `{d_single[0].get('policy_sha256')}`, its target δ "
                    f"{d_single[0]['target_displacement']}." if d_single else "")
                 + (f" The single-portion rows were made with {STALE['stepped_follower_command']}: not rerun since."
