@@ -805,9 +805,10 @@ def force_peaks_section(name: str, title: str) -> str:
             "the step before the event and at it.\n\n"
             + table(["method", "events", "within 1 step of a window slide", "steps within 1 step of a slide",
                      "highest peak [N]"], summary) + "\n\n"
-            + table(["episode", "method", "step", "phase, progress", "steps after a window slide", "peak [N]",
-                     "approach speed [m/s]", "commanded height [mm], the step before → the event's step",
-                     "band's shift at the event [mm]", "wok speed [m/s]"], events))
+            + (table(["episode", "method", "step", "phase, progress", "steps after a window slide", "peak [N]",
+                      "approach speed [m/s]", "commanded height [mm], the step before → the event's step",
+                      "band's shift at the event [mm]", "wok speed [m/s]"], events) if events
+               else f"No method has a step over {d['over_N']:g} N."))
     return section(title, d["command"], d["commit"], body)
 
 
