@@ -878,7 +878,8 @@ def headline() -> str:
     rows += portion_rows(row)
     loop = table(["method", "content seeds", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|",
                   "spatula–wok contact share", "peak spatula–wok force [N]", "mixing index (Lacey)", "heat exposure CV"], rows)
-    follower = follower_line(c) + blade_line() + f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads."
+    follower = follower_line(c) + blade_line() + (f" A control step of the follower takes {lat['rows']['2 thread(s)']['plan_ahead_ms_per_step']} ms on two threads, "
+        f"{lat['rows']['2 thread(s)']['speedup_vs_recompute']}× faster than recomputing the window in the same run.")
     stale = ("The first checkpoint's rows were made with the top camera's full-detail meshes (before 52d11dc) and are "
              "marked stale in docs/results.md until rerun." if camera_fed(load("closed_loop")) else "")
     portions = (" The portion rows are another checkpoint's, trained on demonstrations across portions (by bin in "
