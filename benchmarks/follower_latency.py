@@ -101,7 +101,8 @@ def main() -> None:
             "speedup_frozen_vs_eager": round(float(np.median(m["plan_ahead_eager"] / m["plan_ahead"])), 2),
             "cost_vs_keeping_half": round(float(np.median(m["plan_ahead"] / m["plan_ahead_keep_half"])), 2),
             "speedup_vs_recompute": round(float(np.median(m["recompute"] / m["plan_ahead"])), 1)}
-    result = dict(context=cfg.context, window_keep=IncrementalFollower(model).keep, hidden=cfg.hidden_dim, layers=[cfg.n_encoder_layers, cfg.n_decoder_layers],
+    result = dict(context=cfg.context, window_keep=cfg.window_keep_steps, hidden=cfg.hidden_dim,
+                  layers=[cfg.n_encoder_layers, cfg.n_decoder_layers],
                   rounds=args.rounds, rows=rows, goal_ms=1.0)
     save_result(RESULTS, result)
 

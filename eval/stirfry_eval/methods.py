@@ -95,11 +95,7 @@ def policy_action(policy, pre, post, obs: dict, task: str) -> np.ndarray:
 def follower_command(policy) -> dict:
     """How a structured_transformer policy shapes the spatula command it sends, for a results file's setup: the
     steps the follower's window keeps when it slides and whether the blade band is interpolated across its bins."""
-    from stirfry_policy.structured_transformer.inference import default_keep
-
-    cfg = policy.config
-    keep = default_keep(cfg.context) if cfg.window_keep is None else int(cfg.window_keep)
-    return dict(window_keep=keep, blade_band_smooth=bool(cfg.blade_band_smooth))
+    return dict(window_keep=policy.config.window_keep_steps, blade_band_smooth=bool(policy.config.blade_band_smooth))
 
 
 class Actor:

@@ -144,6 +144,12 @@ class StructuredTransformerConfig(PreTrainedConfig):
     })
     push_to_hub: bool = False
 
+    @property
+    def window_keep_steps(self) -> int:
+        """Steps the follower's window keeps when it slides: `window_keep` (as an int: `--set` gives a float), else
+        three quarters of the window."""
+        return max(1, 3 * self.context // 4) if self.window_keep is None else int(self.window_keep)
+
     def __post_init__(self):
         super().__post_init__()
         if self.hidden_dim % POSE_DIM or (self.hidden_dim // POSE_DIM) == 0:

@@ -82,15 +82,11 @@ class FrozenWindow:
         return [torch.zeros(batch, *shape, device=self.device, dtype=self.dtype) for shape in self.shapes]
 
 
-def default_keep(context: int) -> int:
-    """Steps a full window of `context` steps keeps when it slides, by default: three quarters of it."""
-    return max(1, 3 * context // 4)
-
-
 class IncrementalFollower:
     """Step-by-step generation with cached keys/values. The context is a sliding window of `cfg.context`
-    steps: when it is full, the cache is rebuilt from its last `keep` steps (one batched pass; by default three
-    quarters of the window: the fewer it keeps, the more context the re-primed step loses), so the model always
+    steps: when it is full, the cache is rebuilt from its last `keep` steps (one batched pass; by default the
+    config's `window_keep_steps`, three quarters of the window: the fewer it keeps, the more context the
+    re-primed step loses), so the model always
     runs at the positions it was trained on and the cost per step stays bounded.
 
     `plan(first, end) -> (B, <= end - first, 6)`: the leader's planned (normalised) poses of those steps, when
@@ -102,7 +98,7 @@ class IncrementalFollower:
     def __init__(self, model: StructuredTransformer, plan: Callable[[int, int], Tensor] | None = None,
                  frozen: bool = True, keep: int | None = None):
         self.model, self.context, self.plan = model, model.cfg.context, plan
-        self.keep = default_keep(self.context) if keep is None else keep
+        self.keep = model.cfg.window_keep_steps if keep is None else keep
         if not 1 <= self.keep < self.context:
             raise ValueError(f"keep={self.keep}: a sliding window keeps 1 to {self.context - 1} of its {self.context} steps")
         # with a plan, the window runs traced and frozen (FrozenWindow), unless the model is training (dropout);

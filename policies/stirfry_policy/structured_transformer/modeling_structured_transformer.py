@@ -301,8 +301,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         guard = dict(reach_limit=self.reach_limit) if loop is LeaderLoop else {}  # the displacement loop's
         self.closed_loops = [loop(self.leader, self.config, target, o[LEADER].cpu().numpy(), **guard) for o in observed]
         dtype = self.model.head.weight.dtype
-        keep = None if self.config.window_keep is None else int(self.config.window_keep)  # `--set` gives a float
-        self._follower = IncrementalFollower(self.model, plan=self.follower_plan, keep=keep)
+        self._follower = IncrementalFollower(self.model, plan=self.follower_plan, keep=self.config.window_keep_steps)
         self._follower.reset(self.follower_units(observed[:, LEADER], observed[:, FOLLOWER]).to(dtype))
 
     def planned_leader(self, first: int, end: int) -> Tensor:
