@@ -16,6 +16,11 @@ the full-detail ones at the pieces' edges and on the arm links' shading, within 
 The meshes are generated once into the cache (`stirfry_tasks.files.CACHE`), atomically, named by a digest of
 their source and settings. `STIRFRY_VISUALS=full` draws every scene at full detail, as before 52d11dc (a run
 started then, a baseline for a benchmark).
+
+The renderer itself is kept for the process (`keep_renderer`): SAPIEN frees its shared rendering resources with
+the last render system alive, and the next scene's first frame makes them again, 10-12 s of lavapipe's time.
+Every episode that builds its env anew paid that (`TaskRollout` closes its env after each one);
+`STIRFRY_RENDERER=per_scene` makes them again for each scene, as before (a baseline for a benchmark).
 """
 
 from __future__ import annotations
@@ -40,6 +45,21 @@ VISUAL_MESHES = ("full detail: the Panda's own visual meshes, SAPIEN's sphere" i
                  f"{PIECE_SPHERE_SUBDIVISIONS} subdivision")  # what results files record of the images they were fed
 _drawn = (dict(full_arms=True, piece_subdivisions=None) if VISUALS == "full" else   # what scenes built now draw
           dict(full_arms=False, piece_subdivisions=PIECE_SPHERE_SUBDIVISIONS))
+RENDERER = os.environ.get("STIRFRY_RENDERER", "kept")  # "per_scene": the renderer's resources made for each scene
+if RENDERER not in ("kept", "per_scene"):
+    raise ValueError(f"STIRFRY_RENDERER={RENDERER!r}: use 'kept' (the default: one renderer for the process) or "
+                     "'per_scene' (its resources made again for each scene, the cost before; a benchmark's baseline)")
+_kept_render_systems: dict[str, object] = {}  # render device name -> an empty render system that outlives the scenes
+
+
+def keep_renderer(device) -> None:
+    """Keep SAPIEN's renderer for `device` (a `sapien.Device` that can render) alive for the rest of the process:
+    an empty render system of its own holds the resources every scene's cameras share, so a scene built after
+    the others are gone does not make them again. Nothing under `STIRFRY_RENDERER=per_scene`."""
+    if RENDERER == "kept" and device.name not in _kept_render_systems:
+        import sapien
+
+        _kept_render_systems[device.name] = sapien.render.RenderSystem(device)
 
 
 @contextmanager

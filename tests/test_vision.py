@@ -119,3 +119,28 @@ def test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_
     assert max(changed) < 0.03, max(changed)  # pixels off by more than 16 of 255 in any channel, worst frame
     assert np.mean(mean_abs) < 2.0, np.mean(mean_abs)  # mean of the largest channel difference, of 255
     assert np.abs(deltas).max() < 0.015, deltas  # the camera's displacement (vision_accuracy's goal: MAE 0.03)
+
+
+@pytest.mark.sim
+def test_a_scene_built_after_the_last_is_closed_draws_what_a_fresh_renderer_draws(monkeypatch):
+    """stirfry_tasks.render_meshes.keep_renderer: the renderer's shared resources outlive the scenes, so an episode
+    whose env is built after the previous one was closed reuses them; its frames are those of a renderer made anew."""
+    from stirfry_tasks import render_meshes
+    from stirfry_tasks.rollout import TaskRollout
+
+    actions, *_ = scripted_stir_fry(n_cycles=1)
+
+    def frames():
+        with TaskRollout(content="vegetables", num_particles=60, camera_hz=10) as rollout:
+            images = [rollout.reset(seed=3)[0].image]
+            images += [rollout.step(a)[0].image for a in actions[:10]]
+        return images
+
+    first = frames()  # the renderer kept by this scene (or an earlier test's)
+    kept = frames()   # built after `first`'s env was closed
+    assert render_meshes._kept_render_systems  # a render system outlives both envs
+    monkeypatch.setattr(render_meshes, "RENDERER", "per_scene")
+    render_meshes._kept_render_systems.clear()  # so the last render system alive goes with `fresh`'s env
+    fresh = frames()
+    for a, b, c in zip(first, kept, fresh):
+        assert np.array_equal(a, b) and np.array_equal(a, c)

@@ -40,6 +40,7 @@ from ..agents import LEFT_BASE, LEFT_REST_QPOS, RIGHT_BASE, RIGHT_REST_QPOS, WOK
 from ..contact import BoxSet, boxes_may_touch
 from ..content import CONTENT_TYPES, ContentParams, Particles
 from ..portions import bowl_pack
+from ..render_meshes import keep_renderer
 from ..poses import pose_to_xyzrpy, pose_to_xyzrpy_np, world_to_root_action, world_to_root_action_np
 from ..spec import CAMERA_SIZE, CONTROL_FREQ, DEFAULT_CONTROL_MODE, ENV_STATE_NAMES, QUALITY_KEYS, SIM_FREQ
 
@@ -146,6 +147,11 @@ class WokSceneEnv(BaseEnv):
     def _default_human_render_camera_configs(self):
         pose = sapien_utils.look_at([0.95, -0.5, 0.7], [0.45, 0.0, 0.15])
         return CameraConfig("render_camera", pose, 512, 512, 0.9, 0.01, 10)
+
+    def _setup_scene(self):
+        super()._setup_scene()
+        if self.scene.can_render():  # the renderer outlives this scene (render_meshes.keep_renderer)
+            keep_renderer(self._render_device)
 
     def _load_agent(self, options: dict):
         super()._load_agent(options, [LEFT_BASE, RIGHT_BASE])
