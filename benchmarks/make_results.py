@@ -371,18 +371,17 @@ def throughput() -> str:
     setup = (f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
              f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
              f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n")
-    if "1_workers" in next(iter(d["rows"].values())):  # before the full-detail baseline row
-        rows = [[name(c), r["1_workers"]["episodes_per_min"], r["2_workers"]["episodes_per_min"], r["speedup_2_vs_1"]]
-                for c, r in d["rows"].items()]
-        body = table(["command", "episodes/min, 1 worker", "2 workers", "2 vs 1"], rows)
-    else:
-        rows = [[name(c), r["low_visuals_1_workers"]["episodes_per_min"], r["low_visuals_2_workers"]["episodes_per_min"],
-                 r["full_visuals_2_workers"]["episodes_per_min"], r["speedup_2_vs_1"], r["speedup_low_vs_full_visuals"]]
-                for c, r in d["rows"].items()]
-        body = table(["command", "episodes/min, 1 worker", "2 workers", "2 workers, full-detail visuals (before 52d11dc)",
-                      "2 vs 1 worker", "low-polygon vs full-detail visuals"], rows) + (
-            f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round; "
-            "the full-detail row is that code's camera in the same run.")
+    col = lambda r, visuals, renderer, workers: r[f"{visuals}_visuals_{renderer}_renderer_{workers}_workers"]["episodes_per_min"]  # noqa: E731
+    rows = [[name(c), col(r, "low", "kept", 1), col(r, "low", "kept", 2), col(r, "low", "per_scene", 2),
+             col(r, "full", "per_scene", 2), r["speedup_2_vs_1"], r["speedup_kept_vs_per_scene_renderer"],
+             f"**{r['speedup_vs_before']}**"] for c, r in d["rows"].items()]
+    body = table(["command", "episodes/min, 1 worker", "2 workers", "2 workers, renderer made per scene (before dabff6a)",
+                  "2 workers, both levers undone (before 52d11dc and dabff6a)", "2 vs 1 worker",
+                  "kept vs per-scene renderer", "now vs before"], rows) + (
+        f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round; "
+        "the last column's baseline is that code's rendering in the same run (`STIRFRY_VISUALS=full "
+        "STIRFRY_RENDERER=per_scene`); the culled arm links and the dropped depth read-back (`camera_profile`) have no "
+        "switch and are in every row.")
     return section("Throughput with worker processes", "python benchmarks/throughput.py" + (
         f" --policy {d['policy']} --dataset {d['dataset']}" if "policy" in d else ""), d["commit"],
         stale=stale_unless_rerun("throughput", d), body=setup + body)

@@ -1,6 +1,9 @@
 """Episodes per minute where users feel the simulator: `stirfry-data generate` and `stirfry-eval`, at 1 and 2
-worker processes, and at 2 with every scene drawn at full detail (`STIRFRY_VISUALS=full`: the top camera's
-images before the low-polygon meshes of 52d11dc, the baseline in the same run).
+worker processes, and at 2 with each of the two rendering levers undone, in the same run:
+- `STIRFRY_RENDERER=per_scene`: the renderer's shared resources made again for every scene, as before dabff6a
+  (`render_meshes.keep_renderer`);
+- both that and `STIRFRY_VISUALS=full` (every scene at full detail, as before the low-polygon meshes of 52d11dc):
+  how the code drew before either lever, the baseline of `speedup_vs_before`.
 
 Each command runs as a user runs it (its own process, start-up included) into a temporary folder; the
 settings alternate (forward, then backward) over `--rounds` so that a slow spell of this shared machine does
@@ -29,34 +32,45 @@ GENERATE = dict(demos=4, cycles=2, particles=200)
 EVAL = dict(contents=4, methods="replay,closed_loop", episode_length=300)
 
 
-SETTINGS = (("low", 1), ("low", 2), ("full", 2))  # (STIRFRY_VISUALS, workers)
+Setting = tuple[str, str, int]  # (STIRFRY_VISUALS, STIRFRY_RENDERER, workers)
+SETTINGS: tuple[Setting, ...] = (("low", "kept", 1), ("low", "kept", 2), ("low", "per_scene", 2),
+                                 ("full", "per_scene", 2))
+NOW, BEFORE = ("low", "kept", 2), ("full", "per_scene", 2)
 
 
-def timed(cmd: list[str], visuals: str) -> float:
+def name(setting: Setting) -> str:
+    visuals, renderer, workers = setting
+    return f"{visuals}_visuals_{renderer}_renderer_{workers}_workers"
+
+
+def timed(cmd: list[str], setting: Setting) -> float:
+    visuals, renderer, _ = setting
     start = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL,
-                   env={**os.environ, "TQDM_DISABLE": "1", "STIRFRY_VISUALS": visuals})
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "TQDM_DISABLE": "1",
+                                                                   "STIRFRY_VISUALS": visuals, "STIRFRY_RENDERER": renderer})
     return time.perf_counter() - start
 
 
-def generate(visuals: str, workers: int, tmp: Path) -> tuple[int, float]:
-    root = tmp / f"gen_{visuals}_{workers}"
+def generate(setting: Setting, tmp: Path) -> tuple[int, float]:
+    workers = setting[2]
+    root = tmp / f"gen_{name(setting)}"
     cmd = [str(BIN / "stirfry-data"), "generate", "--root", str(root), "--demos", str(GENERATE["demos"]),
            "--cycles", str(GENERATE["cycles"]), "--particles", str(GENERATE["particles"]), "--splits", "none",
            "--workers", str(workers), "--overwrite"]
-    return GENERATE["demos"], timed(cmd, visuals)
+    return GENERATE["demos"], timed(cmd, setting)
 
 
-def evaluate(visuals: str, workers: int, tmp: Path, policy: Path, dataset: Path) -> tuple[int, float]:
+def evaluate(setting: Setting, tmp: Path, policy: Path, dataset: Path) -> tuple[int, float]:
+    workers = setting[2]
     cmd = [str(BIN / "stirfry-eval"), "--policy", str(policy), "--dataset", str(dataset), "--methods", EVAL["methods"],
            "--contents", str(EVAL["contents"]), "--episode-length", str(EVAL["episode_length"]), "--videos", "0",
-           "--workers", str(workers), "--out", str(tmp / f"eval_{visuals}_{workers}")]
-    return EVAL["contents"] * len(EVAL["methods"].split(",")), timed(cmd, visuals)
+           "--workers", str(workers), "--out", str(tmp / f"eval_{name(setting)}")]
+    return EVAL["contents"] * len(EVAL["methods"].split(",")), timed(cmd, setting)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rounds", type=int, default=1, help="pairs of (1 worker, 2 workers) runs per command")
+    parser.add_argument("--rounds", type=int, default=1, help="runs of every setting per command, alternating forward and backward")
     parser.add_argument("--policy", type=Path, default=DEMO / "train" / "checkpoints" / "last" / "pretrained_model")
     parser.add_argument("--dataset", type=Path, default=DEMO / "dataset")
     args = parser.parse_args()
@@ -68,22 +82,24 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
             order = SETTINGS if r % 2 == 0 else SETTINGS[::-1]
-            for visuals, w in order:
-                episodes["generate"], t = generate(visuals, w, Path(tmp))
-                times[("generate", visuals, w)].append(t)
-                print(f"generate, {visuals} visuals, {w} worker(s): {t:.1f} s", flush=True)
-            for visuals, w in order:
-                episodes["eval"], t = evaluate(visuals, w, Path(tmp), args.policy, args.dataset)
-                times[("eval", visuals, w)].append(t)
-                print(f"stirfry-eval, {visuals} visuals, {w} worker(s): {t:.1f} s", flush=True)
+            for setting in order:
+                episodes["generate"], t = generate(setting, Path(tmp))
+                times[("generate", *setting)].append(t)
+                print(f"generate, {name(setting)}: {t:.1f} s", flush=True)
+            for setting in order:
+                episodes["eval"], t = evaluate(setting, Path(tmp), args.policy, args.dataset)
+                times[("eval", *setting)].append(t)
+                print(f"stirfry-eval, {name(setting)}: {t:.1f} s", flush=True)
     rows = {}
-    for (command, visuals, w), t in times.items():
-        rows.setdefault(command, {})[f"{visuals}_visuals_{w}_workers"] = dict(
+    for (command, *setting), t in times.items():
+        rows.setdefault(command, {})[name(tuple(setting))] = dict(
             seconds=round(sum(t) / len(t), 1), episodes_per_min=round(60 * episodes[command] * len(t) / sum(t), 2))
     for command, r in rows.items():
         rate = {k: v["episodes_per_min"] for k, v in r.items()}
-        r["speedup_2_vs_1"] = round(rate["low_visuals_2_workers"] / rate["low_visuals_1_workers"], 2)
-        r["speedup_low_vs_full_visuals"] = round(rate["low_visuals_2_workers"] / rate["full_visuals_2_workers"], 2)
+        now = rate[name(NOW)]
+        r["speedup_2_vs_1"] = round(now / rate[name(("low", "kept", 1))], 2)
+        r["speedup_kept_vs_per_scene_renderer"] = round(now / rate[name(("low", "per_scene", 2))], 2)
+        r["speedup_vs_before"] = round(now / rate[name(BEFORE)], 2)
     save_result(RESULTS, dict(rounds=args.rounds, cpu_cores=os.cpu_count(), generate=GENERATE | dict(episodes=episodes["generate"]),
                               eval=EVAL | dict(episodes=episodes["eval"]), policy=str(args.policy), dataset=str(args.dataset),
                               rows=rows))
