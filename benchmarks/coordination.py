@@ -21,9 +21,13 @@ column (no simulation is needed to learn the left -> right mapping):
                    (`demonstrator.follower(noise=False)`: nominal coupling, no tremor). The models trained
                    for held_out are tested here.
 
-Each model is trained with teacher forcing and soft-DTW, validated fully auto-regressively every epoch, the
-best validation epoch is kept, and each test episode is generated fully auto-regressively from its left
-motion. Metrics: nDTW (metrics.py, with the training split's range), aligned RMSE, and the two that do not
+Each learned follower is trained in each of `--frames`: `world` (the paper's: the spatula's world pose) and
+`wok` (the policy's default, `follower_frame="wok"`: the spatula's pose in the wok's frame, mapped back to the
+world with the given wok pose); its key names the frame (`structured_transformer_wok_frame`). Each is trained
+with teacher forcing and soft-DTW, validated fully auto-regressively every epoch in the world frame (so that
+the two frames' epochs compare), the best validation epoch is kept, and each test episode is generated fully
+auto-regressively from its left motion. Whether the budget suffices: the learned models' ranking by validation
+nDTW at every epoch, and the last epoch at which it changed (`ranking_by_epoch`). Metrics: nDTW (metrics.py, with the training split's range), aligned RMSE, and the two that do not
 forgive timing: unwarped RMSE and the lag behind the reference. Floor: the same metrics between two
 demonstrator samples for the same wok motion (adjusted_leader: one sample against the noise-free reference).
 
@@ -37,7 +41,7 @@ every model's rollouts), the plot coordination_test_rollout.png (one episode per
 curves in outputs/coordination/. `--models` retrains only the listed models and keeps the others' results from
 the previous run. `--set FIELD=VALUE` changes a structured_transformer config field of the Transformers (an
 ablation; give it its own `--results DIR`).
-Usage: python benchmarks/coordination.py [--demos 3 --held-out-demos 12 --epochs 20 --seed 0]
+Usage: python benchmarks/coordination.py [--demos 3 --held-out-demos 12 --epochs 20 --seed 0 --frames world,wok]
        [--act CKPT --act-dataset DIR] [--set feedforward_dim=420 --results outputs/coordination_ff420]
 """
 
@@ -67,6 +71,7 @@ from stirfry_policy.structured_transformer.features import ACTION, FOLLOWER, IMA
 from stirfry_policy.structured_transformer.network import StructuredTransformer
 from stirfry_policy.training import Episode, TrainConfig, fit_normaliser, generate, train_follower
 from stirfry_tasks.motions import DEMO_TEMPO_RANGE
+from stirfry_tasks.poses import pose_from_frame, pose_in_frame
 from stirfry_tasks.spec import CONTROL_FREQ
 
 RESULTS = Path(__file__).parent / "results"
@@ -80,9 +85,38 @@ MODELS = ("structured_transformer", "per_feature_transformer", "structured_trans
 ABLATION_NOISE = 0.3  # structured_transformer_noise_0.3: the former default teacher-forcing noise
 TRANSFORMERS = ("structured_transformer", "per_feature_transformer")  # judged against every baseline
 BASELINES = ("vanilla_transformer", "lstm_seq2seq", "relative_frame_ridge", "act")
+FRAMES = ("world", "wok")  # the frame a learned follower predicts the spatula in (the policy's follower_frame)
+UNFRAMED = ("relative_frame_ridge", "act")  # the ridge is in the wok's frame by construction; ACT sees the world
+
+
+def model_key(name: str, frame: str) -> str:
+    """A learned follower's key in the results: its name and the frame it predicts in."""
+    return f"{name}_{frame}_frame"
+
+
+def base_name(key: str) -> str:
+    """model_key's inverse: the model's name (one of MODELS)."""
+    for frame in FRAMES:
+        if key.endswith(f"_{frame}_frame"):
+            return key[: -len(f"_{frame}_frame")]
+    return key
+
+
+def in_wok_frame(episodes: list[Episode]) -> list[Episode]:
+    """The episodes with the spatula's pose in the wok's frame (what a `follower_frame="wok"` follower learns)."""
+    return [Episode(e.left, pose_in_frame(e.left, e.right)) for e in episodes]
+
+
+def settled_epoch(histories: dict[str, list[float]]) -> tuple[list[list[str]], int]:
+    """The models' ranking by validation nDTW (best so far) at each epoch, and the first epoch from which it
+    no longer changes."""
+    epochs = min(len(h) for h in histories.values())
+    ranking = [sorted(histories, key=lambda k: min(histories[k][: e + 1])) for e in range(epochs)]
+    last_change = max((e for e in range(1, epochs) if ranking[e] != ranking[e - 1]), default=0)
+    return ranking, last_change
 # goals (issue: the follower generalises)
 HELD_OUT_FLOOR_RATIO = 0.6     # held_out: nDTW <= 0.6 x that set's demonstrator floor
-ADJUSTED_NDTW, ADJUSTED_RMSE_MM = PAPER_NDTW, 5.0
+ADJUSTED_NDTW, ADJUSTED_RMSE_MM, ADJUSTED_LAG_MS = PAPER_NDTW, 5.0, 20.0
 
 
 @dataclass
@@ -256,19 +290,29 @@ def plot(histories: dict, rollouts: dict, tests: dict[str, list[Episode]], resul
 
 
 def goals(test_sets: dict) -> dict:
-    """Each goal of the benchmark with the figure it is judged on and whether it holds."""
+    """Each goal of the benchmark with the figure it is judged on and whether it holds, for the Structured-
+    Transformers in the policy's frame (the wok's; in the world's where only that was trained)."""
     def best_baseline(test_set: str, key: str) -> float:
-        return min(row[key] for name, row in test_sets[test_set]["models"].items() if name in BASELINES)
+        return min(row[key] for name, row in test_sets[test_set]["models"].items() if base_name(name) in BASELINES)
+
+    def best_learned(test_set: str, key: str) -> float:
+        return min(row[key] for name, row in test_sets[test_set]["models"].items() if name not in UNFRAMED)
 
     out = {}
     held, adjusted = test_sets["held_out"], test_sets["adjusted_leader"]
-    for name in TRANSFORMERS:
+    judged = [k for k in held["models"] if base_name(k) in TRANSFORMERS and k in adjusted["models"]]
+    judged = [k for k in judged if k.endswith("_wok_frame")] or judged  # the policy's frame where it was trained
+    for name in judged:
         h, a = held["models"][name], adjusted["models"][name]
         out[name] = dict(
             held_out_ndtw_vs_floor=dict(value=round(h["ndtw"] / held["floor"]["ndtw"], 3), goal=HELD_OUT_FLOOR_RATIO,
                                         met=h["ndtw"] <= HELD_OUT_FLOOR_RATIO * held["floor"]["ndtw"]),
             adjusted_ndtw=dict(value=a["ndtw"], goal=ADJUSTED_NDTW, met=a["ndtw"] <= ADJUSTED_NDTW),
             adjusted_rmse_mm=dict(value=a["unwarped_rmse_mm"], goal=ADJUSTED_RMSE_MM, met=a["unwarped_rmse_mm"] <= ADJUSTED_RMSE_MM),
+            adjusted_lag_ms=dict(value=a["lag_ms"], goal=ADJUSTED_LAG_MS, met=abs(a["lag_ms"]) <= ADJUSTED_LAG_MS),
+            **{f"lowest_of_the_learned_{s}_{k}": dict(value=test_sets[s]["models"][name][k], goal=best_learned(s, k),
+                                                      met=test_sets[s]["models"][name][k] <= best_learned(s, k))
+               for s in ("held_out", "adjusted_leader") for k in ("ndtw", "unwarped_rmse_mm")},
             **{f"no_worse_than_baselines_{s}_{k}": dict(value=test_sets[s]["models"][name][k], goal=best_baseline(s, k),
                                                         met=test_sets[s]["models"][name][k] <= best_baseline(s, k))
                for s in ("held_out", "adjusted_leader") for k in ("ndtw", "unwarped_rmse_mm")})
@@ -288,6 +332,7 @@ def main() -> None:
                         help="window stride of the held-out training (2.7x the episodes: about as many windows)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--models", default=",".join(MODELS))
+    parser.add_argument("--frames", default=",".join(FRAMES), help="the frames the learned followers predict in")
     parser.add_argument("--act", type=Path, help="ACT checkpoint: stock lerobot-train on --act-dataset's train split")
     parser.add_argument("--act-dataset", type=Path, help="stirfry-data generate --demos D --cycles C --seed S")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
@@ -299,6 +344,9 @@ def main() -> None:
     unknown = set(args.models.split(",")) - set(MODELS)
     if unknown:
         parser.error(f"--models: unknown {', '.join(sorted(unknown))}; choose from {', '.join(MODELS)}")
+    frames = args.frames.split(",")
+    if not frames or set(frames) - set(FRAMES):
+        parser.error(f"--frames {args.frames}: choose from {', '.join(FRAMES)}, comma-separated")
     results_dir = args.results
     results_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(2)
@@ -326,14 +374,34 @@ def main() -> None:
                                 stride=s.stride, models={})
         for test_set, (samples, references) in s.floors.items():
             test_sets[test_set]["floor"] = scores(samples, references, s.norm)
-        for name, model, model_cfg in networks(args.seed, changes):
-            if name in wanted:
+        for frame in frames:
+            train, val = (s.train, s.val) if frame == "world" else (in_wok_frame(s.train), in_wok_frame(s.val))
+            norm = s.norm if frame == "world" else fit_normaliser(train)
+            for name, model, model_cfg in networks(args.seed, changes):
+                if name not in wanted:
+                    continue
+                key = model_key(name, frame)
+
+                def generate_on(e: Episode, m=model, n=norm, world=frame == "world") -> np.ndarray:
+                    if world:
+                        return generate(m, e, n)
+                    return pose_from_frame(e.left, generate(m, Episode(e.left, pose_in_frame(e.left, e.right)), n))
+
+                def validate(m, _generate=generate_on) -> float:  # in the world frame, whatever the model's
+                    return float(np.mean([ndtw(_generate(e, m), e.right, s.norm.lo[FOLLOWER], s.norm.hi[FOLLOWER])
+                                          for e in s.val]))
+
                 cfg = TrainConfig(epochs=args.epochs, stride=s.stride, seed=args.seed, teacher_noise=model_cfg.teacher_noise,
                                   gamma=model_cfg.soft_dtw_gamma, mse_weight=model_cfg.mse_weight)
-                hist = train_follower(model, s.train, s.val, s.norm, cfg, desc=f"{s.name} {name}")
-                histories[f"{s.name} {name}"] = hist
-                record(s, name, dict(params=sum(p.numel() for p in model.parameters()), train_seconds=round(hist.seconds, 1),
-                                     best_epoch=hist.best_epoch, teacher_noise=cfg.teacher_noise), lambda e, m=model, n=s.norm: generate(m, e, n))
+                hist = train_follower(model, train, val, norm, cfg, desc=f"{s.name} {key}", validate=validate)
+                histories[f"{s.name} {key}"] = hist
+                record(s, key, dict(params=sum(p.numel() for p in model.parameters()), train_seconds=round(hist.seconds, 1),
+                                    best_epoch=hist.best_epoch, teacher_noise=cfg.teacher_noise, frame=frame,
+                                    val_ndtw_by_epoch=[round(v, 6) for v in hist.val_ndtw]), generate_on)
+        learned = {k: row["val_ndtw_by_epoch"] for k, row in training[s.name]["models"].items() if "val_ndtw_by_epoch" in row}
+        if len(learned) > 1:
+            ranking, last_change = settled_epoch(learned)
+            training[s.name]["ranking_by_epoch"] = dict(ranking=ranking, last_change_epoch=last_change)
         if "relative_frame_ridge" in wanted:
             start = time.perf_counter()
             ridge = RelativeFrameRidge().fit([e.left for e in s.train], [e.right for e in s.train])
@@ -352,7 +420,7 @@ def main() -> None:
     # models not retrained this run: their rows and rollouts of the previous run, rescored
     for s in sets:
         for name, row in previous.get("training", {}).get(s.name, {}).get("models", {}).items():
-            if name in wanted and not (name == "act" and args.act is None):
+            if base_name(name) in wanted and not (name == "act" and args.act is None):
                 continue
             if name in training[s.name]["models"]:
                 continue
@@ -362,15 +430,17 @@ def main() -> None:
                 if all(k in old_arrays for k in keys):
                     rollouts[test_set][name] = [old_arrays[k] for k in keys]
                     test_sets[test_set]["models"][name] = scores(rollouts[test_set][name], [e.right for e in episodes], s.norm)
+    order = [k for name in MODELS for k in ([name] if name in UNFRAMED else [model_key(name, f) for f in FRAMES])]
     for test_set in test_sets.values():
-        test_set["models"] = {k: test_set["models"][k] for k in MODELS if k in test_set["models"]}
+        test_set["models"] = {k: test_set["models"][k] for k in order if k in test_set["models"]}
     result = dict(
         demos=args.demos, held_out_demos=args.held_out_demos, held_out_split=HELD_OUT, adjusted=args.adjusted,
         cycles=args.cycles, seed=args.seed, epochs=args.epochs, window=TrainConfig.context, paper_ndtw=PAPER_NDTW,
         test_sets=test_sets, training=training,
-        goals=goals(test_sets) if all(t in test_sets[s]["models"] for s in ("held_out", "adjusted_leader") for t in TRANSFORMERS) else {},
+        frames=frames, goals=goals(test_sets),
         command=f"python benchmarks/coordination.py --demos {args.demos} --held-out-demos {args.held_out_demos} "
-                f"--epochs {args.epochs} --seed {args.seed}"
+                f"--epochs {args.epochs} --seed {args.seed} --frames {args.frames}"
+                + (f" --models {args.models}" if args.models != ",".join(MODELS) else "")
                 + (f" --act {args.act} --act-dataset {args.act_dataset}" if args.act else "")
                 + "".join(f" --set {item}" for item in args.overrides)
                 + (f" --results {results_dir}" if results_dir != RESULTS else ""),

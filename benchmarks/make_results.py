@@ -73,7 +73,7 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
 }
 
 
-STALE_MADE_AT = {"demo": "8a4ade5", "throughput": "a6844b6"}  # the stale files these tables were made from
+STALE_MADE_AT = {"demo": "8a4ade5", "throughput": "a6844b6", "coordination": "6eec088"}  # the stale files these tables were made from
 
 
 def stale_unless_rerun(name: str, d: dict) -> str:
@@ -218,6 +218,18 @@ COORDINATION_SETS = dict(
     held_out="held-out demonstrations (never seen at any scale)",
     adjusted_leader="adjusted leader: DMP wok motions across the closed loop's push, tilt and tempo; "
                     "reference = the demonstrator's noise-free response")
+FRAME_LABEL = dict(world="world frame (the paper's)", wok="wok frame (the policy's default)")
+
+
+def coordination_model(key: str) -> str:
+    """A coordination model's label: its name, and the frame it predicts the spatula in where the key names one."""
+    for frame, label in FRAME_LABEL.items():
+        if key.endswith(f"_{frame}_frame"):
+            name = key[: -len(f"_{frame}_frame")]
+            return f"{COORDINATION_MODELS.get(name, name)}, {label}"
+    return COORDINATION_MODELS.get(key, key)
+
+
 FLOOR_ROW = dict(paper="demonstrator floor (two samples, same wok motion)",
                  held_out="demonstrator floor (two samples, same wok motion)",
                  adjusted_leader="one demonstrator sample vs the noise-free reference")
@@ -233,7 +245,7 @@ def coordination() -> str:
             train = d["training"][trained]["models"].get(key, {})
             kept = f" (kept from {train['kept_from_commit']})" if train.get("kept_from_commit") else ""
             params = train.get("params")
-            rows.append([COORDINATION_MODELS.get(key, key) + kept,
+            rows.append([coordination_model(key) + kept,
                          None if params is None else f"{params / 1e6:.2f} M" if params >= 1e5 else str(params),
                          m["ndtw"], f"{m['rmse_mm']} mm / {m['rmse_deg']}°", unwarped(m), m["lag_ms"],
                          train.get("best_epoch"), train.get("train_seconds")])
@@ -256,30 +268,37 @@ def coordination() -> str:
              f"given wok motion. nDTW uses the training split's range. Config changes: {d['config_changes'] or 'none'}.")
     goal_rows = []
     names = dict(held_out_ndtw_vs_floor="held-out nDTW / floor ≤ 0.6", adjusted_ndtw="adjusted-leader nDTW ≤ 0.003",
-                 adjusted_rmse_mm="adjusted-leader unwarped RMSE ≤ 5 mm")
+                 adjusted_rmse_mm="adjusted-leader unwarped RMSE ≤ 5 mm", adjusted_lag_ms="adjusted-leader lag ≤ 20 ms")
     for model, g in d.get("goals", {}).items():
         for key, v in g.items():
             if key == "all_met":
                 continue
-            label = names.get(key) or key.replace("no_worse_than_baselines_", "no worse than every baseline: ").replace("_", " ")
-            goal = f"≤ {v['goal']}" if key in names else f"best baseline {v['goal']}"
-            goal_rows.append([COORDINATION_MODELS.get(model, model), label, v["value"], goal, "yes" if v["met"] else "**no**"])
+            label = names.get(key) or (key.replace("no_worse_than_baselines_", "no worse than every baseline: ")
+                                       .replace("lowest_of_the_learned_", "the lowest of the learned models: ").replace("_", " "))
+            goal = (f"≤ {v['goal']}" if key in names else f"best learned {v['goal']}" if key.startswith("lowest")
+                    else f"best baseline {v['goal']}")
+            goal_rows.append([coordination_model(model), label, v["value"], goal, "yes" if v["met"] else "**no**"])
     goal_table = ("\n\nGoals\n\n" + table(["model", "goal", "value", "needed", "met"], goal_rows)) if goal_rows else ""
     best = []
     for test_set, t in d["test_sets"].items():
         for key, what in (("ndtw", "nDTW"), ("unwarped_rmse_mm", "unwarped RMSE")):
             name, m = min(t["models"].items(), key=lambda item: item[1][key])
-            best.append(f"{test_set} {what}: {COORDINATION_MODELS.get(name, name)} ({m[key]})")
-    noise = [f"{test_set} {t['models']['structured_transformer_noise_0.3']['ndtw'] / t['models']['structured_transformer']['ndtw']:.1f}×"
-             for test_set, t in d["test_sets"].items()
-             if {"structured_transformer", "structured_transformer_noise_0.3"} <= set(t["models"])]
+            best.append(f"{test_set} {what}: {coordination_model(name)} ({m[key]})")
+    st, st_noise = (("structured_transformer", "structured_transformer_noise_0.3") if "frames" not in d else
+                    ("structured_transformer_wok_frame", "structured_transformer_noise_0.3_wok_frame"))
+    noise = [f"{test_set} {t['models'][st_noise]['ndtw'] / t['models'][st]['ndtw']:.1f}×"
+             for test_set, t in d["test_sets"].items() if {st, st_noise} <= set(t["models"])]
+    settled = [f"{name} set: epoch {r['ranking_by_epoch']['last_change_epoch'] + 1} of {d['epochs']}"
+               for name, r in d["training"].items() if "ranking_by_epoch" in r]
     note = ("Best per test set: " + "; ".join(best) + "."
             + (" Teacher-forcing noise 1.0 (the default) against 0.3: the Structured-Transformer's nDTW is lower by "
                + ", ".join(noise) + "." if noise else "")
+            + (" The learned models' ranking by their best validation nDTW so far last changed at "
+               + "; ".join(settled) + " (`ranking_by_epoch` in the results file)." if settled else "")
             + " Train seconds are wall-clock time on a shared 2-core machine.\n\n"
             "![Test rollouts, one episode per test set](../benchmarks/results/coordination_test_rollout.png)")
     return section("Coordination (follower)", d["command"], d["commit"],
-                   setup + "\n\n" + "\n\n".join(tables) + goal_table, note, stale="coordination")
+                   setup + "\n\n" + "\n\n".join(tables) + goal_table, note, stale=stale_unless_rerun("coordination", d))
 
 
 def demo() -> str:

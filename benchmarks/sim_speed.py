@@ -1,7 +1,9 @@
 """StirFry-v1 simulation speed against two baselines measured in the same process, in alternating rounds.
 
 Rows: StirFry-v1 (state obs, no rendering) at 100 / 300 / 1000 particles, StirFry-v1 at 300 particles with
-the top camera on (rgb obs), ManiSkill's TwoRobotPickCube-v1 (state obs), and the physics floor: the same
+the top camera on (rgb obs, a frame every step), the same through `TaskRollout` with the camera at the
+rollouts' 10 Hz (what datasets, evaluation and the closed loop step), ManiSkill's TwoRobotPickCube-v1
+(state obs), and the physics floor: the same
 wok and 300 particles in a bare SAPIEN scene with no robots, IK, cohesion or task logic, the wok moved
 kinematically along the same scripted motion, at the same physics step and substeps per control step.
 
@@ -38,7 +40,8 @@ from stirfry_tasks.agents import WOK, WOK_REST_POSITION
 from stirfry_tasks.content import ContentParams, Particles
 from stirfry_tasks.motions import scripted_stir_fry
 from stirfry_tasks.poses import rpy_to_matrix
-from stirfry_tasks.spec import CAMERA_SIZE
+from stirfry_tasks.rollout import TaskRollout
+from stirfry_tasks.spec import CAMERA_HZ, CAMERA_SIZE
 
 RESULTS = Path(__file__).parent / "results" / "sim_speed.json"
 BARE = "bare SAPIEN: wok + 300 particles, no robots"
@@ -59,17 +62,40 @@ class EnvRow:
             self.actions = [self.env.action_space.sample() for _ in range(400)]
         self.t = 0
 
+    def reset(self) -> None:
+        self.env.reset(seed=0)
+
+    def step(self, action) -> None:
+        self.env.step(action)
+
     def run(self, steps: int) -> float:
         elapsed = 0.0
         for _ in range(steps):
             if self.t == len(self.actions):
-                self.env.reset(seed=0)
+                self.reset()
                 self.t = 0
             start = time.perf_counter()
-            self.env.step(self.actions[self.t])
+            self.step(self.actions[self.t])
             elapsed += time.perf_counter() - start
             self.t += 1
         return elapsed
+
+
+class RolloutRow(EnvRow):
+    """StirFry-v1 through `TaskRollout`, the top camera at its 10 Hz (a frame every fifth control step)."""
+
+    def __init__(self, num_particles: int = 300):
+        self.rollout = TaskRollout(num_particles=num_particles, camera_hz=CAMERA_HZ, max_episode_steps=10_000)
+        self.rollout.reset(seed=0)
+        self.env = self.rollout.env
+        self.actions = list(scripted_stir_fry(n_cycles=8)[0][:400])
+        self.t = 0
+
+    def reset(self) -> None:
+        self.rollout.reset(seed=0)
+
+    def step(self, action) -> None:
+        self.rollout.step(action)
 
 
 class BarePhysicsRow:
@@ -178,6 +204,7 @@ def main() -> None:
     for n in (100, 300, 1000):
         rows[f"StirFry-v1 {n} particles"] = EnvRow(num_particles=n, obs_mode="state")
     rows[f"StirFry-v1 300 particles + top camera (rgb {camera}x{camera})"] = EnvRow(num_particles=300, obs_mode="rgb")
+    rows[f"StirFry-v1 300 particles through TaskRollout, top camera at {CAMERA_HZ} Hz"] = RolloutRow(300)
     rows["TwoRobotPickCube-v1 (ManiSkill baseline)"] = EnvRow("TwoRobotPickCube-v1", obs_mode="state")
     for row in rows.values():  # warm up: first steps allocate
         row.run(5)

@@ -391,3 +391,26 @@ def test_relative_frame_ridge_recovers_a_spatula_held_in_the_wok_frame_with_a_la
     assert error[:, :3].max() < 2e-3 and error[:, 3:].max() < 0.02
     with pytest.raises(RuntimeError, match="fit"):
         RelativeFrameRidge().rollout_follower(held_out)
+
+
+def test_train_follower_keeps_the_epoch_its_validation_scores_best():
+    """benchmarks/coordination.py validates wok-frame followers in the world frame through `validate`."""
+    from stirfry_policy.structured_transformer.network import StructuredTransformer
+    from stirfry_policy.training import Episode, TrainConfig, fit_normaliser, train_follower
+
+    torch.manual_seed(0)
+    demo = sample_demo(0)
+    episodes = [Episode(demo.left, demo.right)]
+    model = StructuredTransformer(tiny_config(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (6,))},
+                                              output_features={"action": PolicyFeature(FeatureType.ACTION, (6,))}))
+    scores, weights = iter([3.0, 1.0, 2.0]), []
+
+    def validate(m):
+        weights.append({k: v.clone() for k, v in m.state_dict().items()})
+        return next(scores)
+
+    hist = train_follower(model, episodes, episodes, fit_normaliser(episodes), TrainConfig(epochs=3, context=16, stride=32),
+                          validate=validate)
+    assert hist.val_ndtw == [3.0, 1.0, 2.0] and hist.best_epoch == 1
+    for name, tensor in model.state_dict().items():
+        torch.testing.assert_close(tensor, weights[1][name])

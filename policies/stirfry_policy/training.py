@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -84,7 +85,12 @@ def evaluate(model: nn.Module, episodes: list[Episode], norm: PoseNormaliser) ->
 
 
 def train_follower(model: nn.Module, train: list[Episode], val: list[Episode], norm: PoseNormaliser,
-                   cfg: TrainConfig, desc: str = "train") -> History:
+                   cfg: TrainConfig, desc: str = "train",
+                   validate: Callable[[nn.Module], float] | None = None) -> History:
+    """Train `model` on `train` (in `norm`'s units); `validate(model)` scores each epoch, lower is better
+    (default: the auto-regressive nDTW on `val` in `norm`'s range), and its best epoch's weights are kept."""
+    if validate is None:
+        validate = lambda m: evaluate(m, val, norm)  # noqa: E731
     torch.manual_seed(cfg.seed)
     data = windows(train, norm, cfg.context, cfg.stride)
     steps_per_epoch = math.ceil(len(data) / cfg.batch_size)
@@ -109,7 +115,7 @@ def train_follower(model: nn.Module, train: list[Episode], val: list[Episode], n
             sched.step()
             losses.append(loss.item())
         hist.train_loss.append(float(np.mean(losses)))
-        hist.val_ndtw.append(evaluate(model, val, norm))
+        hist.val_ndtw.append(validate(model))
         if hist.best_epoch < 0 or hist.val_ndtw[-1] < hist.val_ndtw[hist.best_epoch]:
             hist.best_epoch, best = epoch, copy.deepcopy(model.state_dict())
         bar.set_postfix(loss=f"{hist.train_loss[-1]:.4f}", val_ndtw=f"{hist.val_ndtw[-1]:.5f}")
