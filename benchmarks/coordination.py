@@ -37,8 +37,9 @@ wok executes the test episode's left motion, the spatula executes ACT's right ou
 (camera, tool poses) and its left output is discarded. It is scored on the paper set only.
 
 Writes benchmarks/results/coordination.json, coordination_test_rollouts.npz (every test set's episodes and
-every model's rollouts), the plot coordination_test_rollout.png (one episode per test set) and the loss
-curves in outputs/coordination/. `--models` retrains only the listed models and keeps the others' results from
+every model's rollouts), the plots coordination_test_rollout.png (one episode per test set) and
+coordination_loss_curves.png (each model's training loss and validation nDTW by epoch; also in
+outputs/coordination/). `--models` retrains only the listed models and keeps the others' results from
 the previous run. `--set FIELD=VALUE` changes a structured_transformer config field of the Transformers (an
 ablation; give it its own `--results DIR`).
 Usage: python benchmarks/coordination.py [--demos 3 --held-out-demos 12 --epochs 20 --seed 0 --frames world,wok]
@@ -270,6 +271,8 @@ def plot(histories: dict, rollouts: dict, tests: dict[str, list[Episode]], resul
         axes[1].legend(fontsize=6)
         fig.tight_layout()
         fig.savefig(curves / "loss_curves.png", dpi=120)
+        if results == RESULTS:  # committed beside the table: the epochs the budget allows, and where it settles
+            fig.savefig(results / "coordination_loss_curves.png", dpi=120)
         plt.close(fig)
     rows = ((0, "spatula x [m]"), (2, "spatula z [m]"), (4, "spatula pitch [rad]"))
     fig, axes = plt.subplots(len(rows), len(tests), figsize=(5 * len(tests), 7), sharex="col", squeeze=False)

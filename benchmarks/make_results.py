@@ -218,7 +218,7 @@ COORDINATION_SETS = dict(
     held_out="held-out demonstrations (never seen at any scale)",
     adjusted_leader="adjusted leader: DMP wok motions across the closed loop's push, tilt and tempo; "
                     "reference = the demonstrator's noise-free response")
-FRAME_LABEL = dict(world="world frame (the paper's)", wok="wok frame (the policy's default)")
+FRAME_LABEL = dict(world="world frame (the paper's)", wok="wok frame (the policy's)")
 
 
 def coordination_model(key: str) -> str:
@@ -296,7 +296,9 @@ def coordination() -> str:
             + (" The learned models' ranking by their best validation nDTW so far last changed at "
                + "; ".join(settled) + " (`ranking_by_epoch` in the results file)." if settled else "")
             + " Train seconds are wall-clock time on a shared 2-core machine.\n\n"
-            "![Test rollouts, one episode per test set](../benchmarks/results/coordination_test_rollout.png)")
+            "![Test rollouts, one episode per test set](../benchmarks/results/coordination_test_rollout.png)"
+            + (" ![Training loss and validation nDTW by epoch](../benchmarks/results/coordination_loss_curves.png)"
+               if (RESULTS / "coordination_loss_curves.png").exists() else ""))
     return section("Coordination (follower)", d["command"], d["commit"],
                    setup + "\n\n" + "\n\n".join(tables) + goal_table, note, stale=stale_unless_rerun("coordination", d))
 
@@ -354,6 +356,14 @@ def sim_speed() -> str:
                  f"particles: {parts['physics'] / bare_ms:.1f}× the floor, with the same number of contacts, so a ratio "
                  f"above {bare_ms / parts['physics']:.2f} is out of reach of the code around it. Rounds on this shared "
                  "machine differ by ±15 %; the ratio, measured in the same rounds, is the figure to compare across runs.")
+    rollout = next((r for name, r in d["rows"].items() if "through TaskRollout" in name), None)
+    if rollout is not None:
+        body += (f"\n\nThrough `TaskRollout` with the camera at the rollouts' 10 Hz (what datasets, evaluation and the "
+                 f"closed loop step): {rollout['sim_s_per_wall_s']}× real time at 300 particles (goal, issue 35: ≥ 2×: "
+                 + ("met" if rollout["sim_s_per_wall_s"] >= 2 else "**not met**") + "). The ratio to the bare physics "
+                 "at 300 particles, state only: "
+                 + str(d["rows"]["StirFry-v1 300 particles"]["ratio_to_bare_physics"]) + " (goal 0.4: "
+                 + ("met" if d["rows"]["StirFry-v1 300 particles"]["ratio_to_bare_physics"] >= 0.4 else "**not met**") + ").")
     rounds = (f"{d['rounds']} alternating rounds of {d['steps_per_round']} steps per row" if "rounds" in d
               else f"{d['steps_per_row']} steps per row")
     goal = (f" Goal: {d['goal_steps_per_s']} control steps/s (2× real time) and {d['goal_ratio_to_bare_physics']} of the "
@@ -397,7 +407,8 @@ def throughput() -> str:
     body = table(["command", "episodes/min, 1 worker", "2 workers", "2 workers, renderer made per scene (before dabff6a)",
                   "2 workers, both levers undone (before 52d11dc and dabff6a)", "2 vs 1 worker",
                   "kept vs per-scene renderer", "now vs before"], rows) + (
-        f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round; "
+        f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round: "
+        + ("met" if min(r["speedup_vs_before"] for r in d["rows"].values()) >= 3 else "**not met**") + "; "
         "the last column's baseline is that code's rendering in the same run (`STIRFRY_VISUALS=full "
         "STIRFRY_RENDERER=per_scene`); the culled arm links and the dropped depth read-back (`camera_profile`) have no "
         "switch and are in every row.")
@@ -1210,16 +1221,23 @@ def blade_line() -> str:
 
 
 def follower_line(c: dict) -> str:
-    """The follower on demonstrations it never saw and on adjusted wok motions, against the best baseline."""
+    """The follower on demonstrations it never saw and on adjusted wok motions, in each frame it was trained in,
+    against the ridge and the demonstrator's floor."""
     held, adjusted = c["test_sets"]["held_out"], c["test_sets"]["adjusted_leader"]
-    st, hst, r = adjusted["models"]["structured_transformer"], held["models"]["structured_transformer"], adjusted["models"]["relative_frame_ridge"]
-    return (f"Follower in the world frame, as the paper's (`benchmarks/coordination.py`), on held-out demonstrations: Structured-Transformer nDTW {hst['ndtw']:.4f} against the "
-            f"demonstrator's floor {held['floor']['ndtw']:.4f}; relative-frame ridge "
-            f"({c['training']['held_out']['models']['relative_frame_ridge']['params']} parameters) "
-            f"{held['models']['relative_frame_ridge']['ndtw']:.4f}. On wok motions adjusted across the closed loop's range, "
-            f"against the demonstrator's noise-free response: Structured-Transformer nDTW {st['ndtw']:.4f}, "
-            f"{st['unwarped_rmse_mm']} mm unwarped, {st['lag_ms']:.0f} ms lag; ridge {r['ndtw']:.4f}, "
-            f"{r['unwarped_rmse_mm']} mm, {r['lag_ms']:.0f} ms; paper {c['paper_ndtw']} (its own data).")
+    r, hr = adjusted["models"]["relative_frame_ridge"], held["models"]["relative_frame_ridge"]
+    frames = [(f, f"structured_transformer_{f}_frame") for f in c.get("frames", [])] or [("world", "structured_transformer")]
+    parts = []
+    for frame, key in frames:
+        if key in held["models"] and key in adjusted["models"]:
+            h, a = held["models"][key], adjusted["models"][key]
+            whose = " (the paper's)" if frame == "world" else " (the policy's)"
+            parts.append(f"in the {frame} frame{whose} nDTW {h['ndtw']:.4f} held out; "
+                         f"{a['ndtw']:.4f}, {a['unwarped_rmse_mm']} mm unwarped, {a['lag_ms']:.0f} ms lag on the adjusted leader")
+    return (f"The Structured-Transformer follower (`benchmarks/coordination.py`): " + "; ".join(parts) +
+            f". The demonstrator's floor held out: nDTW {held['floor']['ndtw']:.4f}. The relative-frame ridge "
+            f"({c['training']['held_out']['models']['relative_frame_ridge']['params']} parameters): {hr['ndtw']:.4f} held out; "
+            f"{r['ndtw']:.4f}, {r['unwarped_rmse_mm']} mm, {r['lag_ms']:.0f} ms on the adjusted leader; paper "
+            f"{c['paper_ndtw']} (its own data).")
 
 
 def with_headline(readme: str) -> str:
