@@ -136,6 +136,7 @@ def test_a_scene_built_after_the_last_is_closed_draws_what_a_fresh_renderer_draw
             images += [rollout.step(a)[0].image for a in actions[:10]]
         return images
 
+    monkeypatch.setattr(render_meshes, "RENDERER", "kept")  # whatever STIRFRY_RENDERER says
     first = frames()  # the renderer kept by this scene (or an earlier test's)
     kept = frames()   # built after `first`'s env was closed
     assert render_meshes._kept_render_systems  # a render system outlives both envs
