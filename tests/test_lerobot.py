@@ -101,6 +101,12 @@ def test_stirfry_eval_scores_every_method_and_writes_its_table(evaluated):
             assert r["peak_spatula_wok_force_N"] >= 0
             assert r["vision_mae"] is not None and r["vision_mae"] < 0.15
     assert table["episodes"]["open_loop"][0]["feedback_rounds"] == []
+    for r in table["episodes"]["closed_loop"]:  # the band's report (replay has no band)
+        assert 0 <= r["blade_band_raise_share"] <= r["blade_band_clip_share"] <= 1
+        assert r["blade_band_clip_max_mm"] >= r["blade_band_clip_mean_mm"] >= 0
+    assert "blade_band_clip_share" not in table["episodes"]["replay"][0]
+    assert table["methods"]["closed_loop"]["blade_band_clip_max_mm"] == max(
+        r["blade_band_clip_max_mm"] for r in table["episodes"]["closed_loop"])
     assert all(r["spatula_contact_share"] == 0 for r in table["episodes"]["closed_loop_parked"])
     assert (tmp_path / "feedback_overlays.png").exists() and (tmp_path / "cycle_maxima.png").exists()
     assert len(list(tmp_path.glob("*.mp4"))) == 6  # the policy's three methods, first content: rollout and segmentation

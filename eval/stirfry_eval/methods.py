@@ -121,6 +121,14 @@ class Actor:
             self.policy.reset()
         torch.manual_seed(seed)
 
+    def blade_band_moves(self) -> list[float] | None:
+        """[m] per step of the episode so far, how far the blade band moved the follower's blade (> 0 raised); None
+        for a method without the band (replay, ACT, `blade_band` off)."""
+        moves = getattr(self.policy, "blade_band_moves", None)
+        if not moves or not self.policy.config.blade_band:
+            return None
+        return [float(m[0]) for m in moves]
+
     def __call__(self, t: int, obs) -> np.ndarray:
         """The action of step t, given the rollout's observation (stirfry_tasks.rollout.Observation)."""
         from .lerobot_env import lerobot_observation

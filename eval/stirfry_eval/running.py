@@ -106,6 +106,9 @@ def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool
             series["unreached"].append(info.ik_failed or info.action_clipped)
             if record and t % VIDEO_EVERY == 0:
                 frames.append(rollout.render())
+        band = actor.blade_band_moves()
+        if band is not None:
+            series["blade_band_move"] = band
         cycle_maxima = rollout.completed_cycle_maxima(info)
         quality = {k: round(v, 4) for k, v in rollout.cooking_quality().items()}
         spill_exits = rollout.spill_exits()

@@ -62,7 +62,25 @@ def score(ep: EpisodeRun, target: float, pose_range) -> dict:
         coordination_ndtw=round(ndtw(commanded, achieved, *pose_range), 5),
         vision_mae=round(float(np.abs(vision[seen] - privileged[seen]).mean()), 4) if seen.any() else None,
         unreached_steps=int(np.sum(s["unreached"])),
+        **blade_band_clips(s.get("blade_band_move")),
         feedback_rounds=[dict(cycle=r.cycle, measured=r.measured, push=r.push, changed=r.changed) for r in ep.rounds])
+
+
+BAND_CLIP_M = 1e-6  # a move of the blade band under a micrometre is rounding, not a clip
+
+
+def blade_band_clips(moves: list[float] | None) -> dict:
+    """How often, and by how much, the blade band moved the follower's commanded blade in an episode: the share of
+    steps it clipped, the share it raised the blade (the follower's blade under the band), and the mean and largest
+    move of the clipped steps [mm]. Empty for a method without the band."""
+    if moves is None:
+        return {}
+    size = np.abs(np.asarray(moves))
+    clipped = size > BAND_CLIP_M
+    return dict(blade_band_clip_share=round(float(clipped.mean()), 4),
+                blade_band_raise_share=round(float((np.asarray(moves) > BAND_CLIP_M).mean()), 4),
+                blade_band_clip_mean_mm=round(1000 * float(size[clipped].mean()), 2) if clipped.any() else 0.0,
+                blade_band_clip_max_mm=round(1000 * float(size.max()), 2))
 
 
 SPILL_SIDES = ("front", "spatula_side", "back", "far_side")  # wok frame: +x (the push), -y (the spatula arm), -x, +y
@@ -143,6 +161,9 @@ def summarise(rows: list[dict]) -> dict:
                 **{k: mean(k) for k in PHASE_CONTACT_KEYS if any(k in r for r in rows)},
                 **{k: mean(k) for k in QUALITY_KEYS if all(k in r for r in rows)},
                 vision_mae=mean("vision_mae"), unreached_steps=sum(r.get("unreached_steps", 0) for r in rows),
+                **({k: mean(k) for k in ("blade_band_clip_share", "blade_band_raise_share", "blade_band_clip_mean_mm")}
+                   | {"blade_band_clip_max_mm": max(r["blade_band_clip_max_mm"] for r in rows if "blade_band_clip_max_mm" in r)}
+                   if any("blade_band_clip_share" in r for r in rows) else {}),
                 success_pc_by_content={k: round(100 * np.mean([r["success"] for r in rows if r["content"] == k]), 1)
                                        for k in MATERIALS if any(r["content"] == k for r in rows)},
                 **by_portion(rows))

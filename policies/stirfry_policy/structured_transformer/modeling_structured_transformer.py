@@ -42,6 +42,12 @@ class DisplacementTarget(NamedTuple):
     simulator: float  # the simulator's privileged delta of the same cycles (the env's success threshold)
 
 
+def band_move(wok: np.ndarray, spatula: np.ndarray, kept: np.ndarray) -> float:
+    """[m] How far the blade band moved the (6,) spatula pose to `kept`, along the (6,) wok pose's z axis: > 0
+    raised (the follower's blade was under the band), < 0 lowered, 0 where the band let it be."""
+    return float(pose_in_frame(wok, kept)[2] - pose_in_frame(wok, spatula)[2])
+
+
 class StructuredTransformerPolicy(PreTrainedPolicy):
     """`select_action` returns [leader from the DMP plan | follower from the Structured-Transformer, kept within
     the demonstrated band of blade heights (`blade_band`) and raised by `spatula_clearance`], normalised
@@ -226,6 +232,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
     def reset(self):
         self.closed_loops: list[LeaderLoop | ServeLoop] | None = None  # one per env of the batch, made at the first step
         self._t, self._follower = 0, None
+        self.blade_band_moves: list[np.ndarray] = []  # per step, (B,) [m]: how far the band moved each env's blade
+
 
     def feedback_rounds(self, env: int = 0) -> list[FeedbackRound] | list[ResidueCheck]:
         """Env `env`'s feedback rounds (WokServe-v1: residue checks) in the current episode (empty before the first
@@ -287,10 +295,12 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         if not self.config.blade_band:
             return spatula.clone()
         band = self.blade_band.cpu().numpy()
-        kept = []
+        kept, moves = [], []
         for loop, w, s in zip(self.closed_loops, wok.cpu().numpy(), spatula.cpu().numpy()):
             phase, progress = loop.phase_at(t)
             kept.append(blade_height_clipped(w, s, *band_at(band, phase, progress, self.config.blade_band_smooth)))
+            moves.append(band_move(w, s, kept[-1]))
+        self.blade_band_moves.append(np.asarray(moves))
         return torch.as_tensor(np.stack(kept), dtype=spatula.dtype, device=spatula.device)
 
     def _start_episode(self, state: Tensor) -> None:
