@@ -318,9 +318,16 @@ def demo() -> str:
         ["its lag [ms]", c["unseen_lag_ms"]], ["in phase (correlation > 0.5, lag within a quarter period)",
                                                "yes" if c["unseen_in_phase"] else "**no**"],
         ["its nDTW", c["unseen_ndtw"]]])
-    loop = table(["stirfry-eval method", "success", "spill episodes", "nDTW"],
-                 [[m, f"{v['success_pc']:.0f} %", v["spill_episodes"], v["coordination_ndtw"]]
-                  for m, v in d["closed_loop"].items()])
+    def band(v: dict) -> str | None:
+        if "blade_band_clip_share" not in v:
+            return None
+        return (f"{v['blade_band_clip_share']:.2f} of steps ({v['blade_band_raise_share']:.2f} raised); "
+                f"{v['blade_band_clip_mean_mm']:.1f} mm mean, {v['blade_band_clip_max_mm']:.1f} mm at most")
+
+    loop = table(["stirfry-eval method", "success", "spill episodes", "nDTW", "spatula–wok contact share",
+                  "peak force [N]", "the blade band clipped the follower's blade"],
+                 [[m, f"{v['success_pc']:.0f} %", v["spill_episodes"], v["coordination_ndtw"], v.get("spatula_contact_share"),
+                   v.get("peak_spatula_wok_force_N"), band(v)] for m, v in d["closed_loop"].items()])
     note = " ".join(f"![{what}](../benchmarks/results/demo_{plot}.png)" for plot, what in (
         ("test_follower", "The demo's follower on the test split"),
         ("unseen_follower", "The demo's follower on the unseen periodic wok motion")) if (RESULTS / f"demo_{plot}.png").exists())
