@@ -126,6 +126,15 @@ def contact_by_phase(s: dict) -> str | None:
     return None if all(x is None for x in shares) else " / ".join("–" if x is None else f"{x:.2f}" for x in shares)
 
 
+def band_clips(s: dict) -> str | None:
+    """How often the blade band moved the follower's blade, how often up, and by how much, as one cell (None for a
+    method without the band, or a file made before stirfry-eval reported it)."""
+    if "blade_band_clip_share" not in s:
+        return None
+    return (f"{s['blade_band_clip_share']:.2f} of steps ({s['blade_band_raise_share']:.2f} raised); "
+            f"{s['blade_band_clip_mean_mm']:.1f} mm mean, {s['blade_band_clip_max_mm']:.1f} mm at most")
+
+
 def spill_sides(s: dict) -> str | None:
     """Spilled particles by the quarter of the rim they left by, as one cell."""
     sides = s.get("spilled_by_side")
@@ -142,13 +151,13 @@ def closed_loop(name: str, title: str) -> str:
                      s["mean_rounds_to_success"], s["final_abs_error"],
                      f"{s['spill_episodes']} / {s['spilled_particles']}", spill_sides(s), s["mean_episode_peak_spatula_wok_force_N"],
                      s["coordination_ndtw"], s["vision_mae"], s.get("unreached_steps"), s.get("spatula_contact_share"),
-                     contact_by_phase(s), s.get("heat_exposure_cv"), s.get("heat_longest_contact_s"), s.get("mixing_index"),
-                     ", ".join(f"{k} {v:.0f} %" for k, v in s["success_pc_by_content"].items())])
+                     contact_by_phase(s), band_clips(s), s.get("heat_exposure_cv"), s.get("heat_longest_contact_s"),
+                     s.get("mixing_index"), ", ".join(f"{k} {v:.0f} %" for k, v in s["success_pc_by_content"].items())])
     body = table(["method", "success (95 % CI)", "within ≤ 3 rounds", "rounds to success", "final \\|δ − target\\|",
                   "spill (episodes / particles)", "spilled by side (front / spatula / back / far)",
                   "max spatula–wok force [N]", "nDTW commanded vs achieved spatula",
                   "camera MAE", "unreached steps", "spatula–wok contact share", "contact share a / b / c / d",
-                  "heat exposure CV",
+                  "the blade band moved the follower's blade", "heat exposure CV",
                   "longest wok contact [s]", "mixing index", "success by content"], rows)
     setup = (f"{d['contents']} contents (seed {d['seed']}, portions {d['portion'][0]}–{d['portion'][1]} rice grains' "
              f"volume), {d['episode_length']} control steps each; target δ {d['target_displacement']} ± {d['tolerance']} "
@@ -318,16 +327,10 @@ def demo() -> str:
         ["its lag [ms]", c["unseen_lag_ms"]], ["in phase (correlation > 0.5, lag within a quarter period)",
                                                "yes" if c["unseen_in_phase"] else "**no**"],
         ["its nDTW", c["unseen_ndtw"]]])
-    def band(v: dict) -> str | None:
-        if "blade_band_clip_share" not in v:
-            return None
-        return (f"{v['blade_band_clip_share']:.2f} of steps ({v['blade_band_raise_share']:.2f} raised); "
-                f"{v['blade_band_clip_mean_mm']:.1f} mm mean, {v['blade_band_clip_max_mm']:.1f} mm at most")
-
     loop = table(["stirfry-eval method", "success", "spill episodes", "nDTW", "spatula–wok contact share",
                   "peak force [N]", "the blade band clipped the follower's blade"],
                  [[m, f"{v['success_pc']:.0f} %", v["spill_episodes"], v["coordination_ndtw"], v.get("spatula_contact_share"),
-                   v.get("peak_spatula_wok_force_N"), band(v)] for m, v in d["closed_loop"].items()])
+                   v.get("peak_spatula_wok_force_N"), band_clips(v)] for m, v in d["closed_loop"].items()])
     note = " ".join(f"![{what}](../benchmarks/results/demo_{plot}.png)" for plot, what in (
         ("test_follower", "The demo's follower on the test split"),
         ("unseen_follower", "The demo's follower on the unseen periodic wok motion")) if (RESULTS / f"demo_{plot}.png").exists())
