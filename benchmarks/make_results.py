@@ -423,6 +423,7 @@ def throughput() -> str:
         "STIRFRY_RENDERER=per_scene`); the culled arm links and the dropped depth read-back (`camera_profile`) have no "
         "switch and are in every row.")
     return section("Throughput with worker processes", "python benchmarks/throughput.py" + (
+        f" --rounds {d['rounds']}" if d.get("rounds", 1) != 1 else "") + (
         f" --policy {d['policy']} --dataset {d['dataset']}" if "policy" in d else ""), d["commit"],
         stale=stale_unless_rerun("throughput", d), body=setup + body)
 
