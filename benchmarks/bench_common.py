@@ -43,3 +43,19 @@ def camera_run(actions, content: str, seed: int, lighting: float = 0.0, every: i
             obs, info = rollout.step(a)
             after[t] = info.displacement
     return dict(camera=camera, before=before, after=after, spill=info.spill_count)
+
+
+FRAMES = ("world", "wok")  # the frames a coordination follower predicts the spatula in (the policy's follower_frame)
+
+
+def model_key(name: str, frame: str) -> str:
+    """A learned follower's key in coordination.json: its name and the frame it predicts in."""
+    return f"{name}_{frame}_frame"
+
+
+def split_model_key(key: str) -> tuple[str, str | None]:
+    """model_key's inverse: (the model's name, its frame), the frame None for a key that names none."""
+    for frame in FRAMES:
+        if key.endswith(f"_{frame}_frame"):
+            return key[: -len(f"_{frame}_frame")], frame
+    return key, None

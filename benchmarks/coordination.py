@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from bench_common import save_result
+from bench_common import FRAMES, model_key, save_result, split_model_key
 
 from lerobot.configs.types import FeatureType, PolicyFeature
 from stirfry_datasets import demonstrator
@@ -86,21 +86,12 @@ MODELS = ("structured_transformer", "per_feature_transformer", "structured_trans
 ABLATION_NOISE = 0.3  # structured_transformer_noise_0.3: the former default teacher-forcing noise
 TRANSFORMERS = ("structured_transformer", "per_feature_transformer")  # judged against every baseline
 BASELINES = ("vanilla_transformer", "lstm_seq2seq", "relative_frame_ridge", "act")
-FRAMES = ("world", "wok")  # the frame a learned follower predicts the spatula in (the policy's follower_frame)
 UNFRAMED = ("relative_frame_ridge", "act")  # the ridge is in the wok's frame by construction; ACT sees the world
 
 
-def model_key(name: str, frame: str) -> str:
-    """A learned follower's key in the results: its name and the frame it predicts in."""
-    return f"{name}_{frame}_frame"
-
-
 def base_name(key: str) -> str:
-    """model_key's inverse: the model's name (one of MODELS)."""
-    for frame in FRAMES:
-        if key.endswith(f"_{frame}_frame"):
-            return key[: -len(f"_{frame}_frame")]
-    return key
+    """A results key's model name (one of MODELS)."""
+    return split_model_key(key)[0]
 
 
 def in_wok_frame(episodes: list[Episode]) -> list[Episode]:
@@ -348,7 +339,7 @@ def main() -> None:
     if unknown:
         parser.error(f"--models: unknown {', '.join(sorted(unknown))}; choose from {', '.join(MODELS)}")
     frames = args.frames.split(",")
-    if not frames or set(frames) - set(FRAMES):
+    if set(frames) - set(FRAMES):
         parser.error(f"--frames {args.frames}: choose from {', '.join(FRAMES)}, comma-separated")
     results_dir = args.results
     results_dir.mkdir(parents=True, exist_ok=True)

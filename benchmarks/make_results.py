@@ -13,6 +13,9 @@ import json
 import sys
 from pathlib import Path
 
+from bench_common import model_key, split_model_key
+from throughput import name as setting_name
+
 RESULTS = Path(__file__).parent / "results"
 DOC = Path(__file__).parent.parent / "docs" / "results.md"
 README = Path(__file__).parent.parent / "README.md"
@@ -232,11 +235,9 @@ FRAME_LABEL = dict(world="world frame (the paper's)", wok="wok frame (the policy
 
 def coordination_model(key: str) -> str:
     """A coordination model's label: its name, and the frame it predicts the spatula in where the key names one."""
-    for frame, label in FRAME_LABEL.items():
-        if key.endswith(f"_{frame}_frame"):
-            name = key[: -len(f"_{frame}_frame")]
-            return f"{COORDINATION_MODELS.get(name, name)}, {label}"
-    return COORDINATION_MODELS.get(key, key)
+    name, frame = split_model_key(key)
+    label = COORDINATION_MODELS.get(name, name)
+    return label if frame is None else f"{label}, {FRAME_LABEL[frame]}"
 
 
 FLOOR_ROW = dict(paper="demonstrator floor (two samples, same wok motion)",
@@ -294,7 +295,7 @@ def coordination() -> str:
             name, m = min(t["models"].items(), key=lambda item: item[1][key])
             best.append(f"{test_set} {what}: {coordination_model(name)} ({m[key]})")
     st, st_noise = (("structured_transformer", "structured_transformer_noise_0.3") if "frames" not in d else
-                    ("structured_transformer_wok_frame", "structured_transformer_noise_0.3_wok_frame"))
+                    (model_key("structured_transformer", "wok"), model_key("structured_transformer_noise_0.3", "wok")))
     noise = [f"{test_set} {t['models'][st_noise]['ndtw'] / t['models'][st]['ndtw']:.1f}×"
              for test_set, t in d["test_sets"].items() if {st, st_noise} <= set(t["models"])]
     settled = [f"{name} set: epoch {r['ranking_by_epoch']['last_change_epoch'] + 1} of {d['epochs']}"
@@ -410,7 +411,7 @@ def throughput() -> str:
     setup = (f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
              f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
              f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n")
-    col = lambda r, visuals, renderer, workers: r[f"{visuals}_visuals_{renderer}_renderer_{workers}_workers"]["episodes_per_min"]  # noqa: E731
+    col = lambda r, *setting: r[setting_name(setting)]["episodes_per_min"]  # noqa: E731
     rows = [[name(c), col(r, "low", "kept", 1), col(r, "low", "kept", 2), col(r, "low", "per_scene", 2),
              col(r, "full", "per_scene", 2), r["speedup_2_vs_1"], r["speedup_kept_vs_per_scene_renderer"],
              f"**{r['speedup_vs_before']}**"] for c, r in d["rows"].items()]
@@ -1236,7 +1237,7 @@ def follower_line(c: dict) -> str:
     against the ridge and the demonstrator's floor."""
     held, adjusted = c["test_sets"]["held_out"], c["test_sets"]["adjusted_leader"]
     r, hr = adjusted["models"]["relative_frame_ridge"], held["models"]["relative_frame_ridge"]
-    frames = [(f, f"structured_transformer_{f}_frame") for f in c.get("frames", [])] or [("world", "structured_transformer")]
+    frames = [(f, model_key("structured_transformer", f)) for f in c.get("frames", [])] or [("world", "structured_transformer")]
     parts = []
     for frame, key in frames:
         if key in held["models"] and key in adjusted["models"]:

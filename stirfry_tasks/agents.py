@@ -153,17 +153,19 @@ def blade_height_above_bowl(wok: np.ndarray, spatula: np.ndarray) -> float:
     return float(local[2] - blade_resting_height(local[0], local[1], turn))
 
 
-def blade_height_clipped(wok: np.ndarray, spatula: np.ndarray, low: float, high: float) -> np.ndarray:
+def blade_height_clipped(wok: np.ndarray, spatula: np.ndarray, low: float, high: float) -> tuple[np.ndarray, float]:
     """The spatula pose (6,), world frame, moved along the wok's z axis so that its blade's height above its first
     contact with the bowl under the wok pose (6,) lies within [low, high]; unchanged where it does. The blade's
-    place and turn in the wok frame are kept."""
+    place and turn in the wok frame are kept. Also how far it moved [m] along the wok's z axis: > 0 raised (the
+    blade was under `low`), < 0 lowered, 0 where it was within."""
     wok_rot, local, turn = _in_wok_frame(wok, spatula)
     meet = blade_resting_height(local[0], local[1], turn)
     z = float(np.clip(local[2], meet + low, meet + high))
     if z == local[2]:
-        return spatula
+        return spatula, 0.0
+    move = z - float(local[2])
     local[2] = z
-    return np.concatenate([wok[:3] + wok_rot.apply(local), spatula[3:6]])
+    return np.concatenate([wok[:3] + wok_rot.apply(local), spatula[3:6]]), move
 
 
 def _beam(name: str, start: np.ndarray, end: np.ndarray, width: float, height: float):

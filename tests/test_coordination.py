@@ -417,20 +417,21 @@ def test_train_follower_keeps_the_epoch_its_validation_scores_best():
 
 
 def test_the_band_report_measures_how_far_the_band_moved_the_blade_along_the_woks_axis():
-    """band_move and stirfry-eval's blade_band_clips: the report of how often the band clips, and by how much."""
+    """blade_height_clipped's move and stirfry-eval's blade_band_clips: the report of how often the band clips,
+    and by how much."""
     from stirfry_eval.scoring import blade_band_clips
-    from stirfry_policy.structured_transformer.modeling_structured_transformer import band_move
     from stirfry_tasks.agents import blade_height_clipped
+    from stirfry_tasks.poses import pose_in_frame
 
     demo = sample_demo(0)
     t = int(np.flatnonzero(demo.phase == 2)[5])  # mid-tilt: the wok turned, so its axis is not the world's z
     wok, spatula = demo.left[t], demo.right[t]
-    assert band_move(wok, spatula, blade_height_clipped(wok, spatula, -1.0, 1.0)) == 0.0  # inside a wide band
-    raised = blade_height_clipped(wok, spatula, 0.05, 0.06)  # the band 5-6 cm over the bowl: the blade goes up
-    lowered = blade_height_clipped(wok, raised, -0.01, 0.0)
-    up = band_move(wok, spatula, raised)
-    assert up > 0 and band_move(wok, raised, lowered) < 0
+    assert blade_height_clipped(wok, spatula, -1.0, 1.0)[1] == 0.0  # inside a wide band
+    raised, up = blade_height_clipped(wok, spatula, 0.05, 0.06)  # the band 5-6 cm over the bowl: the blade goes up
+    lowered, down = blade_height_clipped(wok, raised, -0.01, 0.0)
+    assert up > 0 and down < 0
     np.testing.assert_allclose(np.linalg.norm(raised[:3] - spatula[:3]), up, atol=1e-9)  # moved along the wok's axis
+    np.testing.assert_allclose(pose_in_frame(wok, lowered)[2] - pose_in_frame(wok, raised)[2], down, atol=1e-9)
     report = blade_band_clips([0.0, up, 0.0, -0.002])
     assert report == dict(blade_band_clip_share=0.5, blade_band_raise_share=0.25,
                           blade_band_clip_mean_mm=round(1000 * (up + 0.002) / 2, 2), blade_band_clip_max_mm=round(1000 * up, 2))

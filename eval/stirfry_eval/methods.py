@@ -123,9 +123,9 @@ class Actor:
 
     def blade_band_moves(self) -> list[float] | None:
         """[m] per step of the episode so far, how far the blade band moved the follower's blade (> 0 raised); None
-        for a method without the band (replay, ACT, `blade_band` off)."""
+        for a method without the band (replay, ACT, `blade_band` off: the policy records no move)."""
         moves = getattr(self.policy, "blade_band_moves", None)
-        if not moves or not self.policy.config.blade_band:
+        if not moves:
             return None
         return [float(m[0]) for m in moves]
 

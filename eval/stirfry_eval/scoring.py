@@ -75,12 +75,23 @@ def blade_band_clips(moves: list[float] | None) -> dict:
     move of the clipped steps [mm]. Empty for a method without the band."""
     if moves is None:
         return {}
-    size = np.abs(np.asarray(moves))
+    moves = np.asarray(moves)
+    size = np.abs(moves)
     clipped = size > BAND_CLIP_M
     return dict(blade_band_clip_share=round(float(clipped.mean()), 4),
-                blade_band_raise_share=round(float((np.asarray(moves) > BAND_CLIP_M).mean()), 4),
+                blade_band_raise_share=round(float((moves > BAND_CLIP_M).mean()), 4),
                 blade_band_clip_mean_mm=round(1000 * float(size[clipped].mean()), 2) if clipped.any() else 0.0,
                 blade_band_clip_max_mm=round(1000 * float(size.max()), 2))
+
+
+def blade_band_summary(rows: list[dict], mean) -> dict:
+    """`blade_band_clips` over a method's episodes that have it: the means of the shares and of the mean move, and
+    the largest move of any (empty where none has it)."""
+    banded = [r for r in rows if "blade_band_clip_share" in r]
+    if not banded:
+        return {}
+    return ({k: mean(k) for k in ("blade_band_clip_share", "blade_band_raise_share", "blade_band_clip_mean_mm")}
+            | {"blade_band_clip_max_mm": max(r["blade_band_clip_max_mm"] for r in banded)})
 
 
 SPILL_SIDES = ("front", "spatula_side", "back", "far_side")  # wok frame: +x (the push), -y (the spatula arm), -x, +y
@@ -161,9 +172,7 @@ def summarise(rows: list[dict]) -> dict:
                 **{k: mean(k) for k in PHASE_CONTACT_KEYS if any(k in r for r in rows)},
                 **{k: mean(k) for k in QUALITY_KEYS if all(k in r for r in rows)},
                 vision_mae=mean("vision_mae"), unreached_steps=sum(r.get("unreached_steps", 0) for r in rows),
-                **({k: mean(k) for k in ("blade_band_clip_share", "blade_band_raise_share", "blade_band_clip_mean_mm")}
-                   | {"blade_band_clip_max_mm": max(r["blade_band_clip_max_mm"] for r in rows if "blade_band_clip_max_mm" in r)}
-                   if any("blade_band_clip_share" in r for r in rows) else {}),
+                **blade_band_summary(rows, mean),
                 success_pc_by_content={k: round(100 * np.mean([r["success"] for r in rows if r["content"] == k]), 1)
                                        for k in MATERIALS if any(r["content"] == k for r in rows)},
                 **by_portion(rows))

@@ -42,12 +42,6 @@ class DisplacementTarget(NamedTuple):
     simulator: float  # the simulator's privileged delta of the same cycles (the env's success threshold)
 
 
-def band_move(wok: np.ndarray, spatula: np.ndarray, kept: np.ndarray) -> float:
-    """[m] How far the blade band moved the (6,) spatula pose to `kept`, along the (6,) wok pose's z axis: > 0
-    raised (the follower's blade was under the band), < 0 lowered, 0 where the band let it be."""
-    return float(pose_in_frame(wok, kept)[2] - pose_in_frame(wok, spatula)[2])
-
-
 class StructuredTransformerPolicy(PreTrainedPolicy):
     """`select_action` returns [leader from the DMP plan | follower from the Structured-Transformer, kept within
     the demonstrated band of blade heights (`blade_band`) and raised by `spatula_clearance`], normalised
@@ -298,8 +292,9 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         kept, moves = [], []
         for loop, w, s in zip(self.closed_loops, wok.cpu().numpy(), spatula.cpu().numpy()):
             phase, progress = loop.phase_at(t)
-            kept.append(blade_height_clipped(w, s, *band_at(band, phase, progress, self.config.blade_band_smooth)))
-            moves.append(band_move(w, s, kept[-1]))
+            pose, move = blade_height_clipped(w, s, *band_at(band, phase, progress, self.config.blade_band_smooth))
+            kept.append(pose)
+            moves.append(move)
         self.blade_band_moves.append(np.asarray(moves))
         return torch.as_tensor(np.stack(kept), dtype=spatula.dtype, device=spatula.device)
 
