@@ -7,17 +7,23 @@ seeds of the same content: a GPU env passes when its mean cycle maximum lies wit
 widened by `--tolerance` and it spilled nothing. GPU and CPU PhysX differ in solver details, and the GPU
 envs of one run share one content draw, so the check is against the CPU seeds' spread, not seed for seed.
 
-The CPU settles the content for `settle_steps` physics steps at reset; the GPU env does not, so the GPU run
-holds the first pose for as long before the motion starts. Sizes that would not finish within `--budget-s`
-are reported as skipped. Writes benchmarks/results/gpu_check.json (not with --cpu-only).
+Both simulations settle the content for `settle_steps` physics steps at reset (the GPU after ManiSkill has
+applied the reset to its buffers). Sizes that would not finish within `--budget-s` are reported as skipped.
 
-Usage: python benchmarks/gpu_check.py [--num-envs 16 256 1024] [--cpu-only]
+With `--policy CKPT --dataset DIR` it also times the batched evaluation, `stirfry-eval --num-envs N
+--sim-backend physx_cuda` (stirfry_eval.running.run_batch, the closed loop, `--eval-length` steps), at each of
+`--eval-envs` N, in env-steps/s, and checks it against the same contents on the CPU (the first
+`--eval-cpu-contents` of the batch, one by one): the GPU batch passes when its success rate lies within the
+CPU's 95 % interval and its mean final |delta - target| within `--tolerance` of the CPU's. Writes
+benchmarks/results/gpu_check.json (not with --cpu-only; `--cpu-only` runs the evaluation's CPU side, and its
+batched code on the CPU, to check the script before a GPU is lent).
+
+Usage: python benchmarks/gpu_check.py [--num-envs 16 256 1024] [--policy CKPT --dataset DIR] [--cpu-only]
 """
 
 from __future__ import annotations
 
 import argparse
-import inspect
 import time
 from pathlib import Path
 
@@ -29,11 +35,10 @@ from bench_common import save_result
 import stirfry_tasks  # noqa: F401  registers StirFry-v1
 from stirfry_tasks.motions import scripted_stir_fry
 from stirfry_tasks.rollout import TaskRollout
-from stirfry_tasks.spec import CONTROL_FREQ, SIM_FREQ
 
 RESULTS = Path(__file__).parent / "results" / "gpu_check.json"
 CONTENT = "rice"
-SETTLE_STEPS = inspect.signature(stirfry_tasks.WokSceneEnv.__init__).parameters["settle_steps"].default
+EVAL_METHOD = "closed_loop"
 
 
 def cycle_means(history: np.ndarray, completed: np.ndarray) -> np.ndarray:
@@ -61,14 +66,13 @@ def cpu_reference(actions: np.ndarray, seeds: int, particles: int) -> dict:
                 env_steps_per_s=round(rate, 1))
 
 
-def gpu_run(actions: np.ndarray, num_envs: int, particles: int, settle_steps: int) -> dict:
+def gpu_run(actions: np.ndarray, num_envs: int, particles: int) -> dict:
     build = time.perf_counter()
     env = gym.make("StirFry-v1", num_envs=num_envs, sim_backend="physx_cuda", obs_mode="state",
-                   content=CONTENT, num_particles=particles, max_episode_steps=len(actions) + settle_steps + 10)
-    env.reset(seed=list(range(num_envs)))
+                   content=CONTENT, num_particles=particles, max_episode_steps=len(actions) + 10)
+    env.reset(seed=list(range(num_envs)))  # settles the content, as the CPU reset does
     build_s = time.perf_counter() - build
-    hold = np.repeat(actions[:1], settle_steps // (SIM_FREQ // CONTROL_FREQ), axis=0)
-    batch = torch.as_tensor(np.concatenate([hold, actions]), dtype=torch.float32, device="cuda")
+    batch = torch.as_tensor(actions, dtype=torch.float32, device="cuda")
     torch.cuda.synchronize()
     start = time.perf_counter()
     for a in batch:
@@ -83,6 +87,64 @@ def gpu_run(actions: np.ndarray, num_envs: int, particles: int, settle_steps: in
                 env_steps_per_s=round(num_envs * len(batch) / elapsed, 1), means=means, spills=spills)
 
 
+def evaluation_settings(policy_path: Path, dataset: Path, length: int):
+    """stirfry-eval's RunSettings for a checkpoint (stirfry_eval.cli.evaluate builds the same), and the train
+    split's spatula range its scores read."""
+    from stirfry_eval.methods import load_policy
+    from stirfry_eval.running import RunSettings
+    from stirfry_eval.scoring import spatula_range
+    from stirfry_tasks.spec import IMAGE
+
+    policy, _, _ = load_policy(str(policy_path), True)
+    settings = RunSettings(policy=str(policy_path), act=None, dataset=str(dataset), length=length,
+                           target=policy.target[1], image_size=policy.config.input_features[IMAGE].shape[-1])
+    return settings, spatula_range(dataset)
+
+
+def evaluated_batch(cases: list, settings, pose_range, sim_backend: str, batched: bool) -> dict:
+    """The closed loop on `cases` (one batch, or one by one), timed: success and final error per episode."""
+    from stirfry_eval.running import run_batch
+    from stirfry_eval.scoring import rates, score
+
+    start = time.perf_counter()
+    groups = [cases] if batched else [[c] for c in cases]
+    eps = [ep for g in groups for ep in run_batch(EVAL_METHOD, g, settings, [False] * len(g), sim_backend)]
+    if sim_backend == "physx_cuda":
+        torch.cuda.synchronize()
+    elapsed = time.perf_counter() - start
+    rows = [score(ep, settings.target, pose_range) for ep in eps]
+    errors = [r["final_abs_error"] for r in rows if r["final_abs_error"] is not None]
+    return dict(rates(rows), env_steps_per_s=round(len(cases) * settings.length / elapsed, 1),
+                final_abs_error_mean=float(np.mean(errors)) if errors else float("nan"), seconds=round(elapsed, 1))
+
+
+def evaluation_check(args) -> dict:
+    """The batched evaluation at each of --eval-envs, against the CPU on the batch's first contents."""
+    from stirfry_eval.cases import sample_cases
+
+    settings, pose_range = evaluation_settings(args.policy, args.dataset, args.eval_length)
+    backend = "physx_cpu" if args.cpu_only else "physx_cuda"
+    rows = []
+    for n in ([2] if args.cpu_only else sorted(args.eval_envs)):
+        cases = sample_cases(n, args.eval_seed, (150, 250), batch=n)  # a GPU batch shares material and portion
+        cpu = evaluated_batch(cases[:args.eval_cpu_contents], settings, pose_range, "physx_cpu", batched=False)
+        batch = evaluated_batch(cases, settings, pose_range, backend, batched=True)
+        (lo, hi), rate = cpu["success_pc_ci95"], batch["success_pc"]
+        error_gap = abs(batch["final_abs_error_mean"] - cpu["final_abs_error_mean"])
+        spills = round(batch["spill_episodes_pc"] * n / 100)
+        rows.append(dict(num_envs=n, material=cases[0].material, particles=cases[0].particles, sim_backend=backend,
+                         env_steps_per_s=batch["env_steps_per_s"], cpu_env_steps_per_s=cpu["env_steps_per_s"],
+                         success_pc=float(rate), cpu_success_pc_ci95=[float(lo), float(hi)], final_abs_error_gap=round(float(error_gap), 4),
+                         spill_episodes=spills, cpu_spill_episodes_pc=cpu["spill_episodes_pc"],
+                         passed=bool(lo <= rate <= hi and error_gap <= args.tolerance and spills == 0)))
+        r = rows[-1]
+        print(f"evaluation, {n} envs ({backend}): {r['env_steps_per_s']} env-steps/s (CPU one by one "
+              f"{r['cpu_env_steps_per_s']}), success {r['success_pc']} % vs CPU CI {r['cpu_success_pc_ci95']}, "
+              f"final-error gap {r['final_abs_error_gap']}, spill episodes {r['spill_episodes']}: "
+              f"{'pass' if r['passed'] else 'FAIL'}")
+    return dict(method=EVAL_METHOD, episode_length=args.eval_length, seed=args.eval_seed, rows=rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--num-envs", type=int, nargs="+", default=[16, 256, 1024])
@@ -91,7 +153,16 @@ def main() -> None:
     parser.add_argument("--tolerance", type=float, default=0.05, help="on the mean cycle maximum of delta")
     parser.add_argument("--budget-s", type=float, default=270.0, help="skip sizes that would run past this")
     parser.add_argument("--cpu-only", action="store_true", help="the CPU reference alone (no GPU needed)")
+    parser.add_argument("--policy", type=Path, default=None, help="a structured_transformer checkpoint: also time the "
+                        "batched evaluation (e.g. make demo's outputs/demo/train/checkpoints/last/pretrained_model)")
+    parser.add_argument("--dataset", type=Path, default=None, help="the dataset it was trained on")
+    parser.add_argument("--eval-envs", type=int, nargs="+", default=[16, 64])
+    parser.add_argument("--eval-length", type=int, default=320, help="control steps per episode (static + 5 cycles)")
+    parser.add_argument("--eval-cpu-contents", type=int, default=4, help="of each batch, run on the CPU too")
+    parser.add_argument("--eval-seed", type=int, default=900, help="the contents' seed (none of the development seeds)")
     args = parser.parse_args()
+    if (args.policy is None) != (args.dataset is None):
+        parser.error("--policy and --dataset come together: the checkpoint and the dataset it was trained on")
     if not args.cpu_only and not torch.cuda.is_available():
         raise SystemExit("gpu_check: no CUDA device here; run it on a GPU machine, or pass --cpu-only")
     start = time.perf_counter()
@@ -107,7 +178,7 @@ def main() -> None:
                 rows.append(dict(num_envs=n, skipped="would exceed --budget-s"))
                 continue
             t = time.perf_counter()
-            r = gpu_run(actions, n, args.particles, SETTLE_STEPS)
+            r = gpu_run(actions, n, args.particles)
             last_s = time.perf_counter() - t
             means, spills = r.pop("means"), r.pop("spills")
             ok = (means >= lo) & (means <= hi) & (spills == 0)
@@ -124,10 +195,12 @@ def main() -> None:
             continue
         print(f"{r['num_envs']:>9}{r['env_steps_per_s']:>13}{r['build_s']:>9}{r['cycle_max_delta_mean']:>9.3f}"
               f"{str(r['cycle_max_delta_range']):>18}{r['spill_envs']:>12}{str(r['envs_within_tolerance']) + '/' + str(r['num_envs']):>9}")
+    evaluation = evaluation_check(args) if args.policy is not None else None
     if args.cpu_only:
         return
     save_result(RESULTS, dict(content=CONTENT, particles=args.particles, motion="scripted_stir_fry(n_cycles=4), cycles 2-4",
-                              tolerance=args.tolerance, cpu=cpu, gpu=rows, total_s=round(time.perf_counter() - start, 1)))
+                              tolerance=args.tolerance, cpu=cpu, gpu=rows, evaluation=evaluation,
+                              total_s=round(time.perf_counter() - start, 1)))
 
 
 if __name__ == "__main__":

@@ -498,8 +498,10 @@ def gpu_check() -> str:
     command = "python benchmarks/gpu_check.py"
     if not (RESULTS / "gpu_check.json").exists():
         return (f"## GPU simulation\n\n```bash\n{command}\n```\n\nNot run yet: no GPU has been available to this "
-                "project. The script is ready (physx_cuda at 16 / 256 / 1024 envs against the CPU run); "
-                "`--cpu-only` runs its CPU reference here.\n")
+                "project. The script is ready (physx_cuda at 16 / 256 / 1024 envs against the CPU run; with "
+                "`--policy CKPT --dataset DIR` the batched closed loop, `stirfry-eval --num-envs N --sim-backend "
+                "physx_cuda`, at 16 / 64 envs against the same contents on the CPU); `--cpu-only` runs its CPU "
+                "side here.\n")
     d = load("gpu_check")
     rows = [[r["num_envs"], r.get("env_steps_per_s"), r.get("cycle_max_delta_mean"), r.get("cycle_max_delta_range"),
              r.get("spill_envs"), r.get("envs_within_tolerance"), r.get("skipped")] for r in d["gpu"]]

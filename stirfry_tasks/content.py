@@ -205,6 +205,8 @@ class Particles:
 
     def _apply_dense(self, cohesion, viscosity, dt, reach, m_pair):
         p = self.params
+        # ManiSkill fetches the GPU state once per control step; the pair forces read this substep's
+        self.scene.px.gpu_fetch_rigid_dynamic_data()
         pos, vel = self.positions(), self.velocities()  # (B, N, 3)
         d = pos[:, None, :, :] - pos[:, :, None, :]  # d[b, i, j] = p_j - p_i
         dist = d.norm(dim=-1).clamp_min(1e-6)

@@ -2,10 +2,12 @@
 `stirfry-eval`, `make demo` and the benchmarks.
 
 `TaskRollout` makes the task's env (`task=`, one of `stirfry_tasks.TASKS`), resets it with a seed (and optionally a target), steps it with 12-D world-frame
-tool poses and reads back one `Observation` and one `StepInfo` per control step, as numpy, for one env. The
-top camera is rendered only at `camera_hz` and held in between (what a 10 Hz camera gives a 50 Hz
-controller); `camera_hz=None` renders none. `run_actions` executes a fixed action sequence with it and keeps
-the per-step series.
+tool poses and reads back one `Observation` and one `StepInfo` per control step, as numpy, for one env
+(`reset`/`step`) or for each env of a GPU-simulated batch (`reset_all`/`step_all`, `num_envs`,
+`sim_backend="physx_cuda"`). The top camera is rendered only at `camera_hz` and held in between (what a 10 Hz
+camera gives a 50 Hz controller); `camera_hz=None` renders none. `RolloutBatch` steps several contents
+together: one GPU env of them all, or one CPU env each (ManiSkill's CPU simulation holds one env).
+`run_actions` executes a fixed action sequence with a `TaskRollout` and keeps the per-step series.
 """
 
 from __future__ import annotations
@@ -55,8 +57,9 @@ class StepInfo:
     truncated: bool = False
 
     @classmethod
-    def from_info(cls, info: dict, reward=None, terminated=None, truncated=None) -> "StepInfo":
-        item = lambda x: x[0].item() if x is not None else None  # noqa: E731  env 0 of the batch
+    def from_info(cls, info: dict, reward=None, terminated=None, truncated=None, env: int = 0) -> "StepInfo":
+        """Env `env`'s entries of the task's batched `info` (torch tensors or numpy arrays)."""
+        item = lambda x: x[env].item() if x is not None else None  # noqa: E731
         return cls(displacement=float(item(info["displacement"])), content_reach=float(item(info["content_reach"])),
                    spill_count=int(item(info["spill_count"])), spatula_wok_force=float(item(info["spatula_wok_force"])),
                    cycle=int(item(info["cycle"])) if "cycle" in info else 0, success=bool(item(info["success"])),
@@ -71,26 +74,33 @@ class StepInfo:
 
 
 SERVING_KEYS = ("plate_share", "plate_share_at_rest", "residue_share", "spilled_share")
+SIM_BACKENDS = ("physx_cpu", "physx_cuda")  # ManiSkill's: one env on the CPU, a batch of them on a GPU
 
 
 class TaskRollout:
-    """One env of the suite's task `task` (CPU, state observations) stepped by its caller. The env is made on first `reset`,
-    so the object can be built in one process and used in another (LeRobot's forkserver workers)."""
+    """The env of the suite's task `task` (state observations) stepped by its caller: one env on ManiSkill's CPU
+    simulation, or `num_envs` of the same content on its GPU simulation (`sim_backend="physx_cuda"`, GPU
+    rendering). The env is made on first reset, so the object can be built in one process and used in another
+    (LeRobot's forkserver workers)."""
 
     def __init__(self, *, task: str = spec.DEFAULT_TASK, content: str = "rice", num_particles: int = 200, camera_size: int = spec.CAMERA_SIZE,
                  camera_hz: int | None = spec.CAMERA_HZ, max_episode_steps: int = spec.EPISODE_LENGTH,
-                 render_size: int | None = None, **env_kwargs):
+                 render_size: int | None = None, num_envs: int = 1, sim_backend: str = "physx_cpu", **env_kwargs):
         if camera_hz is not None and not 0 < camera_hz <= spec.CONTROL_FREQ:
             raise ValueError(f"camera_hz={camera_hz}: use 1..{spec.CONTROL_FREQ} (the control rate), or None for no camera")
+        check_batch(num_envs, sim_backend)
+        gpu = sim_backend == "physx_cuda"
         self.kwargs = dict(content=content, num_particles=num_particles, top_camera_size=camera_size,
-                           max_episode_steps=max_episode_steps, render_backend="cpu", obs_mode="state", **env_kwargs)
+                           max_episode_steps=max_episode_steps, render_backend="gpu" if gpu else "cpu", obs_mode="state",
+                           **(dict(num_envs=num_envs, sim_backend=sim_backend) if gpu else {}), **env_kwargs)
         if render_size is not None:  # the human-view camera behind render()
             self.kwargs.update(render_mode="rgb_array", human_render_camera_configs=dict(width=render_size, height=render_size))
         self.task_id = task
+        self.num_envs = num_envs
         self.hold = None if camera_hz is None else max(1, round(spec.CONTROL_FREQ / camera_hz))
         self.env = None
         self.steps = 0
-        self._image = None
+        self._images = None
 
     @property
     def task(self):
@@ -98,52 +108,79 @@ class TaskRollout:
         return self.env.unwrapped
 
     def reset(self, seed: int | None = None, target_displacement: float | None = None) -> tuple[Observation, StepInfo]:
+        """Reset one env (`num_envs=1`) -> its observation and info."""
+        obs, infos = self.reset_all(None if seed is None else [seed], target_displacement)
+        return obs[0], infos[0]
+
+    def step(self, action: np.ndarray) -> tuple[Observation, StepInfo]:
+        """Step one env (`num_envs=1`) with a (12,) action -> its observation and info."""
+        obs, infos = self.step_all(np.asarray(action)[None])
+        return obs[0], infos[0]
+
+    def reset_all(self, seeds: list[int] | None = None, target_displacement: float | None = None
+                  ) -> tuple[list[Observation], list[StepInfo]]:
+        """Reset every env, env i with seeds[i] -> each env's observation and info."""
+        if seeds is not None and len(seeds) != self.num_envs:
+            raise ValueError(f"{len(seeds)} seeds for {self.num_envs} envs: give one seed per env")
         if self.env is None:
             import stirfry_tasks  # registers the suite's tasks (loads SAPIEN)
 
             stirfry_tasks.task_class(self.task_id)  # an unknown task: one error that lists the tasks
             self.env = gym.make(self.task_id, **self.kwargs)
         options = None if target_displacement is None else {"target_displacement": target_displacement}
+        seed = None if seeds is None else (int(seeds[0]) if self.num_envs == 1 else [int(s) for s in seeds])
         self.env.reset(seed=seed, options=options)
         self.steps = 0
         info = self.task.get_info()
-        return self._observe(info), StepInfo.from_info(info)
+        return self._observe(info), self._infos(info)
 
-    def step(self, action: np.ndarray) -> tuple[Observation, StepInfo]:
-        _, reward, terminated, truncated, info = self.env.step(np.asarray(action, dtype=np.float32))
+    def step_all(self, actions: np.ndarray) -> tuple[list[Observation], list[StepInfo]]:
+        """Step every env with (num_envs, 12) actions -> each env's observation and info."""
+        actions = np.asarray(actions, dtype=np.float32)
+        if actions.ndim != 2 or len(actions) != self.num_envs:
+            raise ValueError(f"actions of shape {actions.shape} for {self.num_envs} envs: give (num_envs, action dim)")
+        _, reward, terminated, truncated, info = self.env.step(actions[0] if self.num_envs == 1 else actions)
         self.steps += 1
-        return self._observe(info), StepInfo.from_info(info, reward, terminated, truncated)
+        return self._observe(info), self._infos(info, reward, terminated, truncated)
 
-    def _observe(self, info: dict) -> Observation:
+    def _infos(self, info: dict, *ends) -> list[StepInfo]:
+        if self.num_envs > 1:  # one device-to-host copy per entry, not one per env
+            info = {k: v.cpu().numpy() if hasattr(v, "cpu") else v for k, v in info.items()}
+            ends = tuple(np.atleast_1d(x.cpu().numpy() if hasattr(x, "cpu") else x) for x in ends)
+        return [StepInfo.from_info(info, *ends, env=i) for i in range(self.num_envs)]
+
+    def _observe(self, info: dict) -> list[Observation]:
         new_frame = self.hold is not None and self.steps % self.hold == 0
         if new_frame:
-            self._image = self.task.top_image()[0].cpu().numpy()
-        return Observation(tool_poses=info["tool_poses"][0].cpu().numpy().astype(np.float32),
-                           environment_state=self.task.environment_state(info)[0].cpu().numpy().astype(np.float32),
-                           image=self._image, new_frame=new_frame)
+            self._images = self.task.top_image().cpu().numpy()
+        poses = info["tool_poses"].cpu().numpy().astype(np.float32)
+        state = self.task.environment_state(info).cpu().numpy().astype(np.float32)
+        return [Observation(tool_poses=poses[i], environment_state=state[i],
+                            image=None if self._images is None else self._images[i], new_frame=new_frame)
+                for i in range(self.num_envs)]
 
-    def joints(self) -> tuple[np.ndarray, np.ndarray]:
-        """(14,) joint positions and (14,) velocities, [wok arm 7 | spatula arm 7]."""
+    def joints(self, env: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(14,) joint positions and (14,) velocities of env `env`, [wok arm 7 | spatula arm 7]."""
         agents = self.task.agent.agents
-        return (np.concatenate([a.robot.get_qpos()[0].cpu().numpy() for a in agents]),
-                np.concatenate([a.robot.get_qvel()[0].cpu().numpy() for a in agents]))
+        return (np.concatenate([a.robot.get_qpos()[env].cpu().numpy() for a in agents]),
+                np.concatenate([a.robot.get_qvel()[env].cpu().numpy() for a in agents]))
 
-    def completed_cycle_maxima(self, info: StepInfo) -> list[float]:
-        """The maximum delta of each completed cycle so far (the cycle in progress has none yet)."""
+    def completed_cycle_maxima(self, info: StepInfo, env: int = 0) -> list[float]:
+        """The maximum delta of each completed cycle so far of env `env` (the cycle in progress has none yet)."""
         done = max(info.cycle - 1, 0)
-        return self.task.completed_cycle_maxima()[0, :done].tolist()
+        return self.task.completed_cycle_maxima()[env, :done].tolist()
 
-    def spill_exits(self) -> np.ndarray:
-        """(n_spilled, 3) wok-frame positions where the spilled particles left the wok (StirFryEnv.spill_exits)."""
-        return self.task.spill_exits()[0].cpu().numpy()
+    def spill_exits(self, env: int = 0) -> np.ndarray:
+        """(n_spilled, 3) wok-frame positions where env `env`'s spilled particles left the wok (StirFryEnv.spill_exits)."""
+        return self.task.spill_exits()[env].cpu().numpy()
 
-    def cooking_quality(self) -> dict[str, float]:
-        """The task's cooking-quality measures now (StirFryEnv.cooking_quality; `StepInfo` has them as of the
+    def cooking_quality(self, env: int = 0) -> dict[str, float]:
+        """Env `env`'s cooking-quality measures now (StirFryEnv.cooking_quality; `StepInfo` has them as of the
         last cycle start)."""
-        return {k: float(v[0]) for k, v in self.task.cooking_quality().items()}
+        return {k: float(v[env]) for k, v in self.task.cooking_quality().items()}
 
-    def render(self) -> np.ndarray:
-        return self.env.render()[0].cpu().numpy()
+    def render(self, env: int = 0) -> np.ndarray:
+        return self.env.render()[env].cpu().numpy()
 
     def close(self) -> None:
         if self.env is not None:
@@ -151,6 +188,94 @@ class TaskRollout:
             self.env = None
 
     def __enter__(self) -> "TaskRollout":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def check_batch(num_envs: int, sim_backend: str) -> None:
+    """One error for a batch ManiSkill cannot simulate, naming the fix."""
+    if sim_backend not in SIM_BACKENDS:
+        raise ValueError(f"sim_backend={sim_backend!r}: choose one of {list(SIM_BACKENDS)}")
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs={num_envs!r}: give a whole number of envs >= 1")
+    if num_envs > 1 and sim_backend == "physx_cpu":
+        raise ValueError(f"num_envs={num_envs}: ManiSkill's CPU simulation holds one env; use sim_backend='physx_cuda' "
+                         "on a GPU, or a RolloutBatch of one CPU env per content")
+
+
+class RolloutBatch:
+    """Several contents, given as (material, particle count) pairs, stepped together: on the GPU one
+    `TaskRollout` with an env per content (they must share material and count: ManiSkill builds one particle
+    set for the whole batch, and draws the particles' size, density and friction once, from the first env's
+    seed; each env draws its own cohesion, viscosity and pile), on the CPU one single-env `TaskRollout` per
+    content. Either way env i is content i, and `reset`/`step` take and give one entry per content."""
+
+    def __init__(self, contents: list[tuple[str, int]], *, sim_backend: str = "physx_cpu", **options):
+        if not contents:
+            raise ValueError("a RolloutBatch needs at least one content")
+        check_batch(len(contents) if sim_backend == "physx_cuda" else 1, sim_backend)
+        if sim_backend == "physx_cuda":
+            if len(set(contents)) > 1:
+                raise ValueError(f"a GPU batch holds one material and particle count, got {sorted(set(contents))}: "
+                                 "batch contents that share both (stirfry_eval.cases.sample_cases(batch=...))")
+            (material, particles), = set(contents)
+            self.rollouts = [TaskRollout(content=material, num_particles=particles, num_envs=len(contents),
+                                         sim_backend=sim_backend, **options)]
+            self.slots = [(self.rollouts[0], i) for i in range(len(contents))]
+        else:
+            self.rollouts = [TaskRollout(content=m, num_particles=n, **options) for m, n in contents]
+            self.slots = [(r, 0) for r in self.rollouts]
+
+    def __len__(self) -> int:
+        return len(self.slots)
+
+    def reset(self, seeds: list[int], target_displacement: float | None = None) -> tuple[list[Observation], list[StepInfo]]:
+        if len(seeds) != len(self):
+            raise ValueError(f"{len(seeds)} seeds for a batch of {len(self)} contents: give one seed per content")
+        obs, infos, first = [], [], 0
+        for r in self.rollouts:
+            o, i = r.reset_all(list(seeds[first:first + r.num_envs]), target_displacement)
+            obs += o
+            infos += i
+            first += r.num_envs
+        return obs, infos
+
+    def step(self, actions: np.ndarray) -> tuple[list[Observation], list[StepInfo]]:
+        """(contents, 12) actions, row i for content i."""
+        actions = np.asarray(actions)
+        if actions.ndim != 2 or len(actions) != len(self):
+            raise ValueError(f"actions of shape {actions.shape} for a batch of {len(self)} contents: give (contents, action dim)")
+        obs, infos, first = [], [], 0
+        for r in self.rollouts:
+            o, i = r.step_all(actions[first:first + r.num_envs])
+            obs += o
+            infos += i
+            first += r.num_envs
+        return obs, infos
+
+    def completed_cycle_maxima(self, content: int, info: StepInfo) -> list[float]:
+        rollout, env = self.slots[content]
+        return rollout.completed_cycle_maxima(info, env)
+
+    def spill_exits(self, content: int) -> np.ndarray:
+        rollout, env = self.slots[content]
+        return rollout.spill_exits(env)
+
+    def cooking_quality(self, content: int) -> dict[str, float]:
+        rollout, env = self.slots[content]
+        return rollout.cooking_quality(env)
+
+    def render(self, content: int) -> np.ndarray:
+        rollout, env = self.slots[content]
+        return rollout.render(env)
+
+    def close(self) -> None:
+        for r in self.rollouts:
+            r.close()
+
+    def __enter__(self) -> "RolloutBatch":
         return self
 
     def __exit__(self, *exc) -> None:

@@ -387,3 +387,42 @@ def test_stirfry_eval_refuses_a_portion_the_wok_cannot_hold(tmp_path, capsys):
         with pytest.raises(SystemExit):
             main(["--policy", str(tmp_path), "--dataset", str(tmp_path), "--portion", *portion])
         assert f"give LOW <= HIGH within 1..{wok_capacity_grains()}" in capsys.readouterr().err
+
+
+def test_stirfry_eval_refuses_a_batch_it_cannot_run(tmp_path, capsys):
+    from stirfry_eval.cli import main
+
+    for extra, message in ((["--num-envs", "0"], "--num-envs 0: give a number of contents >= 1"),
+                           (["--task", "WokServe-v1", "--num-envs", "2"], "--num-envs and --sim-backend are StirFry-v1's")):
+        with pytest.raises(SystemExit):
+            main(["--policy", str(tmp_path), "--dataset", str(tmp_path), *extra])
+        assert message in capsys.readouterr().err
+    if not torch.cuda.is_available():
+        with pytest.raises(SystemExit):
+            main(["--policy", str(tmp_path), "--dataset", str(tmp_path), "--sim-backend", "physx_cuda"])
+        assert "--sim-backend physx_cuda needs a CUDA GPU" in capsys.readouterr().err
+
+
+def test_a_gpu_batch_of_contents_shares_material_and_portion_and_a_batch_of_one_is_today_s_draw():
+    from stirfry_eval.cases import batches, sample_cases
+
+    alone = sample_cases(7, 3, (100, 300))
+    assert sample_cases(7, 3, (100, 300), batch=1) == alone
+    assert len({(c.material, c.particles) for c in alone}) == 7  # every content its own
+    grouped = sample_cases(7, 3, (100, 300), batch=3)
+    assert [c.seed for c in grouped] == [c.seed for c in alone]  # each env still draws its own physics
+    assert [[(c.material, c.particles) for c in b] for b in batches(grouped, 3, shared=True)] == [
+        [(m, n)] * k for (m, n), k in zip([(c.material, c.particles) for c in grouped[::3]], (3, 3, 1))]
+    assert [len(b) for b in batches(alone, 3, shared=False)] == [3, 3, 1]  # the CPU batches any contents
+    assert [len(b) for b in batches(alone, 3, shared=True)] == [1] * 7  # a resumed GPU run keeps batches uniform
+
+
+def test_a_batch_the_simulation_cannot_hold_is_refused_before_any_env_is_made():
+    from stirfry_tasks.rollout import RolloutBatch, TaskRollout
+
+    with pytest.raises(ValueError, match="ManiSkill's CPU simulation holds one env"):
+        TaskRollout(num_envs=2)
+    with pytest.raises(ValueError, match="choose one of"):
+        TaskRollout(sim_backend="physx_gpu")
+    with pytest.raises(ValueError, match="a GPU batch holds one material and particle count"):
+        RolloutBatch([("rice", 200), ("sauce", 200)], sim_backend="physx_cuda")

@@ -148,6 +148,49 @@ def test_stopped_and_sharded_stirfry_evals_give_the_table_of_an_uninterrupted_ru
     same_as_whole(stopped)
 
 
+def test_stirfry_eval_batched_on_the_cpu_runs_each_content_as_it_runs_alone(trained, dataset, evaluated, tmp_path):
+    run([BIN / "stirfry-eval", f"--policy={trained}", f"--dataset={dataset}", *EVAL_ARGS, f"--out={tmp_path}",
+         "--methods=closed_loop,replay", "--num-envs=2"])
+    table = json.loads((tmp_path / "results.json").read_text())
+    alone = json.loads((evaluated / "results.json").read_text())
+    assert table["simulation"] == {"sim_backend": "physx_cpu", "num_envs": 2} and "simulation" not in alone
+    assert table["episodes"]["replay"] == alone["episodes"]["replay"]  # no policy: bit for bit the one-by-one rows
+    assert [(r["content"], r["seed"]) for r in table["episodes"]["closed_loop"]] == [
+        (r["content"], r["seed"]) for r in alone["episodes"]["closed_loop"]]
+    assert len(list(tmp_path.glob("closed_loop_00_rice*.mp4"))) == 2  # the first content's videos, from inside its batch
+    assert not list(tmp_path.glob("closed_loop_01_*.mp4"))
+
+
+def test_a_batched_policy_call_acts_for_each_env_as_a_call_of_its_own(trained):
+    """The batch's closed loops share nothing: env i's actions are those of a policy that sees env i alone (to
+    the float rounding of a batched matmul, about 1e-8 m)."""
+    import copy
+
+    from stirfry_datasets.record import task_string
+    from stirfry_eval.methods import METHODS, Actor
+    from stirfry_tasks.rollout import RolloutBatch
+
+    contents, seeds, steps = [("rice", 40), ("vegetables", 30)], [3, 4], 220  # three cycles before the first round
+    languages = [task_string(m) for m, _ in contents]
+    batched = Actor(METHODS["closed_loop"], str(trained), None, (), None, steps, languages)
+    alone = []
+    for language in languages:
+        actor = Actor(METHODS["closed_loop"], str(trained), None, (), None, steps, [language])
+        actor.policy = copy.deepcopy(actor.policy)  # the cached policy is the batched actor's
+        alone.append(actor)
+    for actor in (batched, *alone):
+        actor.reset(seeds[0])
+    with RolloutBatch(contents, camera_size=64, max_episode_steps=steps) as batch:
+        observations, _ = batch.reset(seeds, target_displacement=0.3)
+        for t in range(steps):
+            actions = batched(t, observations)
+            for i, actor in enumerate(alone):
+                np.testing.assert_allclose(actions[i], actor(t, [observations[i]])[0], atol=1e-6, err_msg=f"step {t}")
+            observations, _ = batch.step(actions)
+    assert [len(batched.policy.feedback_rounds(i)) for i in range(2)] == [len(a.policy.feedback_rounds(0)) for a in alone]
+    assert len(alone[0].policy.feedback_rounds(0)) > 0  # the loops observed and adjusted within the test
+
+
 def test_act_baseline_trains_and_evaluates_on_stirfry(dataset, tmp_path):
     run([BIN / "lerobot-train", "--policy.type=act", "--dataset.repo_id=local/stirfry", f"--dataset.root={dataset}",
          "--steps=2", f"--output_dir={tmp_path / 'act'}", "--save_freq=2", "--policy.push_to_hub=false",

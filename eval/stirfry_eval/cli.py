@@ -8,7 +8,9 @@ the env from its seed) for one long episode each, and is scored as stirfry_eval.
 Writes the table to --out/results.json and merges it into --results (benchmarks/results/closed_loop.json),
 with plots, and for the first --videos contents rollout videos and per-frame segmentation-overlay videos to
 --out. Each finished episode is kept in --out/journal as it finishes; `--resume` finishes a stopped run
-(stirfry_eval.journal).
+(stirfry_eval.journal). `--num-envs N` steps N contents of a method together, with one batched policy call a
+step: on the CPU one simulator each (the table is the one-by-one run's), with `--sim-backend physx_cuda` one
+GPU simulation of all N (whose contents come in blocks of N that share material and portion).
   Usage: stirfry-eval --policy CKPT --dataset DIR [--act CKPT] [--contents 20 --seed 0 --workers 2] [--resume]
 """
 
@@ -25,21 +27,22 @@ from stirfry_datasets.shards import shard_arg
 from stirfry_tasks.files import raise_if_stopped, terminate_raises
 from stirfry_tasks.provenance import commit_stamp
 from stirfry_tasks.render_meshes import VISUAL_MESHES
+from stirfry_tasks.rollout import SIM_BACKENDS
 from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DEFAULT_TASK, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
 
-from .cases import sample_cases
+from .cases import batches, sample_cases
 from .methods import METHODS, checkpoint_fingerprint, follower_command, load_policy
 from .plots import plot_cycles, plot_feedback, save_video
 from .journal import FOLDER, JournalError, RunJournal, covered_cases, finish_run, journal_setup
 from .results import print_table
-from .running import VIDEO_EVERY, RunSettings, episodes_in_turn, run_episode
+from .running import VIDEO_EVERY, RunSettings, episodes_in_turn, run_batch
 from .scoring import score, spatula_range, summarise
 
 PAPER_NDTW = 0.0049  # the paper's nDTW of commanded vs achieved spatula poses
 
 
 def _job(job):
-    return run_episode(*job)
+    return run_batch(*job)
 
 
 def parse_overrides(parser: argparse.ArgumentParser, items: list[str]) -> tuple[tuple[str, float], ...]:
@@ -79,6 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"control steps (default: the task's registered length; StirFry-v1 {EPISODE_LENGTH}: static + 12 cycles)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--num-envs", type=int, default=1, metavar="N",
+                   help="contents of a method stepped together, with one batched policy call a step (default 1)")
+    p.add_argument("--sim-backend", choices=SIM_BACKENDS, default="physx_cpu",
+                   help="ManiSkill's simulation: physx_cpu (default: one simulator per content) or physx_cuda (one GPU "
+                        "simulation of --num-envs contents; needs a CUDA GPU)")
     p.add_argument("--videos", type=int, default=2, help="contents recorded as videos (closed and open loop)")
     p.add_argument("--out", type=Path, default=Path("outputs/closed_loop"))
     p.add_argument("--results", type=Path, default=None,
@@ -143,6 +151,19 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
         check_portion(args.portion)
     except ValueError as exc:
         p.error(str(exc))
+    if args.num_envs < 1:
+        p.error(f"--num-envs {args.num_envs}: give a number of contents >= 1")
+    gpu = args.sim_backend == "physx_cuda"
+    if gpu:
+        import torch
+
+        if not torch.cuda.is_available():
+            p.error("--sim-backend physx_cuda needs a CUDA GPU, and torch sees none here; on the CPU leave it out "
+                    "(physx_cpu), with --num-envs N to step N contents together")
+        if args.workers > 1:
+            p.error("--sim-backend physx_cuda steps its batch in one process on the GPU: drop --workers")
+    if args.task == SERVE_TASK and (args.num_envs > 1 or gpu):
+        p.error(f"--num-envs and --sim-backend are StirFry-v1's: {args.task} runs one CPU env per episode")
     if args.shard is not None and (args.results is not None or args.merge):
         p.error("--shard runs a share of the contents: give it no --results or --merge; merge the shards' --out "
                 "folders afterwards with --merge (and --results there)")
@@ -174,7 +195,7 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
     settings = RunSettings(policy=str(args.policy), act=str(args.act), dataset=str(args.dataset),
                            length=args.episode_length, target=target,
                            image_size=policy.config.input_features[IMAGE].shape[-1], overrides=overrides)
-    cases = sample_cases(args.contents, args.seed, tuple(args.portion))
+    cases = sample_cases(args.contents, args.seed, tuple(args.portion), batch=args.num_envs if gpu else 1)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
@@ -183,20 +204,26 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
                  target_displacement=round(target, 4), target_displacement_camera=round(target_camera, 4), tolerance=tol,
                  policy_sha256=checkpoint_fingerprint(args.policy), visual_meshes=VISUAL_MESHES,
                  follower_command=follower_command(policy))
+    if gpu or args.num_envs > 1:  # a GPU table's contents come in blocks of num_envs (sample_cases) and its physics
+        # is the GPU's; a batched policy call rounds its floats unlike one call per env (the content amplifies it)
+        setup["simulation"] = dict(sim_backend=args.sim_backend, num_envs=args.num_envs)
     with RunJournal(out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
         cases = covered_cases(journal, args, methods, cases)
-        jobs = [(m, c, settings, c.index < args.videos and METHODS[m].checkpoint == "policy")
-                for m in methods for c in cases if (m, c.index) not in journal.done]
-        for ep in episodes_in_turn(_job, jobs, args.workers):
-            journal.record(ep.method, ep.case.index, score(ep, target, pose_range))
-            name = f"{ep.method}_{ep.case.index:02d}_{ep.case.material}"
-            if ep.frames:
-                save_video(ep.frames, out / f"{name}.mp4", fps=CONTROL_FREQ // VIDEO_EVERY)
-            if ep.overlays:  # every measured frame with its segmentation (at the analysed size), at the camera's rate
-                save_video(ep.overlays, out / f"{name}_segmentation.mp4", fps=CAMERA_HZ)
-                if ep.method == "closed_loop" and ep.case.index == 0:
-                    plot_feedback(ep, target_camera, out / "feedback_overlays.png")
-            raise_if_stopped()  # after the episode's files: a resumed run does not run it again
+        jobs = [(m, batch, settings, [c.index < args.videos and METHODS[m].checkpoint == "policy" for c in batch],
+                 args.sim_backend)
+                for m in methods
+                for batch in batches([c for c in cases if (m, c.index) not in journal.done], args.num_envs, gpu)]
+        for batch in episodes_in_turn(_job, jobs, args.workers, "batch" if args.num_envs > 1 else "episode"):
+            for ep in batch:
+                journal.record(ep.method, ep.case.index, score(ep, target, pose_range))
+                name = f"{ep.method}_{ep.case.index:02d}_{ep.case.material}"
+                if ep.frames:
+                    save_video(ep.frames, out / f"{name}.mp4", fps=CONTROL_FREQ // VIDEO_EVERY)
+                if ep.overlays:  # every measured frame with its segmentation (at the analysed size), at the camera's rate
+                    save_video(ep.overlays, out / f"{name}_segmentation.mp4", fps=CAMERA_HZ)
+                    if ep.method == "closed_loop" and ep.case.index == 0:
+                        plot_feedback(ep, target_camera, out / "feedback_overlays.png")
+            raise_if_stopped()  # after the batch's files: a resumed run does not run it again
         table = finish_run(journal, args, argv, setup, methods, cases, METHODS, summarise, commit, start,
                            paper_coordination_ndtw=PAPER_NDTW)
     plot_cycles(table["episodes"], target, tol, out / "cycle_maxima.png")

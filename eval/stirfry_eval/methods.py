@@ -82,14 +82,21 @@ def load_policy(path: str, feedback: bool | None, overrides: tuple[tuple[str, fl
 def policy_action(policy, pre, post, obs: dict, task: str) -> np.ndarray:
     """One control step of a LeRobot policy on one LeRobot-convention observation
     (stirfry_eval.lerobot_env.lerobot_observation), as lerobot-eval runs it."""
+    return policy_actions(policy, pre, post, [obs], [task])[0]
+
+
+def policy_actions(policy, pre, post, observations: list[dict], tasks: list[str]) -> np.ndarray:
+    """(B, action dim) one control step of a LeRobot policy on a batch of LeRobot-convention observations, one
+    per env, as lerobot-eval runs its vector envs."""
     import torch
     from lerobot.envs.utils import preprocess_observation
 
-    batch = preprocess_observation({"pixels": {"top": obs["pixels"]["top"][None]}, "agent_pos": obs["agent_pos"][None],
-                                    "environment_state": obs["environment_state"][None]})
-    batch["task"] = [task]
+    stack = lambda key: np.stack([o[key] for o in observations])  # noqa: E731
+    batch = preprocess_observation({"pixels": {"top": np.stack([o["pixels"]["top"] for o in observations])},
+                                    "agent_pos": stack("agent_pos"), "environment_state": stack("environment_state")})
+    batch["task"] = list(tasks)
     with torch.inference_mode():
-        return post(policy.select_action(pre(batch)))[0].numpy().astype(np.float64)
+        return post(policy.select_action(pre(batch))).numpy().astype(np.float64)
 
 
 def follower_command(policy) -> dict:
@@ -99,15 +106,17 @@ def follower_command(policy) -> dict:
 
 
 class Actor:
-    """How one method chooses the actions of an episode: a checkpoint's policy as lerobot-eval runs it, or a
-    recorded motion (`replay`, held at its last pose past its end); the spatula parked when the method says so."""
+    """How one method chooses the actions of a batch of episodes run together, one per env: a checkpoint's policy
+    as lerobot-eval runs it (one batched call a step, each env with its own closed loop), or a recorded motion
+    (`replay`, held at its last pose past its end); the spatula parked when the method says so. `languages`:
+    each env's task string."""
 
     def __init__(self, how: Method, policy: str, act: str | None, overrides: tuple, replay: np.ndarray | None,
-                 length: int, language: str):
+                 length: int, languages: list[str]):
         from stirfry_tasks.motions import park_spatula
         from stirfry_tasks.spec import CONTROL_FREQ
 
-        self.policy, self.actions, self.language = None, replay, language
+        self.policy, self.actions, self.languages = None, replay, list(languages)
         if how.checkpoint == "policy":
             self.policy, self.pre, self.post = load_policy(policy, how.feedback, overrides + how.overrides)
         elif how.checkpoint == "act":
@@ -115,31 +124,33 @@ class Actor:
         self.parked = park_spatula(length, 1 / CONTROL_FREQ) if how.parked_spatula else None
 
     def reset(self, seed: int) -> None:
+        """Before the batch's first step; `seed` (the first episode's) seeds torch."""
         import torch
 
         if self.policy is not None:
             self.policy.reset()
         torch.manual_seed(seed)
 
-    def blade_band_moves(self) -> list[float] | None:
-        """[m] per step of the episode so far, how far the blade band moved the follower's blade (> 0 raised); None
-        for a method without the band (replay, ACT, `blade_band` off: the policy records no move)."""
+    def blade_band_moves(self, env: int = 0) -> list[float] | None:
+        """[m] per step of env `env`'s episode so far, how far the blade band moved the follower's blade (> 0
+        raised); None for a method without the band (replay, ACT, `blade_band` off: the policy records no move)."""
         moves = getattr(self.policy, "blade_band_moves", None)
         if not moves:
             return None
-        return [float(m[0]) for m in moves]
+        return [float(m[env]) for m in moves]
 
-    def __call__(self, t: int, obs) -> np.ndarray:
-        """The action of step t, given the rollout's observation (stirfry_tasks.rollout.Observation)."""
+    def __call__(self, t: int, observations: list) -> np.ndarray:
+        """(envs, 12) the actions of step t, given each env's observation (stirfry_tasks.rollout.Observation)."""
         from .lerobot_env import lerobot_observation
 
         if self.policy is not None:
-            action = policy_action(self.policy, self.pre, self.post, lerobot_observation(obs), self.language)
+            actions = policy_actions(self.policy, self.pre, self.post, [lerobot_observation(o) for o in observations],
+                                     self.languages)
         else:
-            action = self.actions[min(t, len(self.actions) - 1)].copy()
+            actions = np.repeat(self.actions[min(t, len(self.actions) - 1)][None], len(observations), axis=0)
         if self.parked is not None:
-            action[SPATULA] = self.parked[t]
-        return action
+            actions[:, SPATULA] = self.parked[t]
+        return actions
 
 
 @lru_cache(maxsize=2)  # the same demonstration for every content of a run

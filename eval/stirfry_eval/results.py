@@ -54,7 +54,8 @@ def previous_rows(path: Path | None, setup: dict, methods: list[str]) -> tuple[d
     if path is None or not path.exists():
         return {}, []
     old = read_table(path)
-    if any(old.get(k) != v for k, v in setup.items()):
+    # `simulation` is only in a batched run's setup: a one-by-one CPU run's rows never meet a batched run's
+    if any(old.get(k) != v for k, v in setup.items()) or old.get("simulation") != setup.get("simulation"):
         return {}, []
     kept = {m: [{**r, "from_commit": r.get("from_commit", old["commit"])} for r in rows]
             for m, rows in old["episodes"].items() if m not in methods}

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stirfry_tasks.rollout import TaskRollout
+from stirfry_tasks.rollout import RolloutBatch
 from stirfry_tasks.spec import SPATULA, WOK
 
 from .cases import EvalCase
@@ -52,10 +52,10 @@ SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "
           "success", "spill", "cycle", "unreached")
 
 
-def episodes_in_turn(job, jobs: list, workers: int):
+def episodes_in_turn(job, jobs: list, workers: int, unit: str = "ep"):
     """`job(j)` for each of `jobs`, in `workers` processes (forkserver, one torch thread each) when more than
-    one, yielded in the jobs' order as they finish, with a progress bar. A stop (Ctrl-C, SIGTERM) cancels the
-    jobs not yet started."""
+    one, yielded in the jobs' order as they finish, with a progress bar counting `unit`s (episodes, or batches
+    of them). A stop (Ctrl-C, SIGTERM) cancels the jobs not yet started."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
@@ -66,51 +66,65 @@ def episodes_in_turn(job, jobs: list, workers: int):
     pool = ProcessPoolExecutor(workers, mp_context=get_context("forkserver"), initializer=one_torch_thread) \
         if workers > 1 and len(jobs) > 1 else None
     try:
-        yield from tqdm(pool.map(job, jobs) if pool else map(job, jobs), total=len(jobs), desc="episodes", unit="ep")
+        yield from tqdm(pool.map(job, jobs) if pool else map(job, jobs), total=len(jobs), desc=f"{unit}s", unit=unit)
     finally:
         if pool:
             pool.shutdown(wait=False, cancel_futures=True)
 
 
 def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool) -> EpisodeRun:
-    """One episode of one method on one case."""
+    """One episode of one method on one case (a batch of one, on the CPU)."""
+    return run_batch(method, [case], settings, [record])[0]
+
+
+def run_batch(method: str, cases: list[EvalCase], settings: RunSettings, record: list[bool],
+              sim_backend: str = "physx_cpu") -> list[EpisodeRun]:
+    """One method's episodes on `cases`, stepped together (stirfry_tasks.rollout.RolloutBatch: one GPU env of
+    them all, or one CPU env each), its policy called once a step for the batch; `record[i]`: keep case i's
+    frames. Each episode is what it is alone: the envs and each env's closed loop share nothing."""
     from stirfry_datasets.record import task_string
     from stirfry_policy.vision import measure, overlay
 
     how = METHODS[method]
     replay = replay_actions(Path(settings.dataset), settings.length) if how.checkpoint == "replay" else None
-    actor = Actor(how, settings.policy, settings.act, settings.overrides, replay, settings.length, task_string(case.material))
-    series = {k: [] for k in SERIES}
-    frames, overlays = [], []
-    with TaskRollout(content=case.material, num_particles=case.particles, camera_size=settings.image_size,
-                     max_episode_steps=settings.length, render_size=RENDER_SIZE) as rollout:
-        obs, info = rollout.reset(seed=case.seed, target_displacement=settings.target)
-        actor.reset(case.seed)
+    actor = Actor(how, settings.policy, settings.act, settings.overrides, replay, settings.length,
+                  [task_string(c.material) for c in cases])
+    series = [{k: [] for k in SERIES} for _ in cases]
+    frames, overlays = [[] for _ in cases], [[] for _ in cases]
+    with RolloutBatch([(c.material, c.particles) for c in cases], sim_backend=sim_backend,
+                      camera_size=settings.image_size, max_episode_steps=settings.length, render_size=RENDER_SIZE) as batch:
+        observations, infos = batch.reset([c.seed for c in cases], target_displacement=settings.target)
+        actor.reset(cases[0].seed)
         for t in range(settings.length):
-            action = actor(t, obs)
-            if obs.new_frame:  # the vision measure beside the simulator's
-                m = measure(obs.image)
-                series["vision"].append(np.nan if m is None else m.displacement)
-                series["frame_displacement"].append(info.displacement)
-                if record:
-                    overlays.append(overlay(obs.image, m))
-            obs, info = rollout.step(action)
-            series["displacement"].append(info.displacement)
-            series["commanded_spatula"].append(np.asarray(action[SPATULA], np.float64))
-            series["achieved_spatula"].append(obs.tool_poses[SPATULA].astype(np.float64))
-            series["achieved_wok"].append(obs.tool_poses[WOK].astype(np.float64))
-            series["force"].append(info.spatula_wok_force)
-            series["success"].append(info.success)
-            series["spill"].append(info.spill_count)
-            series["cycle"].append(info.cycle)
-            series["unreached"].append(info.ik_failed or info.action_clipped)
-            if record and t % VIDEO_EVERY == 0:
-                frames.append(rollout.render())
-        band = actor.blade_band_moves()
-        if band is not None:
-            series["blade_band_move"] = band
-        cycle_maxima = rollout.completed_cycle_maxima(info)
-        quality = {k: round(v, 4) for k, v in rollout.cooking_quality().items()}
-        spill_exits = rollout.spill_exits()
-    rounds = list(actor.policy.feedback_rounds(0)) if how.feedback else []
-    return EpisodeRun(method, case, cycle_maxima, info.spill_count, rounds, series, frames, overlays, quality, spill_exits)
+            actions = actor(t, observations)
+            for i, (obs, info) in enumerate(zip(observations, infos)):
+                if obs.new_frame:  # the vision measure beside the simulator's
+                    m = measure(obs.image)
+                    series[i]["vision"].append(np.nan if m is None else m.displacement)
+                    series[i]["frame_displacement"].append(info.displacement)
+                    if record[i]:
+                        overlays[i].append(overlay(obs.image, m))
+            observations, infos = batch.step(actions)
+            for i, (obs, info, action) in enumerate(zip(observations, infos, actions)):
+                s = series[i]
+                s["displacement"].append(info.displacement)
+                s["commanded_spatula"].append(np.asarray(action[SPATULA], np.float64))
+                s["achieved_spatula"].append(obs.tool_poses[SPATULA].astype(np.float64))
+                s["achieved_wok"].append(obs.tool_poses[WOK].astype(np.float64))
+                s["force"].append(info.spatula_wok_force)
+                s["success"].append(info.success)
+                s["spill"].append(info.spill_count)
+                s["cycle"].append(info.cycle)
+                s["unreached"].append(info.ik_failed or info.action_clipped)
+                if record[i] and t % VIDEO_EVERY == 0:
+                    frames[i].append(batch.render(i))
+        runs = []
+        for i, (case, info) in enumerate(zip(cases, infos)):
+            band = actor.blade_band_moves(i)
+            if band is not None:
+                series[i]["blade_band_move"] = band
+            quality = {k: round(v, 4) for k, v in batch.cooking_quality(i).items()}
+            rounds = list(actor.policy.feedback_rounds(i)) if how.feedback else []
+            runs.append(EpisodeRun(method, case, batch.completed_cycle_maxima(i, info), info.spill_count, rounds,
+                                   series[i], frames[i], overlays[i], quality, batch.spill_exits(i)))
+    return runs

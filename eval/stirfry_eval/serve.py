@@ -71,14 +71,14 @@ def run_serve_episode(method: str, case: EvalCase, settings: ServeSettings, reco
     how = SERVE_METHODS[method]
     replay = replay_serve(Path(settings.dataset)) if how.checkpoint == "replay" else None
     actor = Actor(how, settings.policy, settings.act, settings.overrides, replay, settings.length,
-                  task_string(case.material, TASK))
+                  [task_string(case.material, TASK)])
     force, shares, frames, unreached = [], [], [], 0
     with TaskRollout(task=TASK, content=case.material, num_particles=case.particles, camera_size=settings.image_size,
                      max_episode_steps=settings.length, render_size=256 if record else None) as rollout:
         obs, info = rollout.reset(seed=case.seed)
         actor.reset(case.seed)
         for t in range(settings.length):
-            action = actor(t, obs)
+            action = actor(t, [obs])[0]
             obs, info = rollout.step(action)
             force.append(info.spatula_wok_force)
             shares.append((info.plate_share, info.residue_share, info.spilled_share))
@@ -184,7 +184,7 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
     with RunJournal(args.out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
         cases = covered_cases(journal, args, methods, cases)
         jobs = [(m, c, settings, c.index < args.videos) for m in methods for c in cases if (m, c.index) not in journal.done]
-        for (method, case, _, _), (row, series) in zip(jobs, episodes_in_turn(_job, jobs, args.workers)):
+        for (method, case, _, _), (row, series) in zip(jobs, episodes_in_turn(_job, jobs, args.workers, "episode")):
             journal.record(method, case.index, row)
             if series is not None:
                 save_video(series["frames"], args.out / f"{method}_{row['seed']}_{row['content']}.mp4",

@@ -237,7 +237,14 @@ class WokSceneEnv(BaseEnv):
         # ManiSkill seeds its own RNGs; gymnasium's `np_random` (checked by its env checker) is seeded too.
         if seed is not None:
             gym.Env.reset(self, seed=int(np.atleast_1d(seed)[0]))
-        return super().reset(seed=seed, options=options)
+        obs, info = super().reset(seed=seed, options=options)
+        if self.gpu_sim_enabled and self.settle_steps and "env_idx" not in (options or {}):
+            # the GPU settles after ManiSkill has applied the reset to the GPU buffers; it steps every env, so
+            # only a full reset settles (a partial one would move the envs still running)
+            self._settle()
+            self._tracked_step[:] = -1  # the first observation tracks the settled content
+            obs, info = self.get_obs(), dict(self.get_info(), reconfigure=info.get("reconfigure"))
+        return obs, info
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
@@ -305,12 +312,17 @@ class WokSceneEnv(BaseEnv):
         self.pile_half[env_idx] = y < y.median(dim=-1, keepdim=True).values
 
     def _settle(self):
-        """Let the content come to rest in the still wok before the episode's first observation (CPU only)."""
+        """Let the content come to rest in the still wok before the episode's first observation: `settle_steps`
+        physics steps with the arms held where they are (the CPU in `_initialize_episode`, the GPU in `reset`)."""
         for agent in self.agent.agents:
             agent.robot.set_joint_drive_targets(agent.robot.get_qpos(), joints=agent.robot.get_active_joints())
+        if self.gpu_sim_enabled:
+            self.scene.px.gpu_apply_articulation_target_position()
         for _ in range(self.settle_steps):
             self._before_simulation_step()
             self.scene.step()
+        if self.gpu_sim_enabled:
+            self.scene._gpu_fetch_all()
 
     # ------------------------------------------------------------------ stepping
     def _step_action(self, action):
