@@ -24,6 +24,8 @@ Usage: python benchmarks/gpu_check.py [--num-envs 16 256 1024] [--policy CKPT --
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 import time
 from pathlib import Path
 
@@ -198,7 +200,7 @@ def main() -> None:
     evaluation = evaluation_check(args) if args.policy is not None else None
     if args.cpu_only:
         return
-    save_result(RESULTS, dict(content=CONTENT, particles=args.particles, motion="scripted_stir_fry(n_cycles=4), cycles 2-4",
+    save_result(RESULTS, dict(command=shlex.join(["python", "benchmarks/gpu_check.py", *sys.argv[1:]]), content=CONTENT, particles=args.particles, motion="scripted_stir_fry(n_cycles=4), cycles 2-4",
                               tolerance=args.tolerance, cpu=cpu, gpu=rows, evaluation=evaluation,
                               total_s=round(time.perf_counter() - start, 1)))
 

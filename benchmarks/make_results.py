@@ -503,12 +503,23 @@ def gpu_check() -> str:
                 "physx_cuda`, at 16 / 64 envs against the same contents on the CPU); `--cpu-only` runs its CPU "
                 "side here.\n")
     d = load("gpu_check")
+    command = d.get("command", command)
     rows = [[r["num_envs"], r.get("env_steps_per_s"), r.get("cycle_max_delta_mean"), r.get("cycle_max_delta_range"),
              r.get("spill_envs"), r.get("envs_within_tolerance"), r.get("skipped")] for r in d["gpu"]]
-    return section("GPU simulation", command, d["commit"],
-                   f"{d['content']}, {d['particles']} particles per env, {d['motion']}; CPU reference {d['cpu']}; "
-                   f"tolerance {d['tolerance']}.\n\n" + table(
-                       ["envs", "env steps/s", "mean δ", "δ range", "spill envs", "within tolerance", "skipped"], rows))
+    body = (f"{d['content']}, {d['particles']} particles per env, {d['motion']}; CPU reference {d['cpu']}; "
+            f"tolerance {d['tolerance']}.\n\n" + table(
+                ["envs", "env steps/s", "mean δ", "δ range", "spill envs", "within tolerance", "skipped"], rows))
+    if d.get("evaluation"):  # the batched closed loop (`--policy --dataset`)
+        e = d["evaluation"]
+        body += (f"\n\nThe batched evaluation (`stirfry-eval --num-envs N --sim-backend physx_cuda`): {e['method']}, "
+                 f"{e['episode_length']} steps, contents of seed {e['seed']}, against the same contents one by one on the CPU.\n\n" +
+                 table(["envs", "material, particles", "env steps/s", "CPU env steps/s", "success", "CPU success 95 % CI",
+                        "final-error gap", "spill episodes", "pass"],
+                       [[r["num_envs"], f"{r['material']}, {r['particles']}", r["env_steps_per_s"], r["cpu_env_steps_per_s"],
+                         f"{r['success_pc']} %", f"{r['cpu_success_pc_ci95'][0]}–{r['cpu_success_pc_ci95'][1]} %",
+                         r["final_abs_error_gap"], r["spill_episodes"], "yes" if r["passed"] else "**no**"]
+                        for r in e["rows"]]))
+    return section("GPU simulation", command, d["commit"], body)
 
 
 def task_physics() -> str:

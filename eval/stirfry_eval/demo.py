@@ -6,7 +6,8 @@
   4. coordination                             the spatula fully generated for the test split's wok motion
                                               (nDTW) and for a periodic wok motion outside the training set
                                               (in phase with the demonstrator's response?)
-  5. evaluation in simulation                 lerobot-eval --env.type=stirfry (videos, success)
+  5. evaluation in simulation                 lerobot-eval --env.type=stirfry (videos, success; the task's whole
+                                              episode, the env's target the policy's learned one)
   6. displacement-success evaluation          stirfry-eval: closed loop vs open loop vs demo replay
 Stages 2, 3 and 5 run the stock command-line tools, exactly as a user would.
 """
@@ -23,11 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
+from stirfry_tasks import episode_length
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.motions import scripted_stir_fry
 from stirfry_tasks.rollout import run_actions
-from stirfry_tasks.spec import ACTION, CONTROL_FREQ, SPATULA, WOK
+from stirfry_tasks.spec import ACTION, CONTROL_FREQ, DEFAULT_TASK, SPATULA, WOK
 
+from .methods import load_policy
 from .plots import plot_displacement, save_video
 from .results import save_json
 from .scoring import spatula_range
@@ -179,7 +182,11 @@ def main(argv: list[str] | None = None) -> int:
 
     stages.start(5, "lerobot_eval", f"lerobot-eval --env.type=stirfry ({args.eval_episodes} episodes, videos)")
     eval_dir = fresh(out / "eval")
-    sh(BIN / "lerobot-eval", f"--policy.path={model}", "--env.type=stirfry", "--env.episode_length=250",
+    # the env's success reads the policy's learned target, over the task's whole episode: the closed loop
+    # starts below the demonstrated push and needs its rounds (a 250-step episode ended before they did)
+    target = load_policy(str(model), None)[0].target.simulator
+    sh(BIN / "lerobot-eval", f"--policy.path={model}", "--env.type=stirfry",
+       f"--env.episode_length={episode_length(DEFAULT_TASK)}", f"--env.target_displacement={target:.4f}",
        f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_episodes}", "--policy.device=cpu",
        f"--output_dir={eval_dir}", f"--seed={args.seed}")
     summary["lerobot_eval"] = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
