@@ -332,6 +332,9 @@ def demo() -> str:
                   "peak force [N]", "the blade band clipped the follower's blade"],
                  [[m, f"{v['success_pc']:.0f} %", v["spill_episodes"], v["coordination_ndtw"], v.get("spatula_contact_share"),
                    v.get("peak_spatula_wok_force_N"), band_clips(v)] for m, v in d["closed_loop"].items()])
+    e = d["lerobot_eval"]
+    loop = (f"lerobot-eval (the policy's closed loop, {e['n_episodes']} episodes): success {e['pc_success']:.0f} %.\n\n"
+            + loop)
     note = " ".join(f"![{what}](../benchmarks/results/demo_{plot}.png)" for plot, what in (
         ("test_follower", "The demo's follower on the test split"),
         ("unseen_follower", "The demo's follower on the unseen periodic wok motion")) if (RESULTS / f"demo_{plot}.png").exists())
