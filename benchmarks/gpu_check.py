@@ -7,8 +7,9 @@ seeds of the same content: a GPU env passes when its mean cycle maximum lies wit
 widened by `--tolerance` and it spilled nothing. GPU and CPU PhysX differ in solver details, and the GPU
 envs of one run share one content draw, so the check is against the CPU seeds' spread, not seed for seed.
 
-Both simulations settle the content for `settle_steps` physics steps at reset (the GPU after ManiSkill has
-applied the reset to its buffers). Sizes that would not finish within `--budget-s` are reported as skipped.
+The goal (issue 35): at least 10 000 env-steps/s at 1024 envs x 300 particles on one H100, every env within
+tolerance. Both simulations settle the content for `settle_steps` physics steps at reset (the GPU after
+ManiSkill has applied the reset to its buffers). Sizes that would not finish within `--budget-s` are skipped.
 
 With `--policy CKPT --dataset DIR` it also times the batched evaluation, `stirfry-eval --num-envs N
 --sim-backend physx_cuda` (stirfry_eval.running.run_batch, the closed loop, `--eval-length` steps), at each of
@@ -41,6 +42,7 @@ from stirfry_tasks.rollout import TaskRollout
 RESULTS = Path(__file__).parent / "results" / "gpu_check.json"
 CONTENT = "rice"
 EVAL_METHOD = "closed_loop"
+GOAL_STEPS_PER_S = 10_000
 
 
 def cycle_means(history: np.ndarray, completed: np.ndarray) -> np.ndarray:
@@ -150,7 +152,7 @@ def evaluation_check(args) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--num-envs", type=int, nargs="+", default=[16, 256, 1024])
-    parser.add_argument("--particles", type=int, default=200, help="per env (the task's default)")
+    parser.add_argument("--particles", type=int, default=300, help="per env (default 300: the goal's size)")
     parser.add_argument("--cpu-seeds", type=int, default=4)
     parser.add_argument("--tolerance", type=float, default=0.05, help="on the mean cycle maximum of delta")
     parser.add_argument("--budget-s", type=float, default=270.0, help="skip sizes that would run past this")
@@ -184,6 +186,7 @@ def main() -> None:
             last_s = time.perf_counter() - t
             means, spills = r.pop("means"), r.pop("spills")
             ok = (means >= lo) & (means <= hi) & (spills == 0)
+            r["meets_goal"] = bool(n >= 1024 and r["env_steps_per_s"] >= GOAL_STEPS_PER_S and ok.all())
             rows.append(dict(**r, cycle_max_delta_mean=round(float(np.nanmean(means)), 4),
                              cycle_max_delta_range=[round(float(np.nanmin(means)), 4), round(float(np.nanmax(means)), 4)],
                              spill_envs=int((spills > 0).sum()), envs_within_tolerance=int(ok.sum()),

@@ -508,10 +508,11 @@ def gpu_check() -> str:
     d = load("gpu_check")
     command = d.get("command", command)
     rows = [[r["num_envs"], r.get("env_steps_per_s"), r.get("cycle_max_delta_mean"), r.get("cycle_max_delta_range"),
-             r.get("spill_envs"), r.get("envs_within_tolerance"), r.get("skipped")] for r in d["gpu"]]
+             r.get("spill_envs"), r.get("envs_within_tolerance"), r.get("meets_goal"), r.get("skipped")] for r in d["gpu"]]
     body = (f"{d['content']}, {d['particles']} particles per env, {d['motion']}; CPU reference {d['cpu']}; "
             f"tolerance {d['tolerance']}.\n\n" + table(
-                ["envs", "env steps/s", "mean δ", "δ range", "spill envs", "within tolerance", "skipped"], rows))
+                ["envs", "env steps/s", "mean δ", "δ range", "spill envs", "within tolerance",
+                 "goal (≥ 10 000 env-steps/s at 1024 envs, all within tolerance)", "skipped"], rows))
     if d.get("evaluation"):  # the batched closed loop (`--policy --dataset`)
         e = d["evaluation"]
         body += (f"\n\nThe batched evaluation (`stirfry-eval --num-envs N --sim-backend physx_cuda`): {e['method']}, "
