@@ -125,12 +125,15 @@ def tool_length(tool: str) -> float:
 
 
 @functools.lru_cache(maxsize=1)
+@functools.lru_cache(maxsize=1)  # read on every control step (the blade band, the bowl frame)
 def spatula_blade_corners() -> np.ndarray:
-    """(8, 3) corners of the spatula's blade box in the spatula frame, as the URDF builds it."""
+    """(8, 3) corners of the spatula's blade box in the spatula frame, as the URDF builds it (read-only)."""
     flange_in_tool = (sapien.Pose(SPATULA_REST_POSITION).inv() * RIGHT_BASE * _flange_pose(RIGHT_REST_QPOS)).p
     blade = next(b for b in SPATULA.boxes(flange_in_tool) if b.name == "blade")
     signs = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
-    return Rotation.from_euler("xyz", blade.rpy).apply(signs * np.array(blade.size) / 2) + np.array(blade.xyz)
+    corners = Rotation.from_euler("xyz", blade.rpy).apply(signs * np.array(blade.size) / 2) + np.array(blade.xyz)
+    corners.setflags(write=False)
+    return corners
 
 
 def blade_resting_height(x: float, y: float, blade: Rotation) -> float:
@@ -139,6 +142,40 @@ def blade_resting_height(x: float, y: float, blade: Rotation) -> float:
     corners = blade.apply(spatula_blade_corners())
     r2 = np.minimum((x + corners[:, 0])**2 + (y + corners[:, 1])**2, WOK.rim_radius**2)
     return float(np.max(WOK.sphere_centre_z - np.sqrt(WOK.sphere_radius**2 - r2) - corners[:, 2]))
+
+
+def blade_meeting_heights(local):
+    """(..., 6) spatula poses in the wok's frame (torch or numpy) -> (...,) the blade-centre height at which each
+    blade, over its (x, y) and turned as it is, first meets the bowl's inner sphere (`blade_resting_height`,
+    batched)."""
+    from .poses import _library, rpy_to_matrix
+
+    xp = _library(local)
+    corners = spatula_blade_corners()
+    corners = torch.as_tensor(corners.copy(), dtype=local.dtype, device=local.device) if xp is torch else corners
+    turned = (rpy_to_matrix(local[..., 3:6])[..., None, :, :] @ corners[:, :, None])[..., 0]  # (..., 8, 3)
+    r2 = xp.clip((local[..., None, 0] + turned[..., 0]) ** 2 + (local[..., None, 1] + turned[..., 1]) ** 2,
+                 None, WOK.rim_radius ** 2)
+    meets = WOK.sphere_centre_z - xp.sqrt(WOK.sphere_radius ** 2 - r2) - turned[..., 2]
+    return xp.amax(meets, -1)
+
+
+def to_bowl_frame(local):
+    """(..., 6) spatula poses in the wok's frame -> the same with z replaced by the blade's height above where it
+    first meets the bowl (`blade_meeting_heights`; < 0 pressed into it): the follower's `follower_frame="bowl"`."""
+    return _with_z(local, local[..., 2] - blade_meeting_heights(local))
+
+
+def from_bowl_frame(bowl):
+    """The inverse of `to_bowl_frame`: the height above the bowl -> the wok frame's z (the meeting height reads
+    x, y and the turn, which the bowl frame keeps as they are)."""
+    return _with_z(bowl, bowl[..., 2] + blade_meeting_heights(bowl))
+
+
+def _with_z(pose, z):
+    from .poses import _library
+
+    return _library(pose).concatenate([pose[..., :2], z[..., None], pose[..., 3:]], -1)
 
 
 def _in_wok_frame(wok: np.ndarray, spatula: np.ndarray) -> tuple[Rotation, np.ndarray, Rotation]:

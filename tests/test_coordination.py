@@ -436,3 +436,39 @@ def test_the_band_report_measures_how_far_the_band_moved_the_blade_along_the_wok
     assert report == dict(blade_band_clip_share=0.5, blade_band_raise_share=0.25,
                           blade_band_clip_mean_mm=round(1000 * (up + 0.002) / 2, 2), blade_band_clip_max_mm=round(1000 * up, 2))
     assert blade_band_clips(None) == {}
+
+
+def test_the_bowl_frame_holds_the_blade_s_height_above_the_bowl_and_a_pressed_blade_stays_pressed_wherever_it_is():
+    """to_bowl_frame's z is blade_height_above_bowl (the band's measure), batched in numpy and torch, and
+    from_bowl_frame inverts it; a follower in the bowl frame maps the spatula there and back, and one output that
+    presses the blade 4 mm into the bowl presses it 4 mm wherever over the bowl the blade is put."""
+    from scipy.spatial.transform import Rotation
+
+    from stirfry_tasks.agents import (blade_height_above_bowl, blade_meeting_heights, blade_resting_height,
+                                      from_bowl_frame, to_bowl_frame)
+    from stirfry_tasks.poses import pose_in_frame
+
+    demo = sample_demo(0)
+    wok, spatula = demo.actions[::7, :6], demo.actions[::7, 6:]
+    bowl = to_bowl_frame(pose_in_frame(wok, spatula))
+    np.testing.assert_allclose(bowl[:, 2], [blade_height_above_bowl(w, s) for w, s in zip(wok, spatula)], atol=1e-12)
+    local = pose_in_frame(wok, spatula)
+    np.testing.assert_allclose(blade_meeting_heights(local), [blade_resting_height(p[0], p[1], Rotation.from_euler(
+        "xyz", p[3:])) for p in local], atol=1e-12)
+    np.testing.assert_allclose(from_bowl_frame(bowl), local, atol=1e-12)
+    torch.testing.assert_close(to_bowl_frame(torch.tensor(local)), torch.tensor(bowl))
+
+    stats = {"mean": demo.actions.mean(0), "std": demo.actions.std(0)}
+    policy = StructuredTransformerPolicy(tiny_config(follower_frame="bowl"),
+                                         dataset_stats={"action": stats, "observation.state": stats})
+    policy.set_wok_frame_stats(*spatula_in_wok_frame_stats(Demonstrations([demo.actions], [demo.phase], [True]), bowl=True))
+    w, s = torch.tensor(wok), torch.tensor(spatula)
+    torch.testing.assert_close(policy.spatula_pose(w, policy.follower_units(w, s)), s)
+    pressed = torch.tensor(bowl)
+    pressed[:, 2] = -0.004
+    pressed[:, 0] = torch.linspace(-0.08, 0.08, len(pressed), dtype=torch.float64)  # the blade moved across the bowl
+    units = policy.follower_normaliser.normalise(pressed, slice(None))
+    placed = policy.spatula_pose(w, units).numpy()
+    np.testing.assert_allclose([blade_height_above_bowl(a, b) for a, b in zip(wok, placed)], -0.004, atol=1e-9)
+    np.testing.assert_allclose(pose_in_frame(wok, placed)[:, 0], pressed[:, 0].numpy(), atol=1e-9)
+    assert np.ptp(pose_in_frame(wok, placed)[:, 2]) > 0.005  # the wok frame's z follows the bowl's curve

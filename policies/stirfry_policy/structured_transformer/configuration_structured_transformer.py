@@ -15,7 +15,7 @@ from .features import ACTION, POSE_DIM, POSES, STATE, clock_width
 
 
 TOKEN_LAYOUTS = ("mixed", "per_feature")
-FOLLOWER_FRAMES = ("wok", "world")
+FOLLOWER_FRAMES = ("wok", "world", "bowl")
 PHASE_INPUT_TASKS = ("WokServe-v1",)  # tasks whose follower reads the leader's clock unless told (`phase_input`)
 
 
@@ -59,7 +59,9 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # the frame the follower reads and predicts the spatula in. "wok": its pose relative to the wok's (position
     # in the wok's axes, turn relative to the wok's), as the demonstrator holds it; then a follower that trails
     # the wok by a step or two still holds the blade where it was on the bowl. "world": the spatula's world pose,
-    # as the paper; a lag then slides the bowl under the blade at the wok's speed (docs/design.md, "Follower")
+    # as the paper; a lag then slides the bowl under the blade at the wok's speed (docs/design.md, "Follower").
+    # "bowl": the wok's frame with the height replaced by the blade's height above where it meets the bowl
+    # (agents.to_bowl_frame), so that contact is one number (the press) wherever the blade is over the bowl
     follower_frame: str = "wok"
     context: int = 64               # window length in control steps (training chunk and inference context)
     # steps the follower's window keeps when it is full and slides (inference.IncrementalFollower re-primes on

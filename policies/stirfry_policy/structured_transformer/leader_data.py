@@ -13,7 +13,7 @@ import numpy as np
 
 from stirfry_datasets.check import damaged
 from stirfry_datasets.record import read_episodes
-from stirfry_tasks.agents import blade_height_above_bowl
+from stirfry_tasks.agents import blade_height_above_bowl, to_bowl_frame
 from stirfry_tasks.motions import PHASES, phase_progress
 from stirfry_tasks.poses import pose_in_frame
 
@@ -141,10 +141,13 @@ def demonstrated_blade_band(demos: Demonstrations, phases: int = len(PHASES)) ->
     return np.array(band, dtype=np.float64).reshape(phases, BAND_BINS, 2)
 
 
-def spatula_in_wok_frame_stats(demos: Demonstrations) -> tuple[np.ndarray, np.ndarray]:
+def spatula_in_wok_frame_stats(demos: Demonstrations, bowl: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(mean, std), each (6,): the commanded spatula pose in the commanded wok's frame over every step, the
-    follower's units when it predicts in the wok's frame (`follower_frame="wok"`)."""
+    follower's units when it predicts in the wok's frame (`follower_frame="wok"`); `bowl`: its z the blade's
+    height above the bowl (`follower_frame="bowl"`)."""
     local = np.concatenate([pose_in_frame(a[:, LEADER], a[:, FOLLOWER]) for a in demos.actions])
+    if bowl:
+        local = to_bowl_frame(local)
     return local.mean(0), local.std(0)
 
 

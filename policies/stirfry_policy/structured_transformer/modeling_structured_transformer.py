@@ -19,6 +19,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 
 from stirfry_tasks.agents import blade_height_clipped
 from stirfry_tasks.motions import TASK_PHASES
+from stirfry_tasks.agents import from_bowl_frame, to_bowl_frame
 from stirfry_tasks.poses import pose_from_frame, pose_in_frame
 from stirfry_tasks.spec import DEFAULT_TASK
 
@@ -130,7 +131,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         demos = load_demonstrations(root, self.config.train_split_only)
         self.set_leader(self.leader_class.fit(demos.wok, demos.phases, 1.0 / fps, self.config.dmp_basis))
         self.set_blade_band(demonstrated_blade_band(demos, len(TASK_PHASES[self.task])))
-        self.set_wok_frame_stats(*spatula_in_wok_frame_stats(demos))
+        self.set_wok_frame_stats(*spatula_in_wok_frame_stats(demos, bowl=self.config.follower_frame == "bowl"))
         if self.config.phase_input:
             self._dataset_clock = DatasetClock.from_dataset(root, len(TASK_PHASES[self.task]))
         if self.config.feedback and leader_loop(self.task) is LeaderLoop:  # the displacement loop has a target; the serve loop none
@@ -144,7 +145,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         self.blade_band.copy_(torch.as_tensor(np.asarray(band), dtype=torch.float64))
 
     def set_wok_frame_stats(self, mean: np.ndarray, std: np.ndarray) -> None:
-        """(6,) mean and std of the spatula pose in the wok's frame: the follower's units (`follower_frame="wok"`)."""
+        """(6,) mean and std of the spatula pose in the wok's frame (`follower_frame="bowl"`: its z the blade's height
+        above the bowl): the follower's units."""
         self.wok_frame_mean.copy_(torch.as_tensor(np.asarray(mean), dtype=torch.float64))
         self.wok_frame_std.copy_(torch.as_tensor(np.asarray(std), dtype=torch.float64))
 
@@ -210,14 +212,18 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
 
     def follower_units(self, wok: Tensor, spatula: Tensor) -> Tensor:
         """(..., 6) world wok and spatula poses (float64) -> the spatula in the follower network's units."""
-        local = spatula if self.config.follower_frame == "world" else pose_in_frame(wok, spatula)
-        return self.follower_normaliser.normalise(local, slice(None))
+        frame = self.config.follower_frame
+        local = spatula if frame == "world" else pose_in_frame(wok, spatula)
+        return self.follower_normaliser.normalise(to_bowl_frame(local) if frame == "bowl" else local, slice(None))
 
     def spatula_pose(self, wok: Tensor, follower: Tensor) -> Tensor:
         """The inverse of `follower_units`: the network's output under (..., 6) world wok poses (float64) -> world
         spatula poses."""
+        frame = self.config.follower_frame
         local = self.follower_normaliser.unnormalise(follower.to(wok.dtype), slice(None))
-        return local if self.config.follower_frame == "world" else pose_from_frame(wok, local)
+        if frame == "bowl":
+            local = from_bowl_frame(local)
+        return local if frame == "world" else pose_from_frame(wok, local)
 
     # ---- LeRobot API
     def get_optim_params(self):
