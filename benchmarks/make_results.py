@@ -888,6 +888,41 @@ def portion_demonstrator() -> str:
                    "scale 1, no camera; reach: the simulator's, over the rim radius.\n\n" + body)
 
 
+def demonstrator_contact() -> str:
+    """The demonstrations' own contact by phase, beside the policies' that the closed-loop tables report."""
+    if not (RESULTS / "demonstrator_contact.json").exists():
+        return ""
+    d = load("demonstrator_contact")
+    share = lambda x: "–" if x is None else f"{x:.2f}"  # noqa: E731
+    rows = [["the demonstrations (their commanded motion, executed)", f"{d['demos']} demos, seeds {d['seed']}–"
+             f"{d['seed'] + d['demos'] - 1}", *[share(v["mean"]) + f" ({share(v['lowest'])}–{share(v['highest'])})"
+                                                 if v else "–" for v in d["by_phase"].values()],
+             share(d["spatula_contact_share"]), d["peak_spatula_wok_force_N"]]]
+    for name in [f"closed_loop_portions_seed{k}" for k in range(5)]:  # the portion checkpoint's policies, pooled
+        if not (RESULTS / f"{name}.json").exists():
+            return ""
+    pooled: dict[str, list[dict]] = {}
+    for k in range(5):
+        for method, eps in load(f"closed_loop_portions_seed{k}")["episodes"].items():
+            pooled.setdefault(method, []).extend(eps)
+    def mean(eps: list[dict], key: str) -> float | None:
+        values = [e[key] for e in eps if e.get(key) is not None]
+        return sum(values) / len(values) if values else None
+
+    for method, eps in pooled.items():
+        rows.append([f"{method} (the portion checkpoint)", f"{len(eps)} episodes, seeds 0–4",
+                     *[share(mean(eps, f"spatula_contact_share_{ph}")) for ph in "abcd"],
+                     share(mean(eps, "spatula_contact_share")),
+                     max(e["peak_spatula_wok_force_N"] for e in eps)])
+    body = table(["who", "episodes", "contact share, static (a)", "push (b)", "tilt (c)", "pull back (d)", "overall",
+                  "peak force [N]"], rows)
+    note = ("The phases are read from each episode's executed wok motion (`motions.phases_of_wok_motion`), for the "
+            "demonstrations as for the policies; the demonstrations' cell gives their mean and, in brackets, the lowest "
+            "and highest demonstration. The policies' rows pool the development sets of the portion tables above "
+            "(their checkpoint's own runs, made before this table).")
+    return section("Spatula contact by phase: the demonstrations and the policies", d["command"], d["commit"], body, note)
+
+
 def render() -> str:
     parts = [HEADER, closed_loop_pooled(), closed_loop("closed_loop", "Closed loop, seed 0")]
     for seed in range(1, 5):
@@ -900,7 +935,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [portion_demonstrator(), closed_loop_portions(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [portion_demonstrator(), closed_loop_portions(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
