@@ -902,15 +902,17 @@ def demonstrator_contact() -> str:
         if not (RESULTS / f"{name}.json").exists():
             return ""
     pooled: dict[str, list[dict]] = {}
+    seeds: dict[str, list[int]] = {}
     for k in range(5):
         for method, eps in load(f"closed_loop_portions_seed{k}")["episodes"].items():
             pooled.setdefault(method, []).extend(eps)
+            seeds.setdefault(method, []).append(k)
     def mean(eps: list[dict], key: str) -> float | None:
         values = [e[key] for e in eps if e.get(key) is not None]
         return sum(values) / len(values) if values else None
 
     for method, eps in pooled.items():
-        rows.append([f"{method} (the portion checkpoint)", f"{len(eps)} episodes, seeds 0–4",
+        rows.append([f"{method} (the portion checkpoint)", f"{len(eps)} episodes, seed{'s' * (len(seeds[method]) > 1)} {', '.join(map(str, seeds[method]))}",
                      *[share(mean(eps, f"spatula_contact_share_{ph}")) for ph in "abcd"],
                      share(mean(eps, "spatula_contact_share")),
                      max(e["peak_spatula_wok_force_N"] for e in eps)])
@@ -918,8 +920,9 @@ def demonstrator_contact() -> str:
                   "peak force [N]"], rows)
     note = ("The phases are read from each episode's executed wok motion (`motions.phases_of_wok_motion`), for the "
             "demonstrations as for the policies; the demonstrations' cell gives their mean and, in brackets, the lowest "
-            "and highest demonstration. The policies' rows pool the development sets of the portion tables above "
-            "(their checkpoint's own runs, made before this table).")
+            "and highest demonstration. The demonstrations run at the usual portion; the policies' rows pool the "
+            "development sets of the portion tables above (portions 0.5–2×, their checkpoint's own runs, made before "
+            "this table).")
     return section("Spatula contact by phase: the demonstrations and the policies", d["command"], d["commit"], body, note)
 
 
