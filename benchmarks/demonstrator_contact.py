@@ -33,18 +33,13 @@ def demonstration_contact(seed: int, material: str) -> dict:
     """One demonstration executed: its contact share by phase, overall, and its peak force."""
     from stirfry_datasets import demonstrator
     from stirfry_tasks.portions import USUAL_PORTION, portion_particles
-    from stirfry_tasks.rollout import TaskRollout
+    from stirfry_tasks.rollout import run_actions
 
     demo = demonstrator.sample_demo(seed, n_cycles=4)
-    force, wok = [], []
-    with TaskRollout(content=material, num_particles=portion_particles(material, USUAL_PORTION), camera_hz=None,
-                     max_episode_steps=len(demo.actions) + 1) as rollout:
-        rollout.reset(seed=seed * 1000)
-        for action in demo.actions:
-            obs, info = rollout.step(action)
-            force.append(info.spatula_wok_force)
-            wok.append(obs.tool_poses[WOK].astype(np.float64))
-    force = np.asarray(force)
+    run = run_actions(demo.actions, seed=seed * 1000, content=material,
+                      num_particles=portion_particles(material, USUAL_PORTION))
+    force = run.series("spatula_wok_force")
+    wok = [pose[WOK].astype(np.float64) for pose in run.tool_poses]
     return dict(seed=seed, content=material, **contact_by_phase(force > 0, wok),
                 spatula_contact_share=round(float(np.mean(force > 0)), 4),
                 peak_spatula_wok_force_N=round(float(force.max()), 2))

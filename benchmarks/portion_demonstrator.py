@@ -34,22 +34,15 @@ def episode(job: tuple) -> dict:
     method, seed, material, grains = job
     from stirfry_datasets import demonstrator
     from stirfry_tasks.portions import USUAL_PORTION, portion_particles
-    from stirfry_tasks.rollout import TaskRollout
+    from stirfry_tasks.rollout import run_actions
 
     fill = grains / USUAL_PORTION if method == "portion_push" else 1.0
     demo = demonstrator.sample_demo(seed, n_cycles=4, fill=fill)
-    back, front, delta = [], [], []
-    with TaskRollout(content=material, num_particles=portion_particles(material, grains), camera_hz=None,
-                     max_episode_steps=len(demo.actions) + 1) as rollout:
-        rollout.reset(seed=seed * 1000)
-        for action in demo.actions:
-            _, info = rollout.step(action)
-            back.append(info.content_reach_back)
-            front.append(info.content_reach_front)
-            delta.append(info.displacement)
+    run = run_actions(demo.actions, seed=seed * 1000, content=material, num_particles=portion_particles(material, grains))
+    back, front, delta = (run.series(k) for k in ("content_reach_back", "content_reach_front", "displacement"))
     return dict(method=method, seed=seed, material=material, grains=grains, push_share=demonstrator.portion_push(fill),
-                spilled_particles=info.spill_count, max_reach_back=round(max(back), 3),
-                max_reach_front=round(max(front), 3), max_displacement=round(max(delta), 4))
+                spilled_particles=run.infos[-1].spill_count, max_reach_back=round(float(max(back)), 3),
+                max_reach_front=round(float(max(front)), 3), max_displacement=round(float(max(delta)), 4))
 
 
 def summary(rows: list[dict]) -> dict:

@@ -234,22 +234,20 @@ class RolloutBatch:
     def reset(self, seeds: list[int], target_displacement: float | None = None) -> tuple[list[Observation], list[StepInfo]]:
         if len(seeds) != len(self):
             raise ValueError(f"{len(seeds)} seeds for a batch of {len(self)} contents: give one seed per content")
-        obs, infos, first = [], [], 0
-        for r in self.rollouts:
-            o, i = r.reset_all(list(seeds[first:first + r.num_envs]), target_displacement)
-            obs += o
-            infos += i
-            first += r.num_envs
-        return obs, infos
+        return self._each(lambda r, rows: r.reset_all(list(seeds[rows]), target_displacement))
 
     def step(self, actions: np.ndarray) -> tuple[list[Observation], list[StepInfo]]:
         """(contents, 12) actions, row i for content i."""
         actions = np.asarray(actions)
         if actions.ndim != 2 or len(actions) != len(self):
             raise ValueError(f"actions of shape {actions.shape} for a batch of {len(self)} contents: give (contents, action dim)")
+        return self._each(lambda r, rows: r.step_all(actions[rows]))
+
+    def _each(self, call) -> tuple[list[Observation], list[StepInfo]]:
+        """`call(rollout, its contents' slice)` for each rollout, their observations and infos joined in content order."""
         obs, infos, first = [], [], 0
         for r in self.rollouts:
-            o, i = r.step_all(actions[first:first + r.num_envs])
+            o, i = call(r, slice(first, first + r.num_envs))
             obs += o
             infos += i
             first += r.num_envs
@@ -287,6 +285,7 @@ class RolloutSeries:
     """Per-step series of an executed action sequence."""
 
     infos: list[StepInfo] = field(default_factory=list)
+    tool_poses: list[np.ndarray] = field(default_factory=list)  # (12,) achieved [wok | spatula] poses after each step
     frames: list[np.ndarray] = field(default_factory=list)   # human-view frames, when rendered
     cycle_maxima: list[float] = field(default_factory=list)  # maximum delta of each completed cycle
 
@@ -323,8 +322,9 @@ def run_actions(actions: np.ndarray, seed: int = 0, render: bool = False, progre
     with TaskRollout(**options) as rollout:
         rollout.reset(seed=seed)
         for action in tqdm(actions, desc=progress, disable=progress is None, leave=False):
-            _, info = rollout.step(action)
+            obs, info = rollout.step(action)
             out.infos.append(info)
+            out.tool_poses.append(obs.tool_poses)
             if render:
                 out.frames.append(rollout.render())
         out.cycle_maxima = rollout.completed_cycle_maxima(out.infos[-1])

@@ -52,7 +52,7 @@ SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "
           "success", "spill", "cycle", "unreached")
 
 
-def episodes_in_turn(job, jobs: list, workers: int, unit: str = "ep"):
+def episodes_in_turn(job, jobs: list, workers: int, unit: str = "episode"):
     """`job(j)` for each of `jobs`, in `workers` processes (forkserver, one torch thread each) when more than
     one, yielded in the jobs' order as they finish, with a progress bar counting `unit`s (episodes, or batches
     of them). A stop (Ctrl-C, SIGTERM) cancels the jobs not yet started."""

@@ -184,7 +184,7 @@ def evaluate_serve(args, methods: list[str], overrides: tuple[tuple[str, float],
     with RunJournal(args.out, journal_setup(args, setup, overrides), args.resume, args.overwrite) as journal:
         cases = covered_cases(journal, args, methods, cases)
         jobs = [(m, c, settings, c.index < args.videos) for m in methods for c in cases if (m, c.index) not in journal.done]
-        for (method, case, _, _), (row, series) in zip(jobs, episodes_in_turn(_job, jobs, args.workers, "episode")):
+        for (method, case, _, _), (row, series) in zip(jobs, episodes_in_turn(_job, jobs, args.workers)):
             journal.record(method, case.index, row)
             if series is not None:
                 save_video(series["frames"], args.out / f"{method}_{row['seed']}_{row['content']}.mp4",
