@@ -4,20 +4,22 @@ alternating rounds.
 
 Per particle count (StirFry-v1, rice, along the scripted motion), five scenes of the same episode are built side
 by side: every part at full detail (the Panda's meshes, SAPIEN's 960-triangle sphere), the decimated arms alone,
-the icosphere pieces alone, both (now), and now with icosahedron pieces. Each path is the median over `--rounds` rounds of `--frames`
-frames, each frame timed right after a control step of its scene (the scene moved, as in a rollout; a renderer
+the low-polygon pieces alone (area-matched icosahedra), both (now), and the last round's meshes (the decimated
+arms, the pieces as 80-triangle icospheres inscribed in the sphere). Each path is the median over `--rounds`
+rounds of `--frames` frames, each frame timed right after a control step of its scene (the scene moved, as in a rollout; a renderer
 redraws a scene that did not move for less):
   full detail    ManiSkill's sensor path (`_get_obs_sensor_data`, colour and depth read); the previous
                  `top_image` (the arm links out of view hidden, colour read); `top_image` (the ground, which
                  the table hides, hidden too)
-  ablations      `top_image` with the decimated arms alone, with the icosphere pieces alone, and now with the
-                 pieces as 20-triangle icosahedra (what the pieces' triangles cost, against their bodies)
+  before         `top_image` of the last round's meshes (80-triangle inscribed icospheres)
+  ablations      `top_image` with the decimated arms alone, with the low-polygon pieces alone
   now            `top_image`; and, to trace what is left, the same with the pieces hidden, with every arm link
                  hidden, with every body hidden (the frame's fixed cost), the render-scene update and the culls'
                  tests
 The renderer draws when the picture is read (`capture()` only submits), so each path is timed whole. The
 triangles each group of bodies gives the rasteriser are counted, `top_image` is compared bit for bit with the
-sensor path of its own scene, and the low-polygon images with the full-detail ones over the motion.
+sensor path of its own scene, and the low-polygon images (now and before) with the full-detail ones over the motion:
+the pixels that differ, and the camera's displacement (`stirfry_policy.vision.measure`) each image gives.
 
 Writes benchmarks/results/camera_profile.json.   Usage: python benchmarks/camera_profile.py [--rounds 10]
 """
@@ -38,14 +40,15 @@ import sapien
 from bench_common import save_result
 
 import stirfry_tasks  # noqa: F401  registers the suite
+from stirfry_policy.vision import measure
 from stirfry_tasks.motions import scripted_stir_fry
 from stirfry_tasks.render_meshes import ARM_FACES_KEPT, PIECE_SPHERE_SUBDIVISIONS, detail, full_detail
 
 RESULTS = Path(__file__).parent / "results" / "camera_profile.json"
 GOAL_MS = 10.0  # issue 35: a 96² frame at 300 particles on the CPU renderer
 SCENES = dict(full=full_detail, decimated_arms=lambda: detail(piece_subdivisions=None),  # what each scene is built inside
-              icosphere_pieces=lambda: detail(full_arms=True), now=contextlib.nullcontext,
-              icosahedron_pieces=lambda: detail(piece_subdivisions=0))
+              low_polygon_pieces=lambda: detail(full_arms=True), now=contextlib.nullcontext,
+              inscribed_icospheres=lambda: detail(piece_subdivisions=1, piece_area_matched=False))
 
 
 def triangles(body) -> int:
@@ -88,23 +91,26 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
     tasks = {name: env.unwrapped for name, env in envs.items()}
     actions, _, _ = scripted_stir_fry(n_cycles=2)
     full, now = tasks["full"], tasks["now"]
-    same, changed, mean_abs = True, [], []
+    same, compared = True, {"now": [], "inscribed_icospheres": []}  # per frame: (pixels off > 16, mean diff, δ diff)
     for t, action in enumerate(actions):  # the images over the whole motion
         for env in envs.values():
             env.step(action)
         if t % 10 == 0:
-            low = now.top_image()[0].cpu().numpy()
-            same &= bool(np.array_equal(low, now._get_obs_sensor_data()["top"]["rgb"][0].cpu().numpy()))
-            diff = np.abs(low.astype(int) - full.top_image()[0].cpu().numpy().astype(int)).max(-1)
-            changed.append(float((diff > 16).mean()))
-            mean_abs.append(float(diff.mean()))
+            reference = full.top_image()[0].cpu().numpy()
+            same &= bool(np.array_equal(now.top_image()[0].cpu().numpy(),
+                                        now._get_obs_sensor_data()["top"]["rgb"][0].cpu().numpy()))
+            for name, frames_of in compared.items():
+                low = tasks[name].top_image()[0].cpu().numpy()
+                diff = np.abs(low.astype(int) - reference.astype(int)).max(-1)
+                frames_of.append(((diff > 16).mean(), diff.mean(),
+                                  measure(low).displacement - measure(reference).displacement))
     parts = dict(
         maniskill_sensor_path=("full", lambda: full._get_obs_sensor_data()["top"]["rgb"]),
         full_detail_arm_links_culled=("full", hiding(full, lambda task: task.arm_links_out_of_view())),
         full_detail_top_image=("full", full.top_image),
         decimated_arms_top_image=("decimated_arms", tasks["decimated_arms"].top_image),
-        icosphere_pieces_top_image=("icosphere_pieces", tasks["icosphere_pieces"].top_image),
-        icosahedron_pieces_top_image=("icosahedron_pieces", tasks["icosahedron_pieces"].top_image),
+        low_polygon_pieces_top_image=("low_polygon_pieces", tasks["low_polygon_pieces"].top_image),
+        inscribed_icospheres_top_image=("inscribed_icospheres", tasks["inscribed_icospheres"].top_image),
         top_image=("now", now.top_image),
         pieces_hidden=("now", hiding(now, lambda task: task.arm_links_out_of_view() + task.bodies_under_the_table()
                                      + piece_bodies(task))),
@@ -138,9 +144,17 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
         env.close()
     return dict(particles=particles, ms_per_frame={k: round(statistics.median(v), 2) for k, v in times.items()},
                 triangles_drawn_by_top_image=drawn, top_image_is_the_sensor_image=same,
-                low_polygon_against_full_detail=dict(worst_frame_share_of_pixels_off_by_more_than_16=round(max(changed), 4),
-                                                     mean_share_of_pixels_off_by_more_than_16=round(float(np.mean(changed)), 4),
-                                                     mean_abs_difference=round(float(np.mean(mean_abs)), 3)))
+                against_full_detail={name: against(frames_of) for name, frames_of in compared.items()})
+
+
+def against(frames: list[tuple]) -> dict:
+    """The low-polygon images against the full-detail ones, over the motion's compared frames."""
+    changed, mean_abs, delta = (np.array(column, dtype=float) for column in zip(*frames))
+    return dict(worst_frame_share_of_pixels_off_by_more_than_16=round(float(changed.max()), 4),
+                mean_share_of_pixels_off_by_more_than_16=round(float(changed.mean()), 4),
+                mean_abs_difference=round(float(mean_abs.mean()), 3),
+                largest_displacement_difference=round(float(np.abs(delta).max()), 4),
+                mean_displacement_difference=round(float(delta.mean()), 4))
 
 
 def main() -> int:

@@ -69,6 +69,10 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
                           "decimated and the pieces as icospheres: `stirfry_tasks.render_meshes`; the images moved within "
                           "the tolerance `test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_"
                           "move_nothing` states, and the camera's readings with them)",
+    "inscribed_icosphere_pieces": "the top camera's pieces drawn as 80-triangle icospheres inscribed in the sphere "
+                                  "(before the area-matched icosahedra: `stirfry_tasks.render_meshes`; the images "
+                                  "moved at the pieces' edges, within the tolerance `test_the_low_polygon_meshes_draw_"
+                                  "the_full_detail_image_within_tolerance_and_move_nothing` states)",
     "stepped_follower_command": "the follower's window keeping half its steps when it slides and the blade band "
                                 "constant over each bin of phase progress (before f6d672c, which keeps three quarters "
                                 "and interpolates the band: each step of the spatula command was a strike on the bowl, "
@@ -84,10 +88,16 @@ def stale_unless_rerun(name: str, d: dict) -> str:
     return name if d["commit"].split("+")[0] == STALE_MADE_AT[name] else ""
 
 
+INSCRIBED_ICOSPHERES = "Panda visual meshes at 10% of their faces, pieces as icospheres of 1 subdivision"  # as recorded
+
+
 def camera_fed(d: dict, stale: str = "") -> str:
-    """`stale`, else "full_detail_meshes" for a table fed by the top camera's images that was made before the
-    low-polygon meshes (its file records no `visual_meshes`)."""
-    return stale or ("" if "visual_meshes" in d else "full_detail_meshes")
+    """`stale`, else the STALE key of the top camera's images a table fed by them was made with, if they are not
+    today's: "full_detail_meshes" before the low-polygon meshes (its file records no `visual_meshes`),
+    "inscribed_icosphere_pieces" before the area-matched pieces."""
+    if stale or "visual_meshes" not in d:
+        return stale or "full_detail_meshes"
+    return "inscribed_icosphere_pieces" if d["visual_meshes"] == INSCRIBED_ICOSPHERES else ""
 
 
 def policy_fed(d: dict, stale: str = "") -> str:
@@ -429,7 +439,7 @@ def throughput() -> str:
     return section("Throughput with worker processes", "python benchmarks/throughput.py" + (
         f" --rounds {d['rounds']}" if d.get("rounds", 1) != 1 else "") + (
         f" --policy {d['policy']} --dataset {d['dataset']}" if "policy" in d else ""), d["commit"],
-        stale=stale_unless_rerun("throughput", d), body=setup + body)
+        stale=camera_fed(d, stale_unless_rerun("throughput", d)), body=setup + body)
 
 
 def camera_profile() -> str:
@@ -437,11 +447,11 @@ def camera_profile() -> str:
         return ""
     d = load("camera_profile")
     names = {"maniskill_sensor_path": "full detail: ManiSkill's sensor path (`_get_obs_sensor_data`, colour and depth read)",
-             "full_detail_arm_links_culled": "full detail: the arm links out of view culled, colour read (the last round's `top_image`): before",
+             "full_detail_arm_links_culled": "full detail: the arm links out of view culled, colour read",
              "full_detail_top_image": "full detail: the ground culled too (ablation: the ground's cull alone)",
              "decimated_arms_top_image": "the decimated arms alone (ablation)",
-             "icosphere_pieces_top_image": "the icosphere pieces alone (ablation)",
-             "icosahedron_pieces_top_image": "now with the pieces as 20-triangle icosahedra (ablation: the pieces' triangles)",
+             "low_polygon_pieces_top_image": "the area-matched icosahedron pieces alone (ablation)",
+             "inscribed_icospheres_top_image": "the last round's `top_image`: pieces as 80-triangle icospheres inscribed in the sphere (before)",
              "top_image": "**`top_image`, both: now**",
              "pieces_hidden": "now, the pieces hidden (what is left without them)",
              "arm_links_hidden": "now, every arm link hidden",
@@ -449,19 +459,24 @@ def camera_profile() -> str:
              "update_render": "of which: the render-scene update (every body's pose)",
              "cull_tests": "of which: the culls' tests (arm links out of view, the ground under the table)"}
     rows = [[names[k], *[r["ms_per_frame"][k] for r in d["rows"]]] for k in names]
-    scenes = {"full": "full detail", "now": "now"}
+    scenes = {"full": "full detail", "inscribed_icospheres": "before", "now": "now"}
     counts = [[f"triangles drawn, {label}: arm links (tools included) / pieces / the rest",
                *[" / ".join(f"{r['triangles_drawn_by_top_image'][k][g]:,}" for g in ("arm_links", "pieces", "the_rest"))
                  for r in d["rows"]]] for k, label in scenes.items()]
     counts += [["bodies drawn, full detail / now",
                 *[f"{r['triangles_drawn_by_top_image']['full']['bodies_drawn']} / {r['triangles_drawn_by_top_image']['now']['bodies_drawn']}"
                   for r in d["rows"]]]]
-    images = [["pixels off by more than 16 of 255 against full detail: mean / worst frame",
-               *[f"{100 * r['low_polygon_against_full_detail']['mean_share_of_pixels_off_by_more_than_16']:.2f} % / "
-                 f"{100 * r['low_polygon_against_full_detail']['worst_frame_share_of_pixels_off_by_more_than_16']:.2f} %"
-                 for r in d["rows"]]],
-              ["mean absolute difference against full detail (of 255, largest channel)",
-               *[r["low_polygon_against_full_detail"]["mean_abs_difference"] for r in d["rows"]]]]
+    images = []
+    for k, label in (("inscribed_icospheres", "before"), ("now", "now")):
+        images += [[f"{label}: pixels off by more than 16 of 255 against full detail, mean / worst frame",
+                    *[f"{100 * r['against_full_detail'][k]['mean_share_of_pixels_off_by_more_than_16']:.2f} % / "
+                      f"{100 * r['against_full_detail'][k]['worst_frame_share_of_pixels_off_by_more_than_16']:.2f} %"
+                      for r in d["rows"]]],
+                   [f"{label}: mean absolute difference against full detail (of 255, largest channel)",
+                    *[r["against_full_detail"][k]["mean_abs_difference"] for r in d["rows"]]],
+                   [f"{label}: the camera's displacement against full detail's, largest / mean difference",
+                    *[f"{r['against_full_detail'][k]['largest_displacement_difference']:.4f} / "
+                      f"{r['against_full_detail'][k]['mean_displacement_difference']:+.4f}" for r in d["rows"]]]]
     last = d["rows"][-1]
     ms = last["ms_per_frame"]
     same = all(r["top_image_is_the_sensor_image"] for r in d["rows"])
@@ -471,23 +486,22 @@ def camera_profile() -> str:
             f"motion, five scenes of the same episode side by side, each frame timed right after a control step of its "
             f"scene; medians of {d['rounds']} alternating rounds of {d['frames_per_round']} frames, {d['machine']}. Now: "
             f"each Panda visual mesh decimated to {100 * d['arm_faces_kept']:.0f} % of its faces, each piece an "
-            f"icosphere of {d['piece_sphere_subdivisions']} subdivision ({20 * 4 ** d['piece_sphere_subdivisions']} "
-            "triangles), and the ground, which the table hides from the camera, culled "
-            "(`stirfry_tasks.render_meshes`, `WokScene.top_image`).\n\n"
+            f"icosphere of {d['piece_sphere_subdivisions']} subdivisions ({20 * 4 ** d['piece_sphere_subdivisions']} "
+            "triangles) with the sphere's surface area, so its mean silhouette is the sphere's, and the ground, which the "
+            "table hides from the camera, culled (`stirfry_tasks.render_meshes`, `WokScene.top_image`).\n\n"
             + table(["ms per frame", *[f"{r['particles']} particles" for r in d["rows"]]], rows + counts + images)
             + f"\n\nAt {last['particles']} particles the frame takes {ms['top_image']:.1f} ms against "
-            f"{ms['full_detail_arm_links_culled']:.1f} ms before ({ms['full_detail_arm_links_culled'] / ms['top_image']:.1f}×) and "
+            f"{ms['inscribed_icospheres_top_image']:.1f} ms with the last round's pieces "
+            f"({ms['inscribed_icospheres_top_image'] / ms['top_image']:.2f}×), "
+            f"{ms['full_detail_arm_links_culled']:.1f} ms at full detail ({ms['full_detail_arm_links_culled'] / ms['top_image']:.1f}×) and "
             f"{ms['maniskill_sensor_path']:.1f} ms on ManiSkill's sensor path ({ms['maniskill_sensor_path'] / ms['top_image']:.1f}×). "
             + (f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is met. " if met else
                f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is **not met**. ")
             + f"Of what is left, the pieces take {ms['top_image'] - ms['pieces_hidden']:.1f} ms (about {per_piece:.0f} µs "
             f"a piece), every arm link {ms['top_image'] - ms['arm_links_hidden']:.1f} ms, and a frame with nothing "
-            f"drawn {ms['nothing_drawn']:.1f} ms. Drawn as 20-triangle icosahedra (a quarter of the triangles), the "
-            f"pieces would cost {ms['top_image'] - ms['icosahedron_pieces_top_image']:.1f} ms less, "
-            f"{(ms['top_image'] - ms['icosahedron_pieces_top_image']) / (ms['top_image'] - ms['pieces_hidden']):.0%} of "
-            "their cost: the rest goes with drawing each body on its own, which only drawing the pieces as one mesh or "
-            "one point cloud would cut (SAPIEN's minimal shader draws neither). "
-            "Rounds on this shared machine differ by about 10 %. `top_image` is "
+            f"drawn {ms['nothing_drawn']:.1f} ms. What the pieces still cost goes mostly with drawing each body on its "
+            "own, which only drawing them as one mesh or one point cloud would cut (SAPIEN's minimal shader draws "
+            "neither). Rounds on this shared machine differ by about 10 %. `top_image` is "
             + ("bit-identical to its own scene's sensor path over the motion" if same else
                "**not** identical to its own scene's sensor path")
             + " (`test_the_top_image_is_maniskills_sensor_image_bit_for_bit_with_the_arm_links_out_of_view_culled`); "

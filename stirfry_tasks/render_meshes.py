@@ -8,7 +8,10 @@ instead:
 
 - each Panda visual mesh decimated to `ARM_FACES_KEPT` of its faces (quadric decimation, trimesh with
   fast-simplification, after merging the vertices the glTF export split at seams), with its materials;
-- each food piece as an icosphere of `PIECE_SPHERE_SUBDIVISIONS` subdivisions (80 triangles).
+- each food piece as an icosphere of `PIECE_SPHERE_SUBDIVISIONS` subdivisions (an icosahedron, 20 triangles),
+  scaled so its surface area is the sphere's: a convex body's mean silhouette is a quarter of its surface
+  (Cauchy's formula), so the piece covers on average the pixels the sphere would, where the inscribed
+  icosahedron covers 24 % fewer and moved the camera's displacement by up to 0.018.
 
 Collision shapes are untouched: the physics, and every state and force, are the same. The images differ from
 the full-detail ones at the pieces' edges and on the arm links' shading, within the tolerance
@@ -32,19 +35,21 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+import numpy as np
+
 from .files import CACHE, atomic_write
 
 ARM_FACES_KEPT = 0.10           # share of each Panda visual mesh's faces the cameras draw
-PIECE_SPHERE_SUBDIVISIONS = 1   # a food piece's visual sphere: icosphere, 20 * 4**n triangles
+PIECE_SPHERE_SUBDIVISIONS = 0   # a food piece's visual sphere: icosphere, 20 * 4**n triangles, area-matched
 VISUALS = os.environ.get("STIRFRY_VISUALS", "low")  # "full": every scene at full detail (the images before 52d11dc)
 if VISUALS not in ("low", "full"):
     raise ValueError(f"STIRFRY_VISUALS={VISUALS!r}: use 'low' (the default: the meshes sized for the cameras) or 'full' "
                      "(the Panda's own meshes and SAPIEN's sphere, the images of results made before 52d11dc)")
 VISUAL_MESHES = ("full detail: the Panda's own visual meshes, SAPIEN's sphere" if VISUALS == "full" else
-                 f"Panda visual meshes at {ARM_FACES_KEPT:.0%} of their faces, pieces as icospheres of "
-                 f"{PIECE_SPHERE_SUBDIVISIONS} subdivision")  # what results files record of the images they were fed
-_drawn = (dict(full_arms=True, piece_subdivisions=None) if VISUALS == "full" else   # what scenes built now draw
-          dict(full_arms=False, piece_subdivisions=PIECE_SPHERE_SUBDIVISIONS))
+                 f"Panda visual meshes at {ARM_FACES_KEPT:.0%} of their faces, pieces as area-matched icospheres "
+                 f"of {PIECE_SPHERE_SUBDIVISIONS} subdivisions")  # what results files record of the images they were fed
+_drawn = (dict(full_arms=True, piece_subdivisions=None, piece_area_matched=True) if VISUALS == "full" else
+          dict(full_arms=False, piece_subdivisions=PIECE_SPHERE_SUBDIVISIONS, piece_area_matched=True))  # scenes built now
 RENDERER = os.environ.get("STIRFRY_RENDERER", "kept")  # "per_scene": the renderer's resources made for each scene
 if RENDERER not in ("kept", "per_scene"):
     raise ValueError(f"STIRFRY_RENDERER={RENDERER!r}: use 'kept' (the default: one renderer for the process) or "
@@ -63,12 +68,14 @@ def keep_renderer(device) -> None:
 
 
 @contextmanager
-def detail(full_arms: bool = False, piece_subdivisions: int | None = PIECE_SPHERE_SUBDIVISIONS) -> Iterator[None]:
+def detail(full_arms: bool = False, piece_subdivisions: int | None = PIECE_SPHERE_SUBDIVISIONS,
+           piece_area_matched: bool = True) -> Iterator[None]:
     """Scenes built inside draw the Panda's own meshes if `full_arms`, and the pieces as icospheres of
-    `piece_subdivisions` (None: SAPIEN's 960-triangle sphere): the baseline and the ablations that the camera
-    benchmark and the image test compare against."""
+    `piece_subdivisions` (None: SAPIEN's 960-triangle sphere), area-matched or, if not `piece_area_matched`,
+    inscribed in the sphere: the baseline and the ablations that the camera benchmark and the image test compare
+    against."""
     before = dict(_drawn)
-    _drawn.update(full_arms=full_arms, piece_subdivisions=piece_subdivisions)
+    _drawn.update(full_arms=full_arms, piece_subdivisions=piece_subdivisions, piece_area_matched=piece_area_matched)
     try:
         yield
     finally:
@@ -118,16 +125,18 @@ def decimated_visual(source: str | Path, faces_kept: float = ARM_FACES_KEPT) -> 
 
 
 def piece_sphere() -> str | None:
-    """The path of a unit icosphere (`PIECE_SPHERE_SUBDIVISIONS`, or what `detail` sets) with vertex normals,
-    for the food pieces' visuals, scaled to each piece's radius; made once into the cache. None (SAPIEN's
-    sphere) under `full_detail()`."""
-    subdivisions = _drawn["piece_subdivisions"]
+    """The path of an icosphere (`PIECE_SPHERE_SUBDIVISIONS`, or what `detail` sets) with vertex normals and the
+    surface area of the unit sphere (or inscribed in it: `detail(piece_area_matched=False)`), for the food pieces'
+    visuals, scaled to each piece's radius; made once into the cache. None (SAPIEN's sphere) under `full_detail()`."""
+    subdivisions, area_matched = _drawn["piece_subdivisions"], _drawn["piece_area_matched"]
     if subdivisions is None:
         return None
-    path = CACHE / "meshes" / f"piece_sphere_{_digest(subdivisions)}.obj"
+    path = CACHE / "meshes" / f"piece_sphere_{_digest(subdivisions, area_matched)}.obj"
     if not path.exists():
         import trimesh
 
         sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+        if area_matched:
+            sphere.apply_scale(float(np.sqrt(4 * np.pi / sphere.area)))
         atomic_write(path, trimesh.exchange.obj.export_obj(sphere, include_normals=True, include_texture=False))
     return str(path)

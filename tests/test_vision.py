@@ -94,7 +94,7 @@ def test_image_displacement_follows_the_simulator(make_env, lighting):
 
 @pytest.mark.sim
 def test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_move_nothing(make_env):
-    """stirfry_tasks.render_meshes: the decimated Panda meshes and icosphere pieces against the full-detail scene,
+    """stirfry_tasks.render_meshes: the decimated Panda meshes and area-matched icosahedron pieces against the full-detail scene,
     the same episode side by side. The physics is the same bit for bit; the images differ at the pieces' edges
     and in the arm links' shading, by at most these tolerances; the camera's measurements barely move."""
     from stirfry_tasks.render_meshes import full_detail
