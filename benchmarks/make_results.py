@@ -107,6 +107,11 @@ def policy_fed(d: dict, stale: str = "") -> str:
     return camera_fed(d, stale) or ("" if "follower_command" in d else "stepped_follower_command")
 
 
+def stale_reasons(d: dict) -> list[str]:
+    """Every STALE key `policy_fed` would name for a policy's table, not only the first."""
+    return [k for k in (camera_fed(d), "" if "follower_command" in d else "stepped_follower_command") if k]
+
+
 def load(name: str) -> dict:
     if name.startswith("closed_loop"):  # stirfry-eval's files: read under the current field names
         from stirfry_eval.results import read_table
@@ -786,8 +791,8 @@ def closed_loop_portions() -> str:
                    if "fresh" in names[0] else "")
                 + (f" The single-portion checkpoint is `{d_single[0].get('policy_sha256')}`, its target δ "
                    f"{d_single[0]['target_displacement']}." if d_single else "")
-                + (f" The single-portion rows were made with {STALE['stepped_follower_command']}: not rerun since."
-                   if any(policy_fed(x) for x in d_single) else "")
+                + "".join(f" The single-portion rows were made with {STALE[k]}: not rerun since."
+                          for k in dict.fromkeys(k for x in d_single for k in stale_reasons(x)))
                 + "\n\n" + portion_table(pooled))
         out.append(section(f"Closed loop across portions: {title}", "\n".join(c for x in d + d_single for c in x["commands"]),
                            ", ".join(dict.fromkeys(x["commit"] for x in d + d_single)), body, stale=policy_fed(d[0])))
@@ -992,8 +997,12 @@ def headline() -> str:
         f"{lat['rows']['2 thread(s)']['speedup_vs_recompute']}× faster than recomputing the window in the same run.")
     stale = ("The first checkpoint's rows were made with the top camera's full-detail meshes (before 52d11dc) and are "
              "marked stale in docs/results.md until rerun." if camera_fed(load("closed_loop")) else "")
+    development = portion_files()[0]
+    portion_stale = development and camera_fed(load(development[0]))
     portions = (" The portion rows are another checkpoint's, trained on demonstrations across portions (by bin in "
-                "[docs/results.md](docs/results.md#closed-loop-across-portions-development-sets-pooled)). " if portion_files()[0] else "")
+                "[docs/results.md](docs/results.md#closed-loop-across-portions-development-sets-pooled))"
+                + (f", made with {STALE[portion_stale]}, and marked stale there until rerun. " if portion_stale else ". ")
+                if development else "")
     return loop + "\n\n" + stale + portions + follower + "\n"
 
 
