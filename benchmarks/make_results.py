@@ -709,7 +709,9 @@ PORTION_ROWS = dict(closed_loop_reach_guard="closed loop with the reach guard", 
                     single_portion_closed_loop="closed loop of the single-portion checkpoint (baseline: the benchmark "
                                                "recipe, its demonstrations all at the usual portion)",
                     open_loop="open loop", replay="demo replay", act="ACT")
-FRESH_PORTIONS_CHOSEN_IN = {21: "dd1d6d4", 22: "cf9ed95"}  # content seed of a fresh portion set -> the commit that named it
+FRESH_PORTIONS_CHOSEN_IN = {21: ("dd1d6d4", "the checkpoint of dd1d6d4"), 22: ("cf9ed95", "899c9d716cc3"),
+                            31: ("a5ef121", "bd3489c4f2dc")}  # fresh portion set's content seed -> (the commit
+# that named it, the checkpoint it was fresh for: a retrained checkpoint has seen the sets named before it)
 SINGLE_PORTION = "single_portion_closed_loop"  # the benchmark recipe's checkpoint on the development sets' contents
 
 
@@ -745,6 +747,15 @@ def single_portion_rows(names: list[str]) -> dict[str, tuple[list[int], list[dic
     """The single-portion checkpoint's closed loop, pooled over `names`, under its own row name."""
     pooled = pooled_portions(names)
     return {SINGLE_PORTION: pooled["closed_loop"]} if "closed_loop" in pooled else {}
+
+
+def fresh_set_line(d: dict) -> str:
+    """When the fresh portion set of `d` was named, and for which checkpoint it was fresh."""
+    commit, checkpoint = FRESH_PORTIONS_CHOSEN_IN[d["seed"]]
+    return (f" A fresh set, chosen in {commit}'s commit message before any result."
+            if checkpoint == d.get("policy_sha256") else
+            f" A fresh set for checkpoint `{checkpoint}`, chosen in {commit}'s commit message before its results; "
+            "this checkpoint is the same recipe retrained, and the set had been seen before it.")
 
 
 def portion_table(pooled: dict) -> str:
@@ -787,8 +798,7 @@ def closed_loop_portions() -> str:
                 f"the usual {USUAL_PORTION}), checkpoint `{d[0].get('policy_sha256')}`, target δ "
                 f"{d[0]['target_displacement']} ± {d[0]['tolerance']}. Success is StirFry-v1's (the last cycles on target, "
                 "no spill). Bins: the portion over the usual one."
-                + (f" A fresh set, chosen in {FRESH_PORTIONS_CHOSEN_IN[d[0]['seed']]}'s commit message before any result."
-                   if "fresh" in names[0] else "")
+                + (fresh_set_line(d[0]) if "fresh" in names[0] else "")
                 + (f" The single-portion checkpoint is `{d_single[0].get('policy_sha256')}`, its target δ "
                    f"{d_single[0]['target_displacement']}." if d_single else "")
                 + "".join(f" The single-portion rows were made with {STALE[k]}: not rerun since."
