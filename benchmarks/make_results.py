@@ -113,7 +113,7 @@ def stale_reasons(d: dict) -> list[str]:
 
 
 def load(name: str) -> dict:
-    if name.startswith("closed_loop"):  # stirfry-eval's files: read under the current field names
+    if name.startswith(("closed_loop", "bowl_frame")):  # stirfry-eval's files: read under the current field names
         from stirfry_eval.results import read_table
 
         return read_table(RESULTS / f"{name}.json")
@@ -830,6 +830,53 @@ def closed_loop_portions() -> str:
     return "\n".join(out)
 
 
+BOWL_FRAME = "bowl_frame_portions"  # the portion recipe retrained with follower_frame='bowl', its development sets
+CONTACT_GOALS = dict(success_pc=95.0, spill_episodes=0, spatula_contact_share=0.2, peak_spatula_wok_force_N=15.0)
+
+
+def bowl_frame_portions() -> str:
+    """The follower's own blade in the wok's frame and in the bowl's, with and without the blade band, on the same
+    contents (issue 33 item 3: the closed loop's goals without the band)."""
+    from stirfry_eval.scoring import rates, summarise
+
+    bowl = sorted(p.stem for p in RESULTS.glob(f"{BOWL_FRAME}_seed*.json"))
+    if not bowl:
+        return ""
+    seeds = [load(n)["seed"] for n in bowl]
+    wok = [f"{PORTIONS}_seed{k}" for k in seeds if (RESULTS / f"{PORTIONS}_seed{k}.json").exists()]
+    sets = {"wok": [load(n) for n in wok], "bowl": [load(n) for n in bowl]}
+    rows = []
+    for frame, files in sets.items():
+        for method in ("closed_loop_no_band", "closed_loop"):
+            episodes = [r for d in files for r in d["episodes"].get(method, [])]
+            if not episodes:
+                continue
+            s, r = summarise(episodes), rates(episodes)
+            met = (s["success_pc"] >= CONTACT_GOALS["success_pc"] and s["spill_episodes"] == 0
+                   and s["spatula_contact_share"] >= CONTACT_GOALS["spatula_contact_share"]
+                   and s["peak_spatula_wok_force_N"] <= CONTACT_GOALS["peak_spatula_wok_force_N"])
+            rows.append([f"{frame} frame, {'without the blade band' if method.endswith('no_band') else 'with it'}",
+                         f"`{files[0].get('policy_sha256')}`", s["episodes"],
+                         f"{r['success_pc']:.0f} % ({ci(r['success_pc_ci95'])})", s["spill_episodes"],
+                         s["spatula_contact_share"], contact_by_phase(s), s["peak_spatula_wok_force_N"],
+                         s["mean_episode_peak_spatula_wok_force_N"], band_clips(s), "yes" if met else "no"])
+    body = table(["follower", "checkpoint", "episodes", "success (95 % CI)", "spill episodes", "spatula–wok contact share",
+                  "contact share a / b / c / d", "peak spatula–wok force [N]", "mean of episode peaks [N]",
+                  "the blade band moved the follower's blade", "closed-loop goals met"], rows)
+    d = sets["bowl"][0]
+    note = (f"Content seeds {', '.join(map(str, seeds))}; {d['contents']} contents each, portions {d['portion'][0]}–"
+            f"{d['portion'][1]}: the portion tables' development sets, the same contents for both frames. The wok frame's "
+            "rows are the portion checkpoint's (its tables above); the bowl frame's checkpoint is the same recipe with "
+            "`--policy.follower_frame=bowl` (the follower predicts the blade's height above where it meets the bowl, "
+            "`agents.to_bowl_frame`), trained the same 3000 steps at batch 16 on the same train split. The closed loop's "
+            f"goals (issue 33): success ≥ {CONTACT_GOALS['success_pc']:.0f} %, no spill, contact share ≥ "
+            f"{CONTACT_GOALS['spatula_contact_share']}, peak ≤ {CONTACT_GOALS['peak_spatula_wok_force_N']:.0f} N.")
+    return section("Contact without the blade band: the follower in the wok's frame and in the bowl's",
+                   "\n".join(c for x in sets["bowl"] for c in x["commands"]),
+                   ", ".join(dict.fromkeys(x["commit"] for x in sets["bowl"])), body, note,
+                   stale=policy_fed(sets["bowl"][0]))
+
+
 def joint_speed() -> str:
     """The recorded motions' joint speeds against the Panda's q_dot_max, per group of scales and arm."""
     if not (RESULTS / "joint_speed.json").exists():
@@ -967,7 +1014,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [portion_demonstrator(), closed_loop_portions(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [portion_demonstrator(), closed_loop_portions(), bowl_frame_portions(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
