@@ -943,7 +943,7 @@ def force_peaks_section(name: str, title: str) -> str:
                       "approach speed [m/s]", "commanded height [mm], the step before → the event's step",
                       "band's shift at the event [mm]", "wok speed [m/s]"], events) if events
                else f"No method has a step over {d['over_N']:g} N."))
-    return section(title, d["command"], d["commit"], body)
+    return section(title, d["command"], d["commit"], body, stale=camera_fed(d))
 
 
 def portion_demonstrator() -> str:
