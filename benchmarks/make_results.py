@@ -816,7 +816,7 @@ def closed_loop_portions() -> str:
                f"made in a git worktree of {', '.join(dict.fromkeys(load(n)['commit'] for n in development))} (the paths "
                "in the commands are as recorded). "
                + ("ACT is stock `lerobot-train --policy.type=act --policy.pretrained_backbone_weights=null` on the same "
-                  "train split, 1000 steps at batch 8 (21 min on 2 cores, 0.55 of an epoch: the CPU budget), evaluated "
+                  "train split, 1000 steps at batch 8 (21-25 min on 2 cores, 0.55 of an epoch: the CPU budget), evaluated "
                   "with `--act`: its row is that run's, not ACT at its best.\n"
                   if "act" in pooled_portions(development) else
                   "ACT has no row: it was not retrained for this checkpoint (stock `lerobot-train --policy.type=act "
@@ -1065,7 +1065,7 @@ def headline() -> str:
 
 def portion_rows(row) -> list[list[str]]:
     """The headline's rows for portions from half to twice the usual: the portion checkpoint's closed loop and
-    open loop pooled over the development sets, and its closed loop on each fresh set (`row` lays them out)."""
+    open loop pooled over the development sets, and its closed loop on each fresh set named for it (`row` lays them out)."""
     from stirfry_eval.scoring import summarise
     from stirfry_tasks.portions import USUAL_PORTION
 
@@ -1076,7 +1076,9 @@ def portion_rows(row) -> list[list[str]]:
     span = f"portions {lo / USUAL_PORTION:g}–{hi / USUAL_PORTION:g}×"
     sets = [(f"{label}, {span}", development, m) for m, label in (
         ("closed_loop", "closed loop (ours)"), ("closed_loop_no_band", "closed loop without the blade band"), ("open_loop", "open loop"))]
-    sets += [(f"closed loop (ours), {span}, fresh test set", [name], "closed_loop") for name in fresh]
+    checkpoint = load(development[0]).get("policy_sha256")  # the fresh sets named for this checkpoint alone
+    sets += [(f"closed loop (ours), {span}, fresh test set", [name], "closed_loop") for name in fresh
+             if FRESH_PORTIONS_CHOSEN_IN[load(name)["seed"]][1] == checkpoint]
     out = []
     for label, names, method in sets:
         pooled = pooled_portions(names)
