@@ -997,8 +997,8 @@ def demonstrator_contact() -> str:
     note = ("The phases are read from each episode's executed wok motion (`motions.phases_of_wok_motion`), for the "
             "demonstrations as for the policies; the demonstrations' cell gives their mean and, in brackets, the lowest "
             "and highest demonstration. The demonstrations run at the usual portion; the policies' rows pool the "
-            "development sets of the portion tables above (portions 0.5–2×, their checkpoint's own runs, made before "
-            "this table).")
+            "development sets of the portion tables above (portions 0.5–2×, their checkpoint's own runs, at the commits "
+            "those tables name).")
     return section("Spatula contact by phase: the demonstrations and the policies", d["command"], d["commit"], body, note)
 
 
