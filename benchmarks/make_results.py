@@ -831,12 +831,13 @@ def closed_loop_portions() -> str:
 
 
 BOWL_FRAME = "bowl_frame_portions"  # the portion recipe retrained with follower_frame='bowl', its development sets
+FRESH_BOWL_FRAME_CHOSEN_IN = {41: "0398e77"}  # the bowl-frame checkpoint's fresh set -> the commit that named it
 CONTACT_GOALS = dict(success_pc=95.0, spill_episodes=0, spatula_contact_share=0.2, peak_spatula_wok_force_N=15.0)
 
 
 def bowl_frame_portions() -> str:
     """The follower's own blade in the wok's frame and in the bowl's, with and without the blade band, on the same
-    contents (issue 33 item 3: the closed loop's goals without the band)."""
+    contents, and the bowl frame's on its fresh set (issue 33 item 3: the closed loop's goals without the band)."""
     from stirfry_eval.scoring import rates, summarise
 
     bowl = sorted(p.stem for p in RESULTS.glob(f"{BOWL_FRAME}_seed*.json"))
@@ -844,7 +845,9 @@ def bowl_frame_portions() -> str:
         return ""
     seeds = [load(n)["seed"] for n in bowl]
     wok = [f"{PORTIONS}_seed{k}" for k in seeds if (RESULTS / f"{PORTIONS}_seed{k}.json").exists()]
-    sets = {"wok": [load(n) for n in wok], "bowl": [load(n) for n in bowl]}
+    fresh = sorted(p.stem for p in RESULTS.glob(f"{BOWL_FRAME}_fresh_seed*.json"))
+    sets = {"wok frame": [load(n) for n in wok], "bowl frame": [load(n) for n in bowl],
+            **{f"bowl frame, fresh set {load(n)['seed']}": [load(n)] for n in fresh}}
     rows = []
     for frame, files in sets.items():
         for method in ("closed_loop_no_band", "closed_loop"):
@@ -855,26 +858,29 @@ def bowl_frame_portions() -> str:
             met = (s["success_pc"] >= CONTACT_GOALS["success_pc"] and s["spill_episodes"] == 0
                    and s["spatula_contact_share"] >= CONTACT_GOALS["spatula_contact_share"]
                    and s["peak_spatula_wok_force_N"] <= CONTACT_GOALS["peak_spatula_wok_force_N"])
-            rows.append([f"{frame} frame, {'without the blade band' if method.endswith('no_band') else 'with it'}",
-                         f"`{files[0].get('policy_sha256')}`", s["episodes"],
+            rows.append([f"{frame}, {'without the blade band' if method.endswith('no_band') else 'with it'}",
+                         f"`{files[0].get('policy_sha256')}`", ", ".join(str(d["seed"]) for d in files), s["episodes"],
                          f"{r['success_pc']:.0f} % ({ci(r['success_pc_ci95'])})", s["spill_episodes"],
                          s["spatula_contact_share"], contact_by_phase(s), s["peak_spatula_wok_force_N"],
                          s["mean_episode_peak_spatula_wok_force_N"], band_clips(s), "yes" if met else "no"])
-    body = table(["follower", "checkpoint", "episodes", "success (95 % CI)", "spill episodes", "spatula–wok contact share",
-                  "contact share a / b / c / d", "peak spatula–wok force [N]", "mean of episode peaks [N]",
-                  "the blade band moved the follower's blade", "closed-loop goals met"], rows)
-    d = sets["bowl"][0]
-    note = (f"Content seeds {', '.join(map(str, seeds))}; {d['contents']} contents each, portions {d['portion'][0]}–"
-            f"{d['portion'][1]}: the portion tables' development sets, the same contents for both frames. The wok frame's "
-            "rows are the portion checkpoint's (its tables above); the bowl frame's checkpoint is the same recipe with "
+    body = table(["follower", "checkpoint", "content seeds", "episodes", "success (95 % CI)", "spill episodes",
+                  "spatula–wok contact share", "contact share a / b / c / d", "peak spatula–wok force [N]",
+                  "mean of episode peaks [N]", "the blade band moved the follower's blade", "closed-loop goals met"], rows)
+    d = sets["bowl frame"][0]
+    note = (f"{d['contents']} contents per development set, portions {d['portion'][0]}–{d['portion'][1]}: the portion "
+            "tables' development sets, the same contents for both frames. The wok frame's rows are the portion "
+            "checkpoint's (its tables above); the bowl frame's checkpoint is the same recipe with "
             "`--policy.follower_frame=bowl` (the follower predicts the blade's height above where it meets the bowl, "
-            "`agents.to_bowl_frame`), trained the same 3000 steps at batch 16 on the same train split. The closed loop's "
-            f"goals (issue 33): success ≥ {CONTACT_GOALS['success_pc']:.0f} %, no spill, contact share ≥ "
-            f"{CONTACT_GOALS['spatula_contact_share']}, peak ≤ {CONTACT_GOALS['peak_spatula_wok_force_N']:.0f} N.")
+            "`agents.to_bowl_frame`), trained the same 3000 steps at batch 16 on the same train split."
+            + "".join(f" Its fresh set, content seed {x['seed']} ({x['contents']} contents), was named in "
+                      f"{FRESH_BOWL_FRAME_CHOSEN_IN[x['seed']]}'s commit message before any of its results."
+                      for x in (load(n) for n in fresh))
+            + f" The closed loop's goals (issue 33): success ≥ {CONTACT_GOALS['success_pc']:.0f} %, no spill, contact "
+            f"share ≥ {CONTACT_GOALS['spatula_contact_share']}, peak ≤ {CONTACT_GOALS['peak_spatula_wok_force_N']:.0f} N.")
+    made = sets["bowl frame"] + [x for k, v in sets.items() if "fresh" in k for x in v]
     return section("Contact without the blade band: the follower in the wok's frame and in the bowl's",
-                   "\n".join(c for x in sets["bowl"] for c in x["commands"]),
-                   ", ".join(dict.fromkeys(x["commit"] for x in sets["bowl"])), body, note,
-                   stale=policy_fed(sets["bowl"][0]))
+                   "\n".join(c for x in made for c in x["commands"]), ", ".join(dict.fromkeys(x["commit"] for x in made)),
+                   body, note, stale=policy_fed(sets["bowl frame"][0]))
 
 
 def joint_speed() -> str:
