@@ -97,13 +97,14 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
             env.step(action)
         if t % 10 == 0:
             reference = full.top_image()[0].cpu().numpy()
-            same &= bool(np.array_equal(now.top_image()[0].cpu().numpy(),
-                                        now._get_obs_sensor_data()["top"]["rgb"][0].cpu().numpy()))
+            reference_displacement = measure(reference).displacement
+            images = {name: tasks[name].top_image()[0].cpu().numpy() for name in compared}
+            same &= bool(np.array_equal(images["now"], now._get_obs_sensor_data()["top"]["rgb"][0].cpu().numpy()))
             for name, frames_of in compared.items():
-                low = tasks[name].top_image()[0].cpu().numpy()
+                low = images[name]
                 diff = np.abs(low.astype(int) - reference.astype(int)).max(-1)
                 frames_of.append(((diff > 16).mean(), diff.mean(),
-                                  measure(low).displacement - measure(reference).displacement))
+                                  measure(low).displacement - reference_displacement))
     parts = dict(
         maniskill_sensor_path=("full", lambda: full._get_obs_sensor_data()["top"]["rgb"]),
         full_detail_arm_links_culled=("full", hiding(full, lambda task: task.arm_links_out_of_view())),

@@ -104,11 +104,12 @@ def policy_fed(d: dict, stale: str = "") -> str:
     """`camera_fed`, else "stepped_follower_command" for a table of a structured_transformer policy's episodes made
     before the follower's window and blade band stopped stepping the command (its file records no
     `follower_command`)."""
-    return camera_fed(d, stale) or ("" if "follower_command" in d else "stepped_follower_command")
+    return stale or next(iter(stale_reasons(d)), "")
 
 
 def stale_reasons(d: dict) -> list[str]:
-    """Every STALE key `policy_fed` would name for a policy's table, not only the first."""
+    """Every STALE key a policy's table is stale for, in `policy_fed`'s order: its images (`camera_fed`), then its
+    follower's command."""
     return [k for k in (camera_fed(d), "" if "follower_command" in d else "stepped_follower_command") if k]
 
 
@@ -710,8 +711,9 @@ PORTION_ROWS = dict(closed_loop_reach_guard="closed loop with the reach guard", 
                                                "recipe, its demonstrations all at the usual portion)",
                     open_loop="open loop", replay="demo replay", act="ACT")
 FRESH_PORTIONS_CHOSEN_IN = {21: ("dd1d6d4", "the checkpoint of dd1d6d4"), 22: ("cf9ed95", "899c9d716cc3"),
-                            31: ("a5ef121", "bd3489c4f2dc")}  # fresh portion set's content seed -> (the commit
-# that named it, the checkpoint it was fresh for: a retrained checkpoint has seen the sets named before it)
+                            31: ("a5ef121", "bd3489c4f2dc"), 41: ("0398e77", "cfb8472a0852")}  # fresh portion
+# set's content seed -> (the commit that named it, the checkpoint it was fresh for: a retrained checkpoint has seen the
+# sets named before it); 41 is the bowl-frame checkpoint's
 SINGLE_PORTION = "single_portion_closed_loop"  # the benchmark recipe's checkpoint on the development sets' contents
 
 
@@ -750,7 +752,7 @@ def single_portion_rows(names: list[str]) -> dict[str, tuple[list[int], list[dic
 
 
 def fresh_set_line(d: dict) -> str:
-    """When the fresh portion set of `d` was named, and for which checkpoint it was fresh."""
+    """When the fresh portion set of `d` (a portion or bowl-frame file) was named, and for which checkpoint."""
     commit, checkpoint = FRESH_PORTIONS_CHOSEN_IN[d["seed"]]
     return (f" A fresh set, chosen in {commit}'s commit message before any result."
             if checkpoint == d.get("policy_sha256") else
@@ -831,7 +833,6 @@ def closed_loop_portions() -> str:
 
 
 BOWL_FRAME = "bowl_frame_portions"  # the portion recipe retrained with follower_frame='bowl', its development sets
-FRESH_BOWL_FRAME_CHOSEN_IN = {41: "0398e77"}  # the bowl-frame checkpoint's fresh set -> the commit that named it
 CONTACT_GOALS = dict(success_pc=95.0, spill_episodes=0, spatula_contact_share=0.2, peak_spatula_wok_force_N=15.0)
 
 
@@ -845,9 +846,9 @@ def bowl_frame_portions() -> str:
         return ""
     seeds = [load(n)["seed"] for n in bowl]
     wok = [f"{PORTIONS}_seed{k}" for k in seeds if (RESULTS / f"{PORTIONS}_seed{k}.json").exists()]
-    fresh = sorted(p.stem for p in RESULTS.glob(f"{BOWL_FRAME}_fresh_seed*.json"))
+    fresh = [load(p.stem) for p in sorted(RESULTS.glob(f"{BOWL_FRAME}_fresh_seed*.json"))]
     sets = {"wok frame": [load(n) for n in wok], "bowl frame": [load(n) for n in bowl],
-            **{f"bowl frame, fresh set {load(n)['seed']}": [load(n)] for n in fresh}}
+            **{f"bowl frame, fresh set {x['seed']}": [x] for x in fresh}}
     rows = []
     for frame, files in sets.items():
         for method in ("closed_loop_no_band", "closed_loop"):
@@ -855,7 +856,7 @@ def bowl_frame_portions() -> str:
             if not episodes:
                 continue
             s, r = summarise(episodes), rates(episodes)
-            met = (s["success_pc"] >= CONTACT_GOALS["success_pc"] and s["spill_episodes"] == 0
+            met = (s["success_pc"] >= CONTACT_GOALS["success_pc"] and s["spill_episodes"] <= CONTACT_GOALS["spill_episodes"]
                    and s["spatula_contact_share"] >= CONTACT_GOALS["spatula_contact_share"]
                    and s["peak_spatula_wok_force_N"] <= CONTACT_GOALS["peak_spatula_wok_force_N"])
             rows.append([f"{frame}, {'without the blade band' if method.endswith('no_band') else 'with it'}",
@@ -872,12 +873,11 @@ def bowl_frame_portions() -> str:
             "checkpoint's (its tables above); the bowl frame's checkpoint is the same recipe with "
             "`--policy.follower_frame=bowl` (the follower predicts the blade's height above where it meets the bowl, "
             "`agents.to_bowl_frame`), trained the same 3000 steps at batch 16 on the same train split."
-            + "".join(f" Its fresh set, content seed {x['seed']} ({x['contents']} contents), was named in "
-                      f"{FRESH_BOWL_FRAME_CHOSEN_IN[x['seed']]}'s commit message before any of its results."
-                      for x in (load(n) for n in fresh))
+            + "".join(f" Its fresh set: content seed {x['seed']}, {x['contents']} contents." + fresh_set_line(x)
+                      for x in fresh)
             + f" The closed loop's goals (issue 33): success ≥ {CONTACT_GOALS['success_pc']:.0f} %, no spill, contact "
             f"share ≥ {CONTACT_GOALS['spatula_contact_share']}, peak ≤ {CONTACT_GOALS['peak_spatula_wok_force_N']:.0f} N.")
-    made = sets["bowl frame"] + [x for k, v in sets.items() if "fresh" in k for x in v]
+    made = sets["bowl frame"] + fresh
     return section("Contact without the blade band: the follower in the wok's frame and in the bowl's",
                    "\n".join(c for x in made for c in x["commands"]), ", ".join(dict.fromkeys(x["commit"] for x in made)),
                    body, note, stale=policy_fed(sets["bowl frame"][0]))
