@@ -970,6 +970,34 @@ def portion_demonstrator() -> str:
                    "scale 1, no camera; reach: the simulator's, over the rim radius.\n\n" + body)
 
 
+def portion_target() -> str:
+    """Whether the demonstrations make the closed loop's target depend on the portion (benchmarks/portion_target.py)."""
+    if not (RESULTS / "portion_target.json").exists():
+        return ""
+    d = load("portion_target")
+    interval = lambda f: f"{f['slope']:g} ({f['slope_ci95'][0]:g} to {f['slope_ci95'][1]:g})"  # noqa: E731
+    rows = [[f"`{f['dataset']}`: its train split's demonstrations", f["demonstrations"],
+             f"camera coverage at rest, {f['cue_range'][0]:.2f}–{f['cue_range'][1]:.2f}",
+             "mean per-cycle maximum of δ", interval(f["line"]) if f["line"] else None,
+             f["line"]["p_value"] if f["line"] else None, f"{f['kept_slope']:g}", f["simulator_target"]]
+            for f in d["datasets"]]
+    sweep = d.get("controlled_sweep")
+    if sweep:
+        rows.append([f"the demonstrator's controlled sweep (`{sweep['source']}`: the same cooks at each portion)",
+                     sweep["episodes"], "the portion [rice grains' volume]", "largest δ of the episode",
+                     interval(sweep["line"]), sweep["line"]["p_value"], "– (not a policy's data)", None])
+    body = table(["demonstrations", "units of the fit", "cue", "measure", "fitted slope (95 % CI)", "p-value",
+                  "slope the policy keeps", "constant target δ"], rows)
+    note = (f"The policy keeps the slope where p < {d['significance']:g} (`feedback.fit_portion_target`; each "
+            "demonstration is one unit, its cycles sharing a cook and a portion) and holds the cue within the "
+            "demonstrated range; otherwise its target is the constant one. The cue is the top camera's coverage of "
+            "the rim's interior over the frames at rest before the first push, the same reading the closed loop "
+            "makes at its first round (`FeedbackRound.portion_cue`).")
+    return section("Does the target depend on the portion?", "python benchmarks/portion_target.py --dataset "
+                   + " ".join(f["dataset"] for f in d["datasets"]), d["commit"],
+                   body + "\n\n![portion target](../benchmarks/results/portion_target.png)", note, stale=camera_fed(d))
+
+
 def demonstrator_contact() -> str:
     """The demonstrations' own contact by phase, beside the policies' that the closed-loop tables report."""
     if not (RESULTS / "demonstrator_contact.json").exists():
@@ -1020,7 +1048,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [portion_demonstrator(), closed_loop_portions(), bowl_frame_portions(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [portion_demonstrator(), portion_target(), closed_loop_portions(), bowl_frame_portions(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)

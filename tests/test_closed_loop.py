@@ -5,12 +5,14 @@ import pytest
 import torch
 
 from stirfry_policy.dmp import CycleAdjustment, StirFryLeader
-from stirfry_policy.feedback import PushController, cycle_maxima, cycle_windows
+from stirfry_policy.feedback import (NO_PORTION_TARGET, PortionTarget, PushController, cycle_maxima, cycle_windows,
+                                     fit_portion_target)
 from stirfry_policy.structured_transformer.features import FOLLOWER, LEADER
 from stirfry_policy.structured_transformer.leader_data import Demonstrations, spatula_in_wok_frame_stats
 from stirfry_policy.structured_transformer.modeling_structured_transformer import StructuredTransformerPolicy
 from stirfry_datasets.demonstrator import sample_demo
 from test_coordination import DT, tiny_config
+from stirfry_policy.vision import measure
 from test_vision import synthetic_frame
 
 
@@ -74,6 +76,29 @@ def test_the_reach_guard_lowers_the_push_when_the_content_goes_past_the_demonstr
     assert PushController(target=0.40, push=0.02).update(0.41, reach_excess=-0.1) == 0.02  # within it: the dead band
     assert PushController(target=0.40, push=0.02).update(0.30, reach_excess=-0.1) == raised
     assert PushController(target=0.40, push=0.02).update(0.30, reach_excess=0.5) == pytest.approx(0.02 - 0.04)  # max_step
+
+
+def test_the_portion_target_keeps_a_slope_the_demonstrations_show_and_drops_one_they_do_not():
+    rng = np.random.default_rng(0)
+    cues = [0.13, 0.20, 0.28, 0.35, 0.41, 0.47]
+    shown = [[0.40 - 0.3 * c + e for e in rng.normal(0, 0.005, 3)] for c in cues]
+    fit = fit_portion_target(cues, shown)
+    assert fit.p_value < 0.01 and fit.slope == fit.fitted_slope == pytest.approx(-0.3, abs=0.05)
+    assert fit.demonstrations == 6 and (fit.cue_low, fit.cue_high) == (0.13, 0.47)
+    assert fit.offset(fit.cue_mean) == 0.0  # the line meets the constant target at the demonstrations' mean cue
+    assert fit.offset(0.41) == pytest.approx(fit.slope * (0.41 - fit.cue_mean))
+    assert fit.offset(0.9) == fit.offset(0.47) and fit.offset(0.0) == fit.offset(0.13)  # held in the shown range
+    assert fit.offset(None) == 0.0 and PortionTarget.from_array(fit.to_array()) == fit
+    # the cook's spread, not the portion: the slope fitted but not kept (the portion recipe's demonstrations
+    # give p = 0.87, benchmarks/portion_target.py)
+    spread = [[0.30 + e] for e in rng.normal(0, 0.05, 6)]
+    noisy = fit_portion_target(cues, spread)
+    assert noisy.p_value > 0.05 and noisy.fitted_slope != 0.0 and noisy.slope == 0.0 and noisy.offset(0.47) == 0.0
+    for few in (fit_portion_target(cues[:2], shown[:2]), fit_portion_target([0.2] * 4, shown[:4])):
+        assert few.slope == 0.0 and np.isnan(few.p_value)  # nothing to test a slope with
+    with pytest.raises(ValueError, match="one cue and at least one cycle maximum"):
+        fit_portion_target(cues, shown[:5])
+    assert NO_PORTION_TARGET.offset(0.3) == 0.0
 
 
 def closed_loop_policy(target=0.4, margin=0.0, **config):
@@ -141,6 +166,22 @@ def test_the_closed_loop_keeps_the_content_within_the_demonstrated_reach(guard):
         assert any(r.reach_excess > 0 for r in log) and log[-1].push <= start + 0.014 + 0.005, log
     else:
         assert all(r.reach_excess is None for r in log) and log[-1].push == pytest.approx(start + 0.1 / 3.5, abs=0.01)
+
+
+@pytest.mark.parametrize("use", [True, False])
+def test_the_closed_loop_aims_at_the_target_of_the_portion_it_sees_at_rest(use):
+    policy, demo = closed_loop_policy(target=0.4, portion_target=use)
+    start, radius = policy.config.initial_push, 0.45  # a fuller wok than the demonstrations' mean cue of 0.13
+    policy.set_portion_target(PortionTarget(-0.5, -0.5, 0.001, 0.13, 0.05, 0.30, 6))
+    cue = measure(synthetic_frame(content_radius=radius)).coverage
+    aim = 0.4 - 0.5 * (min(cue, 0.30) - 0.13) if use else 0.4
+    linear = lambda t, push, _: synthetic_frame(content_offset=(0.30 + 3.5 * (push - start), 0.0),  # noqa: E731
+                                                content_radius=radius)
+    run_episode(policy, demo, linear, steps=len(policy.leader.rollout(12)[0]))
+    log = policy.feedback_rounds(0)
+    assert all(r.portion_cue == pytest.approx(cue, abs=0.01) and r.target == pytest.approx(aim, abs=0.002)
+               for r in log), log
+    assert abs(log[-1].measured - aim) <= 0.03 and log[-1].push == pytest.approx(start + (aim - 0.30) / 3.5, abs=0.01)
 
 
 def test_a_content_that_settles_a_cycle_late_is_not_overcorrected():

@@ -75,6 +75,11 @@ def test_lerobot_train_learns_the_displacement_target_from_the_demonstration_vid
     assert 0.05 < simulator < 0.9 and abs(camera - simulator) < 0.1  # the camera sees what the simulator does
     # the reach guard's envelope: the content stays inside the rim, and reaches past the centre toward the front
     assert policy.reach_limit == pytest.approx(learned.reach) and 0.0 < learned.reach[0] < 1.0 and learned.reach[1] < 1.0
+    # the portion target, saved and restored: one cue per demonstration, each read at rest before the first push
+    portion = policy.portion_target
+    assert portion.to_array() == pytest.approx(learned.portion.to_array(), nan_ok=True)
+    assert portion.demonstrations == len(learned.portion_points) > 0
+    assert all(0.0 < cue < 1.0 for _, cue, _ in learned.portion_points)
 
 
 EVAL_ARGS = ["--contents=2", "--episode-length=80", "--portion", "40", "40", "--videos=1"]

@@ -7,8 +7,9 @@ from stirfry_policy.vision import DisplacementTracker, measure, overlay
 from stirfry_tasks.motions import scripted_stir_fry
 
 
-def synthetic_frame(size=96, content_offset=(0.0, 0.0), rim=(0.1, 0.75, 0.15)):
-    """A drawn wok: grey table, green rim band, dark steel bowl, a light content disc."""
+def synthetic_frame(size=96, content_offset=(0.0, 0.0), rim=(0.1, 0.75, 0.15), content_radius=0.35):
+    """A drawn wok: grey table, green rim band, dark steel bowl, a light content disc (`content_radius` of the
+    rim's)."""
     import cv2
 
     img = np.full((size, size, 3), 180, np.uint8)
@@ -22,7 +23,7 @@ def synthetic_frame(size=96, content_offset=(0.0, 0.0), rim=(0.1, 0.75, 0.15)):
 
     disc(centre, r * 1.1, tuple(int(255 * v) for v in rim))
     disc(centre, r, (60, 60, 66))
-    disc(content, 0.35 * r, (240, 235, 210))
+    disc(content, content_radius * r, (240, 235, 210))
     return img
 
 
@@ -32,6 +33,16 @@ def test_measures_the_relative_displacement_of_a_drawn_wok(offset):
     assert m is not None
     assert m.displacement == pytest.approx(np.hypot(*offset), abs=0.05)
     assert m.scale == 3 and overlay(synthetic_frame(), m).shape == (288, 288, 3)  # analysed at 3 x 96 px
+
+
+@pytest.mark.parametrize("radius", [0.25, 0.35, 0.5])
+def test_coverage_is_the_content_s_share_of_the_rim_s_interior(radius):
+    """The portion cue: a disc `radius` of the rim's covers (radius / 0.97)^2 of the interior the pipeline reads
+    (0.97 of the rim's radius), up to the disc's antialiased fringe: the radius it implies is within half a pixel
+    (0.5 / 24 of the rim's radius at 96 px) of the drawn one, wherever the disc sits."""
+    covered = [measure(synthetic_frame(content_offset=o, content_radius=radius)).coverage for o in ((0, 0), (0.3, -0.2))]
+    assert np.sqrt(covered) * 0.97 == pytest.approx([radius] * 2, abs=0.5 / 24)
+    assert covered[0] == pytest.approx(covered[1], abs=0.005)
 
 
 @pytest.mark.parametrize("offset", [(0.0, 0.0), (0.0, -0.4), (0.2, 0.5)])

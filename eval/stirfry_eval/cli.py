@@ -31,7 +31,7 @@ from stirfry_tasks.rollout import SIM_BACKENDS
 from stirfry_tasks.spec import CAMERA_HZ, CONTROL_FREQ, DEFAULT_TASK, DISPLACEMENT_TOLERANCE, EPISODE_LENGTH, IMAGE
 
 from .cases import batches, sample_cases
-from .methods import METHODS, checkpoint_fingerprint, follower_command, load_policy
+from .methods import METHODS, checkpoint_fingerprint, follower_command, load_policy, portion_target_setup
 from .plots import plot_cycles, plot_feedback, save_video
 from .journal import FOLDER, JournalError, RunJournal, covered_cases, finish_run, journal_setup
 from .results import print_table
@@ -203,7 +203,7 @@ def evaluate(p: argparse.ArgumentParser, args, argv: list[str] | None) -> int:
     setup = dict(seed=args.seed, contents=args.contents, portion=list(args.portion), episode_length=args.episode_length,
                  target_displacement=round(target, 4), target_displacement_camera=round(target_camera, 4), tolerance=tol,
                  policy_sha256=checkpoint_fingerprint(args.policy), visual_meshes=VISUAL_MESHES,
-                 follower_command=follower_command(policy))
+                 follower_command=follower_command(policy), portion_target=portion_target_setup(policy))
     if gpu or args.num_envs > 1:  # a GPU table's contents come in blocks of num_envs (sample_cases) and its physics
         # is the GPU's; a batched policy call rounds its floats unlike one call per env (the content amplifies it)
         setup["simulation"] = dict(sim_backend=args.sim_backend, num_envs=args.num_envs)

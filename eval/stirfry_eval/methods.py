@@ -105,6 +105,15 @@ def follower_command(policy) -> dict:
     return dict(window_keep=policy.config.window_keep_steps, blade_band_smooth=bool(policy.config.blade_band_smooth))
 
 
+def portion_target_setup(policy) -> dict:
+    """How a structured_transformer's displacement target moves with the portion (feedback.PortionTarget), for a
+    results file's setup: the slope it learned and kept, and the test that kept or dropped it."""
+    fit = policy.portion_target
+    return dict(used=bool(policy.config.portion_target), slope=round(fit.slope, 4),
+                fitted_slope=round(fit.fitted_slope, 4), p_value=round(fit.p_value, 4) if np.isfinite(fit.p_value) else None,
+                demonstrations=fit.demonstrations)
+
+
 class Actor:
     """How one method chooses the actions of a batch of episodes run together, one per env: a checkpoint's policy
     as lerobot-eval runs it (one batched call a step, each env with its own closed loop), or a recorded motion

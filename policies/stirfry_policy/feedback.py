@@ -32,6 +32,11 @@ The target is approached from below, because an overshooting stroke can spill co
 one cannot: the first push is below the demonstrated one (`initial_push` in the policy config), and with
 `raise_gain` < 1 a step up covers only part of the estimated distance, so a content that reacts more than the
 prior (or shows a change late) is not pushed past the target; steps down are taken in full.
+Portion target (`PortionTarget`, the policy's `portion_target`). The target may depend on the portion: a line
+through the demonstrations' per-episode displacement against the camera's portion cue (the share of the rim's
+interior the content covers at rest, before the first push), kept only where its slope differs from zero at
+the 5 % level over the demonstrations (each one a unit: its cycles share a cook and a portion), else zero, the
+constant target. The cue is held within the demonstrated range, so the aim never leaves what was shown.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 PEAK_LAG = 0.4  # fraction of a cycle by which the scoring window trails the cycle
+PORTION_SIGNIFICANCE = 0.05  # the portion's slope is kept where its two-sided p-value is below this
 
 
 def cycle_windows(cycle: np.ndarray, lag: float = PEAK_LAG) -> dict[int, slice]:
@@ -102,3 +108,56 @@ class PushController:
                     slope = float(np.clip(secant, 0.75 * self.sensitivity, 1.5 * self.sensitivity))
                 break
         return slope
+
+
+@dataclass(frozen=True)
+class PortionTarget:
+    """How the displacement target moves with the portion, as the demonstrations show it (`fit_portion_target`):
+    target(cue) = the constant target + slope x (cue held within [cue_low, cue_high] - cue_mean)."""
+
+    slope: float           # d target / d cue, kept (0: the demonstrations show no significant dependence)
+    fitted_slope: float    # the least-squares slope over the demonstrations, kept or not
+    p_value: float         # two-sided, of the fitted slope against zero (nan: too few demonstrations)
+    cue_mean: float        # the cue at which the line meets the constant target: the mean over the demonstrated cycles
+    cue_low: float         # the demonstrated range of the cue
+    cue_high: float
+    demonstrations: int    # the units of the fit
+
+    def offset(self, cue: float | None) -> float:
+        """What to add to the constant target for a content whose cue is `cue` (None: not seen, 0)."""
+        if cue is None or not np.isfinite(cue) or self.slope == 0.0:
+            return 0.0
+        return float(self.slope * (np.clip(cue, self.cue_low, self.cue_high) - self.cue_mean))
+
+    def to_array(self) -> np.ndarray:
+        return np.array([getattr(self, f) for f in self.__dataclass_fields__], dtype=np.float64)
+
+    @classmethod
+    def from_array(cls, values: np.ndarray) -> PortionTarget:
+        fields = list(cls.__dataclass_fields__)
+        kwargs = {f: float(v) for f, v in zip(fields, values)}
+        kwargs["demonstrations"] = int(kwargs["demonstrations"])
+        return cls(**kwargs)
+
+
+NO_PORTION_TARGET = PortionTarget(0.0, 0.0, float("nan"), float("nan"), float("nan"), float("nan"), 0)  # not learned
+
+
+def fit_portion_target(cues: list[float], maxima: list[list[float]]) -> PortionTarget:
+    """The portion target from each demonstration's cue and its per-cycle maxima of the displacement: the
+    least-squares slope of the demonstrations' mean maxima on their cues (scipy.stats.linregress), kept where its
+    p-value is below `PORTION_SIGNIFICANCE`. With fewer than three demonstrations, or one cue for all, the
+    slope cannot be tested and is zero."""
+    from scipy import stats
+
+    cues_arr = np.asarray(cues, dtype=np.float64)
+    if len(cues_arr) != len(maxima) or any(len(m) == 0 for m in maxima):
+        raise ValueError("one cue and at least one cycle maximum per demonstration")
+    weights = np.array([len(m) for m in maxima], dtype=np.float64)
+    cue_mean = float(np.average(cues_arr, weights=weights))
+    low, high = float(cues_arr.min()), float(cues_arr.max())
+    if len(cues_arr) < 3 or np.ptp(cues_arr) == 0.0:
+        return PortionTarget(0.0, 0.0, float("nan"), cue_mean, low, high, len(cues_arr))
+    fit = stats.linregress(cues_arr, [float(np.mean(m)) for m in maxima])
+    slope, p = float(fit.slope), float(fit.pvalue)
+    return PortionTarget(slope if p < PORTION_SIGNIFICANCE else 0.0, slope, p, cue_mean, low, high, len(cues_arr))

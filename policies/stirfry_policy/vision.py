@@ -9,7 +9,9 @@
    content region is the convex hull of the watershed region (inside the rim), which fills the blade's notch.
    This halves the camera's error against the simulator's delta (benchmarks/vision_accuracy.py).
 4. Relative displacement = |content centroid - wok centre| / wok radius.
-5. Reach toward the front and back rims = how far the content region extends from the wok centre along the
+5. Coverage = the content region's share of the rim's interior: the portion cue of the closed loop's
+   portion target (feedback.PortionTarget), read at rest before the first push.
+6. Reach toward the front and back rims = how far the content region extends from the wok centre along the
    push axis (the wok frame's +x, image up: the top camera's up vector is the world's +x), / wok radius: how
    near a spill over either rim the content comes (the simulator's `content_reach_front` / `_back`).
 
@@ -46,6 +48,7 @@ class Measurement:
     centroid: tuple[float, float] # content centroid in those pixels
     reach_front: float            # the content's extent from the wok centre toward the front rim / rim radius
     reach_back: float             # ... toward the back rim / rim radius
+    coverage: float               # the content region's share of the rim's interior
     content_mask: np.ndarray      # bool (sH, sW): the content region (visible and filled)
     visible_mask: np.ndarray      # bool (sH, sW): the part the watershed saw
     scale: int                    # s: the analysed frame is the input upsampled s times
@@ -122,7 +125,8 @@ def measure(rgb: np.ndarray) -> Measurement | None:
     delta = min(1.0, float(np.hypot(centroid[0] - cx, centroid[1] - cy) / r))
     # a pixel's far edge, not its centre: the content reaches to the edge of its outermost pixel
     front, back = max(0.0, (cy - (ys.min() - 0.5)) / r), max(0.0, (ys.max() + 0.5 - cy) / r)
-    return Measurement(delta, (cx, cy), r, centroid, front, back, content, visible, scale)
+    coverage = float(content.sum() / max(inside.sum(), 1))
+    return Measurement(delta, (cx, cy), r, centroid, front, back, coverage, content, visible, scale)
 
 
 def analysis_scale(shape: tuple[int, ...]) -> int:
@@ -151,11 +155,12 @@ def residue_coverage(rgb: np.ndarray) -> float | None:
 
 class DisplacementTracker:
     """Per-frame displacement with hold-last on undetectable frames; `reach` is the last measured frame's
-    (reach_front, reach_back)."""
+    (reach_front, reach_back), `coverage` its content coverage."""
 
     def __init__(self):
         self.last: float | None = None
         self.reach: tuple[float, float] | None = None
+        self.coverage: float | None = None
         self.flagged = 0
 
     def update(self, rgb: np.ndarray) -> tuple[float | None, bool]:
@@ -163,7 +168,7 @@ class DisplacementTracker:
         if m is None:
             self.flagged += 1
             return self.last, True
-        self.last, self.reach = m.displacement, (m.reach_front, m.reach_back)
+        self.last, self.reach, self.coverage = m.displacement, (m.reach_front, m.reach_back), m.coverage
         return m.displacement, False
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from stirfry_tasks.motions import phase_progress
 
 from ..dmp import CycleAdjustment, ServeLeader, StirFryLeader
-from ..feedback import PushController, cycle_windows
+from ..feedback import PortionTarget, PushController, cycle_windows
 from ..vision import DisplacementTracker, residue_coverage
 from .configuration_structured_transformer import StructuredTransformerConfig
 
@@ -38,6 +38,7 @@ class FeedbackRound:
     target: float | None = None  # what the loop aims at: the demonstrations' measure less the target margin
     reach: tuple[float, float] | None = None  # camera: the highest (front, back) reach of those cycles
     reach_excess: float | None = None  # how far `reach` went past the demonstrations' envelope (> 0: the guard acted)
+    portion_cue: float | None = None  # camera: the content's coverage at rest before the first push (None: not seen)
 
 
 class PlannedLeader:
@@ -71,7 +72,7 @@ class LeaderLoop(PlannedLeader):
     `rounds` holds the feedback rounds of the episode so far."""
 
     def __init__(self, leader: StirFryLeader, config: StructuredTransformerConfig, target: float, start: np.ndarray,
-                 reach_limit: tuple[float, float] | None = None):
+                 reach_limit: tuple[float, float] | None = None, portion: PortionTarget | None = None):
         cfg = config
         self.leader, self.start, self.cycles = leader, start, cfg.plan_cycles
         # (front, back): the demonstrations' highest camera reach, which the guard keeps the content within
@@ -82,6 +83,8 @@ class LeaderLoop(PlannedLeader):
         self.frame_every = self.frame_interval(leader, cfg)
         self.seen = np.full(len(self.plan), np.nan)
         self.seen_reach = np.full((len(self.plan), 2), np.nan)  # (front, back) per measured frame
+        self.portion = portion
+        self.at_rest_coverage: list[float] = []  # the portion cue's frames: measured at rest, before the first push
         self.tracker = DisplacementTracker()
         self.rounds: list[FeedbackRound] = []
         self.scored_from = 2  # first cycle scored with the current push (cycle 1 starts from rest)
@@ -90,7 +93,8 @@ class LeaderLoop(PlannedLeader):
                 raise RuntimeError("this structured_transformer has no displacement target: train it with lerobot-train "
                                    "on a stirfry dataset with top-camera video, call set_target(), or set "
                                    "--policy.feedback=false")
-            self.controller = PushController(target - cfg.target_margin, cfg.push_sensitivity, cfg.feedback_deadband,
+            self.base_target = target - cfg.target_margin  # the constant target, less the margin
+            self.controller = PushController(self.base_target, cfg.push_sensitivity, cfg.feedback_deadband,
                                              cfg.max_push_step, push=cfg.initial_push, raise_gain=cfg.raise_gain)
 
     def observe(self, t: int, frame: np.ndarray) -> bool:
@@ -103,6 +107,8 @@ class LeaderLoop(PlannedLeader):
             self.seen[t] = np.nan if flagged else value  # a frame without the wok is not scored
             if not flagged:
                 self.seen_reach[t] = self.tracker.reach
+                if self.cycle[t] == 0:
+                    self.at_rest_coverage.append(self.tracker.coverage)
         boundary = t > 0 and self.cycle[t] != self.cycle[t - 1]
         scored = int(self.cycle[t]) - 2
         if not boundary or scored < self.scored_from or scored not in self.windows:
@@ -116,13 +122,18 @@ class LeaderLoop(PlannedLeader):
                                              changed=False, flagged_frames=self.tracker.flagged))
             return False
         measured, before = float(np.mean(maxima)), self.controller.push
+        # the rounds come after the rest (cycle 0), so every round reads the same cue
+        cue = float(np.median(self.at_rest_coverage)) if self.at_rest_coverage else None
+        if self.portion is not None:
+            self.controller.target = self.base_target + self.portion.offset(cue)
         reach, excess = self.reach_past_envelope(scored)
         push = self.controller.update(measured, excess)
         self.rounds.append(FeedbackRound(step=t, cycle=scored, measured=round(measured, 4), push=round(push, 4),
                                          changed=push != before, flagged_frames=self.tracker.flagged,
                                          cycles_averaged=len(maxima), target=round(self.controller.target, 4),
                                          reach=None if reach is None else tuple(round(float(r), 4) for r in reach),
-                                         reach_excess=None if excess is None else round(excess, 4)))
+                                         reach_excess=None if excess is None else round(excess, 4),
+                                         portion_cue=None if cue is None else round(cue, 4)))
         if push == before:
             return False
         first = int(self.cycle[t])  # the cycle starting now

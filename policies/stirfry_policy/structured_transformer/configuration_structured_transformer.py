@@ -109,6 +109,11 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # than the demonstrations ever did (their highest camera reach, learned with the target) lowers the push by
     # the excess over the slope, whatever the displacement asks. Off until it is evaluated across portions
     reach_guard: bool = False
+    # the target moves with the portion where the demonstrations show it (feedback.PortionTarget, learned with
+    # the target): the camera's coverage of the rim's interior at rest, before the first push, is the cue, read
+    # at the first feedback round. Where the demonstrations show no significant dependence it is the constant
+    # target either way; False: the constant target whatever they show
+    portion_target: bool = True
     # [m] the commanded spatula rides this far above the follower's pose (world z; the follower's own history
     # is not lifted). 0, the default: the demonstrated height, the blade on the bowl and in the food, held
     # there by the compliant spatula arm. 0.02 is the ablation of a spatula kept out of contact

@@ -17,7 +17,7 @@ from stirfry_tasks.agents import blade_height_above_bowl, to_bowl_frame
 from stirfry_tasks.motions import PHASES, phase_progress
 from stirfry_tasks.poses import pose_in_frame
 
-from ..feedback import cycle_maxima
+from ..feedback import NO_PORTION_TARGET, PortionTarget, cycle_maxima, fit_portion_target
 from ..vision import measure
 from .features import ACTION, ENV_STATE, FOLLOWER, IMAGE, LEADER, clock_width, labelled_clock
 
@@ -157,6 +157,8 @@ class DemonstratedMeasures(NamedTuple):
     camera_target: float             # the displacement target, in the camera's units
     simulator_target: float          # the same, in the simulator's privileged delta
     reach: tuple[float, float]       # the camera's highest (front, back) reach over the demonstrated cycles
+    portion: PortionTarget           # how the target moves with the camera's portion cue, where it does
+    portion_points: tuple[tuple[int, float, float], ...]  # (episode, cue, mean per-cycle maximum) per demonstration
 
 
 def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = True) -> tuple[float, float]:
@@ -168,6 +170,9 @@ def demonstration_targets(root: Path, repo_id: str, train_split_only: bool = Tru
 def demonstration_measures(root: Path, repo_id: str, train_split_only: bool = True) -> DemonstratedMeasures:
     """The closed loop's target and reach envelope, from the demonstrations (the train split's scale-1
     episodes).
+
+    The portion target (feedback.PortionTarget) fits each demonstration's mean per-cycle maximum to its portion
+    cue: the median coverage the camera measures over the frames at rest before the first push (cycle 0).
 
     The reach envelope is the camera's highest reach toward the front and back rims within the demonstrated
     cycles' scoring windows: how far the demonstrations, which spill nothing, let the content go.
@@ -187,7 +192,7 @@ def demonstration_measures(root: Path, repo_id: str, train_split_only: bool = Tr
     if IMAGE not in meta.video_keys:
         raise ValueError(f"{root}: no `{IMAGE}` video; the closed loop learns its target from the top camera "
                          "(record with stirfry-data, or set --policy.feedback=false)")
-    peaks, bias, reach = [], [], []
+    peaks, bias, reach, points, episode_peaks = [], [], [], [], []
     for e in _chosen_episodes(root, list(episodes), train_split_only, demonstrated_only=True):
         cols = episodes[e]
         cycle = cols["cycle"][:, 0].astype(int)
@@ -203,7 +208,12 @@ def demonstration_measures(root: Path, repo_id: str, train_split_only: bool = Tr
         seen = np.array([np.nan if m is None else m.displacement for m in measured])
         simulated = cols[ENV_STATE][:, 0].astype(np.float64)
         bias += list((seen - simulated)[np.isfinite(seen)])
-        peaks += list(cycle_maxima(simulated, cycle).values())
+        maxima = list(cycle_maxima(simulated, cycle).values())
+        peaks += maxima
+        at_rest = [m.coverage for m, c in zip(measured, cycle) if m is not None and c == 0]
+        if maxima and at_rest:
+            points.append((e, float(np.median(at_rest)), float(np.mean(maxima))))
+            episode_peaks.append(maxima)
         sides = np.array([(np.nan, np.nan) if m is None else (m.reach_front, m.reach_back) for m in measured])
         reach += [cycle_maxima(sides[:, side], cycle) for side in (0, 1)]
     if not peaks or not bias:
@@ -211,4 +221,6 @@ def demonstration_measures(root: Path, repo_id: str, train_split_only: bool = Tr
     simulator = float(np.mean(peaks))
     highest = tuple(max((v for per_cycle in reach[side::2] for v in per_cycle.values()), default=np.inf)
                     for side in (0, 1))
-    return DemonstratedMeasures(simulator + float(np.mean(bias)), simulator, highest)
+    return DemonstratedMeasures(simulator + float(np.mean(bias)), simulator, highest,
+                                fit_portion_target([c for _, c, _ in points], episode_peaks) if points
+                                else NO_PORTION_TARGET, tuple(points))

@@ -24,6 +24,7 @@ from stirfry_tasks.poses import pose_from_frame, pose_in_frame
 from stirfry_tasks.spec import DEFAULT_TASK
 
 from ..dmp import ServeLeader, StirFryLeader
+from ..feedback import NO_PORTION_TARGET, PortionTarget
 from ..normalise import PoseNormaliser
 from .closed_loop import FeedbackRound, LeaderLoop, ResidueCheck, ServeLoop, leader_loop
 from .configuration_structured_transformer import StructuredTransformerConfig
@@ -85,6 +86,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         self.register_buffer("blade_band", band)
         # (front, back) the demonstrations' highest camera reach toward either rim; inf until learned
         self.register_buffer("demonstrated_reach", torch.full((2,), torch.inf, dtype=torch.float64))
+        # feedback.PortionTarget as an array; a checkpoint from before keeps this: no portion dependence
+        self.register_buffer("portion_target_fit", torch.as_tensor(NO_PORTION_TARGET.to_array()))
         for key, prefix in ((ACTION, "action"), (STATE, "state")):
             if dataset_stats is not None and key in dataset_stats:
                 for stat in ("mean", "std"):
@@ -138,6 +141,7 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
             measures = demonstration_measures(root, repo_id, self.config.train_split_only)
             self.set_target(measures.camera_target, measures.simulator_target)
             self.set_reach_limit(*measures.reach)
+            self.set_portion_target(measures.portion)
 
     def set_blade_band(self, band: np.ndarray) -> None:
         """(phases, BAND_BINS, 2) [m] the lowest and highest the commanded blade may sit above its first contact
@@ -157,6 +161,14 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
     def set_reach_limit(self, front: float, back: float) -> None:
         """The demonstrations' highest camera reach toward the front and back rims (the reach guard's envelope)."""
         self.demonstrated_reach.copy_(torch.tensor([front, back], dtype=torch.float64))
+
+    def set_portion_target(self, portion: PortionTarget) -> None:
+        """How the closed loop's target moves with the camera's portion cue (feedback.fit_portion_target)."""
+        self.portion_target_fit.copy_(torch.as_tensor(portion.to_array()))
+
+    @property
+    def portion_target(self) -> PortionTarget:
+        return PortionTarget.from_array(self.portion_target_fit.cpu().numpy())
 
     @property
     def reach_limit(self) -> tuple[float, float] | None:
@@ -309,7 +321,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         from the observed spatula pose."""
         observed = self.state_normaliser.unnormalise(state.to(torch.float64), slice(None))
         target, loop = self.target.camera, leader_loop(self.task)
-        guard = dict(reach_limit=self.reach_limit) if loop is LeaderLoop else {}  # the displacement loop's
+        guard = (dict(reach_limit=self.reach_limit, portion=self.portion_target if self.config.portion_target else None)
+                 if loop is LeaderLoop else {})  # the displacement loop's
         self.closed_loops = [loop(self.leader, self.config, target, o[LEADER].cpu().numpy(), **guard) for o in observed]
         dtype = self.model.head.weight.dtype
         self._follower = IncrementalFollower(self.model, plan=self.follower_plan, keep=self.config.window_keep_steps)
