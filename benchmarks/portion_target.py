@@ -43,7 +43,7 @@ def dataset_fit(root: Path) -> dict:
 
     measures = demonstration_measures(root, f"local/{root.name}")
     episodes = {r["episode_index"]: r for r in read_splits(root)["episodes"]}
-    points = [dict(episode=e, content=episodes[e]["content"], portion_grains=round(episodes[e].get("portion_grains") or 0.0, 1),
+    points = [dict(episode=e, content=episodes[e]["content"], portion_grains=episodes[e].get("portion_grains"),
                    cue=round(cue, 4), mean_cycle_maximum=round(peak, 4)) for e, cue, peak in measures.portion_points]
     fit = measures.portion
     return dict(dataset=str(root), demonstrations=fit.demonstrations, cue_range=[round(fit.cue_low, 4), round(fit.cue_high, 4)],
