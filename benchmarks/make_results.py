@@ -975,7 +975,7 @@ def portion_target() -> str:
     if not (RESULTS / "portion_target.json").exists():
         return ""
     d = load("portion_target")
-    interval = lambda f: f"{f['slope']:g} ({f['slope_ci95'][0]:g} to {f['slope_ci95'][1]:g})"  # noqa: E731
+    interval = lambda f: f"{f['slope']:.3g} ({f['slope_ci95'][0]:.3g} to {f['slope_ci95'][1]:.3g})"  # noqa: E731
     rows = [[f"`{f['dataset']}`: its train split's demonstrations", f["demonstrations"],
              f"camera coverage at rest, {f['cue_range'][0]:.2f}–{f['cue_range'][1]:.2f}",
              "mean per-cycle maximum of δ", interval(f["line"]) if f["line"] else None,
