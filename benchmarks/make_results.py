@@ -709,6 +709,8 @@ PORTION_ROWS = dict(closed_loop_reach_guard="closed loop with the reach guard", 
                                         "follower's own blade)",
                     single_portion_closed_loop="closed loop of the single-portion checkpoint (baseline: the benchmark "
                                                "recipe, its demonstrations all at the usual portion)",
+                    single_portion_closed_loop_reach_guard="the single-portion checkpoint with the reach guard (its "
+                                                           "envelope the usual portion's)",
                     open_loop="open loop", replay="demo replay", act="ACT")
 FRESH_PORTIONS_CHOSEN_IN = {21: ("dd1d6d4", "the checkpoint of dd1d6d4"), 22: ("cf9ed95", "899c9d716cc3"),
                             31: ("a5ef121", "bd3489c4f2dc"), 41: ("0398e77", "cfb8472a0852")}  # fresh portion
@@ -746,9 +748,11 @@ def single_portion_sets(development: list[str]) -> list[str]:
 
 
 def single_portion_rows(names: list[str]) -> dict[str, tuple[list[int], list[dict]]]:
-    """The single-portion checkpoint's closed loop, pooled over `names`, under its own row name."""
+    """The single-portion checkpoint's closed loop, with and without the reach guard, pooled over `names`, under
+    their own row names."""
     pooled = pooled_portions(names)
-    return {SINGLE_PORTION: pooled["closed_loop"]} if "closed_loop" in pooled else {}
+    return {SINGLE_PORTION + suffix: pooled[m] for m, suffix in (("closed_loop", ""), ("closed_loop_reach_guard", "_reach_guard"))
+            if m in pooled}
 
 
 def fresh_set_line(d: dict) -> str:
