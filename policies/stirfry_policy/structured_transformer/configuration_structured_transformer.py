@@ -107,7 +107,8 @@ class StructuredTransformerConfig(PreTrainedConfig):
     target_margin: float = 0.03
     # the reach guard (feedback.py): a round that sees the content reach farther toward the front or back rim
     # than the demonstrations ever did (their highest camera reach, learned with the target) lowers the push by
-    # the excess over the slope, whatever the displacement asks. Off until it is evaluated across portions
+    # the excess over the slope, whatever the displacement asks. Off: across portions it has not earned its place
+    # (docs/design.md, "Portions and the content's reach")
     reach_guard: bool = False
     # the target moves with the portion where the demonstrations show it (feedback.PortionTarget, learned with
     # the target): the camera's coverage of the rim's interior at rest, before the first push, is the cue, read
