@@ -51,7 +51,7 @@ def test_lerobot_train_saves_leader_and_follower_and_from_pretrained_restores_th
 
     saved = load_file(trained / "model.safetensors")
     for name, tensor in policy.state_dict().items():
-        torch.testing.assert_close(tensor, saved[name].to(tensor.dtype))
+        torch.testing.assert_close(tensor, saved[name].to(tensor.dtype), equal_nan=True)  # nan: an untestable p-value
 
 
 def test_lerobot_eval_runs_the_policy_in_stirfry(trained, tmp_path):
