@@ -1083,10 +1083,9 @@ def headline() -> str:
             rows.append(row("closed loop (ours), fresh test set", [d["seed"]], d["methods"]["closed_loop"]))
     if (RESULTS / "closed_loop_world_follower.json").exists():  # the follower's frame: another checkpoint's set
         d = load("closed_loop_world_follower")
-        earlier = d.get("policy_sha256") != checkpoint  # the ablation's checkpoint differs from the rows above in more than the frame
-        rows.append(row("closed loop, follower in the world frame (ablation: the paper's frame"
-                        + ("; an earlier recipe's checkpoint, stale)" if earlier and camera_fed(d) else
-                           "; an earlier recipe's checkpoint)" if earlier else ")"), [d["seed"]],
+        # another checkpoint than the rows above differs from them in more than the frame; say so, and if it is stale
+        earlier = "" if d.get("policy_sha256") == checkpoint else "; an earlier recipe's checkpoint" + (", stale" if policy_fed(d) else "")
+        rows.append(row(f"closed loop, follower in the world frame (ablation: the paper's frame{earlier})", [d["seed"]],
                         d["methods"]["closed_loop"]))
     rows += portion_rows(row)
     loop = table(["method", "content seeds", "success (95 % CI)", "spill episodes", "final \\|δ − target\\|",
