@@ -814,7 +814,7 @@ def closed_loop_portions() -> str:
                            ", ".join(dict.fromkeys(x["commit"] for x in d + d_single)), body, stale=policy_fed(d[0])))
     out[0] += ("\nThe recipe from scratch: `stirfry-data generate --root outputs/portion_data --demos 6 --cycles 4 "
                "--seed 600 --portion 100 400 --workers 2` (demo seeds 600-605, none an evaluation seed; each "
-               "demonstration's portion drawn, and the demonstrator's push `demonstrator.portion_push` of it), then "
+               "demonstration's portion drawn, and the demonstrator's push and tilt `demonstrator.portion_push`, `portion_tilt` of it), then "
                "`lerobot-train --policy.type=structured_transformer` on its train split as in the README (3000 steps, "
                "batch 16), then the commands above. The reach guard (`--policy.reach_guard=true`, the method "
                "`closed_loop_reach_guard`) lowers the push when the camera sees the content reach past the "
@@ -960,15 +960,18 @@ def portion_demonstrator() -> str:
     if not (RESULTS / "portion_demonstrator.json").exists():
         return ""
     d = load("portion_demonstrator")
-    names = dict(portion_push="the demonstrator (its push read from the portion)",
-                 usual_push="the usual push at every portion (ablation)")
-    rows = [[names[m], f"{float(g):g} ({float(g) / d['usual_portion']:g}×)", f"{s['push_share']:.2f}",
+    names = dict(portion_rule="the demonstrator (its push and tilt read from the portion)",
+                 push_only="its push alone read from the portion, the usual tilt (ablation)",
+                 usual_strokes="the usual push and tilt at every portion (ablation)")
+    rows = [[names[m], f"{float(g):g} ({float(g) / d['usual_portion']:g}×)", f"{s['push_share']:.2f} / {s['tilt_share']:.2f}",
              f"{s['spill_episodes']} of {s['episodes']} ({ci(s['spill_episodes_pc_ci95'])} %)", s["spilled_particles"],
-             " / ".join(str(s["spill_by_material"][k]) for k in d["materials"]), s["max_reach_back"], s["max_reach_front"],
+             " / ".join(str(s["spill_by_material"][k]) for k in d["materials"]),
+             f"{s['max_reach_back']} / {s['mean_peak_reach_back']}", f"{s['max_reach_front']} / {s['mean_peak_reach_front']}",
              s["mean_max_displacement"]] for m, per in d["methods"].items() for g, s in per.items()]
-    body = table(["demonstrator", "portion [rice grains' volume]", "push share", "spill episodes (95 % CI)",
-                  "spilled particles", "spill episodes: " + " / ".join(d["materials"]), "largest reach, back rim",
-                  "largest reach, front rim", "mean of episode peaks, δ"], rows)
+    body = table(["demonstrator", "portion [rice grains' volume]", "push / tilt share", "spill episodes (95 % CI)",
+                  "spilled particles", "spill episodes: " + " / ".join(d["materials"]),
+                  "reach, back rim: largest / mean of episode peaks", "reach, front rim: largest / mean of episode peaks",
+                  "mean of episode peaks, δ"], rows)
     return section("The StirFry demonstrator across portions", f"python benchmarks/portion_demonstrator.py --seeds {d['seeds']}",
                    d["commit"], f"Demo seeds 0–{d['seeds'] - 1} × {', '.join(d['materials'])}, {d['cycles']} cycles at "
                    "scale 1, no camera; reach: the simulator's, over the rim radius.\n\n" + body)

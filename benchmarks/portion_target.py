@@ -56,7 +56,7 @@ def sweep_fit() -> dict | None:
     """The demonstrator's controlled sweep: the same cooks at each portion, the portion as the cue."""
     if not SWEEP.exists():
         return None
-    rows = [r for r in json.loads(SWEEP.read_text())["episodes"] if r["method"] == "portion_push"]
+    rows = [r for r in json.loads(SWEEP.read_text())["episodes"] if r["method"] == "portion_rule"]
     return dict(source=SWEEP.name, episodes=len(rows), cue="portion_grains", measure="max_displacement",
                 line=line([r["grains"] for r in rows], [r["max_displacement"] for r in rows]))
 

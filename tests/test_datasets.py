@@ -47,16 +47,23 @@ def test_demonstrator_is_seeded_and_varies_like_a_human():
     assert set(np.unique(a.phase)) == {0, 1, 2, 3} and a.cycle.max() == 4
 
 
-def test_the_demonstrator_pushes_less_with_a_fuller_wok_and_keeps_the_rest_of_its_motion():
-    """demonstrator.portion_push: the usual push up to the usual portion, FULL_WOK_PUSH of it from 1.5 times that."""
-    assert demonstrator.portion_push(0.5) == demonstrator.portion_push(1.0) == 1.0
-    assert demonstrator.portion_push(1.5) == demonstrator.portion_push(2.0) == demonstrator.FULL_WOK_PUSH < 1.0
-    assert 1.0 > demonstrator.portion_push(1.25) > demonstrator.FULL_WOK_PUSH
+def test_the_demonstrator_pushes_and_tilts_less_with_a_fuller_wok_and_keeps_the_rest_of_its_motion():
+    """demonstrator.portion_push / portion_tilt: the usual strokes up to the usual portion, FULL_WOK_PUSH and
+    FULL_WOK_TILT of them from 1.5 times that; `tilt_rule=False` keeps the usual tilt."""
+    for rule, full_share in ((demonstrator.portion_push, demonstrator.FULL_WOK_PUSH),
+                             (demonstrator.portion_tilt, demonstrator.FULL_WOK_TILT)):
+        assert rule(0.5) == rule(1.0) == 1.0
+        assert rule(1.5) == rule(2.0) == full_share < 1.0
+        assert 1.0 > rule(1.25) > full_share
     usual, half, full = (demonstrator.sample_demo(4, n_cycles=2, fill=f) for f in (1.0, 0.5, 2.0))
+    push_only = demonstrator.sample_demo(4, n_cycles=2, fill=2.0, tilt_rule=False)
     assert np.array_equal(usual.actions, half.actions) and np.array_equal(usual.phase, full.phase)
     push = lambda demo: np.ptp(demo.left[:, 0])  # noqa: E731  the wok's travel along the push
+    tilt = lambda demo: np.ptp(demo.left[:, 4])  # noqa: E731  the wok's pitch range
     assert push(full) / push(usual) == pytest.approx(demonstrator.FULL_WOK_PUSH, rel=0.08)  # the tilt's lift and tremor too
-    np.testing.assert_array_equal(full.left[:, 4], usual.left[:, 4])  # the same tilt
+    assert tilt(full) / tilt(usual) == pytest.approx(demonstrator.FULL_WOK_TILT, rel=0.05)  # tremor
+    np.testing.assert_array_equal(push_only.left[:, 4], usual.left[:, 4])  # the usual tilt
+    np.testing.assert_array_equal(push_only.left[:, 0], full.left[:, 0])  # the same push
 
 
 def test_spatula_is_not_a_function_of_the_current_wok_pose():

@@ -162,7 +162,7 @@ def cmd_generate(args) -> None:
     for i in range(args.demos):
         if args.task == "WokServe-v1":
             demo, model = serve_demonstrator.sample_serve_demo(args.seed + i), "stirfry_datasets.serve_demonstrator"
-        else:  # the cook reads the portion (`demonstrator.portion_push`)
+        else:  # the cook reads the portion (`demonstrator.portion_push`, `portion_tilt`)
             fill = 1.0 if grains is None else grains[i] / USUAL_PORTION
             demo, model = demonstrator.sample_demo(args.seed + i, n_cycles=args.cycles, fill=fill), "stirfry_datasets.demonstrator"
         base.append(EpisodeSpec(demo.actions, demo.phase, demo.cycle, env_seed=args.seed + i, task=args.task,

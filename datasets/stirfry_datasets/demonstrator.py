@@ -53,8 +53,9 @@ from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK_REST_POSITION, blade
 from stirfry_tasks.motions import DEMO_TEMPO_RANGE, PHASES, CycleShape, connection_points, min_jerk, phase_progress
 
 TILT, PULL_BACK = PHASES.index("c"), PHASES.index("d")
-FULL_WOK_PUSH = 0.8  # the push from FULL_WOK_FILL times the usual portion up, a share of the usual push (`portion_push`)
-FULL_WOK_FILL = 1.5
+FULL_WOK_FILL = 1.5  # from this many times the usual portion up, the cook's push and tilt are the full wok's
+FULL_WOK_PUSH = 0.8  # the full wok's push, a share of the usual push (`portion_push`)
+FULL_WOK_TILT = 0.85  # the full wok's tilt, a share of the usual tilt (`portion_tilt`)
 
 
 @dataclass(frozen=True)
@@ -95,22 +96,36 @@ def tremor(rng: np.random.Generator, n: int, dt: float, pos_rms: float = 0.001, 
     return x * np.array([pos_rms] * 3 + [rot_rms] * 3)
 
 
+def full_wok_share(fill: float, full_share: float) -> float:
+    """The share of a usual stroke a cook makes for a wok `fill` times the usual portion (`portions.USUAL_PORTION`):
+    the whole stroke up to the usual portion, then less in proportion to the fill over it, down to `full_share`
+    at `FULL_WOK_FILL` times the usual portion and no less beyond it. The cue is the portion, what a cook sees
+    of how full the wok is."""
+    return float(np.interp(fill, [1.0, FULL_WOK_FILL], [1.0, full_share]))
+
+
 def portion_push(fill: float) -> float:
-    """The cook's push for a wok `fill` times the usual portion (`portions.USUAL_PORTION`), as a share of the usual
-    push: the usual push up to the usual portion, then less in proportion to the fill over it, down to
-    `FULL_WOK_PUSH` at 1.5 times the usual portion and no less beyond it. The cue is the portion, what a cook
-    sees of how full the wok is. A fuller pile starts nearer the back rim, and the pull-back throws its top layer
-    back over it; the push, not the tilt, sets how far (docs/design.md, "Portions and the content's reach")."""
-    return float(np.interp(fill, [1.0, FULL_WOK_FILL], [1.0, FULL_WOK_PUSH]))
+    """The cook's push for a wok `fill` times the usual portion, a share of the usual push (`full_wok_share`). A
+    fuller pile starts nearer the back rim, and the pull-back throws its top layer back over it; the push sets
+    how far (docs/design.md, "Portions and the content's reach")."""
+    return full_wok_share(fill, FULL_WOK_PUSH)
+
+
+def portion_tilt(fill: float) -> float:
+    """The cook's tilt for a wok `fill` times the usual portion, a share of the usual tilt (`full_wok_share`): a
+    cook lifts the front edge of a full wok less, as its load is heavier and nearer the rim. The push does most of
+    keeping the content off the back rim; the tilt adds little (results: the demonstrator across portions)."""
+    return full_wok_share(fill, FULL_WOK_TILT)
 
 
 def wok_motion(rng: np.random.Generator, n_cycles: int, dt: float, tempo: float | None = None,
-               push_share: float = 1.0) -> tuple:
-    """A human-like wok trajectory: (left[T, 6], phase[T], cycle[T]); every push `push_share` of its draw."""
+               push_share: float = 1.0, tilt_share: float = 1.0) -> tuple:
+    """A human-like wok trajectory: (left[T, 6], phase[T], cycle[T]); every push `push_share` and every tilt
+    `tilt_share` of its draw."""
     tempo = rng.uniform(*DEMO_TEMPO_RANGE) if tempo is None else tempo
     base = CycleShape()
     shape = CycleShape(push=base.push * rng.uniform(0.85, 1.15) * push_share, lift=base.lift * rng.uniform(0.85, 1.15),
-                       tilt=base.tilt * rng.uniform(0.85, 1.15), static=rng.uniform(0.4, 0.8)).scaled(tempo)
+                       tilt=base.tilt * rng.uniform(0.85, 1.15) * tilt_share, static=rng.uniform(0.4, 0.8)).scaled(tempo)
     n_static = int(round(shape.static / dt))
     rest = connection_points(shape)[0]
     poses, phases, cycles = [np.repeat(rest[None], n_static, 0)], [np.zeros(n_static, int)], [np.zeros(n_static, int)]
@@ -203,11 +218,13 @@ def follower(left: np.ndarray, phase: np.ndarray, dt: float, rng: np.random.Gene
     return out + (tremor(rng, len(out), dt) if noise else 0.0)
 
 
-def sample_demo(seed: int, n_cycles: int = 4, dt: float = 0.02, fill: float = 1.0) -> Demo:
-    """One demonstration for a wok `fill` times the usual portion (`portion_push`); the wok and the spatula draw
-    from independent streams of `seed`, so the same seed at another fill is the same cook with another portion."""
+def sample_demo(seed: int, n_cycles: int = 4, dt: float = 0.02, fill: float = 1.0, tilt_rule: bool = True) -> Demo:
+    """One demonstration for a wok `fill` times the usual portion: its push `portion_push(fill)` and, with
+    `tilt_rule`, its tilt `portion_tilt(fill)` of the usual ones. The wok and the spatula draw from independent
+    streams of `seed`, so the same seed at another fill is the same cook with another portion."""
     wok_rng, spatula_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    left, phase, cycle = wok_motion(wok_rng, n_cycles, dt, push_share=portion_push(fill))
+    left, phase, cycle = wok_motion(wok_rng, n_cycles, dt, push_share=portion_push(fill),
+                                    tilt_share=portion_tilt(fill) if tilt_rule else 1.0)
     return Demo(left, follower(left, phase, dt, spatula_rng), phase, cycle)
 
 
