@@ -77,10 +77,13 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
                                 "constant over each bin of phase progress (before f6d672c, which keeps three quarters "
                                 "and interpolates the band: each step of the spatula command was a strike on the bowl, "
                                 "\"Peak force: where the strikes come from\")",
+    "portion_push_only": "a checkpoint trained on the portion recipe's demonstrations before 340ce9d, whose demonstrator "
+                         "read only its push from the portion (the tilt too since), so its rows and the wok frame's "
+                         "beside them are not one dataset's",
 }
 
 
-STALE_MADE_AT = {"demo": "8a4ade5", "throughput": "a6844b6", "coordination": "6eec088"}  # the stale files these tables were made from
+STALE_MADE_AT = {"demo": "8a4ade5", "throughput": "a6844b6", "coordination": "6eec088", "portion_push_only": "d98c2d7"}  # the stale files these tables were made from
 
 
 def stale_unless_rerun(name: str, d: dict) -> str:
@@ -884,7 +887,7 @@ def bowl_frame_portions() -> str:
     made = sets["bowl frame"] + fresh
     return section("Contact without the blade band: the follower in the wok's frame and in the bowl's",
                    "\n".join(c for x in made for c in x["commands"]), ", ".join(dict.fromkeys(x["commit"] for x in made)),
-                   body, note, stale=policy_fed(sets["bowl frame"][0]))
+                   body, note, stale=policy_fed(sets["bowl frame"][0], stale_unless_rerun("portion_push_only", sets["bowl frame"][0])))
 
 
 def joint_speed() -> str:
@@ -977,6 +980,11 @@ def portion_demonstrator() -> str:
                    "scale 1, no camera; reach: the simulator's, over the rim radius.\n\n" + body)
 
 
+def p_value(line: dict) -> str:
+    """A fitted line's p-value as `benchmarks/portion_target.py` rounds it (4 places), "< 0.0001" where that is 0."""
+    return f"{line['p_value']:g}" if line["p_value"] > 0 else "< 0.0001"
+
+
 def portion_target() -> str:
     """Whether the demonstrations make the closed loop's target depend on the portion (benchmarks/portion_target.py)."""
     if not (RESULTS / "portion_target.json").exists():
@@ -986,13 +994,13 @@ def portion_target() -> str:
     rows = [[f"`{f['dataset']}`: its train split's demonstrations", f["demonstrations"],
              f"camera coverage at rest, {f['cue_range'][0]:.2f}–{f['cue_range'][1]:.2f}",
              "mean per-cycle maximum of δ", interval(f["line"]) if f["line"] else None,
-             f["line"]["p_value"] if f["line"] else None, f"{f['kept_slope']:g}", f["simulator_target"]]
+             p_value(f["line"]) if f["line"] else None, f"{f['kept_slope']:g}", f["simulator_target"]]
             for f in d["datasets"]]
     sweep = d.get("controlled_sweep")
     if sweep:
         rows.append([f"the demonstrator's controlled sweep (`{sweep['source']}`: the same cooks at each portion)",
                      sweep["episodes"], "the portion [rice grains' volume]", "largest δ of the episode",
-                     interval(sweep["line"]), sweep["line"]["p_value"], "– (not a policy's data)", None])
+                     interval(sweep["line"]), p_value(sweep["line"]), "– (not a policy's data)", None])
     body = table(["demonstrations", "units of the fit", "cue", "measure", "fitted slope (95 % CI)", "p-value",
                   "slope the policy keeps", "constant target δ"], rows)
     note = (f"The policy keeps the slope where p < {d['significance']:g} (`feedback.fit_portion_target`; each "
