@@ -715,10 +715,11 @@ PORTION_ROWS = dict(closed_loop_reach_guard="closed loop with the reach guard", 
                     single_portion_closed_loop_reach_guard="the single-portion checkpoint with the reach guard (its "
                                                            "envelope the usual portion's)",
                     open_loop="open loop", replay="demo replay", act="ACT")
+# fresh portion set's content seed -> (the commit that named it, the checkpoint it was fresh for: a retrained checkpoint
+# has seen the sets named before it); 41 is the bowl-frame checkpoint's
 FRESH_PORTIONS_CHOSEN_IN = {21: ("dd1d6d4", "the checkpoint of dd1d6d4"), 22: ("cf9ed95", "899c9d716cc3"),
-                            31: ("a5ef121", "bd3489c4f2dc"), 41: ("0398e77", "cfb8472a0852")}  # fresh portion
-# set's content seed -> (the commit that named it, the checkpoint it was fresh for: a retrained checkpoint has seen the
-# sets named before it); 41 is the bowl-frame checkpoint's
+                            31: ("a5ef121", "bd3489c4f2dc"), 41: ("0398e77", "cfb8472a0852"),
+                            52: ("340ce9d", "b7f3e8c96f15")}
 SINGLE_PORTION = "single_portion_closed_loop"  # the benchmark recipe's checkpoint on the development sets' contents
 
 
@@ -825,8 +826,9 @@ def closed_loop_portions() -> str:
                f"made in a git worktree of {', '.join(dict.fromkeys(load(n)['commit'] for n in development))} (the paths "
                "in the commands are as recorded). "
                + ("ACT is stock `lerobot-train --policy.type=act --policy.pretrained_backbone_weights=null` on the same "
-                  "train split, 1000 steps at batch 8 (21-25 min on 2 cores, 0.55 of an epoch: the CPU budget), evaluated "
-                  "with `--act`: its row is that run's, not ACT at its best.\n"
+                  "train split, 1000 steps at batch 8 (21-25 min on 2 cores alone, 32 min for this checkpoint's with a "
+                  "test run beside it for 12 of them; 0.55 of an epoch: the CPU budget), evaluated with `--act`: its row "
+                  "is that run's, not ACT at its best.\n"
                   if "act" in pooled_portions(development) else
                   "ACT has no row: it was not retrained for this checkpoint (stock `lerobot-train --policy.type=act "
                   "--policy.pretrained_backbone_weights=null`, 1000 steps at batch 8, took 21 min on 2 cores alone and "
