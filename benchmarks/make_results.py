@@ -716,10 +716,10 @@ PORTION_ROWS = dict(closed_loop_reach_guard="closed loop with the reach guard", 
                                                            "envelope the usual portion's)",
                     open_loop="open loop", replay="demo replay", act="ACT")
 # fresh portion set's content seed -> (the commit that named it, the checkpoint it was fresh for: a retrained checkpoint
-# has seen the sets named before it); 41 is the bowl-frame checkpoint's
+# has seen the sets named before it); 41 and 63 are the bowl-frame checkpoints'
 FRESH_PORTIONS_CHOSEN_IN = {21: ("dd1d6d4", "the checkpoint of dd1d6d4"), 22: ("cf9ed95", "899c9d716cc3"),
                             31: ("a5ef121", "bd3489c4f2dc"), 41: ("0398e77", "cfb8472a0852"),
-                            52: ("340ce9d", "b7f3e8c96f15")}
+                            52: ("340ce9d", "b7f3e8c96f15"), 63: ("cb6e537", "b3026e805e2b")}
 SINGLE_PORTION = "single_portion_closed_loop"  # the benchmark recipe's checkpoint on the development sets' contents
 
 
