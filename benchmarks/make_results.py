@@ -77,13 +77,10 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
                                 "constant over each bin of phase progress (before f6d672c, which keeps three quarters "
                                 "and interpolates the band: each step of the spatula command was a strike on the bowl, "
                                 "\"Peak force: where the strikes come from\")",
-    "portion_push_only": "a checkpoint trained on the portion recipe's demonstrations before 340ce9d, whose demonstrator "
-                         "read only its push from the portion (the tilt too since), so its rows and the wok frame's "
-                         "beside them are not one dataset's",
 }
 
 
-STALE_MADE_AT = {"demo": "8a4ade5", "throughput": "a6844b6", "coordination": "6eec088", "portion_push_only": "d98c2d7"}  # the stale files these tables were made from
+STALE_MADE_AT = {"demo": "8a4ade5", "throughput": "a6844b6", "coordination": "6eec088"}  # the stale files these tables were made from
 
 
 def stale_unless_rerun(name: str, d: dict) -> str:
@@ -889,7 +886,7 @@ def bowl_frame_portions() -> str:
     made = sets["bowl frame"] + fresh
     return section("Contact without the blade band: the follower in the wok's frame and in the bowl's",
                    "\n".join(c for x in made for c in x["commands"]), ", ".join(dict.fromkeys(x["commit"] for x in made)),
-                   body, note, stale=policy_fed(sets["bowl frame"][0], stale_unless_rerun("portion_push_only", sets["bowl frame"][0])))
+                   body, note, stale=policy_fed(sets["bowl frame"][0]))
 
 
 def joint_speed() -> str:
