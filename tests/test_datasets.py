@@ -40,6 +40,28 @@ def test_scale_is_amplitude_about_the_mean_with_time_kept():
     np.testing.assert_allclose(scaled.right - scaled.right.mean(0), 1.3 * (demo.right - demo.right.mean(0)), atol=1e-12)
 
 
+def test_scaled_copies_keep_the_blades_height_over_the_bowl_when_asked_and_scale_the_rest():
+    """scale_demo(blade_height="kept"): the wok and the blade's place and turn in the wok's frame as the paper's
+    scaling gives them, the blade's height above where it meets the bowl the demonstration's at every step."""
+    from stirfry_tasks.agents import blade_height_above_bowl
+    from stirfry_tasks.poses import pose_in_frame
+
+    demo = demonstrator.sample_demo(0, n_cycles=2)
+    height = np.array([blade_height_above_bowl(w, s) for w, s in zip(demo.left, demo.right)])
+    for scale in (0.5, 1.5):
+        paper, kept = demonstrator.scale_demo(demo, scale), demonstrator.scale_demo(demo, scale, "kept")
+        assert np.array_equal(kept.left, paper.left)
+        kept_height = np.array([blade_height_above_bowl(w, s) for w, s in zip(kept.left, kept.right)])
+        paper_height = np.array([blade_height_above_bowl(w, s) for w, s in zip(paper.left, paper.right)])
+        np.testing.assert_allclose(kept_height, height, atol=1e-6)
+        assert np.abs(paper_height - height).max() > 3e-3  # the paper's copies move the press by millimetres
+        paper_local, kept_local = pose_in_frame(paper.left, paper.right), pose_in_frame(kept.left, kept.right)
+        np.testing.assert_allclose(kept_local[:, [0, 1, 3, 4, 5]], paper_local[:, [0, 1, 3, 4, 5]], atol=1e-9)
+    assert np.array_equal(demonstrator.scale_demo(demo, 1.0, "kept").right, demonstrator.scale_demo(demo, 1.0).right)
+    with pytest.raises(ValueError, match="blade_height='lifted'"):
+        demonstrator.scale_demo(demo, 0.5, "lifted")
+
+
 def test_demonstrator_is_seeded_and_varies_like_a_human():
     a, b, c = demonstrator.sample_demo(1), demonstrator.sample_demo(1), demonstrator.sample_demo(2)
     assert np.array_equal(a.actions, b.actions)

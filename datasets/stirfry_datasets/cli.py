@@ -34,13 +34,14 @@ TEST_SCALES = (0.85,)
 PAPER_SPLITS = [("train", s) for s in TRAIN_SCALES] + [("val", s) for s in VAL_SCALES] + [("test", s) for s in TEST_SCALES]
 
 
-def scaled_specs(base: list[EpisodeSpec], splits, contents: list[str]) -> list[EpisodeSpec]:
-    """Every base episode at every (split, scale); env seeds and contents vary per episode."""
+def scaled_specs(base: list[EpisodeSpec], splits, contents: list[str], blade_height: str = "scaled") -> list[EpisodeSpec]:
+    """Every base episode at every (split, scale) (`demonstrator.scale_demo`, its `blade_height`); env seeds and
+    contents vary per episode."""
     out = []
     for b, spec in enumerate(base):
         demo = demonstrator.Demo(spec.actions[:, WOK], spec.actions[:, SPATULA], spec.phase, spec.cycle)
         for k, (split, scale) in enumerate(splits):
-            scaled = demonstrator.scale_demo(demo, scale)
+            scaled = demonstrator.scale_demo(demo, scale, blade_height)
             out.append(EpisodeSpec(scaled.actions, spec.phase, spec.cycle,
                                    content=contents[(b * len(splits) + k) % len(contents)],
                                    env_seed=spec.env_seed * 1000 + k, scale=scale, split=split,
@@ -84,6 +85,18 @@ def add_writer_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true",
                    help="finish a stopped write of --root: reuse the episodes it kept in <root>.partial/ and simulate "
                         "only the rest (the same dataset as an uninterrupted write)")
+
+
+def add_blade_height_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--blade-height", choices=demonstrator.BLADE_HEIGHTS, default="scaled",
+                   help="the scaled copies' spatula height over the bowl: scaled about its mean like every other pose "
+                        "dimension (the paper's augmentation, the default), or kept at the demonstration's at every "
+                        "step, so every copy presses the blade into the bowl as the cook did (demonstrator.scale_demo)")
+
+
+def blade_height_flag(args) -> str:
+    """The card's words for a non-default --blade-height."""
+    return "" if args.blade_height == "scaled" else f" --blade-height {args.blade_height}"
 
 
 def write(args, specs: list[EpisodeSpec], card: str) -> None:
@@ -168,15 +181,15 @@ def cmd_generate(args) -> None:
         base.append(EpisodeSpec(demo.actions, demo.phase, demo.cycle, env_seed=args.seed + i, task=args.task,
                                 source="demonstrator", extra=dict(demo_seed=args.seed + i)))
     splits = PAPER_SPLITS if splits_choice == "paper" else [("train", 1.0)]
-    specs = scaled_specs(base, splits, args.content)
+    specs = scaled_specs(base, splits, args.content, args.blade_height)
     portion = ""
     if args.portion is not None:
         specs = with_portions(specs, len(splits), grains)
         portion = f" --portion {args.portion[0]} {args.portion[1]}"
     cycles = f" --cycles {args.cycles}" if args.task in SCALED_TASKS else ""
     card = (f"`stirfry-data generate --task {args.task} --demos {args.demos}{cycles} --seed {args.seed} "
-            f"--splits {splits_choice}{portion}`: the stochastic demonstrator of `{model}` (module docstring: the wok and "
-            "spatula models), each demo at every scale of its split"
+            f"--splits {splits_choice}{portion}{blade_height_flag(args)}`: the stochastic demonstrator of `{model}` "
+            "(module docstring: the wok and spatula models), each demo at every scale of its split"
             + (", its portion drawn per demonstration in rice grains' volume" if portion else "") + ".\n")
     write(args, specs, card)
 
@@ -206,7 +219,9 @@ def cmd_import(args) -> None:
         card = f"Imported from ManiSkill RecordEpisode files {[Path(f).name for f in args.files]}, re-executed.\n"
     if args.splits == "paper":
         refuse_scaling(args.task, "--splits paper")
-    specs = scaled_specs(base, PAPER_SPLITS, args.content) if args.splits == "paper" else base
+    specs = scaled_specs(base, PAPER_SPLITS, args.content, args.blade_height) if args.splits == "paper" else base
+    if args.splits == "paper" and blade_height_flag(args):
+        card += f"At the paper's scales,{blade_height_flag(args)}.\n"
     write(args, specs, card)
 
 
@@ -220,8 +235,9 @@ def cmd_augment(args) -> None:
             for r in source["episodes"] if r["scale"] == 1.0]
     if not base:
         raise ValueError(f"{args.source}: no scale-1.0 episodes to augment")
-    write(args, scaled_specs(base, args.scales, args.content or [b.content for b in base]),
-          f"`stirfry-data augment` of {args.source} ({len(base)} base episodes) at scales {args.scales}.\n")
+    write(args, scaled_specs(base, args.scales, args.content or [b.content for b in base], args.blade_height),
+          f"`stirfry-data augment` of {args.source} ({len(base)} base episodes) at scales {args.scales}"
+          f"{blade_height_flag(args)}.\n")
 
 
 def cmd_info(args) -> None:
@@ -279,6 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--portion", type=int, nargs=2, default=None, metavar=("LO", "HI"),
                    help="draw each demonstration's portion in LO-HI rice grains' volume, as stirfry-eval --portion "
                         "does (default: every episode --particles pieces)")
+    add_blade_height_arg(g)
     g.set_defaults(func=cmd_generate)
 
     i = sub.add_parser("import", help="import recordings")
@@ -304,6 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("--content", type=contents_arg, default=["rice"])
     i.add_argument("--splits", choices=["paper", "none"], default="none")
     i.add_argument("--seed", type=int, default=0)
+    add_blade_height_arg(i)
     i.set_defaults(func=cmd_import)
 
     a = sub.add_parser("augment", help="re-execute a dataset's scale-1 episodes at other scales")
@@ -312,6 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--content", type=contents_arg, default=None)
     a.add_argument("--scales", type=scales_arg, default=PAPER_SPLITS,
                    help="'paper' (default: train 0.5-1.5 step 0.1, val 0.65/0.75, test 0.85) or split:scale pairs")
+    add_blade_height_arg(a)
     a.set_defaults(func=cmd_augment)
 
     m = sub.add_parser("merge", help="join the shards of one command (--shard K/N) into one dataset",

@@ -49,8 +49,10 @@ import numpy as np
 from scipy.signal import butter, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
-from stirfry_tasks.agents import SPATULA_REST_POSITION, WOK_REST_POSITION, blade_resting_height
+from stirfry_tasks.agents import (SPATULA_REST_POSITION, WOK_REST_POSITION, blade_resting_height, from_bowl_frame,
+                                  to_bowl_frame)
 from stirfry_tasks.motions import DEMO_TEMPO_RANGE, PHASES, CycleShape, connection_points, min_jerk, phase_progress
+from stirfry_tasks.poses import pose_from_frame, pose_in_frame
 
 TILT, PULL_BACK = PHASES.index("c"), PHASES.index("d")
 FULL_WOK_FILL = 1.5  # from this many times the usual portion up, the cook's push and tilt are the full wok's
@@ -228,11 +230,30 @@ def sample_demo(seed: int, n_cycles: int = 4, dt: float = 0.02, fill: float = 1.
     return Demo(left, follower(left, phase, dt, spatula_rng), phase, cycle)
 
 
-def scale_demo(demo: Demo, scale: float) -> Demo:
+BLADE_HEIGHTS = ("scaled", "kept")  # scale_demo's two treatments of the blade's height above the bowl
+
+
+def scale_demo(demo: Demo, scale: float, blade_height: str = "scaled") -> Demo:
     """Scaled augmentation (the paper's): every pose dimension of both arms is scaled about that arm's
-    time-averaged pose in this demo, p'(t) = mean + scale * (p(t) - mean); time, phases and cycles are kept."""
+    time-averaged pose in this demo, p'(t) = mean + scale * (p(t) - mean); time, phases and cycles are kept.
+
+    `blade_height="kept"`: the same, then the spatula is moved along the scaled wok's z axis so that its blade
+    sits as high above where it meets the bowl as in the demonstration at that step (`agents.to_bowl_frame`):
+    its place over the bowl and its turn stay scaled. Why: scaled about its mean, the blade's height over the
+    bowl scales with the rest, so the copies press 2 mm (scale 0.5) to 9.5 mm (1.5) into the bowl for the
+    demonstration's 6 mm, and the follower learns a press that follows the wok's amplitude instead of the
+    cook's contact."""
+    if blade_height not in BLADE_HEIGHTS:
+        raise ValueError(f"blade_height={blade_height!r}: choose from {BLADE_HEIGHTS}")
+
     def about_mean(x):
         mean = x.mean(axis=0, keepdims=True)
         return mean + scale * (x - mean)
 
-    return Demo(about_mean(demo.left), about_mean(demo.right), demo.phase, demo.cycle)
+    left, right = about_mean(demo.left), about_mean(demo.right)
+    if blade_height == "kept" and scale != 1.0:
+        height = to_bowl_frame(pose_in_frame(demo.left, demo.right))[:, 2]
+        bowl = to_bowl_frame(pose_in_frame(left, right))
+        bowl[:, 2] = height
+        right = pose_from_frame(left, from_bowl_frame(bowl))
+    return Demo(left, right, demo.phase, demo.cycle)
