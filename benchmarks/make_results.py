@@ -114,7 +114,7 @@ def stale_reasons(d: dict) -> list[str]:
 
 
 def load(name: str) -> dict:
-    if name.startswith(("closed_loop", "bowl_frame")):  # stirfry-eval's files: read under the current field names
+    if name.startswith(("closed_loop", *RETRAINED_FOLLOWERS)):  # stirfry-eval's files: read under the current field names
         from stirfry_eval.results import read_table
 
         return read_table(RESULTS / f"{name}.json")
@@ -838,25 +838,47 @@ def closed_loop_portions() -> str:
     return "\n".join(out)
 
 
-BOWL_FRAME = "bowl_frame_portions"  # the portion recipe retrained with follower_frame='bowl', its development sets
+# the portion recipe retrained another way, on the portion tables' development sets (and a fresh set each):
+# file prefix -> (the follower's row label, how its checkpoint differs from the portion checkpoint's recipe)
+RETRAINED_FOLLOWERS = {
+    "bowl_frame_portions": ("bowl frame", "`--policy.follower_frame=bowl` (the follower predicts the blade's height above "
+                                          "where it meets the bowl, `agents.to_bowl_frame`)"),
+    "kept_height_portions": ("wok frame, the copies' blade height kept",
+                             "its dataset made with `--blade-height kept` (`demonstrator.scale_demo`: every scaled copy "
+                             "keeps the demonstration's blade height above the bowl; the paper's scaling moves the "
+                             "press with the scale), `outputs/portion_kept_data`"),
+    "kept_height_mse_portions": ("wok frame, the copies' blade height kept, soft-DTW + MSE",
+                                 "the same dataset (`--blade-height kept`) and `--policy.mse_weight=1.0` (an MSE term "
+                                 "beside the soft-DTW loss, which forgives the strokes' timing)"),
+}
 CONTACT_GOALS = dict(success_pc=95.0, spill_episodes=0, spatula_contact_share=0.2, peak_spatula_wok_force_N=15.0)
 
 
-def bowl_frame_portions() -> str:
-    """The follower's own blade in the wok's frame and in the bowl's, with and without the blade band, on the same
-    contents, and the bowl frame's on its fresh set (issue 33 item 3: the closed loop's goals without the band)."""
+def retrained_followers() -> str:
+    """The follower's own blade with and without the blade band, on the same contents: the portion checkpoint's
+    (the wok frame) and each retrained follower's, and each of those on its fresh set (issue 33 item 3: the
+    closed loop's goals without the band)."""
     from stirfry_eval.scoring import rates, summarise
 
-    bowl = sorted(p.stem for p in RESULTS.glob(f"{BOWL_FRAME}_seed*.json"))
-    if not bowl:
+    found = {prefix: sorted(p.stem for p in RESULTS.glob(f"{prefix}_seed*.json")) for prefix in RETRAINED_FOLLOWERS}
+    found = {prefix: names for prefix, names in found.items() if names}
+    if not found:
         return ""
-    seeds = [load(n)["seed"] for n in bowl]
-    wok = [f"{PORTIONS}_seed{k}" for k in seeds if (RESULTS / f"{PORTIONS}_seed{k}.json").exists()]
-    fresh = [load(p.stem) for p in sorted(RESULTS.glob(f"{BOWL_FRAME}_fresh_seed*.json"))]
-    sets = {"wok frame": [load(n) for n in wok], "bowl frame": [load(n) for n in bowl],
-            **{f"bowl frame, fresh set {x['seed']}": [x] for x in fresh}}
+    seeds = sorted({load(n)["seed"] for names in found.values() for n in names})
+    sets = {"wok frame": [load(f"{PORTIONS}_seed{k}") for k in seeds if (RESULTS / f"{PORTIONS}_seed{k}.json").exists()]}
+    made, notes = [], []
+    for prefix, names in found.items():
+        label, recipe = RETRAINED_FOLLOWERS[prefix]
+        fresh = [load(p.stem) for p in sorted(RESULTS.glob(f"{prefix}_fresh_seed*.json"))]
+        sets[label] = [load(n) for n in names]
+        sets |= {f"{label}, fresh set {x['seed']}": [x] for x in fresh}
+        made += sets[label] + fresh
+        notes.append(f"{label[0].upper()}{label[1:]}: the same recipe with {recipe}, trained the same 3000 steps at "
+                     "batch 16 on the same train split."
+                     + "".join(f" Its fresh set: content seed {x['seed']}, {x['contents']} contents." + fresh_set_line(x)
+                               for x in fresh))
     rows = []
-    for frame, files in sets.items():
+    for follower, files in sets.items():
         for method in ("closed_loop_no_band", "closed_loop"):
             episodes = [r for d in files for r in d["episodes"].get(method, [])]
             if not episodes:
@@ -865,7 +887,7 @@ def bowl_frame_portions() -> str:
             met = (s["success_pc"] >= CONTACT_GOALS["success_pc"] and s["spill_episodes"] <= CONTACT_GOALS["spill_episodes"]
                    and s["spatula_contact_share"] >= CONTACT_GOALS["spatula_contact_share"]
                    and s["peak_spatula_wok_force_N"] <= CONTACT_GOALS["peak_spatula_wok_force_N"])
-            rows.append([f"{frame}, {'without the blade band' if method.endswith('no_band') else 'with it'}",
+            rows.append([f"{follower}, {'without the blade band' if method.endswith('no_band') else 'with it'}",
                          f"`{files[0].get('policy_sha256')}`", ", ".join(str(d["seed"]) for d in files), s["episodes"],
                          f"{r['success_pc']:.0f} % ({ci(r['success_pc_ci95'])})", s["spill_episodes"],
                          s["spatula_contact_share"], contact_by_phase(s), s["peak_spatula_wok_force_N"],
@@ -873,20 +895,15 @@ def bowl_frame_portions() -> str:
     body = table(["follower", "checkpoint", "content seeds", "episodes", "success (95 % CI)", "spill episodes",
                   "spatula–wok contact share", "contact share a / b / c / d", "peak spatula–wok force [N]",
                   "mean of episode peaks [N]", "the blade band moved the follower's blade", "closed-loop goals met"], rows)
-    d = sets["bowl frame"][0]
+    d = made[0]
     note = (f"{d['contents']} contents per development set, portions {d['portion'][0]}–{d['portion'][1]}: the portion "
-            "tables' development sets, the same contents for both frames. The wok frame's rows are the portion "
-            "checkpoint's (its tables above); the bowl frame's checkpoint is the same recipe with "
-            "`--policy.follower_frame=bowl` (the follower predicts the blade's height above where it meets the bowl, "
-            "`agents.to_bowl_frame`), trained the same 3000 steps at batch 16 on the same train split."
-            + "".join(f" Its fresh set: content seed {x['seed']}, {x['contents']} contents." + fresh_set_line(x)
-                      for x in fresh)
+            "tables' development sets, the same contents for every follower. The wok frame's rows are the portion "
+            "checkpoint's (its tables above). " + " ".join(notes)
             + f" The closed loop's goals (issue 33): success ≥ {CONTACT_GOALS['success_pc']:.0f} %, no spill, contact "
             f"share ≥ {CONTACT_GOALS['spatula_contact_share']}, peak ≤ {CONTACT_GOALS['peak_spatula_wok_force_N']:.0f} N.")
-    made = sets["bowl frame"] + fresh
     return section("Contact without the blade band: the follower in the wok's frame and in the bowl's",
                    "\n".join(c for x in made for c in x["commands"]), ", ".join(dict.fromkeys(x["commit"] for x in made)),
-                   body, note, stale=policy_fed(sets["bowl frame"][0]))
+                   body, note, stale=policy_fed(made[0]))
 
 
 def joint_speed() -> str:
@@ -1062,7 +1079,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [portion_demonstrator(), portion_target(), closed_loop_portions(), bowl_frame_portions(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [portion_demonstrator(), portion_target(), closed_loop_portions(), retrained_followers(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
