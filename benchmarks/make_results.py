@@ -716,7 +716,8 @@ PORTION_ROWS = dict(closed_loop_reach_guard="closed loop with the reach guard", 
 # has seen the sets named before it); 41 and 63 are the bowl-frame checkpoints'
 FRESH_PORTIONS_CHOSEN_IN = {21: ("dd1d6d4", "the checkpoint of dd1d6d4"), 22: ("cf9ed95", "899c9d716cc3"),
                             31: ("a5ef121", "bd3489c4f2dc"), 41: ("0398e77", "cfb8472a0852"),
-                            52: ("340ce9d", "b7f3e8c96f15"), 63: ("cb6e537", "b3026e805e2b")}
+                            52: ("340ce9d", "b7f3e8c96f15"), 63: ("cb6e537", "b3026e805e2b"),
+                            77: ("8aaf613", "fdbd470502b1"), 88: ("74bb234", "6febdffe4a7a")}
 SINGLE_PORTION = "single_portion_closed_loop"  # the benchmark recipe's checkpoint on the development sets' contents
 
 
@@ -844,9 +845,14 @@ RETRAINED_FOLLOWERS = {
     "bowl_frame_portions": ("bowl frame", "`--policy.follower_frame=bowl` (the follower predicts the blade's height above "
                                           "where it meets the bowl, `agents.to_bowl_frame`)"),
     "kept_height_portions": ("wok frame, the copies' blade height kept",
-                             "its dataset made with `--blade-height kept` (`demonstrator.scale_demo`: every scaled copy "
-                             "keeps the demonstration's blade height above the bowl; the paper's scaling moves the "
-                             "press with the scale), `outputs/portion_kept_data`"),
+                             "its dataset made with `--blade-height kept` (`stirfry-data generate --root "
+                             "outputs/portion_kept_data --demos 6 --cycles 4 --seed 600 --portion 100 400 --blade-height "
+                             "kept --workers 2`: the same demonstrations, every scaled copy keeping the demonstration's "
+                             "blade height above the bowl, `demonstrator.scale_demo`; the paper's scaling moves the press "
+                             "with the scale, 1.5 mm at scale 0.5 to 9.0 mm at 1.5 for the demonstration's 5.0 mm in the push)"),
+    "mse_portions": ("wok frame, soft-DTW + MSE (the paper's scaled copies)",
+                     "`--policy.mse_weight=1.0` on the portion dataset itself (the paper's scaling): the ablation of "
+                     "`--blade-height kept` under the MSE term"),
     "kept_height_mse_portions": ("wok frame, the copies' blade height kept, soft-DTW + MSE",
                                  "the same dataset (`--blade-height kept`) and `--policy.mse_weight=1.0` (an MSE term "
                                  "beside the soft-DTW loss, which forgives the strokes' timing)"),
@@ -901,7 +907,7 @@ def retrained_followers() -> str:
             "checkpoint's (its tables above). " + " ".join(notes)
             + f" The closed loop's goals (issue 33): success ≥ {CONTACT_GOALS['success_pc']:.0f} %, no spill, contact "
             f"share ≥ {CONTACT_GOALS['spatula_contact_share']}, peak ≤ {CONTACT_GOALS['peak_spatula_wok_force_N']:.0f} N.")
-    return section("Contact without the blade band: the follower in the wok's frame and in the bowl's",
+    return section("Contact without the blade band: the follower's frame, its demonstrations' press and its loss",
                    "\n".join(c for x in made for c in x["commands"]), ", ".join(dict.fromkeys(x["commit"] for x in made)),
                    body, note, stale=policy_fed(made[0]))
 
