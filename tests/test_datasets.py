@@ -60,6 +60,13 @@ def test_scaled_copies_keep_the_blades_height_over_the_bowl_when_asked_and_scale
     assert np.array_equal(demonstrator.scale_demo(demo, 1.0, "kept").right, demonstrator.scale_demo(demo, 1.0).right)
     with pytest.raises(ValueError, match="blade_height='lifted'"):
         demonstrator.scale_demo(demo, 0.5, "lifted")
+    # the dataset commands' copies (stirfry-data ... --blade-height kept) are made the same way
+    from stirfry_datasets.cli import scaled_specs
+
+    base = [EpisodeSpec(demo.actions, demo.phase, demo.cycle, env_seed=0)]
+    for spec in scaled_specs(base, [("train", 0.5), ("test", 1.5)], ["rice"], "kept"):
+        kept = demonstrator.scale_demo(demo, spec.scale, "kept")
+        assert np.array_equal(spec.actions, kept.actions)
 
 
 def test_demonstrator_is_seeded_and_varies_like_a_human():
