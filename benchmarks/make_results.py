@@ -858,6 +858,9 @@ RETRAINED_FOLLOWERS = {
                                  "beside the soft-DTW loss, which forgives the strokes' timing)"),
 }
 CONTACT_GOALS = dict(success_pc=95.0, spill_episodes=0, spatula_contact_share=0.2, peak_spatula_wok_force_N=15.0)
+FOLLOWER_METHODS = dict(closed_loop_no_band="without the blade band",
+                        closed_loop_no_band_reach_guard="without the blade band, with the reach guard",
+                        closed_loop="with it")
 
 
 def retrained_followers() -> str:
@@ -885,7 +888,7 @@ def retrained_followers() -> str:
                                for x in fresh))
     rows = []
     for follower, files in sets.items():
-        for method in ("closed_loop_no_band", "closed_loop"):
+        for method in ("closed_loop_no_band", "closed_loop_no_band_reach_guard", "closed_loop"):
             episodes = [r for d in files for r in d["episodes"].get(method, [])]
             if not episodes:
                 continue
@@ -893,7 +896,7 @@ def retrained_followers() -> str:
             met = (s["success_pc"] >= CONTACT_GOALS["success_pc"] and s["spill_episodes"] <= CONTACT_GOALS["spill_episodes"]
                    and s["spatula_contact_share"] >= CONTACT_GOALS["spatula_contact_share"]
                    and s["peak_spatula_wok_force_N"] <= CONTACT_GOALS["peak_spatula_wok_force_N"])
-            rows.append([f"{follower}, {'without the blade band' if method.endswith('no_band') else 'with it'}",
+            rows.append([f"{follower}, {FOLLOWER_METHODS[method]}",
                          f"`{files[0].get('policy_sha256')}`", ", ".join(str(d["seed"]) for d in files), s["episodes"],
                          f"{r['success_pc']:.0f} % ({ci(r['success_pc_ci95'])})", s["spill_episodes"],
                          s["spatula_contact_share"], contact_by_phase(s), s["peak_spatula_wok_force_N"],
