@@ -849,7 +849,7 @@ RETRAINED_FOLLOWERS = {
                              "outputs/portion_kept_data --demos 6 --cycles 4 --seed 600 --portion 100 400 --blade-height "
                              "kept --workers 2`: the same demonstrations, every scaled copy keeping the demonstration's "
                              "blade height above the bowl, `demonstrator.scale_demo`; the paper's scaling moves the press "
-                             "with the scale, 1.5 mm at scale 0.5 to 9.0 mm at 1.5 for the demonstration's 5.0 mm in the push)"),
+                             "with the scale, docs/design.md)"),
     "mse_portions": ("wok frame, soft-DTW + MSE (the paper's scaled copies)",
                      "`--policy.mse_weight=1.0` on the portion dataset itself (the paper's scaling): the ablation of "
                      "`--blade-height kept` under the MSE term"),
@@ -869,17 +869,17 @@ def retrained_followers() -> str:
     closed loop's goals without the band)."""
     from stirfry_eval.scoring import rates, summarise
 
-    found = {prefix: sorted(p.stem for p in RESULTS.glob(f"{prefix}_seed*.json")) for prefix in RETRAINED_FOLLOWERS}
-    found = {prefix: names for prefix, names in found.items() if names}
+    found = {prefix: [load(p.stem) for p in sorted(RESULTS.glob(f"{prefix}_seed*.json"))] for prefix in RETRAINED_FOLLOWERS}
+    found = {prefix: files for prefix, files in found.items() if files}
     if not found:
         return ""
-    seeds = sorted({load(n)["seed"] for names in found.values() for n in names})
+    seeds = sorted({d["seed"] for files in found.values() for d in files})
     sets = {"wok frame": [load(f"{PORTIONS}_seed{k}") for k in seeds if (RESULTS / f"{PORTIONS}_seed{k}.json").exists()]}
     made, notes = [], []
-    for prefix, names in found.items():
+    for prefix, files in found.items():
         label, recipe = RETRAINED_FOLLOWERS[prefix]
         fresh = [load(p.stem) for p in sorted(RESULTS.glob(f"{prefix}_fresh_seed*.json"))]
-        sets[label] = [load(n) for n in names]
+        sets[label] = files
         sets |= {f"{label}, fresh set {x['seed']}": [x] for x in fresh}
         made += sets[label] + fresh
         notes.append(f"{label[0].upper()}{label[1:]}: the same recipe with {recipe}, trained the same 3000 steps at "

@@ -220,8 +220,8 @@ def cmd_import(args) -> None:
     if args.splits == "paper":
         refuse_scaling(args.task, "--splits paper")
     specs = scaled_specs(base, PAPER_SPLITS, args.content, args.blade_height) if args.splits == "paper" else base
-    if args.splits == "paper" and blade_height_flag(args):
-        card += f"At the paper's scales,{blade_height_flag(args)}.\n"
+    if args.splits == "paper" and (flag := blade_height_flag(args)):
+        card += f"At the paper's scales,{flag}.\n"
     write(args, specs, card)
 
 

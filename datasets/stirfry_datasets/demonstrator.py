@@ -240,9 +240,9 @@ def scale_demo(demo: Demo, scale: float, blade_height: str = "scaled") -> Demo:
     `blade_height="kept"`: the same, then the spatula is moved along the scaled wok's z axis so that its blade
     sits as high above where it meets the bowl as in the demonstration at that step (`agents.to_bowl_frame`):
     its place over the bowl and its turn stay scaled. Why: scaled about its mean, the blade's height over the
-    bowl scales with the rest, so the copies press 2 mm (scale 0.5) to 9.5 mm (1.5) into the bowl for the
-    demonstration's 6 mm, and the follower learns a press that follows the wok's amplitude instead of the
-    cook's contact."""
+    bowl scales with the rest: the copies press the blade millimetres shallower (scale < 1) or deeper (> 1) into the
+    bowl than the demonstration did, and the follower learns a press that follows the wok's amplitude instead
+    of the cook's contact."""
     if blade_height not in BLADE_HEIGHTS:
         raise ValueError(f"blade_height={blade_height!r}: choose from {BLADE_HEIGHTS}")
 
