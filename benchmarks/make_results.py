@@ -915,6 +915,38 @@ def retrained_followers() -> str:
                    body, note, stale=policy_fed(made[0]))
 
 
+BLADE_HEIGHT_RECIPES = {"scaled": "the paper's scaled copies", "kept": "copies keep the press (`--blade-height kept`)"}
+
+
+def blade_press() -> str:
+    """The blade's height above the bowl in a dataset's copies by scale, and in each follower's command on its plan."""
+    if not (RESULTS / "blade_press.json").exists():
+        return ""
+    d = load("blade_press")
+    parts, command = [], ["python benchmarks/blade_press.py"]
+    phases = lambda h: " / ".join(f"{h[p]:+.1f}" if p in h else "–" for p in "abcd")  # noqa: E731
+    if d["datasets"]:
+        command.append("--dataset " + " ".join(d["datasets"]))
+        scales = sorted({float(k) for x in d["datasets"].values() for k in x["scales"]})
+        rows = [[f"{k:g}"] + [phases(x["scales"][f"{k:g}"]["median_height_mm"]) if f"{k:g}" in x["scales"] else None
+                              for x in d["datasets"].values()] for k in scales]
+        parts.append(table(["scale"] + [f"{BLADE_HEIGHT_RECIPES[x['blade_height']]}, `{root}`: a / b / c / d [mm]"
+                                        for root, x in d["datasets"].items()], rows))
+    if d["policies"]:
+        command.append("--policy " + " ".join(d["policies"]))
+        rows = [[f"`{x['checkpoint']}`", BLADE_HEIGHT_RECIPES[x["dataset_blade_height"]], x["mse_weight"],
+                 phases(x["median_height_mm"]), phases(x["demonstrator_median_height_mm"])] for x in d["policies"].values()]
+        parts.append(f"The followers' command on {d['plan']}:\n\n" + table(
+            ["checkpoint", "trained on", "MSE weight", "commanded a / b / c / d [mm]",
+             "the demonstrator on the same plan a / b / c / d [mm]"], rows))
+    note = ("Median height of the blade above where it first meets the bowl (`agents.to_bowl_frame`), per phase "
+            "(a static, b push, c tilt, d pull back); negative: commanded into the bowl, which the compliant spatula "
+            "arm turns into force. The datasets' rows read the recorded actions of every episode at that scale; "
+            "scale 1 is the demonstration itself.")
+    return section("The blade's press: the datasets' copies by scale and the followers' command",
+                   " \\\n    ".join(command), d["commit"], "\n\n".join(parts), note)
+
+
 def joint_speed() -> str:
     """The recorded motions' joint speeds against the Panda's q_dot_max, per group of scales and arm."""
     if not (RESULTS / "joint_speed.json").exists():
@@ -1088,7 +1120,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [portion_demonstrator(), portion_target(), closed_loop_portions(), retrained_followers(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [portion_demonstrator(), portion_target(), closed_loop_portions(), retrained_followers(), blade_press(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)

@@ -144,6 +144,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-episodes", type=int, default=2)
     parser.add_argument("--contents", type=int, default=3, help="randomised contents for stirfry-eval")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--blade-height", choices=("scaled", "kept"), default="scaled",
+                        help="the dataset's scaled copies: the paper's, or keeping the demonstration's press "
+                             "(stirfry-data generate --blade-height)")
+    parser.add_argument("--mse-weight", type=float, default=0.0,
+                        help="the follower's loss: the paper's DTW plus this weight of MSE (--policy.mse_weight)")
     parser.add_argument("--results", type=Path, help="also write the summary here, with the commit "
                         "(benchmarks/results/demo.json: the demo's figures in docs/results.md)")
     args = parser.parse_args(argv)
@@ -158,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     stages.start(2, "dataset", "demonstrations -> LeRobot dataset (paper splits: train 0.5-1.5, val 0.65/0.75, test 0.85)")
     dataset = out / "dataset"
     sh(BIN / "stirfry-data", "generate", "--root", dataset, "--demos", "1", "--cycles", args.cycles,
-       "--seed", args.seed, "--workers", 2, "--overwrite")
+       "--seed", args.seed, "--blade-height", args.blade_height, "--workers", 2, "--overwrite")
     from stirfry_datasets.record import read_splits
 
     train_eps = read_splits(dataset)["splits"]["train"]
@@ -170,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
        f"--dataset.root={dataset}", f"--dataset.episodes={json.dumps(train_eps).replace(' ', '')}",
        f"--steps={args.train_steps}", "--batch_size=8", f"--output_dir={train_dir}", "--policy.device=cpu",
        "--wandb.enable=false", "--num_workers=0", f"--save_freq={args.train_steps}", "--log_freq=100",
-       f"--seed={args.seed}", *DEMO_FOLLOWER)
+       f"--seed={args.seed}", f"--policy.mse_weight={args.mse_weight}", *DEMO_FOLLOWER)
     model = train_dir / "checkpoints" / "last" / "pretrained_model"
 
     stages.start(4, "coordination", "coordination on the test split (spatula fully generated from the wok motion)")
