@@ -50,7 +50,7 @@ def dataset_rows(root: Path) -> dict:
     heights: dict[float, list] = {}
     for index, cols in read_episodes(root, (ACTION, "phase")).items():
         heights.setdefault(float(episodes[index]["scale"]), []).append(
-            (blade_heights_mm(cols[ACTION].astype(np.float64)), cols["phase"].astype(int)))
+            (blade_heights_mm(cols[ACTION].astype(np.float64)), cols["phase"].reshape(-1).astype(int)))
     return {f"{scale:g}": dict(episodes=len(runs), median_height_mm=median_by_phase(
         np.concatenate([h for h, _ in runs]), np.concatenate([p for _, p in runs])))
         for scale, runs in sorted(heights.items())}
