@@ -1,8 +1,10 @@
 """`make demo`: the main job end to end on small defaults, everything written under outputs/demo/.
 
   1. scripted stir-fry in StirFry-v1 for every content type: video, delta curves, metrics
-  2. demonstrations -> LeRobot dataset       stirfry-data generate (the paper's scale splits)
-  3. training                                 lerobot-train --policy.type=structured_transformer (train split)
+  2. demonstrations -> LeRobot dataset       stirfry-data generate (the paper's scale splits, copies that keep
+                                              the demonstration's press: --blade-height kept)
+  3. training                                 lerobot-train --policy.type=structured_transformer (train split,
+                                              soft-DTW + MSE: --policy.mse_weight=1.0)
   4. coordination                             the spatula fully generated for the test split's wok motion
                                               (nDTW) and for a periodic wok motion outside the training set
                                               (in phase with the demonstrator's response?)
@@ -42,6 +44,10 @@ STAGES = 6
 # benchmarks train the paper's size (benchmarks/coordination.py).
 DEMO_FOLLOWER = ("--policy.hidden_dim=96", "--policy.feedforward_dim=192", "--policy.n_encoder_layers=2",
                  "--policy.n_decoder_layers=2", "--policy.optimizer_lr=1e-3")
+# Copies that keep the demonstration's press and an MSE term beside soft-DTW, the levers that let the follower's own
+# blade keep contact (docs/design.md, "The scaled copies keep the press"); on the demo's recipe they cut the test
+# split's nDTW about 4x (docs/results.md, "make demo"). The benchmarks' default recipe is still the paper's.
+DEMO_BLADE_HEIGHT, DEMO_MSE_WEIGHT = "kept", 1.0
 
 
 class Stages:
@@ -144,11 +150,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-episodes", type=int, default=2)
     parser.add_argument("--contents", type=int, default=3, help="randomised contents for stirfry-eval")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--blade-height", choices=("scaled", "kept"), default="scaled",
-                        help="the dataset's scaled copies: the paper's, or keeping the demonstration's press "
-                             "(stirfry-data generate --blade-height)")
-    parser.add_argument("--mse-weight", type=float, default=0.0,
-                        help="the follower's loss: the paper's DTW plus this weight of MSE (--policy.mse_weight)")
+    parser.add_argument("--blade-height", choices=("scaled", "kept"), default=DEMO_BLADE_HEIGHT,
+                        help="the dataset's scaled copies: keeping the demonstration's press (the default), or the "
+                             "paper's, which scale it with the wok (stirfry-data generate --blade-height)")
+    parser.add_argument("--mse-weight", type=float, default=DEMO_MSE_WEIGHT,
+                        help="the follower's loss: the paper's soft-DTW plus this weight of MSE "
+                             "(--policy.mse_weight; 0: the paper's loss alone)")
     parser.add_argument("--results", type=Path, help="also write the summary here, with the commit "
                         "(benchmarks/results/demo.json: the demo's figures in docs/results.md)")
     args = parser.parse_args(argv)
