@@ -386,6 +386,17 @@ def sim_speed() -> str:
                  f"particles: {parts['physics'] / bare_ms:.1f}× the floor, with the same number of contacts, so a ratio "
                  f"above {bare_ms / parts['physics']:.2f} is out of reach of the code around it. Rounds on this shared "
                  "machine differ by ±15 %; the ratio, measured in the same rounds, is the figure to compare across runs.")
+    if "physics_ms_per_step" in d:
+        physics = d["physics_ms_per_step"]
+        bare, articulated, full, spatula_off = physics.values()
+        body += ("\n\nThe physics alone, where it goes (ms per control step, medians of alternating rounds):\n\n"
+                 + table(["physics of", "ms per control step", "× the bare floor"],
+                         [[k, v, round(v / bare, 2)] for k, v in physics.items()])
+                 + f"\n\nOf StirFry-v1's {full - bare:.2f} ms over the floor, the wok as an articulation link accounts "
+                 f"for {articulated - bare:.2f} ms, the spatula's blade in the food for {full - spatula_off:.2f} ms, and "
+                 f"the rest, {spatula_off - articulated:.2f} ms, is the two Pandas' articulations (their drives, the "
+                 "wok's place at the end of a 7-joint arm). Every one is the task itself: a held wok, a blade in the "
+                 "food; the 0.4 goal would need the physics to change, not the code around it.")
     rollout = next((r for name, r in d["rows"].items() if "through TaskRollout" in name), None)
     if rollout is not None:
         body += (f"\n\nThrough `TaskRollout` with the camera at the rollouts' 10 Hz (what datasets, evaluation and the "
@@ -971,7 +982,8 @@ def force_peaks() -> str:
         ("force_peaks_stepped_band", "Peak force: the blade band constant over each bin of phase progress (ablation, "
                                      "`--set blade_band_smooth=0`)"),
         ("force_peaks_before", "Peak force: the window keeping half its steps and the band stepped, the defaults "
-                               "before (baseline, `--set window_keep=32 --set blade_band_smooth=0`)"))
+                               "before (baseline, `--set window_keep=32 --set blade_band_smooth=0`)"),
+        ("force_peaks_demo", "Peak force: make demo's checkpoint, with the blade band and without it"))
         if (RESULTS / f"{name}.json").exists())
 
 

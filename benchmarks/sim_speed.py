@@ -10,7 +10,9 @@ kinematically along the same scripted motion, at the same physics step and subst
 Every env is built first; then each round steps every row for `--steps` control steps, so a slow spell of
 this shared machine hits all rows alike. A row's rate and its ratio to the bare physics are the medians over
 the rounds. A last pass times the parts of one StirFry-v1 300
-control step (physics, cohesion, the arms' controllers, evaluate()) by wrapping those public methods.
+control step (physics, cohesion, the arms' controllers, evaluate()) by wrapping those public methods, and a
+last set of alternating rounds times the physics alone where it goes: the bare wok and particles, the same with the
+wok an articulation link, StirFry-v1's scene step, and the same with the spatula's collision shapes off.
 
 Writes benchmarks/results/sim_speed.json.   Usage: python benchmarks/sim_speed.py [--steps 50] [--rounds 6]
 """
@@ -99,9 +101,12 @@ class RolloutRow(EnvRow):
 
 
 class BarePhysicsRow:
-    """Wok (kinematic, same boxes) + particles in a plain SAPIEN scene: the floor for StirFry-v1's physics."""
+    """Wok (kinematic, same boxes) + particles in a plain SAPIEN scene: the floor for StirFry-v1's physics.
+    `articulated`: the wok is instead the last link of a fixed-base chain of three prismatic and three revolute
+    joints driven to the same poses (an articulation, as the Panda holds it), so every particle-wok contact is an
+    articulation contact: what that alone costs the physics."""
 
-    def __init__(self, num_particles: int = 300):
+    def __init__(self, num_particles: int = 300, articulated: bool = False):
         cfg = stirfry_tasks.StirFryEnv._default_sim_config.fget(None)
         sc = cfg.scene_config
         sapien.physx.set_scene_config(
@@ -114,11 +119,19 @@ class BarePhysicsRow:
         self.scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])  # physics only: no renderer to share
         self.scene.set_timestep(1.0 / cfg.sim_freq)
         self.substeps = cfg.sim_freq // cfg.control_freq
-        wok_builder = self.scene.create_actor_builder()
-        for box in WOK.boxes():
-            wok_builder.add_box_collision(sapien.Pose(box.xyz, _quat(box.rpy)), half_size=np.array(box.size) / 2)
-        wok_builder.set_physx_body_type("kinematic")
-        self.wok = wok_builder.build(name="wok").find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        self.articulated = articulated
+        left = scripted_stir_fry(n_cycles=8)[0][:400, :6]
+        if articulated:
+            self.chain = _driven_wok_chain(self.scene)
+            # the chain's joints: x, y, z, then yaw, pitch, roll (R = Rz Ry Rx, rpy_to_matrix's convention)
+            self.targets = [np.concatenate([x[:3], x[5:2:-1]]) for x in left]
+            self.chain.set_qpos(self.targets[0])
+        else:
+            wok_builder = self.scene.create_actor_builder()
+            for box in WOK.boxes():
+                wok_builder.add_box_collision(sapien.Pose(box.xyz, _quat(box.rpy)), half_size=np.array(box.size) / 2)
+            wok_builder.set_physx_body_type("kinematic")
+            self.wok = wok_builder.build(name="wok").find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
         params = ContentParams.sample("rice", np.random.default_rng(0))
         material = sapien.physx.PhysxMaterial(params.friction, params.friction, 0.05)
         r = params.radius
@@ -131,19 +144,46 @@ class BarePhysicsRow:
             b.add_sphere_collision(radius=r, material=material, density=params.density)
             b.set_initial_pose(sapien.Pose(p + WOK_REST_POSITION))
             b.build()
-        left = scripted_stir_fry(n_cycles=8)[0][:400, :6]
         self.poses = [sapien.Pose(x[:3], _quat_from_matrix(rpy_to_matrix(torch.tensor(x[3:6])).numpy())) for x in left]
         self.t = 0
 
     def run(self, steps: int) -> float:
         start = time.perf_counter()
         for _ in range(steps):
-            pose = self.poses[self.t % len(self.poses)]
+            k = self.t % len(self.poses)
+            if self.articulated:
+                for joint, target in zip(self.chain.get_active_joints(), self.targets[k]):
+                    joint.set_drive_target(float(target))
             for _ in range(self.substeps):
-                self.wok.set_kinematic_target(pose)
+                if not self.articulated:
+                    self.wok.set_kinematic_target(self.poses[k])
                 self.scene.step()
             self.t += 1
         return time.perf_counter() - start
+
+
+def _driven_wok_chain(scene: sapien.Scene):
+    """A fixed-base articulation: prismatic x, y, z, then revolute about z, y, x, the wok's boxes on its last link
+    (1 kg, as light links between), every joint driven stiffly to its target."""
+    axis = {"x": np.array([1.0, 0, 0, 0]), "y": Rotation.from_euler("z", 90, degrees=True).as_quat(scalar_first=True),
+            "z": Rotation.from_euler("y", -90, degrees=True).as_quat(scalar_first=True)}  # a joint moves along its x
+    builder = scene.create_articulation_builder()
+    links = [builder.create_link_builder()]
+    for name, kind in (("x", "prismatic"), ("y", "prismatic"), ("z", "prismatic"),
+                       ("z", "revolute"), ("y", "revolute"), ("x", "revolute")):
+        link = builder.create_link_builder(links[-1])
+        frame = sapien.Pose(q=axis[name])
+        link.set_joint_properties(kind, [[-10.0, 10.0]] if kind == "prismatic" else [[-np.inf, np.inf]], frame, frame, 0.0, 0.0)
+        link.set_mass_and_inertia(0.1, sapien.Pose(), [1e-3] * 3)
+        links.append(link)
+    for box in WOK.boxes():
+        links[-1].add_box_collision(sapien.Pose(box.xyz, _quat(box.rpy)), half_size=np.array(box.size) / 2)
+    links[-1].set_mass_and_inertia(1.0, sapien.Pose(), [1e-2] * 3)
+    chain = builder.build(fix_root_link=True)
+    for joint in chain.get_active_joints():
+        prismatic = joint.type.startswith("prismatic")
+        joint.set_drive_properties(1e6 if prismatic else 1e5, 1e4 if prismatic else 1e3)
+    return chain
 
 
 def _quat(rpy) -> np.ndarray:
@@ -193,6 +233,39 @@ def breakdown(steps: int) -> dict:
     return out
 
 
+ARTICULATED = "the bare wok on a driven 6-joint chain (every particle-wok contact an articulation contact)"
+STIRFRY_PHYSICS = "StirFry-v1 300 particles: its physics (the scene's step)"
+SPATULA_OFF = "the same with the spatula's collision shapes off (ablation: no blade in the food)"
+
+
+def physics_attribution(steps: int, rounds: int) -> dict:
+    """Milliseconds of physics per control step (median of alternating rounds): the bare wok and particles, the same
+    with the wok an articulation link, StirFry-v1's scene step, and StirFry-v1's with the spatula's shapes off."""
+    spatula_off = EnvRow(num_particles=300, obs_mode="state")
+    for body in spatula_off.env.unwrapped.agent.agents[1].tool._bodies:
+        for shape in body.get_collision_shapes():
+            groups = shape.get_collision_groups()
+            shape.set_collision_groups([0, 0, groups[2], groups[3]])  # collides with nothing
+    rows = {BARE: BarePhysicsRow(), ARTICULATED: BarePhysicsRow(articulated=True),
+            STIRFRY_PHYSICS: EnvRow(num_particles=300, obs_mode="state"), SPATULA_OFF: spatula_off}
+    times: dict = defaultdict(list)
+    for row in rows.values():
+        row.run(5)
+    for _ in range(rounds):
+        for name, row in rows.items():
+            if isinstance(row, BarePhysicsRow):
+                times[name].append(row.run(steps))
+                continue
+            parts: dict = defaultdict(float)
+            with timed(parts, [(ManiSkillScene, "step", "physics")]):
+                row.run(steps)
+            times[name].append(parts["physics"])
+    for row in rows.values():
+        if isinstance(row, EnvRow):
+            row.env.close()
+    return {name: round(1000 * statistics.median(t) / steps, 2) for name, t in times.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=50, help="control steps per row per round")
@@ -221,10 +294,12 @@ def main() -> None:
         table[name] = dict(steps_per_s=round(rate, 1), sim_s_per_wall_s=round(rate / control_freq, 2),
                            ratio_to_bare_physics=round(ratio, 3))
     parts = breakdown(args.steps * 2)
+    physics = physics_attribution(args.steps, args.rounds)
     result = dict(control_freq_hz=control_freq, sim_freq_hz=stirfry_tasks.SIM_FREQ, steps_per_round=args.steps,
                   rounds=args.rounds, goal_steps_per_s=GOAL_STEPS_PER_S, goal_ratio_to_bare_physics=GOAL_RATIO,
                   machine=f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads",
-                  rows=table, breakdown_ms_per_step=parts)
+                  rows=table, breakdown_ms_per_step=parts,
+                  physics_ms_per_step=physics)
     print(f"{'row':<55}{'steps/s':>9}{'sim s/wall s':>14}{'vs bare':>9}")
     for name, row in table.items():
         print(f"{name:<55}{row['steps_per_s']:>9}{row['sim_s_per_wall_s']:>14}{row['ratio_to_bare_physics']:>9}")
