@@ -392,11 +392,13 @@ def sim_speed() -> str:
         body += ("\n\nThe physics alone, where it goes (ms per control step, medians of alternating rounds):\n\n"
                  + table(["physics of", "ms per control step", "× the bare floor"],
                          [[k, v, round(v / bare, 2)] for k, v in physics.items()])
-                 + f"\n\nOf StirFry-v1's {full - bare:.2f} ms over the floor, the wok as an articulation link accounts "
-                 f"for {articulated - bare:.2f} ms, the spatula's blade in the food for {full - spatula_off:.2f} ms, and "
-                 f"the rest, {spatula_off - articulated:.2f} ms, is the two Pandas' articulations (their drives, the "
-                 "wok's place at the end of a 7-joint arm). Every one is the task itself: a held wok, a blade in the "
-                 "food; the 0.4 goal would need the physics to change, not the code around it.")
+                 + f"\n\nOf StirFry-v1's {full - bare:.2f} ms over the floor, the wok's contacts being articulation "
+                 f"contacts account for {articulated - bare:.2f} ms (the chain's row), the spatula's blade in the food "
+                 f"for {full - spatula_off:.2f} ms (the ablation), and the rest, {spatula_off - articulated:.2f} ms, goes "
+                 "with the Pandas themselves (their chains, masses and drives, the wok at the end of one), which this "
+                 f"benchmark does not split further. With the physics alone at {full / bare:.2f}× the floor, the ratio "
+                 f"cannot pass {bare / full:.2f} whatever the code around the physics does: the 0.4 goal needs the "
+                 "physics to change (how the arm holds the wok), not the code around it.")
     rollout = next((r for name, r in d["rows"].items() if "through TaskRollout" in name), None)
     if rollout is not None:
         body += (f"\n\nThrough `TaskRollout` with the camera at the rollouts' 10 Hz (what datasets, evaluation and the "

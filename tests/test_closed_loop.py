@@ -467,3 +467,35 @@ def test_a_batch_the_simulation_cannot_hold_is_refused_before_any_env_is_made():
         TaskRollout(sim_backend="physx_gpu")
     with pytest.raises(ValueError, match="a GPU batch holds one material and particle count"):
         RolloutBatch([("rice", 200), ("sauce", 200)], sim_backend="physx_cuda")
+
+
+def test_the_demo_replay_repeats_whole_cycles_without_a_step_at_the_wrap(monkeypatch, tmp_path):
+    """The recording ends inside its last cycle and its first cycle starts from rest: the replay plays the head and
+    the first cycle once, then repeats the cycles from the second to the one before the last, so that no step of
+    the replayed command is larger than the recording's own largest."""
+    import stirfry_datasets.record as record
+    from stirfry_eval.methods import replay_actions
+
+    demo = sample_demo(0, n_cycles=4)
+    actions, cycle = demo.actions, demo.cycle
+    monkeypatch.setattr(record, "read_splits", lambda root: {
+        "splits": {"train": [0]}, "episodes": [{"episode_index": 0, "scale": 1.0}]})
+    monkeypatch.setattr(record, "read_episodes", lambda root, cols: {0: {"action": actions, "cycle": cycle[:, None]}})
+    replay_actions.cache_clear()
+    replayed = replay_actions(tmp_path, 3 * len(actions))
+    replay_actions.cache_clear()
+    assert len(replayed) == 3 * len(actions)
+    played_once = int(np.sum(cycle <= 1))
+    np.testing.assert_array_equal(replayed[:played_once], actions[:played_once])
+    loop = actions[(cycle >= 2) & (cycle < 4)]
+    np.testing.assert_array_equal(replayed[played_once:played_once + 2 * len(loop)], np.concatenate([loop, loop]))
+
+    # each wrap turns the blade no more than the recording does from one of its cycles into the next (the old wrap,
+    # from the last cycle back to the first, turned it 0.095 rad in a step: a 50 N strike on the bowl)
+    turn = lambda a, i: np.abs(a[i + 1, 9:12] - a[i, 9:12]).max()  # noqa: E731
+    boundaries = np.flatnonzero(np.diff(cycle) > 0)
+    own = max(turn(actions, i) for i in boundaries if cycle[i] >= 1)
+    wraps = [played_once + k * len(loop) - 1 for k in range(1, 3)]
+    assert max(turn(replayed, i) for i in wraps) <= own
+    last_to_first = np.abs(actions[cycle == 1][0, 9:12] - actions[cycle == 4][-1, 9:12]).max()
+    assert last_to_first > 2 * own  # what the assertion above would catch

@@ -168,7 +168,13 @@ class Actor:
 
 @lru_cache(maxsize=2)  # the same demonstration for every content of a run
 def replay_actions(dataset: Path, length: int) -> np.ndarray:
-    """The first scale-1 train demonstration's commanded actions, its cycles repeated up to `length` steps."""
+    """The first scale-1 train demonstration's commanded actions, its cycles repeated up to `length` steps.
+
+    With three cycles or more, the head (cycle 0) and the first cycle play once and the cycles from the second to
+    the one before the last repeat: the recording ends inside its last cycle's pull-back, before the spatula is
+    back (its pitch still ~0.1 rad off), and the first cycle starts from rest, so wrapping from the last cycle to
+    the first stepped the blade ~5-7° in one control step, a 50 N strike on the bowl at every wrap (the
+    demonstration itself peaks at 14 N); the second cycle's start follows a cycle as every repeat's does."""
     from stirfry_datasets.record import read_episodes, read_splits
 
     meta = read_splits(dataset)
@@ -176,6 +182,10 @@ def replay_actions(dataset: Path, length: int) -> np.ndarray:
     demo = next(r["episode_index"] for r in meta["episodes"] if r["episode_index"] in train and abs(r["scale"] - 1) < 1e-6)
     cols = read_episodes(dataset, (ACTION, "cycle"))[demo]
     actions, cycle = cols[ACTION].astype(np.float64), cols["cycle"][:, 0]
-    head, cycles = actions[cycle == 0], actions[cycle >= 1]
+    last = int(cycle.max())
+    if last >= 3:
+        head, cycles = actions[cycle <= 1], actions[(cycle >= 2) & (cycle < last)]
+    else:
+        head, cycles = actions[cycle == 0], actions[cycle >= 1]
     reps = int(np.ceil(max(length - len(head), 0) / len(cycles))) + 1
     return np.concatenate([head, *[cycles] * reps])[:length]
