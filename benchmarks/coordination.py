@@ -133,16 +133,16 @@ def two_samples(left: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.nda
     return a, b
 
 
-def paper_set(demos: int, cycles: int, seed: int, stride: int) -> TrainingSet:
+def paper_set(demos: int, cycles: int, seed: int, stride: int, blade_height: str = "scaled") -> TrainingSet:
     split = {"train": [], "val": [], "test": []}
     floor_a, floor_b = [], []
     for d in range(demos):
         demo = demonstrator.sample_demo(seed + d, n_cycles=cycles)
         for name, scale in PAPER_SPLITS:
-            s = demonstrator.scale_demo(demo, scale)
+            s = demonstrator.scale_demo(demo, scale, blade_height)
             split[name].append(Episode(s.left, s.right))
         # the floor at the test scale: the demo's wok motion, two spatula samples, both scaled alike
-        a, b = (demonstrator.scale_demo(demonstrator.Demo(demo.left, r, demo.phase, demo.cycle), 0.85).right
+        a, b = (demonstrator.scale_demo(demonstrator.Demo(demo.left, r, demo.phase, demo.cycle), 0.85, blade_height).right
                 for r in two_samples(demo.left, demo.phase))
         floor_a.append(a)
         floor_b.append(b)
@@ -150,14 +150,16 @@ def paper_set(demos: int, cycles: int, seed: int, stride: int) -> TrainingSet:
                        stride)
 
 
-def held_out_set(demos: int, cycles: int, seed: int, stride: int, adjusted: int) -> TrainingSet:
+def held_out_set(demos: int, cycles: int, seed: int, stride: int, adjusted: int,
+                 blade_height: str = "scaled") -> TrainingSet:
     if demos < sum(HELD_OUT.values()):
         raise SystemExit(f"--held-out-demos {demos}: needs at least {sum(HELD_OUT.values())} "
                          f"({HELD_OUT['train']} train, {HELD_OUT['val']} val, {HELD_OUT['test']} test)")
     base = [demonstrator.sample_demo(seed + d, n_cycles=cycles) for d in range(demos)]
     n_val, n_test = HELD_OUT["val"], HELD_OUT["test"]
     train_demos, val_demos, test_demos = base[:demos - n_val - n_test], base[-n_val - n_test:-n_test], base[-n_test:]
-    train = [Episode(s.left, s.right) for d in train_demos for s in (demonstrator.scale_demo(d, x) for x in TRAIN_SCALES)]
+    train = [Episode(s.left, s.right) for d in train_demos
+             for s in (demonstrator.scale_demo(d, x, blade_height) for x in TRAIN_SCALES)]
     val = [Episode(d.left, d.right) for d in val_demos]
     test = [Episode(d.left, d.right) for d in test_demos]
     held_floor = [two_samples(d.left, d.phase) for d in test_demos]
@@ -331,6 +333,9 @@ def main() -> None:
     parser.add_argument("--act-dataset", type=Path, help="stirfry-data generate --demos D --cycles C --seed S")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                         help="a structured_transformer config field for the Transformers (repeatable)")
+    parser.add_argument("--blade-height", choices=demonstrator.BLADE_HEIGHTS, default="scaled",
+                        help="the training copies: the paper's scaling, or keeping the demonstration's press "
+                             "(demonstrator.scale_demo; the held-out and adjusted-leader test sets are the same either way)")
     parser.add_argument("--results", type=Path, default=RESULTS, help="where the json, npz and plot go")
     args = parser.parse_args()
     changes = {name: type(getattr(StructuredTransformerConfig, name))(value)  # 420.0 -> 420 for an int field
@@ -345,8 +350,9 @@ def main() -> None:
     results_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(2)
     wanted = set(args.models.split(","))
-    sets = [paper_set(args.demos, args.cycles, args.seed, args.stride),
-            held_out_set(args.held_out_demos, args.cycles, args.seed, args.held_out_stride, args.adjusted)]
+    sets = [paper_set(args.demos, args.cycles, args.seed, args.stride, args.blade_height),
+            held_out_set(args.held_out_demos, args.cycles, args.seed, args.held_out_stride, args.adjusted,
+                         args.blade_height)]
     tests = {name: episodes for s in sets for name, episodes in s.tests.items()}
     json_path, npz_path = results_dir / "coordination.json", results_dir / "coordination_test_rollouts.npz"
     previous = json.loads(json_path.read_text()) if json_path.exists() else {}
@@ -437,8 +443,9 @@ def main() -> None:
                 + (f" --models {args.models}" if args.models != ",".join(MODELS) else "")
                 + (f" --act {args.act} --act-dataset {args.act_dataset}" if args.act else "")
                 + "".join(f" --set {item}" for item in args.overrides)
+                + (f" --blade-height {args.blade_height}" if args.blade_height != "scaled" else "")
                 + (f" --results {results_dir}" if results_dir != RESULTS else ""),
-        config_changes=changes)
+        config_changes=changes, blade_height=args.blade_height)
     save_result(json_path, result)
     arrays = {}
     for s in sets:

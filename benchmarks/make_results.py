@@ -261,8 +261,19 @@ FLOOR_ROW = dict(paper="demonstrator floor (two samples, same wok motion)",
                  adjusted_leader="one demonstrator sample vs the noise-free reference")
 
 
-def coordination() -> str:
-    d = load("coordination")
+COORDINATION_LEVERS = "coordination_kept_mse/coordination"  # the run with the contact levers (its own folder)
+
+
+def coordination_levers() -> str:
+    """The coordination benchmark with the training copies keeping the press and the MSE term (issue 33's levers)."""
+    if not (RESULTS / f"{COORDINATION_LEVERS}.json").exists():
+        return ""
+    return coordination(COORDINATION_LEVERS, "Coordination (follower): the copies keep the press, soft-DTW + MSE")
+
+
+def coordination(name: str = "coordination", title: str = "Coordination (follower)") -> str:
+    d = load(name)
+    folder = name.rpartition("/")[0] + "/" if "/" in name else ""
     tables = []
     for test_set, t in d["test_sets"].items():
         trained = "paper" if test_set == "paper" else "held_out"
@@ -291,7 +302,8 @@ def coordination() -> str:
              f"({held['train']} episodes, stride {d['training']['held_out']['stride']}), {split['val']} for validation "
              f"and {split['test']} for test at scale 1; the same models are scored on {d['adjusted']} adjusted-leader "
              f"wok motions. {d['epochs']} epochs, windows of {d['window']} steps; every spatula fully generated from the "
-             f"given wok motion. nDTW uses the training split's range. Config changes: {d['config_changes'] or 'none'}.")
+             f"given wok motion. nDTW uses the training split's range. Config changes: {d['config_changes'] or 'none'}. "
+             f"Training copies: {BLADE_HEIGHT_RECIPES[d.get('blade_height', 'scaled')]}.")
     goal_rows = []
     names = dict(held_out_ndtw_vs_floor="held-out nDTW / floor ≤ 0.6", adjusted_ndtw="adjusted-leader nDTW ≤ 0.003",
                  adjusted_rmse_mm="adjusted-leader unwarped RMSE ≤ 5 mm", adjusted_lag_ms="adjusted-leader lag ≤ 20 ms")
@@ -322,11 +334,11 @@ def coordination() -> str:
             + (" The learned models' ranking by their best validation nDTW so far last changed at "
                + "; ".join(settled) + " (`ranking_by_epoch` in the results file)." if settled else "")
             + " Train seconds are wall-clock time on a shared 2-core machine.\n\n"
-            "![Test rollouts, one episode per test set](../benchmarks/results/coordination_test_rollout.png)"
-            + (" ![Training loss and validation nDTW by epoch](../benchmarks/results/coordination_loss_curves.png)"
-               if (RESULTS / "coordination_loss_curves.png").exists() else ""))
-    return section("Coordination (follower)", d["command"], d["commit"],
-                   setup + "\n\n" + "\n\n".join(tables) + goal_table, note, stale=stale_unless_rerun("coordination", d))
+            f"![Test rollouts, one episode per test set](../benchmarks/results/{folder}coordination_test_rollout.png)"
+            + (f" ![Training loss and validation nDTW by epoch](../benchmarks/results/{folder}coordination_loss_curves.png)"
+               if (RESULTS / f"{folder}coordination_loss_curves.png").exists() else ""))
+    return section(title, d["command"], d["commit"], setup + "\n\n" + "\n\n".join(tables) + goal_table, note,
+                   stale=stale_unless_rerun("coordination", d) if name == "coordination" else "")
 
 
 def demo() -> str:
@@ -1134,7 +1146,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [portion_demonstrator(), portion_target(), closed_loop_portions(), retrained_followers(), blade_press(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [portion_demonstrator(), portion_target(), closed_loop_portions(), retrained_followers(), blade_press(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), coordination_levers(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
