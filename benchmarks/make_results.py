@@ -274,6 +274,7 @@ def coordination_levers() -> str:
 def coordination(name: str = "coordination", title: str = "Coordination (follower)") -> str:
     d = load(name)
     folder = name.rpartition("/")[0] + "/" if "/" in name else ""
+    curves = f"{folder}loss_curves.png" if folder else "coordination_loss_curves.png"  # coordination.py's names
     tables = []
     for test_set, t in d["test_sets"].items():
         trained = "paper" if test_set == "paper" else "held_out"
@@ -335,8 +336,8 @@ def coordination(name: str = "coordination", title: str = "Coordination (followe
                + "; ".join(settled) + " (`ranking_by_epoch` in the results file)." if settled else "")
             + " Train seconds are wall-clock time on a shared 2-core machine.\n\n"
             f"![Test rollouts, one episode per test set](../benchmarks/results/{folder}coordination_test_rollout.png)"
-            + (f" ![Training loss and validation nDTW by epoch](../benchmarks/results/{folder}coordination_loss_curves.png)"
-               if (RESULTS / f"{folder}coordination_loss_curves.png").exists() else ""))
+            + (f" ![Training loss and validation nDTW by epoch](../benchmarks/results/{curves})"
+               if (RESULTS / curves).exists() else ""))
     return section(title, d["command"], d["commit"], setup + "\n\n" + "\n\n".join(tables) + goal_table, note,
                    stale=stale_unless_rerun("coordination", d) if name == "coordination" else "")
 
