@@ -409,9 +409,13 @@ def sim_speed() -> str:
                  f"contacts account for {articulated - bare:.2f} ms (the chain's row), the spatula's blade in the food "
                  f"for {full - spatula_off:.2f} ms (the ablation), and the rest, {spatula_off - articulated:.2f} ms, goes "
                  "with the Pandas themselves (their chains, masses and drives, the wok at the end of one), which this "
-                 f"benchmark does not split further. With the physics alone at {full / bare:.2f}× the floor, the ratio "
-                 f"cannot pass {bare / full:.2f} whatever the code around the physics does: the 0.4 goal needs the "
-                 "physics to change (how the arm holds the wok), not the code around it.")
+                 "benchmark does not split further; on this shared machine a part under about 0.3 ms is within the "
+                 f"rounds' noise. With the physics alone at {full / bare:.2f}× the floor, the ratio cannot pass "
+                 f"{bare / full:.2f} whatever the code around the physics does"
+                 + (f": the {d['goal_ratio_to_bare_physics']} goal needs the physics to change (how the arm holds the "
+                    "wok), not the code around it." if bare / full < d["goal_ratio_to_bare_physics"] else
+                    f"; the {d['goal_ratio_to_bare_physics']} goal would leave the code around the physics "
+                    f"{bare / d['goal_ratio_to_bare_physics'] - full:.2f} ms a step."))
     rollout = next((r for name, r in d["rows"].items() if "through TaskRollout" in name), None)
     if rollout is not None:
         body += (f"\n\nThrough `TaskRollout` with the camera at the rollouts' 10 Hz (what datasets, evaluation and the "
