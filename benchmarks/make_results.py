@@ -60,6 +60,7 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
     "demo": "an earlier demonstrator (before 390fba0), the stiff spatula arm, and before the suite's success rule "
             "(lerobot-eval and the scripted runs then counted a success at any step, not at the last)",
     "spill_hazard": "the stiff spatula arm (`pd_ee_pose`, the default before 390fba0)",
+    "sim_speed": "sim_speed.py before it timed where the physics goes (1e18e2a; its rows are measured as before)",
     "throughput": "the top camera's full render (before the arm links out of view were culled and the depth read-back "
                   "dropped: `benchmarks/camera_profile.py`)",
     "serve_demonstrator": "WokServe-v1's 500-step episodes and the serve's rest labelled `return` (before the "
@@ -80,7 +81,7 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
 }
 
 
-STALE_MADE_AT = {"demo": "8a4ade5", "throughput": "a6844b6", "coordination": "6eec088"}  # the stale files these tables were made from
+STALE_MADE_AT = {"demo": "8a4ade5", "throughput": "a6844b6", "coordination": "6eec088", "sim_speed": "8256f73"}  # the stale files these tables were made from
 
 
 def stale_unless_rerun(name: str, d: dict) -> str:
@@ -430,7 +431,7 @@ def sim_speed() -> str:
             "bare physics at 300 particles." if "goal_steps_per_s" in d else "")
     return section("Simulation speed", "python benchmarks/sim_speed.py", d["commit"],
                    f"Sim {d['sim_freq_hz']} Hz, control {d['control_freq_hz']} Hz, {rounds}, {d['machine']}, all rows "
-                   f"in one process.{goal}\n\n" + body, stale=camera_fed(d))
+                   f"in one process.{goal}\n\n" + body, stale=camera_fed(d) or stale_unless_rerun("sim_speed", d))
 
 
 def compliant_spatula() -> str:
