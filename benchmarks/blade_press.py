@@ -44,9 +44,10 @@ def median_by_phase(height: np.ndarray, phase: np.ndarray) -> dict:
     return {p: round(float(np.median(height[phase == i])), 2) for i, p in enumerate(PHASES) if np.any(phase == i)}
 
 
-def dataset_rows(root: Path) -> dict:
-    """scale -> the median blade height per phase over that scale's episodes, and how many episodes."""
-    episodes = {e["episode_index"]: e for e in read_splits(root)["episodes"]}
+def dataset_rows(root: Path, meta: dict) -> dict:
+    """scale -> the median blade height per phase over that scale's episodes, and how many episodes (`meta`: the
+    dataset's read_splits)."""
+    episodes = {e["episode_index"]: e for e in meta["episodes"]}
     heights: dict[float, list] = {}
     for index, cols in read_episodes(root, (ACTION, "phase")).items():
         heights.setdefault(float(episodes[index]["scale"]), []).append(
@@ -70,12 +71,14 @@ def trained_on(model: Path) -> dict:
     """The dataset and the loss's MSE weight a checkpoint was trained with (its train_config.json, lerobot-train's)."""
     config = json.loads((model / "train_config.json").read_text())
     root = Path(config["dataset"]["root"])
-    return dict(dataset=str(root), dataset_blade_height=blade_height_of(root), mse_weight=config["policy"].get("mse_weight", 0.0))
+    return dict(dataset=str(root), dataset_blade_height=blade_height_of(read_splits(root)),
+                mse_weight=config["policy"].get("mse_weight", 0.0))
 
 
-def blade_height_of(root: Path) -> str:
-    """The dataset's `--blade-height` (its card's command; the paper's "scaled" where the card names none)."""
-    return "kept" if "--blade-height kept" in read_splits(root)["made"]["card"] else "scaled"
+def blade_height_of(meta: dict) -> str:
+    """A dataset's `--blade-height`, from its read_splits (its card's command; the paper's "scaled" where the card
+    names none)."""
+    return "kept" if "--blade-height kept" in meta["made"]["card"] else "scaled"
 
 
 def main() -> None:
@@ -88,8 +91,10 @@ def main() -> None:
     for path in [*args.dataset, *args.policy]:
         if not Path(path).is_dir():
             parser.error(f"{path}: no such folder (a dataset root or a pretrained_model folder)")
-    datasets = {root: dict(blade_height=blade_height_of(Path(root)), scales=dataset_rows(Path(root)))
-                for root in args.dataset}
+    datasets = {}
+    for root in args.dataset:
+        meta = read_splits(Path(root))
+        datasets[root] = dict(blade_height=blade_height_of(meta), scales=dataset_rows(Path(root), meta))
     policies = {}
     for path in args.policy:
         ours, demonstrator = policy_row(path)

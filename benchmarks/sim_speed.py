@@ -238,16 +238,16 @@ STIRFRY_PHYSICS = "StirFry-v1 300 particles: its physics (the scene's step)"
 SPATULA_OFF = "the same with the spatula's collision shapes off (ablation: no blade in the food)"
 
 
-def physics_attribution(steps: int, rounds: int) -> dict:
-    """Milliseconds of physics per control step (median of alternating rounds): the bare wok and particles, the same
-    with the wok an articulation link, StirFry-v1's scene step, and StirFry-v1's with the spatula's shapes off."""
+def physics_attribution(bare: BarePhysicsRow, stirfry: EnvRow, steps: int, rounds: int) -> dict:
+    """Milliseconds of physics per control step (median of alternating rounds): the bare wok and particles (`bare`),
+    the same with the wok an articulation link, StirFry-v1's scene step (`stirfry`, at 300 particles), and
+    StirFry-v1's with the spatula's shapes off."""
     spatula_off = EnvRow(num_particles=300, obs_mode="state")
     for body in spatula_off.env.unwrapped.agent.agents[1].tool._bodies:
         for shape in body.get_collision_shapes():
             groups = shape.get_collision_groups()
             shape.set_collision_groups([0, 0, groups[2], groups[3]])  # collides with nothing
-    rows = {BARE: BarePhysicsRow(), ARTICULATED: BarePhysicsRow(articulated=True),
-            STIRFRY_PHYSICS: EnvRow(num_particles=300, obs_mode="state"), SPATULA_OFF: spatula_off}
+    rows = {BARE: bare, ARTICULATED: BarePhysicsRow(articulated=True), STIRFRY_PHYSICS: stirfry, SPATULA_OFF: spatula_off}
     times: dict = defaultdict(list)
     for row in rows.values():
         row.run(5)
@@ -260,9 +260,7 @@ def physics_attribution(steps: int, rounds: int) -> dict:
             with timed(parts, [(ManiSkillScene, "step", "physics")]):
                 row.run(steps)
             times[name].append(parts["physics"])
-    for row in rows.values():
-        if isinstance(row, EnvRow):
-            row.env.close()
+    spatula_off.env.close()
     return {name: round(1000 * statistics.median(t) / steps, 2) for name, t in times.items()}
 
 
@@ -294,7 +292,7 @@ def main() -> None:
         table[name] = dict(steps_per_s=round(rate, 1), sim_s_per_wall_s=round(rate / control_freq, 2),
                            ratio_to_bare_physics=round(ratio, 3))
     parts = breakdown(args.steps * 2)
-    physics = physics_attribution(args.steps, args.rounds)
+    physics = physics_attribution(rows[BARE], rows["StirFry-v1 300 particles"], args.steps, args.rounds)
     result = dict(control_freq_hz=control_freq, sim_freq_hz=stirfry_tasks.SIM_FREQ, steps_per_round=args.steps,
                   rounds=args.rounds, goal_steps_per_s=GOAL_STEPS_PER_S, goal_ratio_to_bare_physics=GOAL_RATIO,
                   machine=f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads",

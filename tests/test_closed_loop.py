@@ -471,8 +471,8 @@ def test_a_batch_the_simulation_cannot_hold_is_refused_before_any_env_is_made():
 
 def test_the_demo_replay_repeats_whole_cycles_without_a_step_at_the_wrap(monkeypatch, tmp_path):
     """The recording ends inside its last cycle and its first cycle starts from rest: the replay plays the head and
-    the first cycle once, then repeats the cycles from the second to the one before the last, so that no step of
-    the replayed command is larger than the recording's own largest."""
+    the first cycle once, then repeats the cycles from the second to the one before the last, so that each wrap
+    turns the blade no more than the recording does from one of its cycles into the next."""
     import stirfry_datasets.record as record
     from stirfry_eval.methods import replay_actions
 

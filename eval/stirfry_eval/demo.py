@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stirfry_datasets.demonstrator import BLADE_HEIGHTS
 from stirfry_tasks import episode_length
 from stirfry_tasks.content import CONTENT_TYPES
 from stirfry_tasks.motions import scripted_stir_fry
@@ -150,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-episodes", type=int, default=2)
     parser.add_argument("--contents", type=int, default=3, help="randomised contents for stirfry-eval")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--blade-height", choices=("scaled", "kept"), default=DEMO_BLADE_HEIGHT,
+    parser.add_argument("--blade-height", choices=BLADE_HEIGHTS, default=DEMO_BLADE_HEIGHT,
                         help="the dataset's scaled copies: keeping the demonstration's press (the default), or the "
                              "paper's, which scale it with the wok (stirfry-data generate --blade-height)")
     parser.add_argument("--mse-weight", type=float, default=DEMO_MSE_WEIGHT,
