@@ -12,6 +12,7 @@ together: one GPU env of them all, or one CPU env each (ManiSkill's CPU simulati
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -329,6 +330,19 @@ def run_actions(actions: np.ndarray, seed: int = 0, render: bool = False, progre
                 out.frames.append(rollout.render())
         out.cycle_maxima = rollout.completed_cycle_maxima(out.infos[-1])
     return out
+
+
+@contextmanager
+def torch_threads(n: int):
+    """torch's intra-op threads set to `n` inside the block, and back to what they were after it."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def one_torch_thread() -> None:

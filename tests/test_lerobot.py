@@ -153,6 +153,16 @@ def test_stopped_and_sharded_stirfry_evals_give_the_table_of_an_uninterrupted_ru
     same_as_whole(stopped)
 
 
+def test_stirfry_eval_gives_the_same_policy_rows_in_one_process_and_in_two_workers(trained, dataset, evaluated, tmp_path):
+    """A policy's episode is the same whatever --workers (or --shard, --resume) ran it: each runs on one torch
+    thread, as a worker process does, where two threads would round its matmuls otherwise."""
+    run([BIN / "stirfry-eval", f"--policy={trained}", f"--dataset={dataset}", *EVAL_ARGS, f"--out={tmp_path}",
+         "--methods=closed_loop", "--workers=2"])
+    table = json.loads((tmp_path / "results.json").read_text())
+    alone = json.loads((evaluated / "results.json").read_text())  # --workers 1
+    assert table["episodes"]["closed_loop"] == alone["episodes"]["closed_loop"]
+
+
 def test_stirfry_eval_batched_on_the_cpu_runs_each_content_as_it_runs_alone(trained, dataset, evaluated, tmp_path):
     run([BIN / "stirfry-eval", f"--policy={trained}", f"--dataset={dataset}", *EVAL_ARGS, f"--out={tmp_path}",
          "--methods=closed_loop,replay", "--num-envs=2"])

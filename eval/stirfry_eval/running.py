@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stirfry_tasks.rollout import RolloutBatch
+from stirfry_tasks.rollout import RolloutBatch, torch_threads
 from stirfry_tasks.spec import SPATULA, WOK
 
 from .cases import EvalCase
@@ -81,50 +81,54 @@ def run_batch(method: str, cases: list[EvalCase], settings: RunSettings, record:
               sim_backend: str = "physx_cpu") -> list[EpisodeRun]:
     """One method's episodes on `cases`, stepped together (stirfry_tasks.rollout.RolloutBatch: one GPU env of
     them all, or one CPU env each), its policy called once a step for the batch; `record[i]`: keep case i's
-    frames. Each episode is what it is alone: the envs and each env's closed loop share nothing."""
+    frames. Each episode is what it is alone: the envs and each env's closed loop share nothing. It runs on one
+    torch thread, as it does in a worker process (rollout.one_torch_thread), so that its rows are the same
+    whatever --workers, --shard or --resume gave it: a policy's matmuls round differently on two threads, and
+    the contact turns that rounding into another episode (a peak force 4 N apart)."""
     from stirfry_datasets.record import task_string
     from stirfry_policy.vision import measure, overlay
 
-    how = METHODS[method]
-    replay = replay_actions(Path(settings.dataset), settings.length) if how.checkpoint == "replay" else None
-    actor = Actor(how, settings.policy, settings.act, settings.overrides, replay, settings.length,
-                  [task_string(c.material) for c in cases])
-    series = [{k: [] for k in SERIES} for _ in cases]
-    frames, overlays = [[] for _ in cases], [[] for _ in cases]
-    with RolloutBatch([(c.material, c.particles) for c in cases], sim_backend=sim_backend,
-                      camera_size=settings.image_size, max_episode_steps=settings.length, render_size=RENDER_SIZE) as batch:
-        observations, infos = batch.reset([c.seed for c in cases], target_displacement=settings.target)
-        actor.reset(cases[0].seed)
-        for t in range(settings.length):
-            actions = actor(t, observations)
-            for i, (obs, info) in enumerate(zip(observations, infos)):
-                if obs.new_frame:  # the vision measure beside the simulator's
-                    m = measure(obs.image)
-                    series[i]["vision"].append(np.nan if m is None else m.displacement)
-                    series[i]["frame_displacement"].append(info.displacement)
-                    if record[i]:
-                        overlays[i].append(overlay(obs.image, m))
-            observations, infos = batch.step(actions)
-            for i, (obs, info, action) in enumerate(zip(observations, infos, actions)):
-                s = series[i]
-                s["displacement"].append(info.displacement)
-                s["commanded_spatula"].append(np.asarray(action[SPATULA], np.float64))
-                s["achieved_spatula"].append(obs.tool_poses[SPATULA].astype(np.float64))
-                s["achieved_wok"].append(obs.tool_poses[WOK].astype(np.float64))
-                s["force"].append(info.spatula_wok_force)
-                s["success"].append(info.success)
-                s["spill"].append(info.spill_count)
-                s["cycle"].append(info.cycle)
-                s["unreached"].append(info.ik_failed or info.action_clipped)
-                if record[i] and t % VIDEO_EVERY == 0:
-                    frames[i].append(batch.render(i))
-        runs = []
-        for i, (case, info) in enumerate(zip(cases, infos)):
-            band = actor.blade_band_moves(i)
-            if band is not None:
-                series[i]["blade_band_move"] = band
-            quality = {k: round(v, 4) for k, v in batch.cooking_quality(i).items()}
-            rounds = list(actor.policy.feedback_rounds(i)) if how.feedback else []
-            runs.append(EpisodeRun(method, case, batch.completed_cycle_maxima(i, info), info.spill_count, rounds,
-                                   series[i], frames[i], overlays[i], quality, batch.spill_exits(i)))
-    return runs
+    with torch_threads(1):
+        how = METHODS[method]
+        replay = replay_actions(Path(settings.dataset), settings.length) if how.checkpoint == "replay" else None
+        actor = Actor(how, settings.policy, settings.act, settings.overrides, replay, settings.length,
+                      [task_string(c.material) for c in cases])
+        series = [{k: [] for k in SERIES} for _ in cases]
+        frames, overlays = [[] for _ in cases], [[] for _ in cases]
+        with RolloutBatch([(c.material, c.particles) for c in cases], sim_backend=sim_backend,
+                          camera_size=settings.image_size, max_episode_steps=settings.length, render_size=RENDER_SIZE) as batch:
+            observations, infos = batch.reset([c.seed for c in cases], target_displacement=settings.target)
+            actor.reset(cases[0].seed)
+            for t in range(settings.length):
+                actions = actor(t, observations)
+                for i, (obs, info) in enumerate(zip(observations, infos)):
+                    if obs.new_frame:  # the vision measure beside the simulator's
+                        m = measure(obs.image)
+                        series[i]["vision"].append(np.nan if m is None else m.displacement)
+                        series[i]["frame_displacement"].append(info.displacement)
+                        if record[i]:
+                            overlays[i].append(overlay(obs.image, m))
+                observations, infos = batch.step(actions)
+                for i, (obs, info, action) in enumerate(zip(observations, infos, actions)):
+                    s = series[i]
+                    s["displacement"].append(info.displacement)
+                    s["commanded_spatula"].append(np.asarray(action[SPATULA], np.float64))
+                    s["achieved_spatula"].append(obs.tool_poses[SPATULA].astype(np.float64))
+                    s["achieved_wok"].append(obs.tool_poses[WOK].astype(np.float64))
+                    s["force"].append(info.spatula_wok_force)
+                    s["success"].append(info.success)
+                    s["spill"].append(info.spill_count)
+                    s["cycle"].append(info.cycle)
+                    s["unreached"].append(info.ik_failed or info.action_clipped)
+                    if record[i] and t % VIDEO_EVERY == 0:
+                        frames[i].append(batch.render(i))
+            runs = []
+            for i, (case, info) in enumerate(zip(cases, infos)):
+                band = actor.blade_band_moves(i)
+                if band is not None:
+                    series[i]["blade_band_move"] = band
+                quality = {k: round(v, 4) for k, v in batch.cooking_quality(i).items()}
+                rounds = list(actor.policy.feedback_rounds(i)) if how.feedback else []
+                runs.append(EpisodeRun(method, case, batch.completed_cycle_maxima(i, info), info.spill_count, rounds,
+                                       series[i], frames[i], overlays[i], quality, batch.spill_exits(i)))
+        return runs
