@@ -40,7 +40,7 @@ from bench_common import save_result
 from stirfry_eval.cases import sample_cases
 from stirfry_eval.cli import parse_overrides
 from stirfry_eval.methods import METHODS, load_policy
-from stirfry_eval.running import RunSettings, run_episode
+from stirfry_eval.running import EPISODE_TORCH_THREADS, RunSettings, run_episode
 from stirfry_tasks.agents import blade_height_above_bowl
 from stirfry_tasks.spec import CONTROL_FREQ, IMAGE
 
@@ -71,7 +71,8 @@ def run(method: str, case, settings: RunSettings) -> tuple[dict[str, np.ndarray]
     finally:
         del policy.commanded_spatula  # the cached policy is shared by later runs
     follower = dict(context=policy.config.context, window_keep=policy._follower.keep,
-                    blade_band_smooth=bool(policy.config.blade_band_smooth))
+                    blade_band_smooth=bool(policy.config.blade_band_smooth),
+                    blade_band_lowers=bool(policy.config.blade_band_lowers))
     series = episode.series
     s = dict(force=np.asarray(series["force"], np.float64), commanded=np.asarray(series["commanded_spatula"]),
              achieved=np.asarray(series["achieved_spatula"]), wok=np.asarray(series["achieved_wok"]))
@@ -146,7 +147,8 @@ def main() -> None:
     cases = sample_cases(table["contents"], table["seed"], tuple(table["portion"]))
     rows = sorted(enumerate(table["episodes"][args.method]), key=lambda r: -r[1]["peak_spatula_wok_force_N"])
     result = dict(command=shlex.join(["python", "benchmarks/force_peaks.py", *sys.argv[1:]]), source=str(args.results),
-                  seed=table["seed"], portion=table["portion"], over_N=args.over, overrides=dict(overrides), episodes=[])
+                  seed=table["seed"], portion=table["portion"], over_N=args.over, overrides=dict(overrides),
+                  episode_torch_threads=EPISODE_TORCH_THREADS, episodes=[])
     image_size = load_policy(args.policy, None)[0].config.input_features[IMAGE].shape[-1]
     settings = RunSettings(policy=args.policy, act=None, dataset=args.dataset, length=table["episode_length"],
                            target=table["target_displacement"], image_size=image_size, overrides=overrides)

@@ -74,6 +74,9 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
                                   "(before the area-matched icosahedra: `stirfry_tasks.render_meshes`; the images "
                                   "moved at the pieces' edges, within the tolerance `test_the_low_polygon_meshes_draw_"
                                   "the_full_detail_image_within_tolerance_and_move_nothing` states)",
+    "two_torch_threads": "force_peaks.py rerunning each episode on two torch threads (before 3e87a2c; the "
+                         "results file's episodes ran on one, in worker processes, and the rerun rounded the "
+                         "policy's matmuls otherwise, hence its peaks apart from the file's)",
     "stepped_follower_command": "the follower's window keeping half its steps when it slides and the blade band "
                                 "constant over each bin of phase progress (before f6d672c, which keeps three quarters "
                                 "and interpolates the band: each step of the spatula command was a strike on the bowl, "
@@ -1012,6 +1015,7 @@ def force_peaks_section(name: str, title: str) -> str:
     what came before it (the follower's window slides, the band, the commanded blade's height)."""
     d = load(name)
     names = dict(closed_loop="closed loop", closed_loop_no_band="closed loop without the blade band (ablation)",
+                 closed_loop_band_lowering="closed loop, the band lowering the blade too (ablation: the default)",
                  open_loop="open loop (baseline)")
     summary = [[names.get(m, m), s["events"], f"{s['events_within_1_step_of_a_slide']} of {s['events']}",
                 f"{100 * s['steps_within_1_step_of_a_slide_share']:.1f} %", s["highest_peak_N"]]
@@ -1029,6 +1033,8 @@ def force_peaks_section(name: str, title: str) -> str:
     keep, context = follower["window_keep"], follower["context"]
     band = ("interpolated between the centres of its bins of phase progress" if follower["blade_band_smooth"]
             else "constant over each bin of phase progress")
+    if not follower.get("blade_band_lowers", True):
+        band += "; it only raises a blade commanded under it (`blade_band_lowers` off, the checkpoint's)"
     peaks = ", ".join(f"#{e['index']} {e['methods'][next(iter(e['methods']))]['peak_N']} N (results file: "
                       f"{e['peak_in_results_N']} N)" for e in d["episodes"])
     body = (f"The {len(d['episodes'])} highest-peaking closed-loop episodes of `{Path(d['source']).name}` (content seed "
@@ -1045,7 +1051,8 @@ def force_peaks_section(name: str, title: str) -> str:
                       "approach speed [m/s]", "commanded height [mm], the step before → the event's step",
                       "band's shift at the event [mm]", "wok speed [m/s]"], events) if events
                else f"No method has a step over {d['over_N']:g} N."))
-    return section(title, d["command"], d["commit"], body, stale=camera_fed(d))
+    return section(title, d["command"], d["commit"], body,
+                   stale=camera_fed(d, "" if "episode_torch_threads" in d else "two_torch_threads"))
 
 
 def portion_demonstrator() -> str:

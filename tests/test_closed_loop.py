@@ -245,7 +245,8 @@ def test_spatula_clearance_raises_the_commanded_spatula_and_nothing_else():
 def test_the_commanded_blade_height_is_kept_within_the_demonstrated_band_of_its_phase():
     """A band of 8 to 4 mm below the bowl in every phase but the tilt (c), where the blade is lifted 1 to 2 cm:
     a follower commanded 3 cm into the bowl, or 5 cm above it, is moved into the band of each step's phase in
-    the leader's plan; one inside it is left alone; with the band off the follower's pose goes out as it is."""
+    the leader's plan; one inside it is left alone; a band that does not lower leaves the one above alone; with the
+    band off the follower's pose goes out as it is."""
     from stirfry_tasks.agents import blade_height_above_bowl
     from stirfry_tasks.motions import PHASES
 
@@ -276,6 +277,10 @@ def test_the_commanded_blade_height_is_kept_within_the_demonstrated_band_of_its_
         np.testing.assert_allclose(moved[:, 3:], spatula[:, 3:], atol=1e-9)  # its turn kept
     inside = commanded(spatula + [0, 0, -0.03, 0, 0, 0])
     np.testing.assert_allclose(commanded(inside), inside, atol=1e-9)
+    policy.config.blade_band_lowers = False  # the safety filter: raised onto the bottom, never lowered
+    np.testing.assert_allclose(heights(commanded(spatula + [0, 0, -0.03, 0, 0, 0])), band[phases, 0, 0], atol=1e-6)
+    above = spatula + [0, 0, 0.05, 0, 0, 0]
+    np.testing.assert_allclose(commanded(above), above, atol=1e-9)
     policy.config.blade_band = False
     assert heights(commanded(spatula + [0, 0, -0.03, 0, 0, 0])).max() < -0.01  # off: into the bowl as commanded
 

@@ -4,7 +4,8 @@
   2. demonstrations -> LeRobot dataset       stirfry-data generate (the paper's scale splits, copies that keep
                                               the demonstration's press: --blade-height kept)
   3. training                                 lerobot-train --policy.type=structured_transformer (train split,
-                                              soft-DTW + MSE: --policy.mse_weight=1.0)
+                                              soft-DTW + MSE: --policy.mse_weight=1.0; the blade band a
+                                              safety filter only: --policy.blade_band_lowers=false)
   4. coordination                             the spatula fully generated for the test split's wok motion
                                               (nDTW) and for a periodic wok motion outside the training set
                                               (in phase with the demonstrator's response?)
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -49,6 +51,13 @@ DEMO_FOLLOWER = ("--policy.hidden_dim=96", "--policy.feedforward_dim=192", "--po
 # blade keep contact (docs/design.md, "The scaled copies keep the press"); on the demo's recipe they cut the test
 # split's nDTW about 4x (docs/results.md, "make demo"). The benchmarks' default recipe is still the paper's.
 DEMO_BLADE_HEIGHT, DEMO_MSE_WEIGHT = "kept", 1.0
+# The blade band as a safety filter only: it raises a blade commanded deeper than the demonstration presses and
+# never lowers one. One demonstration's band is its own press, and lowering the follower's blade onto it at the
+# push's speed struck the bowl at 26.6 N (docs/results.md, "Peak force: make demo's checkpoint").
+DEMO_BAND = ("--policy.blade_band_lowers=false",)
+# lerobot-train loads each batch's action windows in one worker process while the update runs on the other
+# cores' torch threads: on two cores a step takes 0.12 s against 0.17 s with the loading in line (0.09 s of it)
+TRAIN_THREADS = max(1, (os.cpu_count() or 2) - 1)
 
 
 class Stages:
@@ -70,9 +79,11 @@ class Stages:
             self._current = None
 
 
-def sh(*cmd) -> None:
-    print("  $ " + " ".join(str(c) for c in cmd), flush=True)
-    subprocess.run([str(c) for c in cmd], check=True)
+def sh(*cmd, threads: int | None = None) -> None:
+    """Runs a command, failing the demo where it fails; `threads`: its torch threads (OMP_NUM_THREADS)."""
+    env = None if threads is None else {**os.environ, "OMP_NUM_THREADS": str(threads)}
+    print("  $ " + ("" if env is None else f"OMP_NUM_THREADS={threads} ") + " ".join(str(c) for c in cmd), flush=True)
+    subprocess.run([str(c) for c in cmd], check=True, env=env)
 
 
 def fresh(path: Path) -> Path:
@@ -182,8 +193,9 @@ def main(argv: list[str] | None = None) -> int:
     sh(BIN / "lerobot-train", "--policy.type=structured_transformer", "--dataset.repo_id=local/stirfry",
        f"--dataset.root={dataset}", f"--dataset.episodes={json.dumps(train_eps).replace(' ', '')}",
        f"--steps={args.train_steps}", "--batch_size=8", f"--output_dir={train_dir}", "--policy.device=cpu",
-       "--wandb.enable=false", "--num_workers=0", f"--save_freq={args.train_steps}", "--log_freq=100",
-       f"--seed={args.seed}", f"--policy.mse_weight={args.mse_weight}", *DEMO_FOLLOWER)
+       "--wandb.enable=false", "--num_workers=1", f"--save_freq={args.train_steps}", "--log_freq=100",
+       f"--seed={args.seed}", f"--policy.mse_weight={args.mse_weight}", *DEMO_FOLLOWER, *DEMO_BAND,
+       threads=TRAIN_THREADS)
     model = train_dir / "checkpoints" / "last" / "pretrained_model"
 
     stages.start(4, "coordination", "coordination on the test split (spatula fully generated from the wok motion)")

@@ -5,6 +5,8 @@
   closed_loop_clearance the same, the spatula commanded 2 cm above the follower (out of contact: an ablation)
   closed_loop_no_band   the same, the follower's spatula pose commanded as it is, its height not kept within the
                         demonstrated band (`blade_band` off: an ablation)
+  closed_loop_band_lowering  the same with a band that lowers a blade commanded above it too (`blade_band_lowers`:
+                        the default; an ablation of a checkpoint whose band only raises, make demo's)
   closed_loop_no_band_reach_guard  the same without the band, with the reach guard (`reach_guard`: the push comes
                         down when the camera sees the content reach past the demonstrated envelope toward a rim)
   closed_loop_parked    the same loop with the spatula parked beside the wok (the wok alone: an ablation)
@@ -41,6 +43,7 @@ METHODS = {
     "closed_loop": Method("policy", feedback=True),
     "closed_loop_clearance": Method("policy", feedback=True, overrides=(("spatula_clearance", CLEARANCE_ABLATION),)),
     "closed_loop_no_band": Method("policy", feedback=True, overrides=(("blade_band", False),)),
+    "closed_loop_band_lowering": Method("policy", feedback=True, overrides=(("blade_band_lowers", True),)),
     "closed_loop_parked": Method("policy", feedback=True, parked_spatula=True),
     "closed_loop_reach_guard": Method("policy", feedback=True, overrides=(("reach_guard", True),)),
     "closed_loop_no_band_reach_guard": Method("policy", feedback=True,

@@ -16,6 +16,7 @@ from .methods import METHODS, Actor, replay_actions
 
 VIDEO_EVERY = 2  # render every 2nd control step: 25 fps videos
 RENDER_SIZE = 256
+EPISODE_TORCH_THREADS = 1  # every episode's, as in a worker process (run_batch)
 
 
 @dataclass(frozen=True)
@@ -88,7 +89,7 @@ def run_batch(method: str, cases: list[EvalCase], settings: RunSettings, record:
     from stirfry_datasets.record import task_string
     from stirfry_policy.vision import measure, overlay
 
-    with torch_threads(1):
+    with torch_threads(EPISODE_TORCH_THREADS):
         how = METHODS[method]
         replay = replay_actions(Path(settings.dataset), settings.length) if how.checkpoint == "replay" else None
         actor = Actor(how, settings.policy, settings.act, settings.overrides, replay, settings.length,

@@ -126,6 +126,11 @@ class StructuredTransformerConfig(PreTrainedConfig):
     # bowl the compliant arm presses with its full torque, where it misses the lift the bowl tilts into the
     # blade, and where it floats it never touches. False: the follower's pose as it is (closed_loop_no_band)
     blade_band: bool = True
+    # the band also lowers a blade commanded above its top; False: it only raises a blade commanded under its
+    # bottom, a safety filter against pressing deeper than the demonstrations do, the contact left to the
+    # follower (make demo: one demonstration's band is its own press, and lowering to it at speed strikes the
+    # bowl: benchmarks/force_peaks.py, the demo's section)
+    blade_band_lowers: bool = True
     # the band's bounds interpolated between the centres of its bins of phase progress (leader_data.band_at), so
     # that they do not step at a bin's edge; False: constant over each bin (steps of up to 0.7 mm where the blade
     # is on the bowl, each a 12-14 N strike: benchmarks/force_peaks.py)

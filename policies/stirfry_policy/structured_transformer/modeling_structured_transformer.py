@@ -310,7 +310,8 @@ class StructuredTransformerPolicy(PreTrainedPolicy):
         kept, moves = [], []
         for loop, w, s in zip(self.closed_loops, wok.cpu().numpy(), spatula.cpu().numpy()):
             phase, progress = loop.phase_at(t)
-            pose, move = blade_height_clipped(w, s, *band_at(band, phase, progress, self.config.blade_band_smooth))
+            low, high = band_at(band, phase, progress, self.config.blade_band_smooth)
+            pose, move = blade_height_clipped(w, s, low, high if self.config.blade_band_lowers else np.inf)
             kept.append(pose)
             moves.append(move)
         self.blade_band_moves.append(np.asarray(moves))
