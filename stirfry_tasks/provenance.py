@@ -1,6 +1,7 @@
 """The commit stamp every results file carries, defined once: the short hash of HEAD, with "+dirty" when the
-working tree has uncommitted changes to tracked files other than the results themselves (a table made so is not
-the code of the commit it names; a results file being rewritten is not code)."""
+working tree has uncommitted changes to tracked files other than the results and the documents (a table made so
+is not the code of the commit it names; a results file being rewritten, or README.md and docs/ being edited beside
+a run, is not code: nothing runs them)."""
 
 from __future__ import annotations
 
@@ -18,5 +19,5 @@ def commit_stamp(repo: Path = REPO) -> str:
     head = git("rev-parse", "--short", "HEAD")
     if not head:
         return "unknown"
-    changed = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results")
+    changed = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!benchmarks/results", ":!README.md", ":!docs")
     return head + ("+dirty" if changed else "")

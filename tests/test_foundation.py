@@ -39,7 +39,7 @@ def test_bootstrap_is_idempotent():
     assert "up to date" in out.stderr and "installing" not in out.stderr
 
 
-def test_the_commit_stamp_names_the_commit_and_flags_uncommitted_code_but_not_rewritten_results(tmp_path):
+def test_the_commit_stamp_names_the_commit_and_flags_uncommitted_code_but_not_rewritten_results_or_documents(tmp_path):
     import subprocess
 
     from stirfry_tasks.provenance import commit_stamp
@@ -51,6 +51,9 @@ def test_the_commit_stamp_names_the_commit_and_flags_uncommitted_code_but_not_re
     assert commit_stamp(tmp_path) == "unknown"
     git("init", "-q")
     (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "README.md").write_text("a guide\n")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "design.md").write_text("a decision\n")
     (tmp_path / "benchmarks" / "results").mkdir(parents=True)
     (tmp_path / "benchmarks" / "results" / "t.json").write_text("{}\n")
     git("add", "-A")
@@ -58,6 +61,9 @@ def test_the_commit_stamp_names_the_commit_and_flags_uncommitted_code_but_not_re
     head = commit_stamp(tmp_path)
     assert len(head) >= 7 and "+" not in head
     (tmp_path / "benchmarks" / "results" / "t.json").unlink()  # a benchmark about to rewrite its table
+    assert commit_stamp(tmp_path) == head
+    (tmp_path / "README.md").write_text("a guide, edited beside a run\n")
+    (tmp_path / "docs" / "design.md").write_text("a decision, edited\n")
     assert commit_stamp(tmp_path) == head
     (tmp_path / "code.py").write_text("x = 2\n")
     assert commit_stamp(tmp_path) == head + "+dirty"
