@@ -1006,7 +1006,7 @@ def force_peaks() -> str:
                                      "`--set blade_band_smooth=0`)"),
         ("force_peaks_before", "Peak force: the window keeping half its steps and the band stepped, the defaults "
                                "before (baseline, `--set window_keep=32 --set blade_band_smooth=0`)"),
-        ("force_peaks_demo", "Peak force: make demo's checkpoint, with the blade band and without it"))
+        ("force_peaks_demo", "Peak force: make demo's checkpoint, the blade band lowering, raising only and off"))
         if (RESULTS / f"{name}.json").exists())
 
 
