@@ -464,18 +464,29 @@ def throughput() -> str:
     setup = (f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
              f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
              f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n")
-    col = lambda r, *setting: r[setting_name(setting)]["episodes_per_min"]  # noqa: E731
-    rows = [[name(c), col(r, "low", "kept", 1), col(r, "low", "kept", 2), col(r, "low", "per_scene", 2),
-             col(r, "full", "per_scene", 2), r["speedup_2_vs_1"], r["speedup_kept_vs_per_scene_renderer"],
-             f"**{r['speedup_vs_before']}**"] for c, r in d["rows"].items()]
-    body = table(["command", "episodes/min, 1 worker", "2 workers", "2 workers, renderer made per scene (before dabff6a)",
-                  "2 workers, both levers undone (before 52d11dc and dabff6a)", "2 vs 1 worker",
-                  "kept vs per-scene renderer", "now vs before"], rows) + (
+    heap = all("speedup_frozen_vs_scanned_heap" in r for r in d["rows"].values())  # a run that timed the heap's lever
+
+    def col(r, visuals, renderer, frozen, workers):  # a file from before the heap's lever names no heap
+        return r[setting_name((visuals, renderer, "frozen" if frozen else "scanned", workers)) if heap
+                 else f"{visuals}_visuals_{renderer}_renderer_{workers}_workers"]["episodes_per_min"]
+
+    rows = [[name(c), col(r, "low", "kept", True, 1), col(r, "low", "kept", True, 2)]
+            + ([col(r, "low", "kept", False, 2)] if heap else [])
+            + [col(r, "low", "per_scene", True, 2), col(r, "full", "per_scene", False, 2), r["speedup_2_vs_1"]]
+            + ([r["speedup_frozen_vs_scanned_heap"]] if heap else [])
+            + [r["speedup_kept_vs_per_scene_renderer"], f"**{r['speedup_vs_before']}**"] for c, r in d["rows"].items()]
+    undone = "all three levers undone" if heap else "both levers undone (before 52d11dc and dabff6a)"
+    body = table(["command", "episodes/min, 1 worker", "2 workers"]
+                 + (["2 workers, the heap scanned by every collection"] if heap else [])
+                 + ["2 workers, renderer made per scene (before dabff6a)", f"2 workers, {undone}", "2 vs 1 worker"]
+                 + (["frozen vs scanned heap"] if heap else [])
+                 + ["kept vs per-scene renderer", "now vs before"], rows) + (
         f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round: "
         + ("met" if min(r["speedup_vs_before"] for r in d["rows"].values()) >= 3 else "**not met**") + "; "
         "the last column's baseline is that code's rendering in the same run (`STIRFRY_VISUALS=full "
-        "STIRFRY_RENDERER=per_scene`); the culled arm links and the dropped depth read-back (`camera_profile`) have no "
-        "switch and are in every row.")
+        "STIRFRY_RENDERER=per_scene" + (" STIRFRY_HEAP=scanned`: the heap left to ManiSkill's collections, "
+        "`rollout.freeze_imported_heap`)" if heap else "`)") + "; the culled arm links and the dropped depth read-back "
+        "(`camera_profile`) have no switch and are in every row.")
     return section("Throughput with worker processes", "python benchmarks/throughput.py" + (
         f" --rounds {d['rounds']}" if d.get("rounds", 1) != 1 else "") + (
         f" --policy {d['policy']} --dataset {d['dataset']}" if "policy" in d else ""), d["commit"],

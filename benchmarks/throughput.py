@@ -3,7 +3,10 @@ worker processes, and at 2 with each of the two rendering levers undone, in the 
 - `STIRFRY_RENDERER=per_scene`: the renderer's shared resources made again for every scene, as before dabff6a
   (`render_meshes.keep_renderer`);
 - both that and `STIRFRY_VISUALS=full` (every scene at full detail, as before the low-polygon meshes of 52d11dc):
-  how the code drew before either lever, the baseline of `speedup_vs_before`.
+  how the code drew before either lever;
+- `STIRFRY_HEAP=scanned`: every garbage collection scans the imported heap, as before the heap was frozen
+  (`rollout.freeze_imported_heap`: ManiSkill collects three times an episode); with both rendering levers undone
+  too, the baseline of `speedup_vs_before`.
 
 Each command runs as a user runs it (its own process, start-up included) into a temporary folder; the
 settings alternate (forward, then backward) over `--rounds` so that a slow spell of this shared machine does
@@ -32,27 +35,28 @@ GENERATE = dict(demos=4, cycles=2, particles=200)
 EVAL = dict(contents=4, methods="replay,closed_loop", episode_length=300)
 
 
-Setting = tuple[str, str, int]  # (STIRFRY_VISUALS, STIRFRY_RENDERER, workers)
-SETTINGS: tuple[Setting, ...] = (("low", "kept", 1), ("low", "kept", 2), ("low", "per_scene", 2),
-                                 ("full", "per_scene", 2))
-NOW, BEFORE = ("low", "kept", 2), ("full", "per_scene", 2)
+Setting = tuple[str, str, str, int]  # (STIRFRY_VISUALS, STIRFRY_RENDERER, STIRFRY_HEAP, workers)
+SETTINGS: tuple[Setting, ...] = (("low", "kept", "frozen", 1), ("low", "kept", "frozen", 2),
+                                 ("low", "kept", "scanned", 2), ("low", "per_scene", "frozen", 2),
+                                 ("full", "per_scene", "scanned", 2))
+NOW, BEFORE = ("low", "kept", "frozen", 2), ("full", "per_scene", "scanned", 2)
 
 
 def name(setting: Setting) -> str:
-    visuals, renderer, workers = setting
-    return f"{visuals}_visuals_{renderer}_renderer_{workers}_workers"
+    visuals, renderer, heap, workers = setting
+    return f"{visuals}_visuals_{renderer}_renderer_{heap}_heap_{workers}_workers"
 
 
 def timed(cmd: list[str], setting: Setting) -> float:
-    visuals, renderer, _ = setting
+    visuals, renderer, heap, _ = setting
     start = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "TQDM_DISABLE": "1",
-                                                                   "STIRFRY_VISUALS": visuals, "STIRFRY_RENDERER": renderer})
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "TQDM_DISABLE": "1", "STIRFRY_VISUALS": visuals,
+                                                                   "STIRFRY_RENDERER": renderer, "STIRFRY_HEAP": heap})
     return time.perf_counter() - start
 
 
 def generate(setting: Setting, tmp: Path) -> tuple[int, float]:
-    workers = setting[2]
+    workers = setting[3]
     root = tmp / f"gen_{name(setting)}"
     cmd = [str(BIN / "stirfry-data"), "generate", "--root", str(root), "--demos", str(GENERATE["demos"]),
            "--cycles", str(GENERATE["cycles"]), "--particles", str(GENERATE["particles"]), "--splits", "none",
@@ -61,7 +65,7 @@ def generate(setting: Setting, tmp: Path) -> tuple[int, float]:
 
 
 def evaluate(setting: Setting, tmp: Path, policy: Path, dataset: Path) -> tuple[int, float]:
-    workers = setting[2]
+    workers = setting[3]
     cmd = [str(BIN / "stirfry-eval"), "--policy", str(policy), "--dataset", str(dataset), "--methods", EVAL["methods"],
            "--contents", str(EVAL["contents"]), "--episode-length", str(EVAL["episode_length"]), "--videos", "0",
            "--workers", str(workers), "--out", str(tmp / f"eval_{name(setting)}")]
@@ -97,8 +101,9 @@ def main() -> None:
     for command, r in rows.items():
         rate = {k: v["episodes_per_min"] for k, v in r.items()}
         now = rate[name(NOW)]
-        r["speedup_2_vs_1"] = round(now / rate[name(("low", "kept", 1))], 2)
-        r["speedup_kept_vs_per_scene_renderer"] = round(now / rate[name(("low", "per_scene", 2))], 2)
+        r["speedup_2_vs_1"] = round(now / rate[name(("low", "kept", "frozen", 1))], 2)
+        r["speedup_kept_vs_per_scene_renderer"] = round(now / rate[name(("low", "per_scene", "frozen", 2))], 2)
+        r["speedup_frozen_vs_scanned_heap"] = round(now / rate[name(("low", "kept", "scanned", 2))], 2)
         r["speedup_vs_before"] = round(now / rate[name(BEFORE)], 2)
     save_result(RESULTS, dict(rounds=args.rounds, cpu_cores=os.cpu_count(), generate=GENERATE | dict(episodes=episodes["generate"]),
                               eval=EVAL | dict(episodes=episodes["eval"]), policy=str(args.policy), dataset=str(args.dataset),

@@ -12,6 +12,8 @@ together: one GPU env of them all, or one CPU env each (ManiSkill's CPU simulati
 
 from __future__ import annotations
 
+import gc
+import os
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -78,6 +80,26 @@ SERVING_KEYS = ("plate_share", "plate_share_at_rest", "residue_share", "spilled_
 SIM_BACKENDS = ("physx_cpu", "physx_cuda")  # ManiSkill's: one env on the CPU, a batch of them on a GPU
 
 
+HEAP = os.environ.get("STIRFRY_HEAP", "frozen")  # "scanned": every collection scans the whole heap (a baseline)
+if HEAP not in ("frozen", "scanned"):
+    raise ValueError(f"STIRFRY_HEAP={HEAP!r}: use 'frozen' (the default) or 'scanned' (the heap left to every "
+                     "collection, as before: a benchmark's baseline)")
+_heap_frozen = False
+
+
+def freeze_imported_heap() -> None:
+    """Once per process, before its first env: every object alive (the imported torch, LeRobot, ManiSkill and
+    SAPIEN, ~0.5 M objects) moved out of the garbage collector's scans (gc.freeze, after one collection so that
+    no garbage is kept). ManiSkill clears a scene with gc.collect(), three times an episode, and each took
+    0.4-0.5 s over that heap; a frozen heap's takes a millisecond. Nothing that runs changes. Nothing under
+    `STIRFRY_HEAP=scanned`."""
+    global _heap_frozen
+    if not _heap_frozen and HEAP == "frozen":
+        gc.collect()
+        gc.freeze()
+        _heap_frozen = True
+
+
 class TaskRollout:
     """The env of the suite's task `task` (state observations) stepped by its caller: one env on ManiSkill's CPU
     simulation, or `num_envs` of the same content on its GPU simulation (`sim_backend="physx_cuda"`, GPU
@@ -127,6 +149,7 @@ class TaskRollout:
             import stirfry_tasks  # registers the suite's tasks (loads SAPIEN)
 
             stirfry_tasks.task_class(self.task_id)  # an unknown task: one error that lists the tasks
+            freeze_imported_heap()
             self.env = gym.make(self.task_id, **self.kwargs)
         options = None if target_displacement is None else {"target_displacement": target_displacement}
         seed = None if seeds is None else (int(seeds[0]) if self.num_envs == 1 else [int(s) for s in seeds])

@@ -381,6 +381,28 @@ def test_seeded_runs_are_bit_for_bit_reproducible_across_processes():
     assert run(3) == first and run(4) != first
 
 
+def test_envs_are_made_over_a_heap_frozen_once_and_each_closed_env_is_still_collected():
+    """ManiSkill clears a scene with gc.collect(): the objects alive before a process's first env (its imports)
+    are frozen once, so those collections skip them, and a closed env's own objects are collected, not kept."""
+    import gc
+    import weakref
+
+    from stirfry_tasks.rollout import TaskRollout
+
+    def made_and_closed():
+        with TaskRollout(content="rice", num_particles=20, camera_hz=None, max_episode_steps=5) as r:
+            r.reset(seed=0)
+            return weakref.ref(r.task.scene)
+
+    scene = made_and_closed()
+    frozen = gc.get_freeze_count()
+    assert frozen > 50_000  # numpy, torch, gymnasium, ManiSkill, SAPIEN
+    gc.collect()
+    assert scene() is None
+    made_and_closed()
+    assert gc.get_freeze_count() == frozen  # once a process
+
+
 def test_scripted_motion_stays_within_the_committed_task_physics_table():
     """One seed per content of the task-physics benchmark's motion lands inside its committed ranges: a change
     that moves the physics shows up here, not only when someone reruns the benchmark."""
