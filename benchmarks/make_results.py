@@ -265,14 +265,17 @@ FLOOR_ROW = dict(paper="demonstrator floor (two samples, same wok motion)",
                  adjusted_leader="one demonstrator sample vs the noise-free reference")
 
 
-COORDINATION_LEVERS = "coordination_kept_mse/coordination"  # the run with the contact levers (its own folder)
+COORDINATION_LEVERS = (  # the runs with the contact levers, each in its own folder
+    ("coordination_kept_mse/coordination", "Coordination (follower): the copies keep the press, soft-DTW + MSE"),
+    ("coordination_kept_mse_dropout/coordination",
+     "Coordination (follower): the contact levers and dropout 0.3 (ablation: 0.1, the table above)"))
 
 
 def coordination_levers() -> str:
-    """The coordination benchmark with the training copies keeping the press and the MSE term (issue 33's levers)."""
-    if not (RESULTS / f"{COORDINATION_LEVERS}.json").exists():
-        return ""
-    return coordination(COORDINATION_LEVERS, "Coordination (follower): the copies keep the press, soft-DTW + MSE")
+    """The coordination benchmark with the training copies keeping the press and the MSE term (issue 33's levers),
+    and its ablations, each run that exists."""
+    return "\n\n".join(coordination(name, title) for name, title in COORDINATION_LEVERS
+                         if (RESULTS / f"{name}.json").exists())
 
 
 def coordination(name: str = "coordination", title: str = "Coordination (follower)") -> str:
