@@ -76,9 +76,10 @@ def trained_on(model: Path) -> dict:
 
 
 def blade_height_of(meta: dict) -> str:
-    """A dataset's `--blade-height`, from its read_splits (its card's command; the paper's "scaled" where the card
-    names none)."""
-    return "kept" if "--blade-height kept" in meta["made"]["card"] else "scaled"
+    """A dataset's `--blade-height`, from its read_splits (`made`; for a dataset written before `made` kept it, its
+    card's command, the paper's "scaled" where the card names none)."""
+    made = meta["made"]
+    return made.get("blade_height") or ("kept" if "--blade-height kept" in made["card"] else "scaled")
 
 
 def main() -> None:

@@ -508,6 +508,11 @@ def test_two_shards_merged_are_the_unsharded_dataset_frame_for_frame(generated, 
     for k in (1, 0):
         assert main(GENERATE + ["--root", str(tmp_path / f"shard{k}"), "--shard", f"{k}/2"]) == 0
     assert main(["merge", str(tmp_path / "shard1"), "--root", str(tmp_path / "merged")]) == 2  # shard 0 missing
+    # a shard whose copies keep the press (made.blade_height) does not merge with one whose copies scale it
+    assert main(GENERATE + ["--root", str(tmp_path / "kept0"), "--shard", "0/2", "--blade-height", "kept"]) == 0
+    assert [read_splits(tmp_path / d)["made"]["blade_height"] for d in ("kept0", "shard0")] == ["kept", "scaled"]
+    assert main(["merge", str(tmp_path / "shard1"), str(tmp_path / "kept0"), "--root", str(tmp_path / "merged")]) == 2
+    assert not (tmp_path / "merged").exists()
     assert main(["merge", str(tmp_path / "shard1"), str(tmp_path / "shard0"), "--root", str(tmp_path / "merged")]) == 0
     merged = tmp_path / "merged"
     whole_columns, merged_columns = (read_episodes(d, ("action", "observation.state", "observation.environment_state",

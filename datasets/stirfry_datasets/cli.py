@@ -107,7 +107,7 @@ def write(args, specs: list[EpisodeSpec], card: str) -> None:
         card += f"Shard {args.shard[0]}/{args.shard[1]} of the command's {shard[2]} episodes.\n"
     root = write_dataset(args.root, args.repo_id, specs, image_size=args.image_size,
                          image_hz=args.image_hz, num_particles=args.particles, overwrite=args.overwrite, card=card,
-                         workers=args.workers, resume=args.resume, shard=shard)
+                         workers=args.workers, resume=args.resume, shard=shard, blade_height=args.blade_height)
     print(f"wrote {len(specs)} episodes to {root}")
 
 

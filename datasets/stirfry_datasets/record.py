@@ -215,10 +215,11 @@ def load_frames(path: Path) -> list[dict] | None:
 def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
                   image_size: int = 96, image_hz: int = 10, num_particles: int = 200, overwrite: bool = False,
                   card: str = "", workers: int = 1, resume: bool = False,
-                  shard: tuple[int, int, int] | None = None) -> Path:
+                  shard: tuple[int, int, int] | None = None, blade_height: str = "scaled") -> Path:
     """Execute `episodes` (in `workers` processes) and write them as one LeRobot dataset at `root`, atomically;
     `resume`: reuse the episodes an interrupted write of `root` kept (module docstring); `shard`: (k, n, the
-    whole run's episodes) when these are shard k of n of a bigger run (stirfry_datasets.shards)."""
+    whole run's episodes) when these are shard k of n of a bigger run (stirfry_datasets.shards); `blade_height`:
+    how its scaled copies hold the blade over the bowl (demonstrator.scale_demo), kept in `made`."""
     if workers < 1:
         raise ValueError(f"workers={workers}: give 1 or more processes")
     root = Path(root).resolve()
@@ -232,7 +233,7 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
             try:
                 return _write_locked(root, repo_id, list(episodes), kept_folder, image_size=image_size,
                                      image_hz=image_hz, num_particles=num_particles, overwrite=overwrite, card=card,
-                                     workers=workers, resume=resume, shard=shard)
+                                     workers=workers, resume=resume, shard=shard, blade_height=blade_height)
             finally:  # a completed write, or one that kept no episode, leaves no partial folder
                 if not any(kept_folder.glob("*.npz")):
                     shutil.rmtree(kept_folder, ignore_errors=True)
@@ -243,7 +244,7 @@ def write_dataset(root: Path, repo_id: str, episodes: Iterable[EpisodeSpec], *,
 
 def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folder: Path, *, image_size: int,
                   image_hz: int, num_particles: int, overwrite: bool, card: str, workers: int, resume: bool,
-                  shard: tuple[int, int, int] | None) -> Path:
+                  shard: tuple[int, int, int] | None, blade_height: str) -> Path:
     """write_dataset's work, with the write's lock held."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -295,7 +296,8 @@ def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folde
             if images.exists() and not any(p.is_file() for p in images.rglob("*")):
                 shutil.rmtree(images)
             write_stirfry_metadata(tmp_root, repo_id, tasks[0], records,
-                                   dict(image_size=image_size, image_hz=image_hz, num_particles=num_particles, card=card),
+                                   dict(image_size=image_size, image_hz=image_hz, num_particles=num_particles,
+                                        blade_height=blade_height, card=card),
                                    shard)
         except BaseException:
             finished = len(list(kept_folder.glob("*.npz")))

@@ -55,7 +55,7 @@ def merge_shards(shards: list[Path], root: Path, repo_id: str, overwrite: bool =
                          "again to merge it")
     made = [{k: v for k, v in m["made"].items() if k != "card"} for m in metas]
     if any(m != made[0] for m in made):
-        raise ValueError("the datasets were made with other camera or content settings: "
+        raise ValueError("the datasets were made with other camera, content or copy settings: "
                          + "; ".join(f"{s}: {m}" for s, m in zip(shards, made)))
     order = list(range(len(shards)))
     marked = [m.get("shard") for m in metas]
