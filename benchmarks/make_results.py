@@ -74,9 +74,6 @@ STALE = {  # benchmarks whose committed file predates the compliant default or t
                                   "(before the area-matched icosahedra: `stirfry_tasks.render_meshes`; the images "
                                   "moved at the pieces' edges, within the tolerance `test_the_low_polygon_meshes_draw_"
                                   "the_full_detail_image_within_tolerance_and_move_nothing` states)",
-    "two_torch_threads": "force_peaks.py rerunning each episode on two torch threads (before 3e87a2c; the "
-                         "results file's episodes ran on one, in worker processes, and the rerun rounded the "
-                         "policy's matmuls otherwise, hence its peaks apart from the file's)",
     "stepped_follower_command": "the follower's window keeping half its steps when it slides and the blade band "
                                 "constant over each bin of phase progress (before f6d672c, which keeps three quarters "
                                 "and interpolates the band: each step of the spatula command was a strike on the bowl, "
@@ -467,29 +464,20 @@ def throughput() -> str:
     setup = (f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
              f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
              f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n")
-    heap = all("speedup_frozen_vs_scanned_heap" in r for r in d["rows"].values())  # a run that timed the heap's lever
-
-    def col(r, visuals, renderer, frozen, workers):  # a file from before the heap's lever names no heap
-        return r[setting_name((visuals, renderer, "frozen" if frozen else "scanned", workers)) if heap
-                 else f"{visuals}_visuals_{renderer}_renderer_{workers}_workers"]["episodes_per_min"]
-
-    rows = [[name(c), col(r, "low", "kept", True, 1), col(r, "low", "kept", True, 2)]
-            + ([col(r, "low", "kept", False, 2)] if heap else [])
-            + [col(r, "low", "per_scene", True, 2), col(r, "full", "per_scene", False, 2), r["speedup_2_vs_1"]]
-            + ([r["speedup_frozen_vs_scanned_heap"]] if heap else [])
-            + [r["speedup_kept_vs_per_scene_renderer"], f"**{r['speedup_vs_before']}**"] for c, r in d["rows"].items()]
-    undone = "all three levers undone" if heap else "both levers undone (before 52d11dc and dabff6a)"
-    body = table(["command", "episodes/min, 1 worker", "2 workers"]
-                 + (["2 workers, the heap scanned by every collection"] if heap else [])
-                 + ["2 workers, renderer made per scene (before dabff6a)", f"2 workers, {undone}", "2 vs 1 worker"]
-                 + (["frozen vs scanned heap"] if heap else [])
-                 + ["kept vs per-scene renderer", "now vs before"], rows) + (
+    col = lambda r, *setting: r[setting_name(setting)]["episodes_per_min"]  # noqa: E731
+    rows = [[name(c), col(r, "low", "kept", "frozen", 1), col(r, "low", "kept", "frozen", 2),
+             col(r, "low", "kept", "scanned", 2), col(r, "low", "per_scene", "frozen", 2),
+             col(r, "full", "per_scene", "scanned", 2), r["speedup_2_vs_1"], r["speedup_frozen_vs_scanned_heap"],
+             r["speedup_kept_vs_per_scene_renderer"], f"**{r['speedup_vs_before']}**"] for c, r in d["rows"].items()]
+    body = table(["command", "episodes/min, 1 worker", "2 workers", "2 workers, the heap scanned by every collection",
+                  "2 workers, renderer made per scene (before dabff6a)", "2 workers, all three levers undone",
+                  "2 vs 1 worker", "frozen vs scanned heap", "kept vs per-scene renderer", "now vs before"], rows) + (
         f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round: "
         + ("met" if min(r["speedup_vs_before"] for r in d["rows"].values()) >= 3 else "**not met**") + "; "
         "the last column's baseline is that code's rendering in the same run (`STIRFRY_VISUALS=full "
-        "STIRFRY_RENDERER=per_scene" + (" STIRFRY_HEAP=scanned`: the heap left to ManiSkill's collections, "
-        "`rollout.freeze_imported_heap`)" if heap else "`)") + "; the culled arm links and the dropped depth read-back "
-        "(`camera_profile`) have no switch and are in every row.")
+        "STIRFRY_RENDERER=per_scene STIRFRY_HEAP=scanned`: the heap left to ManiSkill's collections, "
+        "`rollout.freeze_imported_heap`); the culled arm links and the dropped depth read-back (`camera_profile`) have "
+        "no switch and are in every row.")
     return section("Throughput with worker processes", "python benchmarks/throughput.py" + (
         f" --rounds {d['rounds']}" if d.get("rounds", 1) != 1 else "") + (
         f" --policy {d['policy']} --dataset {d['dataset']}" if "policy" in d else ""), d["commit"],
@@ -1047,7 +1035,7 @@ def force_peaks_section(name: str, title: str) -> str:
     keep, context = follower["window_keep"], follower["context"]
     band = ("interpolated between the centres of its bins of phase progress" if follower["blade_band_smooth"]
             else "constant over each bin of phase progress")
-    if not follower.get("blade_band_lowers", True):
+    if not follower["blade_band_lowers"]:
         band += "; it only raises a blade commanded under it (`blade_band_lowers` off, the checkpoint's)"
     peaks = ", ".join(f"#{e['index']} {e['methods'][next(iter(e['methods']))]['peak_N']} N (results file: "
                       f"{e['peak_in_results_N']} N)" for e in d["episodes"])
@@ -1065,8 +1053,7 @@ def force_peaks_section(name: str, title: str) -> str:
                       "approach speed [m/s]", "commanded height [mm], the step before → the event's step",
                       "band's shift at the event [mm]", "wok speed [m/s]"], events) if events
                else f"No method has a step over {d['over_N']:g} N."))
-    return section(title, d["command"], d["commit"], body,
-                   stale=camera_fed(d, "" if "episode_torch_threads" in d else "two_torch_threads"))
+    return section(title, d["command"], d["commit"], body, stale=camera_fed(d))
 
 
 def portion_demonstrator() -> str:

@@ -357,7 +357,8 @@ def run_actions(actions: np.ndarray, seed: int = 0, render: bool = False, progre
 
 @contextmanager
 def torch_threads(n: int):
-    """torch's intra-op threads set to `n` inside the block, and back to what they were after it."""
+    """torch's intra-op threads set to `n` inside the block (or the call it decorates), and back to what they
+    were after it."""
     import torch
 
     before = torch.get_num_threads()

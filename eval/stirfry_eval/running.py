@@ -78,6 +78,7 @@ def run_episode(method: str, case: EvalCase, settings: RunSettings, record: bool
     return run_batch(method, [case], settings, [record])[0]
 
 
+@torch_threads(EPISODE_TORCH_THREADS)
 def run_batch(method: str, cases: list[EvalCase], settings: RunSettings, record: list[bool],
               sim_backend: str = "physx_cpu") -> list[EpisodeRun]:
     """One method's episodes on `cases`, stepped together (stirfry_tasks.rollout.RolloutBatch: one GPU env of
@@ -89,47 +90,46 @@ def run_batch(method: str, cases: list[EvalCase], settings: RunSettings, record:
     from stirfry_datasets.record import task_string
     from stirfry_policy.vision import measure, overlay
 
-    with torch_threads(EPISODE_TORCH_THREADS):
-        how = METHODS[method]
-        replay = replay_actions(Path(settings.dataset), settings.length) if how.checkpoint == "replay" else None
-        actor = Actor(how, settings.policy, settings.act, settings.overrides, replay, settings.length,
-                      [task_string(c.material) for c in cases])
-        series = [{k: [] for k in SERIES} for _ in cases]
-        frames, overlays = [[] for _ in cases], [[] for _ in cases]
-        with RolloutBatch([(c.material, c.particles) for c in cases], sim_backend=sim_backend,
-                          camera_size=settings.image_size, max_episode_steps=settings.length, render_size=RENDER_SIZE) as batch:
-            observations, infos = batch.reset([c.seed for c in cases], target_displacement=settings.target)
-            actor.reset(cases[0].seed)
-            for t in range(settings.length):
-                actions = actor(t, observations)
-                for i, (obs, info) in enumerate(zip(observations, infos)):
-                    if obs.new_frame:  # the vision measure beside the simulator's
-                        m = measure(obs.image)
-                        series[i]["vision"].append(np.nan if m is None else m.displacement)
-                        series[i]["frame_displacement"].append(info.displacement)
-                        if record[i]:
-                            overlays[i].append(overlay(obs.image, m))
-                observations, infos = batch.step(actions)
-                for i, (obs, info, action) in enumerate(zip(observations, infos, actions)):
-                    s = series[i]
-                    s["displacement"].append(info.displacement)
-                    s["commanded_spatula"].append(np.asarray(action[SPATULA], np.float64))
-                    s["achieved_spatula"].append(obs.tool_poses[SPATULA].astype(np.float64))
-                    s["achieved_wok"].append(obs.tool_poses[WOK].astype(np.float64))
-                    s["force"].append(info.spatula_wok_force)
-                    s["success"].append(info.success)
-                    s["spill"].append(info.spill_count)
-                    s["cycle"].append(info.cycle)
-                    s["unreached"].append(info.ik_failed or info.action_clipped)
-                    if record[i] and t % VIDEO_EVERY == 0:
-                        frames[i].append(batch.render(i))
-            runs = []
-            for i, (case, info) in enumerate(zip(cases, infos)):
-                band = actor.blade_band_moves(i)
-                if band is not None:
-                    series[i]["blade_band_move"] = band
-                quality = {k: round(v, 4) for k, v in batch.cooking_quality(i).items()}
-                rounds = list(actor.policy.feedback_rounds(i)) if how.feedback else []
-                runs.append(EpisodeRun(method, case, batch.completed_cycle_maxima(i, info), info.spill_count, rounds,
-                                       series[i], frames[i], overlays[i], quality, batch.spill_exits(i)))
-        return runs
+    how = METHODS[method]
+    replay = replay_actions(Path(settings.dataset), settings.length) if how.checkpoint == "replay" else None
+    actor = Actor(how, settings.policy, settings.act, settings.overrides, replay, settings.length,
+                  [task_string(c.material) for c in cases])
+    series = [{k: [] for k in SERIES} for _ in cases]
+    frames, overlays = [[] for _ in cases], [[] for _ in cases]
+    with RolloutBatch([(c.material, c.particles) for c in cases], sim_backend=sim_backend,
+                      camera_size=settings.image_size, max_episode_steps=settings.length, render_size=RENDER_SIZE) as batch:
+        observations, infos = batch.reset([c.seed for c in cases], target_displacement=settings.target)
+        actor.reset(cases[0].seed)
+        for t in range(settings.length):
+            actions = actor(t, observations)
+            for i, (obs, info) in enumerate(zip(observations, infos)):
+                if obs.new_frame:  # the vision measure beside the simulator's
+                    m = measure(obs.image)
+                    series[i]["vision"].append(np.nan if m is None else m.displacement)
+                    series[i]["frame_displacement"].append(info.displacement)
+                    if record[i]:
+                        overlays[i].append(overlay(obs.image, m))
+            observations, infos = batch.step(actions)
+            for i, (obs, info, action) in enumerate(zip(observations, infos, actions)):
+                s = series[i]
+                s["displacement"].append(info.displacement)
+                s["commanded_spatula"].append(np.asarray(action[SPATULA], np.float64))
+                s["achieved_spatula"].append(obs.tool_poses[SPATULA].astype(np.float64))
+                s["achieved_wok"].append(obs.tool_poses[WOK].astype(np.float64))
+                s["force"].append(info.spatula_wok_force)
+                s["success"].append(info.success)
+                s["spill"].append(info.spill_count)
+                s["cycle"].append(info.cycle)
+                s["unreached"].append(info.ik_failed or info.action_clipped)
+                if record[i] and t % VIDEO_EVERY == 0:
+                    frames[i].append(batch.render(i))
+        runs = []
+        for i, (case, info) in enumerate(zip(cases, infos)):
+            band = actor.blade_band_moves(i)
+            if band is not None:
+                series[i]["blade_band_move"] = band
+            quality = {k: round(v, 4) for k, v in batch.cooking_quality(i).items()}
+            rounds = list(actor.policy.feedback_rounds(i)) if how.feedback else []
+            runs.append(EpisodeRun(method, case, batch.completed_cycle_maxima(i, info), info.spill_count, rounds,
+                                   series[i], frames[i], overlays[i], quality, batch.spill_exits(i)))
+    return runs
