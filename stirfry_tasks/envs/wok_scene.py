@@ -179,7 +179,7 @@ class WokSceneEnv(BaseEnv):
 
     def _after_reconfigure(self, options: dict):
         super()._after_reconfigure(options)
-        for cached in ("_arm_bodies", "_under_table"):  # the render bodies of the scene this reconfiguration replaced
+        for cached in ("_arm_bodies", "_under_table", "_top_matrices"):  # of the scene this reconfiguration replaced
             self.__dict__.pop(cached, None)
         if not self.gpu_sim_enabled:  # the tools' boxes for the spatula-wok contact broad phase
             self._tool_bodies = (self.left_agent.tool._bodies[0], self.right_agent.tool._bodies[0])
@@ -603,29 +603,29 @@ class WokSceneEnv(BaseEnv):
         return self._arm_bodies
 
     def top_camera_matrices(self) -> tuple[np.ndarray, np.ndarray]:
-        """The top camera's (3, 4) world -> OpenCV camera extrinsic and (3, 3) intrinsic matrices, float64."""
-        camera = self.scene.sensors["top"].camera
-        return tuple(m[0].cpu().numpy().astype(np.float64) for m in (camera.get_extrinsic_matrix(), camera.get_intrinsic_matrix()))
+        """The top camera's (3, 4) world -> OpenCV camera extrinsic and (3, 3) intrinsic matrices, float64 (the
+        camera is fixed in its scene: read once a reconfiguration)."""
+        if not hasattr(self, "_top_matrices"):
+            camera = self.scene.sensors["top"].camera
+            self._top_matrices = tuple(m[0].cpu().numpy().astype(np.float64)
+                                       for m in (camera.get_extrinsic_matrix(), camera.get_intrinsic_matrix()))
+        return self._top_matrices
 
     def arm_links_out_of_view(self) -> list:
         """The render bodies of the arms' links (CPU sim) whose bounding box lies wholly outside the top camera's
         view, one pixel of margin: every corner beyond the same side of the view frustum, or nearer than its
-        near plane. The test is conservative: a link that might show is never among them."""
-        camera = self.scene.sensors["top"]
+        near plane. The test is conservative: a link that might show is never among them. All links are tested
+        in one array operation (a loop over them took 0.6 ms of a 10 ms frame)."""
+        bodies = self.arm_render_bodies
         extrinsic, k = self.top_camera_matrices()
-        size = self.top_camera_size
-        out = []
-        for body in self.arm_render_bodies:
-            box = body.get_global_aabb_fast()
-            points = box[BOX_CORNERS, [0, 1, 2]]                               # (8, 3) world
-            x, y, z = extrinsic[:, :3] @ points.T + extrinsic[:, 3:]           # camera frame
-            u, v = k[0, 0] * x + k[0, 2] * z, k[1, 1] * y + k[1, 2] * z        # pixel * z
-            # pixel * z beyond [-1, size + 1] on one side for every corner: one pixel of margin
-            outside = (np.all(u < -z) or np.all(u > (size + 1) * z) or np.all(v < -z)
-                       or np.all(v > (size + 1) * z) or np.all(z < camera.config.near))
-            if outside:
-                out.append(body)
-        return out
+        boxes = np.stack([body.get_global_aabb_fast() for body in bodies])          # (links, 2, 3) [min; max]
+        corners = boxes[:, BOX_CORNERS, [0, 1, 2]]                                   # (links, 8, 3) world
+        x, y, z = np.moveaxis(corners @ extrinsic[:, :3].T + extrinsic[:, 3], -1, 0)  # camera frame, (links, 8) each
+        u, v, size = k[0, 0] * x + k[0, 2] * z, k[1, 1] * y + k[1, 2] * z, self.top_camera_size  # pixel * z
+        # pixel * z beyond [-1, size + 1] on one side for every corner: one pixel of margin
+        outside = ((u < -z).all(1) | (u > (size + 1) * z).all(1) | (v < -z).all(1) | (v > (size + 1) * z).all(1)
+                   | (z < self.scene.sensors["top"].config.near).all(1))
+        return [body for body, out in zip(bodies, outside) if out]
 
     def bodies_under_the_table(self) -> list:
         """The ground's render bodies (CPU sim) when the table top covers the top camera's whole view: the rays
