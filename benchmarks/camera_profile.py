@@ -13,6 +13,8 @@ redraws a scene that did not move for less):
                  the table hides, hidden too)
   before         `top_image` of the last round's meshes (80-triangle inscribed icospheres)
   ablations      `top_image` with the decimated arms alone, with the low-polygon pieces alone
+  baseline       `top_image` with the arm links' cull tested link by link in a Python loop (before they were
+                 tested in one array operation), and those tests alone
   now            `top_image`; and, to trace what is left, the same with the pieces hidden, with every arm link
                  hidden, with every body hidden (the frame's fixed cost), the render-scene update and the culls'
                  tests
@@ -42,6 +44,7 @@ from bench_common import save_result
 import stirfry_tasks  # noqa: F401  registers the suite
 from stirfry_policy.vision import measure
 from stirfry_tasks.motions import scripted_stir_fry
+from stirfry_tasks.envs.wok_scene import BOX_CORNERS
 from stirfry_tasks.render_meshes import ARM_FACES_KEPT, PIECE_SPHERE_SUBDIVISIONS, detail, full_detail
 
 RESULTS = Path(__file__).parent / "results" / "camera_profile.json"
@@ -78,6 +81,21 @@ def hiding(task, bodies_of):
     return run
 
 
+def links_out_of_view_one_by_one(task) -> list:
+    """`WokScene.arm_links_out_of_view` as it was before it tested the links in one array operation (the
+    baseline): the same test, a Python loop over the link bodies."""
+    extrinsic, k = task.top_camera_matrices()
+    size, near, out = task.top_camera_size, task.scene.sensors["top"].config.near, []
+    for body in task.arm_render_bodies:
+        points = body.get_global_aabb_fast()[BOX_CORNERS, [0, 1, 2]]
+        x, y, z = extrinsic[:, :3] @ points.T + extrinsic[:, 3:]
+        u, v = k[0, 0] * x + k[0, 2] * z, k[1, 1] * y + k[1, 2] * z
+        if (np.all(u < -z) or np.all(u > (size + 1) * z) or np.all(v < -z) or np.all(v > (size + 1) * z)
+                or np.all(z < near)):
+            out.append(body)
+    return out
+
+
 def piece_bodies(task) -> list:
     return [a._objs[0].find_component_by_type(sapien.render.RenderBodyComponent) for a in task.particles.actors]
 
@@ -91,7 +109,7 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
     tasks = {name: env.unwrapped for name, env in envs.items()}
     actions, _, _ = scripted_stir_fry(n_cycles=2)
     full, now = tasks["full"], tasks["now"]
-    same, compared = True, {"now": [], "inscribed_icospheres": []}  # per frame: (pixels off > 16, mean diff, δ diff)
+    same, same_culls, compared = True, True, {"now": [], "inscribed_icospheres": []}  # per frame: (pixels off > 16, mean diff, δ diff)
     for t, action in enumerate(actions):  # the images over the whole motion
         for env in envs.values():
             env.step(action)
@@ -100,6 +118,7 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
             reference_displacement = measure(reference).displacement
             images = {name: tasks[name].top_image()[0].cpu().numpy() for name in compared}
             same &= bool(np.array_equal(images["now"], now._get_obs_sensor_data()["top"]["rgb"][0].cpu().numpy()))
+            same_culls &= list(map(id, now.arm_links_out_of_view())) == list(map(id, links_out_of_view_one_by_one(now)))
             for name, frames_of in compared.items():
                 low = images[name]
                 diff = np.abs(low.astype(int) - reference.astype(int)).max(-1)
@@ -113,12 +132,15 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
         low_polygon_pieces_top_image=("low_polygon_pieces", tasks["low_polygon_pieces"].top_image),
         inscribed_icospheres_top_image=("inscribed_icospheres", tasks["inscribed_icospheres"].top_image),
         top_image=("now", now.top_image),
+        top_image_link_by_link_culls=("now", hiding(now, lambda task: links_out_of_view_one_by_one(task)
+                                                    + task.bodies_under_the_table())),
         pieces_hidden=("now", hiding(now, lambda task: task.arm_links_out_of_view() + task.bodies_under_the_table()
                                      + piece_bodies(task))),
         arm_links_hidden=("now", hiding(now, lambda task: task.arm_render_bodies + task.bodies_under_the_table())),
         nothing_drawn=("now", hiding(now, all_bodies)),
         update_render=("now", lambda: now.scene.update_render(update_sensors=True, update_human_render_cameras=False)),
         cull_tests=("now", lambda: (now.arm_links_out_of_view(), now.bodies_under_the_table())),
+        cull_tests_link_by_link=("now", lambda: (links_out_of_view_one_by_one(now), now.bodies_under_the_table())),
     )
     times = {k: [] for k in parts}
     steps = dict.fromkeys(SCENES, 0)
@@ -145,6 +167,7 @@ def profile(particles: int, rounds: int, frames: int) -> dict:
         env.close()
     return dict(particles=particles, ms_per_frame={k: round(statistics.median(v), 2) for k, v in times.items()},
                 triangles_drawn_by_top_image=drawn, top_image_is_the_sensor_image=same,
+                culls_are_the_link_by_link_tests=same_culls,
                 against_full_detail={name: against(frames_of) for name, frames_of in compared.items()})
 
 
