@@ -494,12 +494,14 @@ def camera_profile() -> str:
              "decimated_arms_top_image": "the decimated arms alone (ablation)",
              "low_polygon_pieces_top_image": "the area-matched icosahedron pieces alone (ablation)",
              "inscribed_icospheres_top_image": "the last round's `top_image`: pieces as 80-triangle icospheres inscribed in the sphere (before)",
+             "top_image_link_by_link_culls": "`top_image`, the arm links' cull tested link by link (baseline)",
              "top_image": "**`top_image`, both: now**",
              "pieces_hidden": "now, the pieces hidden (what is left without them)",
              "arm_links_hidden": "now, every arm link hidden",
              "nothing_drawn": "now, every body hidden (the frame's fixed cost)",
              "update_render": "of which: the render-scene update (every body's pose)",
-             "cull_tests": "of which: the culls' tests (arm links out of view, the ground under the table)"}
+             "cull_tests": "of which: the culls' tests (arm links out of view, the ground under the table)",
+             "cull_tests_link_by_link": "the same tests, the arm links one by one (baseline)"}
     rows = [[names[k], *[r["ms_per_frame"][k] for r in d["rows"]]] for k in names]
     scenes = {"full": "full detail", "inscribed_icospheres": "before", "now": "now"}
     counts = [[f"triangles drawn, {label}: arm links (tools included) / pieces / the rest",
@@ -537,6 +539,11 @@ def camera_profile() -> str:
             f"({ms['inscribed_icospheres_top_image'] / ms['top_image']:.2f}×), "
             f"{ms['full_detail_arm_links_culled']:.1f} ms at full detail ({ms['full_detail_arm_links_culled'] / ms['top_image']:.1f}×) and "
             f"{ms['maniskill_sensor_path']:.1f} ms on ManiSkill's sensor path ({ms['maniskill_sensor_path'] / ms['top_image']:.1f}×). "
+            + f"Testing the arm links' cull in one array operation, not link by link in a Python loop, took the frame "
+            f"from {ms['top_image_link_by_link_culls']:.2f} ms to {ms['top_image']:.2f} ms in the same rounds (the "
+            f"tests alone from {ms['cull_tests_link_by_link']:.2f} to {ms['cull_tests']:.2f} ms), and it culled "
+            + ("the same links on every compared frame. " if all(r["culls_are_the_link_by_link_tests"] for r in d["rows"])
+               else "**other** links than the loop on some compared frame. ")
             + (f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is met. " if met else
                f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is **not met**. ")
             + f"Of what is left, the pieces take {ms['top_image'] - ms['pieces_hidden']:.1f} ms (about {per_piece:.0f} µs "
@@ -550,7 +557,8 @@ def camera_profile() -> str:
             "against the full-detail images it differs at the pieces' edges and in the arm links' shading, within the "
             "tolerance `test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_move_nothing` "
             "states, and the physics is the same bit for bit (the collision shapes are untouched).")
-    return section("Top camera frame: where the time goes", "python benchmarks/camera_profile.py", d["commit"], body)
+    return section("Top camera frame: where the time goes", "python benchmarks/camera_profile.py"
+                   + (f" --rounds {d['rounds']}" if d["rounds"] != 10 else ""), d["commit"], body)
 
 
 def gpu_check() -> str:
