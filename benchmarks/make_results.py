@@ -275,6 +275,54 @@ def coordination_levers() -> str:
                          if (RESULTS / f"{name}.json").exists())
 
 
+def coordination_bound() -> str:
+    """What a follower that sees only the wok can reach on the coordination test sets (coordination_bound.py)."""
+    if not (RESULTS / "coordination_bound.json").exists():
+        return ""
+    d = load("coordination_bound")
+    rows = []
+    for blade_height, sets in d["by_blade_height"].items():
+        for test_set, r in sets.items():
+            for key, what in (("floor", "floor: two demonstrator samples"),
+                              ("bound", "bound: the noise-free response vs the test demonstrations"),
+                              ("one_sample_vs_noise_free", "one sample vs the noise-free response")):
+                m = r[key]
+                rows.append([COORDINATION_SETS.get(test_set, test_set).split(":")[0], BLADE_HEIGHT_RECIPES[blade_height],
+                             what, m["ndtw"], f"{m['rmse_mm']} mm / {m['rmse_deg']}°", unwarped(m),
+                             f"{m['ndtw'] / r['floor']['ndtw']:.3f}"])
+    held = [sets["held_out"] for sets in d["by_blade_height"].values()]
+    ratios = " and ".join(f"{r['bound_ndtw_vs_floor']:.3f}" for r in held)
+    body = (f"Seed {d['seed']}, {d['demos']} paper-set demos and {d['held_out_demos']} held-out demos of {d['cycles']} "
+            "cycles, as `coordination.py` draws them, scored with its normaliser and metrics (each training copies' "
+            "normaliser; the test sets are the same either way). No model is trained. A demonstration's spatula is the "
+            "demonstrator's nominal response to its wok motion plus randomness drawn per demonstration (coupling and "
+            "tremor, `demonstrator.follower`) that nothing in the wok's motion tells, so the noise-free response is "
+            "the best a follower that sees only the wok can expect to generate.\n\n"
+            + table(["test set", "training copies", "pair", "nDTW", "aligned RMSE", "unwarped RMSE", "nDTW / floor"], rows)
+            + f"\n\nOn the held-out demonstrations the bound is {ratios} × the floor. The goal, nDTW ≤ "
+            f"{d['held_out_goal_ratio']} × the floor, "
+            + ("is met by the demonstrator's own noise-free response, with no room to spare: a follower must generate "
+               "it. " if all(r["bound_ndtw_vs_floor"] <= d["held_out_goal_ratio"] for r in held) else
+               "is not met even by the demonstrator's own noise-free response: no follower that sees only the wok can "
+               "expect to meet it. ")
+            + "On the paper set the "
+            "bound is no limit: its test copy (scale 0.85) is the same demonstration, the same randomness, as the 0.8 "
+            "and 0.9 training copies, so a follower that interpolates them scores below it. The adjusted-leader "
+            "set's reference is the noise-free response itself: its bound is 0.")
+    return section("Coordination (follower): what a follower that sees only the wok can reach",
+                   "python benchmarks/coordination_bound.py", d["commit"], body)
+
+
+def bound_note(d: dict) -> str:
+    """The held-out bound of a follower that sees only the wok, for the coordination run `d`'s training copies."""
+    if not (RESULTS / "coordination_bound.json").exists():
+        return ""
+    b = load("coordination_bound")["by_blade_height"][d.get("blade_height", "scaled")]["held_out"]
+    return (f" No follower that sees only the wok can expect a held-out nDTW below {b['bound']['ndtw']}, the "
+            f"demonstrator's noise-free response ({b['bound_ndtw_vs_floor']} × the floor; "
+            "[the bound](#coordination-follower-what-a-follower-that-sees-only-the-wok-can-reach)).")
+
+
 def coordination(name: str = "coordination", title: str = "Coordination (follower)") -> str:
     d = load(name)
     folder = name.rpartition("/")[0] + "/" if "/" in name else ""
@@ -338,6 +386,7 @@ def coordination(name: str = "coordination", title: str = "Coordination (followe
                + ", ".join(noise) + "." if noise else "")
             + (" The learned models' ranking by their best validation nDTW so far last changed at "
                + "; ".join(settled) + " (`ranking_by_epoch` in the results file)." if settled else "")
+            + bound_note(d)
             + " Train seconds are wall-clock time on a shared 2-core machine.\n\n"
             f"![Test rollouts, one episode per test set](../benchmarks/results/{folder}coordination_test_rollout.png)"
             + (f" ![Training loss and validation nDTW by epoch](../benchmarks/results/{curves})"
@@ -1168,7 +1217,7 @@ def render() -> str:
         base, _, seed = key.partition("_seed")
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
-    parts += [portion_demonstrator(), portion_target(), closed_loop_portions(), retrained_followers(), blade_press(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), coordination_levers(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
+    parts += [portion_demonstrator(), portion_target(), closed_loop_portions(), retrained_followers(), blade_press(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), coordination_levers(), coordination_bound(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
               task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)

@@ -89,7 +89,7 @@ EVAL_ARGS = ["--contents=2", "--episode-length=80", "--portion", "40", "40", "--
 def evaluated(trained, dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
     run([BIN / "stirfry-eval", f"--policy={trained}", f"--dataset={dataset}", *EVAL_ARGS, f"--out={out}",
-         "--methods=closed_loop,closed_loop_parked,open_loop,replay"])
+         "--methods=closed_loop,closed_loop_parked,open_loop,replay", "--workers=2"])
     return out
 
 
@@ -155,12 +155,14 @@ def test_stopped_and_sharded_stirfry_evals_give_the_table_of_an_uninterrupted_ru
 
 def test_stirfry_eval_gives_the_same_policy_rows_in_one_process_and_in_two_workers(trained, dataset, evaluated, tmp_path):
     """A policy's episode is the same whatever --workers (or --shard, --resume) ran it: each runs on one torch
-    thread, as a worker process does, where two threads would round its matmuls otherwise."""
+    thread, as a worker process does, where two threads would round its matmuls otherwise. The second content's
+    closed loop, in this process's run, against the same episode in `evaluated`'s two workers."""
     run([BIN / "stirfry-eval", f"--policy={trained}", f"--dataset={dataset}", *EVAL_ARGS, f"--out={tmp_path}",
-         "--methods=closed_loop", "--workers=2"])
-    table = json.loads((tmp_path / "results.json").read_text())
-    alone = json.loads((evaluated / "results.json").read_text())  # --workers 1
-    assert table["episodes"]["closed_loop"] == alone["episodes"]["closed_loop"]
+         "--methods=closed_loop", "--shard=1/2"])
+    alone = json.loads((tmp_path / "results.json").read_text())["episodes"]["closed_loop"]
+    pooled = json.loads((evaluated / "results.json").read_text())["episodes"]["closed_loop"]  # --workers 2
+    assert [r["content"] for r in alone] == ["vegetables"]
+    assert alone == pooled[1:]
 
 
 def test_stirfry_eval_batched_on_the_cpu_runs_each_content_as_it_runs_alone(trained, dataset, evaluated, tmp_path):
