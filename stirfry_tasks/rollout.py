@@ -369,6 +369,19 @@ def torch_threads(n: int):
         torch.set_num_threads(before)
 
 
+def worker_pool(workers: int, preload: str):
+    """A pool of `workers` rollout processes: forked from a forkserver (never from a process that holds a renderer
+    or torch threads), one torch thread each. The server imports `preload`, the module of the pool's jobs, once,
+    so each worker starts with the stack imported instead of importing torch, ManiSkill and LeRobot itself; a
+    pool of two was ready in 7.1-7.3 s against 8.6-10.1 s (alternating runs)."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    context = get_context("forkserver")
+    context.set_forkserver_preload([preload])  # no effect once this process's server runs: it has it already
+    return ProcessPoolExecutor(workers, mp_context=context, initializer=one_torch_thread)
+
+
 def one_torch_thread() -> None:
     """Worker start-up for rollouts in parallel processes: one torch thread each. Two 2-thread torch processes
     on 2 cores spin against each other and run several times slower than one after the other."""

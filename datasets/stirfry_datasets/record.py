@@ -5,8 +5,8 @@ observation before action t (achieved tool poses, joint state, top image, conten
 The top camera is rendered at `image_hz` (the paper's camera runs at 10 Hz) and held in between, which is
 what a 10 Hz camera gives a 50 Hz controller.
 
-With `workers` > 1 the episodes are simulated in that many processes (forkserver, one torch thread each) and
-their frames written in order by this one, so the dataset is the same as with one worker.
+With `workers` > 1 the episodes are simulated in that many processes (`rollout.worker_pool`: forkserver, one
+torch thread each) and their frames written in order by this one, so the dataset is the same as with one worker.
 
 Writes are atomic: the dataset is built in a temporary folder beside `root` and renamed into place only when
 complete; an existing `root` is refused unless `overwrite=True`. Each simulated episode's frames are kept, as
@@ -27,10 +27,8 @@ import sys
 import tempfile
 import time
 from contextlib import contextmanager
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -39,7 +37,7 @@ from tqdm import tqdm
 
 from stirfry_tasks.files import LockedError, atomic_write, file_lock, raise_if_stopped, terminate_raises
 from stirfry_tasks.motions import TASK_PHASES
-from stirfry_tasks.rollout import TaskRollout, one_torch_thread
+from stirfry_tasks.rollout import TaskRollout, worker_pool
 from stirfry_tasks.spec import (ACTION, ARM_OF_TOOL, CONTROL_FREQ, DEFAULT_TASK, ENV_STATE, ENV_STATE_NAMES, IMAGE,
                                 POSE_NAMES, SIM_FREQ, SPATULA, STATE, WOK)
 
@@ -278,8 +276,7 @@ def _write_locked(root: Path, repo_id: str, specs: list[EpisodeSpec], kept_folde
             records = []
             todo = [s for i, s in enumerate(specs) if i not in kept]
             run = partial(execute_all, image_size=image_size, image_hz=image_hz, num_particles=num_particles)
-            with ProcessPoolExecutor(workers, mp_context=get_context("forkserver"), initializer=one_torch_thread) \
-                    if workers > 1 and len(todo) > 1 else _InProcess() as pool:
+            with worker_pool(workers, __name__) if workers > 1 and len(todo) > 1 else _InProcess() as pool:
                 simulated = pool.map(run, todo)
                 for index, spec in enumerate(tqdm(specs, desc="episodes", unit="ep")):
                     frames = kept.get(index)

@@ -54,18 +54,14 @@ SERIES = ("displacement", "vision", "frame_displacement", "commanded_spatula", "
 
 
 def episodes_in_turn(job, jobs: list, workers: int, unit: str = "episode"):
-    """`job(j)` for each of `jobs`, in `workers` processes (forkserver, one torch thread each) when more than
-    one, yielded in the jobs' order as they finish, with a progress bar counting `unit`s (episodes, or batches
-    of them). A stop (Ctrl-C, SIGTERM) cancels the jobs not yet started."""
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
+    """`job(j)` for each of `jobs`, in `workers` processes when more than one (`rollout.worker_pool`: forkserver,
+    one torch thread each), yielded in the jobs' order as they finish, with a progress bar counting `unit`s
+    (episodes, or batches of them). A stop (Ctrl-C, SIGTERM) cancels the jobs not yet started."""
     from tqdm import tqdm
 
-    from stirfry_tasks.rollout import one_torch_thread
+    from stirfry_tasks.rollout import worker_pool
 
-    pool = ProcessPoolExecutor(workers, mp_context=get_context("forkserver"), initializer=one_torch_thread) \
-        if workers > 1 and len(jobs) > 1 else None
+    pool = worker_pool(workers, job.__module__) if workers > 1 and len(jobs) > 1 else None
     try:
         yield from tqdm(pool.map(job, jobs) if pool else map(job, jobs), total=len(jobs), desc=f"{unit}s", unit=unit)
     finally:
