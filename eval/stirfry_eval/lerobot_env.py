@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
+from multiprocessing import get_context
 
 import gymnasium as gym
 import numpy as np
@@ -125,7 +126,8 @@ class StirFryEnvConfig(EnvConfig):
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
         make = partial(StirFryLeRobotEnv, **self.gym_kwargs)
-        if use_async_envs and n_envs > 1:
+        if use_async_envs and n_envs > 1:  # each env in a process forked with the stack imported (rollout.worker_pool)
+            get_context("forkserver").set_forkserver_preload([__name__])
             vec = gym.vector.AsyncVectorEnv([make] * n_envs, context="forkserver",
                                             autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         else:
