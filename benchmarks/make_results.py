@@ -454,7 +454,9 @@ def sim_speed() -> str:
                  "machine differ by ±15 %; the ratio, measured in the same rounds, is the figure to compare across runs.")
     if "physics_ms_per_step" in d:
         physics = d["physics_ms_per_step"]
-        bare, articulated, full, spatula_off = physics.values()
+        values = list(physics.values())
+        (bare, articulated), (full, spatula_off) = values[:2], values[-2:]
+        jointed = values[2] if len(values) == 5 else None  # a file from before the jointed wok's row has four
         body += ("\n\nThe physics alone, where it goes (ms per control step, medians of alternating rounds):\n\n"
                  + table(["physics of", "ms per control step", "× the bare floor"],
                          [[k, v, round(v / bare, 2)] for k, v in physics.items()])
@@ -469,6 +471,14 @@ def sim_speed() -> str:
                     "wok), not the code around it." if bare / full < d["goal_ratio_to_bare_physics"] else
                     f"; the {d['goal_ratio_to_bare_physics']} goal would leave the code around the physics "
                     f"{bare / d['goal_ratio_to_bare_physics'] - full:.2f} ms a step."))
+        if jointed is not None:
+            held = full - (articulated - jointed)
+            body += (f" Held at the chain's end by a stiff joint instead, a body of its own whose contacts are "
+                     f"rigid-body contacts, the bare wok's physics takes {jointed} ms ({jointed / bare:.2f}× the floor), "
+                     f"{articulated - jointed:.2f} ms less than as the chain's last link. Were the Panda to hold the wok "
+                     f"so and nothing else change, StirFry-v1's physics would take about {held:.2f} ms, a bound on the "
+                     f"ratio of about {bare / held:.2f} (an estimate from these rows, not a run; the wok on a joint "
+                     "is a spring, so its physics would change with it).")
     rollout = next((r for name, r in d["rows"].items() if "through TaskRollout" in name), None)
     if rollout is not None:
         body += (f"\n\nThrough `TaskRollout` with the camera at the rollouts' 10 Hz (what datasets, evaluation and the "

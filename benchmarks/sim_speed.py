@@ -12,7 +12,9 @@ this shared machine hits all rows alike. A row's rate and its ratio to the bare 
 the rounds. A last pass times the parts of one StirFry-v1 300
 control step (physics, cohesion, the arms' controllers, evaluate()) by wrapping those public methods, and a
 last set of alternating rounds times the physics alone where it goes: the bare wok and particles, the same with the
-wok an articulation link, StirFry-v1's scene step, and the same with the spatula's collision shapes off.
+wok an articulation link, the same with the wok a body of its own held at the chain's end by a stiff joint (the
+lever: its contacts rigid-body contacts), StirFry-v1's scene step, and the same with the spatula's collision shapes
+off, every row over the same steps of the motion.
 
 Writes benchmarks/results/sim_speed.json.   Usage: python benchmarks/sim_speed.py [--steps 50] [--rounds 6]
 """
@@ -102,11 +104,14 @@ class RolloutRow(EnvRow):
 
 class BarePhysicsRow:
     """Wok (kinematic, same boxes) + particles in a plain SAPIEN scene: the floor for StirFry-v1's physics.
-    `articulated`: the wok is instead the last link of a fixed-base chain of three prismatic and three revolute
-    joints driven to the same poses (an articulation, as the Panda holds it), so every particle-wok contact is an
-    articulation contact: what that alone costs the physics."""
+    `wok`: "kinematic", or "link": the wok is instead the last link of a fixed-base chain of three prismatic and
+    three revolute joints driven to the same poses (an articulation, as the Panda holds it), so every particle-wok
+    contact is an articulation contact; or "jointed": the wok a rigid body of its own, held at the same chain's
+    end by a stiff D6 drive (a joint, not a link), so its contacts are rigid-body contacts again. Like `EnvRow`,
+    it wraps around the motion with a reset: the particles back at rest in the wok, the wok at its first pose
+    (a wok jumping back to its first pose would throw the particles out, and a floor without them is no floor)."""
 
-    def __init__(self, num_particles: int = 300, articulated: bool = False):
+    def __init__(self, num_particles: int = 300, wok: str = "kinematic"):
         cfg = stirfry_tasks.StirFryEnv._default_sim_config.fget(None)
         sc = cfg.scene_config
         sapien.physx.set_scene_config(
@@ -119,19 +124,20 @@ class BarePhysicsRow:
         self.scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])  # physics only: no renderer to share
         self.scene.set_timestep(1.0 / cfg.sim_freq)
         self.substeps = cfg.sim_freq // cfg.control_freq
-        self.articulated = articulated
+        self.mode = wok
         left = scripted_stir_fry(n_cycles=8)[0][:400, :6]
-        if articulated:
-            self.chain = _driven_wok_chain(self.scene)
-            # the chain's joints: x, y, z, then yaw, pitch, roll (R = Rz Ry Rx, rpy_to_matrix's convention)
-            self.targets = [np.concatenate([x[:3], x[5:2:-1]]) for x in left]
-            self.chain.set_qpos(self.targets[0])
-        else:
-            wok_builder = self.scene.create_actor_builder()
-            for box in WOK.boxes():
-                wok_builder.add_box_collision(sapien.Pose(box.xyz, _quat(box.rpy)), half_size=np.array(box.size) / 2)
+        self.poses = [sapien.Pose(x[:3], _quat_from_matrix(rpy_to_matrix(torch.tensor(x[3:6])).numpy())) for x in left]
+        self.wok = None
+        if wok == "kinematic":
+            wok_builder = _wok_builder(self.scene)
             wok_builder.set_physx_body_type("kinematic")
             self.wok = wok_builder.build(name="wok").find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        else:
+            self.chain = _driven_wok_chain(self.scene, wok_on_link=wok == "link")
+            # the chain's joints: x, y, z, then yaw, pitch, roll (R = Rz Ry Rx, rpy_to_matrix's convention)
+            self.targets = [np.concatenate([x[:3], x[5:2:-1]]) for x in left]
+            if wok == "jointed":
+                self.wok = _wok_on_a_drive(self.scene, self.chain.get_links()[-1])
         params = ContentParams.sample("rice", np.random.default_rng(0))
         material = sapien.physx.PhysxMaterial(params.friction, params.friction, 0.05)
         r = params.radius
@@ -139,32 +145,77 @@ class BarePhysicsRow:
                                     indexing="ij"), -1).reshape(-1, 3)
         grid = grid[np.linalg.norm(grid - [0, 0, WOK.sphere_centre_z], axis=1) < WOK.sphere_radius - 1.3 * r]
         grid = grid[np.argsort(grid[:, 2], kind="stable")][:num_particles]
+        self.particles = []
         for p in grid:
             b = self.scene.create_actor_builder()
             b.add_sphere_collision(radius=r, material=material, density=params.density)
             b.set_initial_pose(sapien.Pose(p + WOK_REST_POSITION))
-            b.build()
-        self.poses = [sapien.Pose(x[:3], _quat_from_matrix(rpy_to_matrix(torch.tensor(x[3:6])).numpy())) for x in left]
+            self.particles.append(b.build().find_component_by_type(sapien.physx.PhysxRigidDynamicComponent))
+        self.rest = [body.entity_pose for body in self.particles]
+        self.reset()
+
+    def reset(self) -> None:
+        """The particles at rest in the wok and the wok at the motion's first pose, everything still."""
+        if self.mode != "kinematic":
+            self.chain.set_qpos(self.targets[0])
+            self.chain.set_qvel(np.zeros(self.chain.dof))
+        if self.mode == "kinematic":
+            self.wok.entity.set_pose(self.poses[0])
+        elif self.mode == "jointed":
+            self.wok.entity.set_pose(self.chain.get_links()[-1].entity_pose)
+        for body, pose in zip(self.particles, self.rest):
+            body.entity.set_pose(pose)
+        for body in self.particles + ([self.wok] if self.mode == "jointed" else []):
+            body.set_linear_velocity(np.zeros(3))
+            body.set_angular_velocity(np.zeros(3))
         self.t = 0
 
     def run(self, steps: int) -> float:
-        start = time.perf_counter()
+        elapsed = 0.0
         for _ in range(steps):
-            k = self.t % len(self.poses)
-            if self.articulated:
-                for joint, target in zip(self.chain.get_active_joints(), self.targets[k]):
+            if self.t == len(self.poses):
+                self.reset()
+            start = time.perf_counter()
+            if self.mode != "kinematic":
+                for joint, target in zip(self.chain.get_active_joints(), self.targets[self.t]):
                     joint.set_drive_target(float(target))
             for _ in range(self.substeps):
-                if not self.articulated:
-                    self.wok.set_kinematic_target(self.poses[k])
+                if self.mode == "kinematic":
+                    self.wok.set_kinematic_target(self.poses[self.t])
                 self.scene.step()
+            elapsed += time.perf_counter() - start
             self.t += 1
-        return time.perf_counter() - start
+        return elapsed
 
 
-def _driven_wok_chain(scene: sapien.Scene):
+def _wok_builder(scene: sapien.Scene):
+    builder = scene.create_actor_builder()
+    for box in WOK.boxes():
+        builder.add_box_collision(sapien.Pose(box.xyz, _quat(box.rpy)), half_size=np.array(box.size) / 2)
+    return builder
+
+
+def _wok_on_a_drive(scene: sapien.Scene, end) -> sapien.physx.PhysxRigidDynamicComponent:
+    """The wok's boxes on a rigid body of 1 kg (the chain's wok link's mass), held at the link `end` by a D6
+    drive: stiff springs on its position and its orientation (SAPIEN's drive limits of zero range do not lock
+    the rotation; the drive does)."""
+    builder = _wok_builder(scene)
+    builder.set_mass_and_inertia(1.0, sapien.Pose(), [1e-2] * 3)
+    wok = builder.build(name="wok")
+    body = wok.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+    drive = sapien.physx.PhysxDriveComponent(body)
+    drive.set_parent(end)
+    for axis in (drive.set_limit_x, drive.set_limit_y, drive.set_limit_z):
+        axis(0, 0)
+    drive.set_drive_property_slerp(1e5, 1e3)
+    wok.add_component(drive)
+    return body
+
+
+def _driven_wok_chain(scene: sapien.Scene, wok_on_link: bool = True):
     """A fixed-base articulation: prismatic x, y, z, then revolute about z, y, x, the wok's boxes on its last link
-    (1 kg, as light links between), every joint driven stiffly to its target."""
+    (1 kg, as light links between; `wok_on_link` False: a light last link, the wok held elsewhere), every joint
+    driven stiffly to its target."""
     axis = {"x": np.array([1.0, 0, 0, 0]), "y": Rotation.from_euler("z", 90, degrees=True).as_quat(scalar_first=True),
             "z": Rotation.from_euler("y", -90, degrees=True).as_quat(scalar_first=True)}  # a joint moves along its x
     builder = scene.create_articulation_builder()
@@ -176,9 +227,10 @@ def _driven_wok_chain(scene: sapien.Scene):
         link.set_joint_properties(kind, [[-10.0, 10.0]] if kind == "prismatic" else [[-np.inf, np.inf]], frame, frame, 0.0, 0.0)
         link.set_mass_and_inertia(0.1, sapien.Pose(), [1e-3] * 3)
         links.append(link)
-    for box in WOK.boxes():
-        links[-1].add_box_collision(sapien.Pose(box.xyz, _quat(box.rpy)), half_size=np.array(box.size) / 2)
-    links[-1].set_mass_and_inertia(1.0, sapien.Pose(), [1e-2] * 3)
+    if wok_on_link:
+        for box in WOK.boxes():
+            links[-1].add_box_collision(sapien.Pose(box.xyz, _quat(box.rpy)), half_size=np.array(box.size) / 2)
+        links[-1].set_mass_and_inertia(1.0, sapien.Pose(), [1e-2] * 3)
     chain = builder.build(fix_root_link=True)
     for joint in chain.get_active_joints():
         prismatic = joint.type.startswith("prismatic")
@@ -234,21 +286,27 @@ def breakdown(steps: int) -> dict:
 
 
 ARTICULATED = "the bare wok on a driven 6-joint chain (every particle-wok contact an articulation contact)"
+JOINTED = "the bare wok held at the same chain's end by a stiff joint (its contacts rigid-body contacts)"
 STIRFRY_PHYSICS = "StirFry-v1 300 particles: its physics (the scene's step)"
 SPATULA_OFF = "the same with the spatula's collision shapes off (ablation: no blade in the food)"
 
 
 def physics_attribution(bare: BarePhysicsRow, stirfry: EnvRow, steps: int, rounds: int) -> dict:
     """Milliseconds of physics per control step (median of alternating rounds): the bare wok and particles (`bare`),
-    the same with the wok an articulation link, StirFry-v1's scene step (`stirfry`, at 300 particles), and
+    the same with the wok an articulation link, and with the wok a body held at that chain's end by a joint,
+    StirFry-v1's scene step (`stirfry`, at 300 particles), and
     StirFry-v1's with the spatula's shapes off."""
     spatula_off = EnvRow(num_particles=300, obs_mode="state")
     for body in spatula_off.env.unwrapped.agent.agents[1].tool._bodies:
         for shape in body.get_collision_shapes():
             groups = shape.get_collision_groups()
             shape.set_collision_groups([0, 0, groups[2], groups[3]])  # collides with nothing
-    rows = {BARE: bare, ARTICULATED: BarePhysicsRow(articulated=True), STIRFRY_PHYSICS: stirfry, SPATULA_OFF: spatula_off}
+    rows = {BARE: bare, ARTICULATED: BarePhysicsRow(wok="link"), JOINTED: BarePhysicsRow(wok="jointed"),
+            STIRFRY_PHYSICS: stirfry, SPATULA_OFF: spatula_off}
     times: dict = defaultdict(list)
+    for row in (bare, stirfry):  # from the motion's start, as the fresh rows: every row times the same steps of it
+        row.reset()
+        row.t = 0
     for row in rows.values():
         row.run(5)
     for _ in range(rounds):
