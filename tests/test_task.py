@@ -523,3 +523,23 @@ def test_the_wok_holds_its_capacity_below_the_rim_in_every_material():
         pieces = portion_particles(material, full)
         assert (bowl_pack(max(kind.radius))[:pieces, 2] < 0).all(), material
     assert portion_particles("rice", 200) == 200 and portion_particles("vegetables", 200) < 200 < portion_particles("sauce", 200)
+
+
+@pytest.mark.sim
+def test_the_bare_physics_floor_keeps_its_food_across_the_motions_end_and_its_jointed_wok_follows(monkeypatch):
+    """benchmarks/sim_speed.py's floor: at the end of the motion the wok returns to its first pose with the food
+    reset, so the floor is timed with the food in the wok as StirFry-v1 is (a wok that jumped back threw it out);
+    the lever's wok, held at the chain's end by a drive, turns with the chain."""
+    monkeypatch.syspath_prepend("benchmarks")
+    import sim_speed
+
+    row = sim_speed.BarePhysicsRow(num_particles=60)
+    row.run(20)
+    at_start = len(row.scene.get_contacts())
+    row.run(len(row.poses))  # past the motion's end, 20 steps into its second pass
+    assert row.t == 20 and len(row.scene.get_contacts()) >= 0.8 * at_start > 0
+    jointed = sim_speed.BarePhysicsRow(num_particles=60, wok="jointed")
+    jointed.run(150)
+    end = jointed.chain.get_links()[-1].entity_pose
+    turn = (end.inv() * jointed.wok.entity_pose).q
+    assert abs(turn[0]) > np.cos(np.radians(2) / 2)  # within 2 degrees of the chain's end
