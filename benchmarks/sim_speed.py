@@ -67,7 +67,9 @@ class EnvRow:
         self.t = 0
 
     def reset(self) -> None:
+        """The env reset and the motion from its start."""
         self.env.reset(seed=0)
+        self.t = 0
 
     def step(self, action) -> None:
         self.env.step(action)
@@ -77,7 +79,6 @@ class EnvRow:
         for _ in range(steps):
             if self.t == len(self.actions):
                 self.reset()
-                self.t = 0
             start = time.perf_counter()
             self.step(self.actions[self.t])
             elapsed += time.perf_counter() - start
@@ -97,6 +98,7 @@ class RolloutRow(EnvRow):
 
     def reset(self) -> None:
         self.rollout.reset(seed=0)
+        self.t = 0
 
     def step(self, action) -> None:
         self.rollout.step(action)
@@ -129,7 +131,7 @@ class BarePhysicsRow:
         self.poses = [sapien.Pose(x[:3], _quat_from_matrix(rpy_to_matrix(torch.tensor(x[3:6])).numpy())) for x in left]
         self.wok = None
         if wok == "kinematic":
-            wok_builder = _wok_builder(self.scene)
+            wok_builder = _with_wok_boxes(self.scene.create_actor_builder())
             wok_builder.set_physx_body_type("kinematic")
             self.wok = wok_builder.build(name="wok").find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
         else:
@@ -156,13 +158,13 @@ class BarePhysicsRow:
 
     def reset(self) -> None:
         """The particles at rest in the wok and the wok at the motion's first pose, everything still."""
-        if self.mode != "kinematic":
-            self.chain.set_qpos(self.targets[0])
-            self.chain.set_qvel(np.zeros(self.chain.dof))
         if self.mode == "kinematic":
             self.wok.entity.set_pose(self.poses[0])
-        elif self.mode == "jointed":
-            self.wok.entity.set_pose(self.chain.get_links()[-1].entity_pose)
+        else:
+            self.chain.set_qpos(self.targets[0])
+            self.chain.set_qvel(np.zeros(self.chain.dof))
+            if self.mode == "jointed":
+                self.wok.entity.set_pose(self.chain.get_links()[-1].entity_pose)
         for body, pose in zip(self.particles, self.rest):
             body.entity.set_pose(pose)
         for body in self.particles + ([self.wok] if self.mode == "jointed" else []):
@@ -188,8 +190,8 @@ class BarePhysicsRow:
         return elapsed
 
 
-def _wok_builder(scene: sapien.Scene):
-    builder = scene.create_actor_builder()
+def _with_wok_boxes(builder):
+    """`builder` (an actor's or a link's) with the wok's collision boxes added."""
     for box in WOK.boxes():
         builder.add_box_collision(sapien.Pose(box.xyz, _quat(box.rpy)), half_size=np.array(box.size) / 2)
     return builder
@@ -199,7 +201,7 @@ def _wok_on_a_drive(scene: sapien.Scene, end) -> sapien.physx.PhysxRigidDynamicC
     """The wok's boxes on a rigid body of 1 kg (the chain's wok link's mass), held at the link `end` by a D6
     drive: stiff springs on its position and its orientation (SAPIEN's drive limits of zero range do not lock
     the rotation; the drive does)."""
-    builder = _wok_builder(scene)
+    builder = _with_wok_boxes(scene.create_actor_builder())
     builder.set_mass_and_inertia(1.0, sapien.Pose(), [1e-2] * 3)
     wok = builder.build(name="wok")
     body = wok.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
@@ -228,9 +230,7 @@ def _driven_wok_chain(scene: sapien.Scene, wok_on_link: bool = True):
         link.set_mass_and_inertia(0.1, sapien.Pose(), [1e-3] * 3)
         links.append(link)
     if wok_on_link:
-        for box in WOK.boxes():
-            links[-1].add_box_collision(sapien.Pose(box.xyz, _quat(box.rpy)), half_size=np.array(box.size) / 2)
-        links[-1].set_mass_and_inertia(1.0, sapien.Pose(), [1e-2] * 3)
+        _with_wok_boxes(links[-1]).set_mass_and_inertia(1.0, sapien.Pose(), [1e-2] * 3)
     chain = builder.build(fix_root_link=True)
     for joint in chain.get_active_joints():
         prismatic = joint.type.startswith("prismatic")
@@ -306,7 +306,6 @@ def physics_attribution(bare: BarePhysicsRow, stirfry: EnvRow, steps: int, round
     times: dict = defaultdict(list)
     for row in (bare, stirfry):  # from the motion's start, as the fresh rows: every row times the same steps of it
         row.reset()
-        row.t = 0
     for row in rows.values():
         row.run(5)
     for _ in range(rounds):

@@ -372,8 +372,9 @@ def torch_threads(n: int):
 def worker_pool(workers: int, preload: str):
     """A pool of `workers` rollout processes: forked from a forkserver (never from a process that holds a renderer
     or torch threads), one torch thread each. The server imports `preload`, the module of the pool's jobs, once,
-    so each worker starts with the stack imported instead of importing torch, ManiSkill and LeRobot itself; a
-    pool of two was ready in 7.1-7.3 s against 8.6-10.1 s (alternating runs)."""
+    so each worker starts with the stack imported instead of importing torch, ManiSkill and LeRobot itself: a
+    pool of two was ready in 7.1-7.3 s against 8.6-10.1 s, though whole commands show no gain, the command's own
+    process importing the same stack meanwhile (docs/design.md)."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
