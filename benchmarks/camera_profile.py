@@ -23,16 +23,26 @@ triangles each group of bodies gives the rasteriser are counted, `top_image` is 
 sensor path of its own scene, and the low-polygon images (now and before) with the full-detail ones over the motion:
 the pixels that differ, and the camera's displacement (`stirfry_policy.vision.measure`) each image gives.
 
-Writes benchmarks/results/camera_profile.json.   Usage: python benchmarks/camera_profile.py [--rounds 10]
+Every path above draws as the suite does, in the calling thread (`LP_NUM_THREADS=0`, `render_meshes`). Mesa reads
+that once a process, so the last part compares it with Mesa's default (one rasteriser thread per core) in child
+processes, alternating over `--thread-rounds`: each builds the scene of now at 300 particles and times `top_image`
+over the same frames, and hashes them, so the two are also checked to draw the same images bit for bit.
+
+Writes benchmarks/results/camera_profile.json.
+Usage: python benchmarks/camera_profile.py [--rounds 10] [--thread-rounds 6]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
+import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -181,14 +191,60 @@ def against(frames: list[tuple]) -> dict:
                 mean_displacement_difference=round(float(delta.mean()), 4))
 
 
+THREADS_PARTICLES, THREADS_FRAMES = 300, 60
+IN_THE_CALLING_THREAD, MESAS_DEFAULT = "in the calling thread (LP_NUM_THREADS=0, the suite's)", "Mesa's default"
+
+
+def threaded_frames(particles: int, frames: int) -> dict:
+    """(child process) `top_image` of the scene of now: milliseconds a frame, each after a control step, and a
+    digest of the frames."""
+    env = build("now", particles)
+    task, (actions, _, _) = env.unwrapped, scripted_stir_fry(n_cycles=2)
+    task.top_image()  # the renderer's first frame builds its pipelines
+    digest, times = hashlib.sha256(), []
+    for t in range(frames):
+        env.step(actions[t % len(actions)])
+        start = time.perf_counter()
+        image = task.top_image()
+        times.append(time.perf_counter() - start)
+        digest.update(image.cpu().numpy().tobytes())
+    env.close()
+    return dict(ms_per_frame=1000 * statistics.median(times), digest=digest.hexdigest())
+
+
+def rasteriser_threads(rounds: int) -> dict:
+    """`top_image` drawn in the calling thread and with Mesa's default threads, in child processes, alternating."""
+    cores = len(os.sched_getaffinity(0))
+    settings = {IN_THE_CALLING_THREAD: "0", f"{MESAS_DEFAULT}, one rasteriser thread per core (LP_NUM_THREADS={cores})": str(cores)}
+    times, digests = {k: [] for k in settings}, set()
+    for r in range(rounds):
+        for label in (list(settings) if r % 2 == 0 else list(settings)[::-1]):
+            out = subprocess.run([sys.executable, __file__, "--child-frames", str(THREADS_FRAMES)], check=True,
+                                 capture_output=True, text=True, env={**os.environ, "LP_NUM_THREADS": settings[label]})
+            child = json.loads(out.stdout.strip().splitlines()[-1])
+            times[label].append(child["ms_per_frame"])
+            digests.add(child["digest"])
+    ms = {k: round(statistics.median(v), 2) for k, v in times.items()}
+    default = next(k for k in ms if k.startswith(MESAS_DEFAULT))
+    return dict(particles=THREADS_PARTICLES, frames_per_process=THREADS_FRAMES, processes_per_setting=rounds,
+                ms_per_frame=ms, speedup=round(ms[default] / ms[IN_THE_CALLING_THREAD], 2),
+                same_images=len(digests) == 1)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--particles", type=int, nargs="+", default=[50, 300])
+    parser.add_argument("--thread-rounds", type=int, default=6, help="child processes per rasteriser setting")
+    parser.add_argument("--child-frames", type=int, help=argparse.SUPPRESS)  # one child of rasteriser_threads
     args = parser.parse_args()
+    if args.child_frames:
+        print(json.dumps(threaded_frames(THREADS_PARTICLES, args.child_frames)))
+        return 0
     rows = [profile(n, args.rounds, args.frames) for n in args.particles]
-    save_result(RESULTS, dict(rows=rows, rounds=args.rounds, frames_per_round=args.frames, image_size=96,
+    threads = rasteriser_threads(args.thread_rounds)
+    save_result(RESULTS, dict(rows=rows, rasteriser_threads=threads, rounds=args.rounds, frames_per_round=args.frames, image_size=96,
                               goal_ms_at_300_particles=GOAL_MS, renderer="SAPIEN CPU (lavapipe)",
                               arm_faces_kept=ARM_FACES_KEPT, piece_sphere_subdivisions=PIECE_SPHERE_SUBDIVISIONS,
                               machine=f"{platform.machine()}, {len(os.sched_getaffinity(0))} cores",

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from bench_common import model_key, split_model_key
+from throughput import BEFORE, MESA_RASTERISER, NOW, ONE_WORKER, PER_SCENE_RENDERER, SCANNED_HEAP
 from throughput import name as setting_name
 
 RESULTS = Path(__file__).parent / "results"
@@ -523,20 +524,30 @@ def throughput() -> str:
     setup = (f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
              f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
              f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n")
-    col = lambda r, *setting: r[setting_name(setting)]["episodes_per_min"]  # noqa: E731
-    rows = [[name(c), col(r, "low", "kept", "frozen", 1), col(r, "low", "kept", "frozen", 2),
-             col(r, "low", "kept", "scanned", 2), col(r, "low", "per_scene", "frozen", 2),
-             col(r, "full", "per_scene", "scanned", 2), r["speedup_2_vs_1"], r["speedup_frozen_vs_scanned_heap"],
-             r["speedup_kept_vs_per_scene_renderer"], f"**{r['speedup_vs_before']}**"] for c, r in d["rows"].items()]
+    col = lambda r, setting: r[setting_name(setting)]["episodes_per_min"]  # noqa: E731
+    rasteriser = all("speedup_calling_thread_vs_mesa_rasteriser" in r for r in d["rows"].values())
+    rows = [[name(c), col(r, ONE_WORKER), col(r, NOW), col(r, SCANNED_HEAP), col(r, PER_SCENE_RENDERER),
+             *([col(r, MESA_RASTERISER)] if rasteriser else []), col(r, BEFORE if rasteriser else BEFORE[:4] + ("calling_thread",)),
+             r["speedup_2_vs_1"], r["speedup_frozen_vs_scanned_heap"], r["speedup_kept_vs_per_scene_renderer"],
+             *([r["speedup_calling_thread_vs_mesa_rasteriser"]] if rasteriser else []), f"**{r['speedup_vs_before']}**"]
+            for c, r in d["rows"].items()]
     body = table(["command", "episodes/min, 1 worker", "2 workers", "2 workers, the heap scanned by every collection",
-                  "2 workers, renderer made per scene (before dabff6a)", "2 workers, all three levers undone",
-                  "2 vs 1 worker", "frozen vs scanned heap", "kept vs per-scene renderer", "now vs before"], rows) + (
+                  "2 workers, renderer made per scene (before dabff6a)",
+                  *(["2 workers, lavapipe's rasteriser threads at Mesa's default"] if rasteriser else []),
+                  f"2 workers, all {'four' if rasteriser else 'three'} levers undone",
+                  "2 vs 1 worker", "frozen vs scanned heap", "kept vs per-scene renderer",
+                  *(["calling-thread vs Mesa's rasteriser"] if rasteriser else []), "now vs before"], rows) + (
         f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round: "
         + ("met" if min(r["speedup_vs_before"] for r in d["rows"].values()) >= 3 else "**not met**") + "; "
         "the last column's baseline is that code's rendering in the same run (`STIRFRY_VISUALS=full "
-        "STIRFRY_RENDERER=per_scene STIRFRY_HEAP=scanned`: the heap left to ManiSkill's collections, "
-        "`rollout.freeze_imported_heap`); the culled arm links and the dropped depth read-back (`camera_profile`) have "
-        "no switch and are in every row.")
+        "STIRFRY_RENDERER=per_scene STIRFRY_HEAP=scanned`"
+        + (f" LP_NUM_THREADS={d['cpu_cores']}" if rasteriser else "") + ": the heap left to ManiSkill's collections, "
+        "`rollout.freeze_imported_heap`"
+        + ("; lavapipe's threads at Mesa's default, `render_meshes.RASTERISER_THREADS`" if rasteriser else "")
+        + "); the culled arm links and the dropped depth read-back (`camera_profile`) have "
+        "no switch and are in every row."
+        + ("" if rasteriser else " **Stale:** this run predates the suite's drawing in the calling thread "
+           "(`LP_NUM_THREADS=0`); its rows ran with Mesa's default threads. Rerun the command."))
     return section("Throughput with worker processes", "python benchmarks/throughput.py" + (
         f" --rounds {d['rounds']}" if d.get("rounds", 1) != 1 else "") + (
         f" --policy {d['policy']} --dataset {d['dataset']}" if "policy" in d else ""), d["commit"],
@@ -616,6 +627,18 @@ def camera_profile() -> str:
             "against the full-detail images it differs at the pieces' edges and in the arm links' shading, within the "
             "tolerance `test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_move_nothing` "
             "states, and the physics is the same bit for bit (the collision shapes are untouched).")
+    if "rasteriser_threads" in d:
+        t = d["rasteriser_threads"]
+        body += ("\n\nEvery row above draws in the calling thread, as the suite does (`LP_NUM_THREADS=0`, "
+                 "`render_meshes`). Against Mesa's default, in child processes alternating "
+                 f"({t['processes_per_setting']} a setting, {t['frames_per_process']} frames each, the scene of now at "
+                 f"{t['particles']} particles; medians of the processes' medians):\n\n"
+                 + table(["lavapipe's rasteriser", "ms per frame"], [[k, v] for k, v in t["ms_per_frame"].items()])
+                 + f"\n\nDrawing in the calling thread is {t['speedup']:.2f}× as fast, and the two drew "
+                 + ("the same images bit for bit." if t["same_images"] else "**different** images."))
+    else:
+        body += ("\n\n**Stale:** this run predates the suite's drawing in the calling thread (`LP_NUM_THREADS=0`, "
+                 "`render_meshes`); rerun the command.")
     return section("Top camera frame: where the time goes", "python benchmarks/camera_profile.py"
                    + (f" --rounds {d['rounds']}" if d["rounds"] != 10 else ""), d["commit"], body)
 

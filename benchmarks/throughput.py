@@ -5,8 +5,10 @@ worker processes, and at 2 with each of the two rendering levers undone, in the 
 - both that and `STIRFRY_VISUALS=full` (every scene at full detail, as before the low-polygon meshes of 52d11dc):
   how the code drew before either lever;
 - `STIRFRY_HEAP=scanned`: every garbage collection scans the imported heap, as before the heap was frozen
-  (`rollout.freeze_imported_heap`: ManiSkill collects three times an episode); with both rendering levers undone
-  too, the baseline of `speedup_vs_before`.
+  (`rollout.freeze_imported_heap`: ManiSkill collects three times an episode);
+- `LP_NUM_THREADS=<cores>`: lavapipe's rasteriser threads at Mesa's default, one per core, as before the suite drew
+  in the calling thread (`render_meshes.RASTERISER_THREADS`); with every other lever undone too, the baseline
+  of `speedup_vs_before`.
 
 Each command runs as a user runs it (its own process, start-up included) into a temporary folder; the
 settings alternate (forward, then backward) over `--rounds` so that a slow spell of this shared machine does
@@ -35,23 +37,27 @@ GENERATE = dict(demos=4, cycles=2, particles=200)
 EVAL = dict(contents=4, methods="replay,closed_loop", episode_length=300)
 
 
-Setting = tuple[str, str, str, int]  # (STIRFRY_VISUALS, STIRFRY_RENDERER, STIRFRY_HEAP, workers)
-SETTINGS: tuple[Setting, ...] = (("low", "kept", "frozen", 1), ("low", "kept", "frozen", 2),
-                                 ("low", "kept", "scanned", 2), ("low", "per_scene", "frozen", 2),
-                                 ("full", "per_scene", "scanned", 2))
-NOW, BEFORE = ("low", "kept", "frozen", 2), ("full", "per_scene", "scanned", 2)
+# (STIRFRY_VISUALS, STIRFRY_RENDERER, STIRFRY_HEAP, workers, lavapipe's rasteriser: "calling_thread" or "mesa_default")
+Setting = tuple[str, str, str, int, str]
+NOW, BEFORE = ("low", "kept", "frozen", 2, "calling_thread"), ("full", "per_scene", "scanned", 2, "mesa_default")
+ONE_WORKER, SCANNED_HEAP = ("low", "kept", "frozen", 1, "calling_thread"), ("low", "kept", "scanned", 2, "calling_thread")
+PER_SCENE_RENDERER, MESA_RASTERISER = ("low", "per_scene", "frozen", 2, "calling_thread"), ("low", "kept", "frozen", 2, "mesa_default")
+SETTINGS: tuple[Setting, ...] = (ONE_WORKER, NOW, SCANNED_HEAP, PER_SCENE_RENDERER, MESA_RASTERISER, BEFORE)
 
 
 def name(setting: Setting) -> str:
-    visuals, renderer, heap, workers = setting
-    return f"{visuals}_visuals_{renderer}_renderer_{heap}_heap_{workers}_workers"
+    visuals, renderer, heap, workers, rasteriser = setting
+    return (f"{visuals}_visuals_{renderer}_renderer_{heap}_heap_{workers}_workers"
+            + ("_mesa_default_rasteriser" if rasteriser == "mesa_default" else ""))
 
 
 def timed(cmd: list[str], setting: Setting) -> float:
-    visuals, renderer, heap, _ = setting
+    visuals, renderer, heap, _, rasteriser = setting
+    threads = "0" if rasteriser == "calling_thread" else str(os.cpu_count())
     start = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "TQDM_DISABLE": "1", "STIRFRY_VISUALS": visuals,
-                                                                   "STIRFRY_RENDERER": renderer, "STIRFRY_HEAP": heap})
+                                                                   "STIRFRY_RENDERER": renderer, "STIRFRY_HEAP": heap,
+                                                                   "LP_NUM_THREADS": threads})
     return time.perf_counter() - start
 
 
@@ -101,9 +107,10 @@ def main() -> None:
     for command, r in rows.items():
         rate = {k: v["episodes_per_min"] for k, v in r.items()}
         now = rate[name(NOW)]
-        r["speedup_2_vs_1"] = round(now / rate[name(("low", "kept", "frozen", 1))], 2)
-        r["speedup_kept_vs_per_scene_renderer"] = round(now / rate[name(("low", "per_scene", "frozen", 2))], 2)
-        r["speedup_frozen_vs_scanned_heap"] = round(now / rate[name(("low", "kept", "scanned", 2))], 2)
+        r["speedup_2_vs_1"] = round(now / rate[name(ONE_WORKER)], 2)
+        r["speedup_kept_vs_per_scene_renderer"] = round(now / rate[name(PER_SCENE_RENDERER)], 2)
+        r["speedup_frozen_vs_scanned_heap"] = round(now / rate[name(SCANNED_HEAP)], 2)
+        r["speedup_calling_thread_vs_mesa_rasteriser"] = round(now / rate[name(MESA_RASTERISER)], 2)
         r["speedup_vs_before"] = round(now / rate[name(BEFORE)], 2)
     save_result(RESULTS, dict(rounds=args.rounds, cpu_cores=os.cpu_count(), generate=GENERATE | dict(episodes=episodes["generate"]),
                               eval=EVAL | dict(episodes=episodes["eval"]), policy=str(args.policy), dataset=str(args.dataset),

@@ -24,6 +24,11 @@ The renderer itself is kept for the process (`keep_renderer`): SAPIEN frees its 
 the last render system alive, and the next scene's first frame makes them again, 10-12 s of lavapipe's time.
 Every episode that builds its env anew paid that (`TaskRollout` closes its env after each one);
 `STIRFRY_RENDERER=per_scene` makes them again for each scene, as before (a baseline for a benchmark).
+
+lavapipe draws each frame in the thread that asks for it (`LP_NUM_THREADS=0`, set here unless the user set it;
+Mesa reads it when SAPIEN makes its render device, after this import). A 96² frame is too little work to split
+among rasteriser threads: with Mesa's default, one per core, their hand-offs cost more than they share, and on
+2 cores the frame took about 1.5x as long (`benchmarks/camera_profile.py`). The images are the same bit for bit.
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ RENDERER = os.environ.get("STIRFRY_RENDERER", "kept")  # "per_scene": the render
 if RENDERER not in ("kept", "per_scene"):
     raise ValueError(f"STIRFRY_RENDERER={RENDERER!r}: use 'kept' (the default: one renderer for the process) or "
                      "'per_scene' (its resources made again for each scene, the cost before; a benchmark's baseline)")
+RASTERISER_THREADS = os.environ.setdefault("LP_NUM_THREADS", "0")  # lavapipe's: "0" draws in the calling thread
 _kept_render_systems: dict[str, object] = {}  # render device name -> an empty render system that outlives the scenes
 
 

@@ -156,3 +156,46 @@ def test_a_scene_built_after_the_last_is_closed_draws_what_a_fresh_renderer_draw
     fresh = frames()
     for a, b, c in zip(first, kept, fresh):
         assert np.array_equal(a, b) and np.array_equal(a, c)
+
+
+
+FRAMES_DIGEST = """
+import hashlib
+from stirfry_tasks.motions import scripted_stir_fry
+from stirfry_tasks.rollout import TaskRollout
+
+
+def frames_digest():
+    actions, *_ = scripted_stir_fry(n_cycles=1)
+    digest = hashlib.sha256()
+    with TaskRollout(content="vegetables", num_particles=60, camera_hz=10) as rollout:
+        digest.update(rollout.reset(seed=3)[0].image.tobytes())
+        for a in actions[:10]:
+            digest.update(rollout.step(a)[0].image.tobytes())
+    return digest.hexdigest()
+
+
+if __name__ == "__main__":
+    print(frames_digest())
+"""
+
+
+@pytest.mark.sim
+def test_lavapipe_draws_the_same_frames_in_the_calling_thread_as_with_its_rasteriser_threads():
+    """stirfry_tasks.render_meshes draws in the calling thread (`LP_NUM_THREADS=0` unless the user set it), for
+    speed; the frames are those of Mesa's default, one rasteriser thread per core, bit for bit. Mesa reads the
+    setting once a process: this process draws with its own, a child process with the other."""
+    import os
+    import subprocess
+    import sys
+
+    from stirfry_tasks import render_meshes
+
+    ours = os.environ["LP_NUM_THREADS"]
+    assert ours == render_meshes.RASTERISER_THREADS  # the setting this process draws with
+    namespace = {"__name__": "frames"}
+    exec(FRAMES_DIGEST, namespace)
+    other = "2" if ours == "0" else "0"
+    child = subprocess.run([sys.executable, "-c", FRAMES_DIGEST], check=True, capture_output=True, text=True,
+                           env={**os.environ, "LP_NUM_THREADS": other}).stdout.split()[-1]
+    assert namespace["frames_digest"]() == child
