@@ -614,8 +614,8 @@ def camera_profile() -> str:
             f"tests alone from {ms['cull_tests_link_by_link']:.2f} to {ms['cull_tests']:.2f} ms), and it culled "
             + ("the same links on every compared frame. " if all(r["culls_are_the_link_by_link_tests"] for r in d["rows"])
                else "**other** links than the loop on some compared frame. ")
-            + (f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is met. " if met else
-               f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is **not met**. ")
+            + (f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is met in this process. " if met else
+               f"The goal, {d['goal_ms_at_300_particles']:.0f} ms, is **not met** in this process of five scenes. ")
             + f"Of what is left, the pieces take {ms['top_image'] - ms['pieces_hidden']:.1f} ms (about {per_piece:.0f} µs "
             f"a piece), every arm link {ms['top_image'] - ms['arm_links_hidden']:.1f} ms, and a frame with nothing "
             f"drawn {ms['nothing_drawn']:.1f} ms. What the pieces still cost goes mostly with drawing each body on its "
@@ -630,12 +630,19 @@ def camera_profile() -> str:
     if "rasteriser_threads" in d:
         t = d["rasteriser_threads"]
         body += ("\n\nEvery row above draws in the calling thread, as the suite does (`LP_NUM_THREADS=0`, "
-                 "`render_meshes`). Against Mesa's default, in child processes alternating "
+                 "`render_meshes`). The full-detail scenes, with 30-70 times the triangles, are the rows that would "
+                 "gain from rasteriser threads, so their ratios to now are larger than with Mesa's default (at "
+                 "8698473, with the threads, the full-detail culled frame took 44.1 ms at 300 particles). Against Mesa's default, in child processes alternating "
                  f"({t['processes_per_setting']} a setting, {t['frames_per_process']} frames each, the scene of now at "
                  f"{t['particles']} particles; medians of the processes' medians):\n\n"
                  + table(["lavapipe's rasteriser", "ms per frame"], [[k, v] for k, v in t["ms_per_frame"].items()])
                  + f"\n\nDrawing in the calling thread is {t['speedup']:.2f}× as fast, and the two drew "
-                 + ("the same images bit for bit." if t["same_images"] else "**different** images."))
+                 + ("the same images bit for bit. " if t["same_images"] else "**different** images. ")
+                 + "These processes hold one scene, as a rollout's does; the profile above holds five side by side, and "
+                 f"its frames of the same scene took {ms['top_image']:.2f} ms. In a process of one scene the goal, "
+                 f"{d['goal_ms_at_300_particles']:.0f} ms, is "
+                 + ("met." if next(v for k, v in t["ms_per_frame"].items() if k.startswith("in the calling thread"))
+                    <= d["goal_ms_at_300_particles"] else "**not met**."))
     else:
         body += ("\n\n**Stale:** this run predates the suite's drawing in the calling thread (`LP_NUM_THREADS=0`, "
                  "`render_meshes`); rerun the command.")
