@@ -1,8 +1,8 @@
 """`make demo`: the main job end to end on small defaults, everything written under outputs/demo/.
 
   1. scripted stir-fry in StirFry-v1 for every content type: video, delta curves, metrics
-  2. demonstrations -> LeRobot dataset       stirfry-data generate (the paper's scale splits, copies that keep
-                                              the demonstration's press: --blade-height kept)
+  2. demonstrations -> LeRobot dataset       stirfry-data generate (4 demonstrations, each with the paper's scale
+                                              splits, copies that keep the demonstration's press: --blade-height kept)
   3. training                                 lerobot-train --policy.type=structured_transformer (train split,
                                               soft-DTW + MSE: --policy.mse_weight=1.0; the blade band a
                                               safety filter only: --policy.blade_band_lowers=false)
@@ -55,6 +55,10 @@ DEMO_BLADE_HEIGHT, DEMO_MSE_WEIGHT = "kept", 1.0
 # never lowers one. One demonstration's band is its own press, and lowering the follower's blade onto it at the
 # push's speed struck the bowl at 26.6 N (docs/results.md, "Peak force: make demo's checkpoint").
 DEMO_BAND = ("--policy.blade_band_lowers=false",)
+# Four demonstrations, each with the paper's scaled copies, and 2000 steps: one demonstration's follower struck the
+# bowl at up to 15.8 N at the push's start (15.2 N on a fresh content set), four's at under 7 N, with the closed
+# loop and lerobot-eval still succeeding (docs/design.md, "make demo's recipe"). The extra demos cost ~1 min.
+DEMO_DEMOS, DEMO_TRAIN_STEPS = 4, 2000
 # lerobot-train loads each batch's action windows in one worker process while the update runs on the other
 # cores' torch threads: on two cores a step takes 0.12 s against 0.17 s with the loading in line (0.09 s of it)
 TRAIN_THREADS = max(1, (os.cpu_count() or 2) - 1)
@@ -158,7 +162,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"))
     parser.add_argument("--cycles", type=int, default=4)
-    parser.add_argument("--train-steps", type=int, default=1500)
+    parser.add_argument("--demos", type=int, default=DEMO_DEMOS,
+                        help="demonstrations, each with the paper's scaled copies (stirfry-data generate --demos)")
+    parser.add_argument("--train-steps", type=int, default=DEMO_TRAIN_STEPS)
     parser.add_argument("--eval-episodes", type=int, default=2)
     parser.add_argument("--contents", type=int, default=3, help="randomised contents for stirfry-eval")
     parser.add_argument("--seed", type=int, default=0)
@@ -179,9 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     stages.start(1, "scripted", "scripted stir-fry in StirFry-v1 (every content type)")
     summary["scripted"] = scripted_stage(out, args.cycles, args.seed)
 
-    stages.start(2, "dataset", "demonstrations -> LeRobot dataset (paper splits: train 0.5-1.5, val 0.65/0.75, test 0.85)")
+    stages.start(2, "dataset", f"{args.demos} demonstrations -> LeRobot dataset (paper splits of each: train 0.5-1.5, val 0.65/0.75, test 0.85)")
     dataset = out / "dataset"
-    sh(BIN / "stirfry-data", "generate", "--root", dataset, "--demos", "1", "--cycles", args.cycles,
+    sh(BIN / "stirfry-data", "generate", "--root", dataset, "--demos", args.demos, "--cycles", args.cycles,
        "--seed", args.seed, "--blade-height", args.blade_height, "--workers", 2, "--overwrite")
     from stirfry_datasets.record import read_splits
 
