@@ -418,6 +418,17 @@ def demo() -> str:
     e = d["lerobot_eval"]
     loop = (f"lerobot-eval (the policy's closed loop, {e['n_episodes']} episodes): success {e['pc_success']:.0f} %.\n\n"
             + loop)
+    closed = d["closed_loop"]["closed_loop"]
+    yes = lambda ok: "yes" if ok else "**no**"  # noqa: E731
+    goals = table(["goal (issues 33 and 35)", "value", "met"], [
+        ["the closed loop succeeds on every content", f"{closed['success_pc']:.0f} %", yes(closed["success_pc"] == 100)],
+        ["no spill", closed["spill_episodes"], yes(closed["spill_episodes"] == 0)],
+        ["peak spatula–wok force ≤ 15 N", closed["peak_spatula_wok_force_N"], yes(closed["peak_spatula_wok_force_N"] <= 15)],
+        ["lerobot-eval's episodes succeed", f"{e['pc_success']:.0f} %", yes(e["pc_success"] == 100)],
+        ["unseen motion: correlation ≥ 0.9", c["unseen_correlation"], yes(c["unseen_correlation"] >= 0.9)],
+        ["unseen motion: lag ≤ 40 ms", c["unseen_lag_ms"], yes(abs(c["unseen_lag_ms"]) <= 40)],
+        ["the whole demo ≤ 8 min (this machine, one run)", d["minutes"], yes(d["minutes"] <= 8)]])
+    loop += "\n\n" + goals
     note = " ".join(f"![{what}](../benchmarks/results/demo_{plot}.png)" for plot, what in (
         ("test_follower", "The demo's follower on the test split"),
         ("unseen_follower", "The demo's follower on the unseen periodic wok motion")) if (RESULTS / f"demo_{plot}.png").exists())
