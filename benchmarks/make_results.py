@@ -396,6 +396,27 @@ def coordination(name: str = "coordination", title: str = "Coordination (followe
                    stale=stale_unless_rerun("coordination", d) if name == "coordination" else "")
 
 
+DEMO_FRESH = {"demo_fresh_seed9": "make demo's checkpoint (4 demonstrations, 2000 steps)",
+              "demo_1demo_fresh_seed9": "the checkpoint before, 1 demonstration and 1500 steps (baseline: `python -m "
+                                        "stirfry_eval.demo --demos 1 --train-steps 1500 --out outputs/demo_1demo`)"}
+
+
+def demo_fresh_set() -> str:
+    """make demo's checkpoint and the one before on a fresh content set, the closed loop with and without the band."""
+    files = {name: load(name) for name in DEMO_FRESH if (RESULTS / f"{name}.json").exists()}
+    if not files:
+        return ""
+    rows = [[label, method.replace("_", " "), f"{v['success_pc']:.0f} % ({v['success_pc_ci95'][0]:.0f}–{v['success_pc_ci95'][1]:.0f})",
+             v["spill_episodes"], v["peak_spatula_wok_force_N"], v["mean_episode_peak_spatula_wok_force_N"],
+             v["spatula_contact_share"]]
+            for name, d in files.items() for label in [DEMO_FRESH[name]] for method, v in d["methods"].items()]
+    first = next(iter(files.values()))
+    return (f"\n\nOn a fresh content set (seed {first['seed']}, {first['contents']} contents, chosen before either "
+            "checkpoint's results on it were seen; " + "; ".join(f"`{d['commands'][0]}` at {d['commit']}" for d in files.values())
+            + "):\n\n" + table(["checkpoint", "method", "success (95 % CI)", "spill episodes", "peak force [N]",
+                                 "mean of episode peaks [N]", "spatula–wok contact share"], rows))
+
+
 def demo() -> str:
     """`make demo`'s own figures: the time of each stage and the follower it trains."""
     if not (RESULTS / "demo.json").exists():
@@ -428,7 +449,7 @@ def demo() -> str:
         ["unseen motion: correlation ≥ 0.9", c["unseen_correlation"], yes(c["unseen_correlation"] >= 0.9)],
         ["unseen motion: lag ≤ 40 ms", c["unseen_lag_ms"], yes(abs(c["unseen_lag_ms"]) <= 40)],
         ["the whole demo ≤ 8 min (this machine, one run)", d["minutes"], yes(d["minutes"] <= 8)]])
-    loop += "\n\n" + goals
+    loop += "\n\n" + goals + demo_fresh_set()
     note = " ".join(f"![{what}](../benchmarks/results/demo_{plot}.png)" for plot, what in (
         ("test_follower", "The demo's follower on the test split"),
         ("unseen_follower", "The demo's follower on the unseen periodic wok motion")) if (RESULTS / f"demo_{plot}.png").exists())
