@@ -215,7 +215,8 @@ def threaded_frames(particles: int, frames: int) -> dict:
 def rasteriser_threads(rounds: int) -> dict:
     """`top_image` drawn in the calling thread and with Mesa's default threads, in child processes, alternating."""
     cores = len(os.sched_getaffinity(0))
-    settings = {IN_THE_CALLING_THREAD: "0", f"{MESAS_DEFAULT}, one rasteriser thread per core (LP_NUM_THREADS={cores})": str(cores)}
+    default = f"{MESAS_DEFAULT}, one rasteriser thread per core (LP_NUM_THREADS={cores})"
+    settings = {IN_THE_CALLING_THREAD: "0", default: str(cores)}
     times, digests = {k: [] for k in settings}, set()
     for r in range(rounds):
         for label in (list(settings) if r % 2 == 0 else list(settings)[::-1]):
@@ -225,7 +226,6 @@ def rasteriser_threads(rounds: int) -> dict:
             times[label].append(child["ms_per_frame"])
             digests.add(child["digest"])
     ms = {k: round(statistics.median(v), 2) for k, v in times.items()}
-    default = next(k for k in ms if k.startswith(MESAS_DEFAULT))
     return dict(particles=THREADS_PARTICLES, frames_per_process=THREADS_FRAMES, processes_per_setting=rounds,
                 ms_per_frame=ms, speedup=round(ms[default] / ms[IN_THE_CALLING_THREAD], 2),
                 same_images=len(digests) == 1)

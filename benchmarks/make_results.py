@@ -369,7 +369,7 @@ def coordination(name: str = "coordination", title: str = "Coordination (followe
                                        .replace("lowest_of_the_learned_", "the lowest of the learned models: ").replace("_", " "))
             goal = (f"≤ {v['goal']}" if key in names else f"best learned {v['goal']}" if key.startswith("lowest")
                     else f"best baseline {v['goal']}")
-            goal_rows.append([coordination_model(model), label, v["value"], goal, "yes" if v["met"] else "**no**"])
+            goal_rows.append([coordination_model(model), label, v["value"], goal, met_mark(v["met"])])
     goal_table = ("\n\nGoals\n\n" + table(["model", "goal", "value", "needed", "met"], goal_rows)) if goal_rows else ""
     best = []
     for test_set, t in d["test_sets"].items():
@@ -401,15 +401,20 @@ DEMO_FRESH = {"demo_fresh_seed9": "make demo's checkpoint (4 demonstrations, 200
                                         "stirfry_eval.demo --demos 1 --train-steps 1500 --out outputs/demo_1demo`)"}
 
 
+def met_mark(ok: bool) -> str:
+    """A goal table's "met" cell."""
+    return "yes" if ok else "**no**"
+
+
 def demo_fresh_set() -> str:
     """make demo's checkpoint and the one before on a fresh content set, the closed loop with and without the band."""
     files = {name: load(name) for name in DEMO_FRESH if (RESULTS / f"{name}.json").exists()}
     if not files:
         return ""
-    rows = [[label, method.replace("_", " "), f"{v['success_pc']:.0f} % ({v['success_pc_ci95'][0]:.0f}–{v['success_pc_ci95'][1]:.0f})",
+    rows = [[DEMO_FRESH[name], method.replace("_", " "), f"{v['success_pc']:.0f} % ({v['success_pc_ci95'][0]:.0f}–{v['success_pc_ci95'][1]:.0f})",
              v["spill_episodes"], v["peak_spatula_wok_force_N"], v["mean_episode_peak_spatula_wok_force_N"],
              v["spatula_contact_share"]]
-            for name, d in files.items() for label in [DEMO_FRESH[name]] for method, v in d["methods"].items()]
+            for name, d in files.items() for method, v in d["methods"].items()]
     first = next(iter(files.values()))
     return (f"\n\nOn a fresh content set (seed {first['seed']}, {first['contents']} contents, chosen before either "
             "checkpoint's results on it were seen; " + "; ".join(f"`{d['commands'][0]}` at {d['commit']}" for d in files.values())
@@ -430,7 +435,7 @@ def demo() -> str:
         [f"{c['unseen_hz']} Hz periodic wok motion (not in the training set): correlation with the demonstrator's "
          "noise-free response", c["unseen_correlation"]],
         ["its lag [ms]", c["unseen_lag_ms"]], ["in phase (correlation > 0.5, lag within a quarter period)",
-                                               "yes" if c["unseen_in_phase"] else "**no**"],
+                                               met_mark(c["unseen_in_phase"])],
         ["its nDTW", c["unseen_ndtw"]]])
     loop = table(["stirfry-eval method", "success", "spill episodes", "nDTW", "spatula–wok contact share",
                   "peak force [N]", "the blade band clipped the follower's blade"],
@@ -440,15 +445,14 @@ def demo() -> str:
     loop = (f"lerobot-eval (the policy's closed loop, {e['n_episodes']} episodes): success {e['pc_success']:.0f} %.\n\n"
             + loop)
     closed = d["closed_loop"]["closed_loop"]
-    yes = lambda ok: "yes" if ok else "**no**"  # noqa: E731
     goals = table(["goal (issues 33 and 35)", "value", "met"], [
-        ["the closed loop succeeds on every content", f"{closed['success_pc']:.0f} %", yes(closed["success_pc"] == 100)],
-        ["no spill", closed["spill_episodes"], yes(closed["spill_episodes"] == 0)],
-        ["peak spatula–wok force ≤ 15 N", closed["peak_spatula_wok_force_N"], yes(closed["peak_spatula_wok_force_N"] <= 15)],
-        ["lerobot-eval's episodes succeed", f"{e['pc_success']:.0f} %", yes(e["pc_success"] == 100)],
-        ["unseen motion: correlation ≥ 0.9", c["unseen_correlation"], yes(c["unseen_correlation"] >= 0.9)],
-        ["unseen motion: lag ≤ 40 ms", c["unseen_lag_ms"], yes(abs(c["unseen_lag_ms"]) <= 40)],
-        ["the whole demo ≤ 8 min (this machine, one run)", d["minutes"], yes(d["minutes"] <= 8)]])
+        ["the closed loop succeeds on every content", f"{closed['success_pc']:.0f} %", met_mark(closed["success_pc"] == 100)],
+        ["no spill", closed["spill_episodes"], met_mark(closed["spill_episodes"] == 0)],
+        ["peak spatula–wok force ≤ 15 N", closed["peak_spatula_wok_force_N"], met_mark(closed["peak_spatula_wok_force_N"] <= 15)],
+        ["lerobot-eval's episodes succeed", f"{e['pc_success']:.0f} %", met_mark(e["pc_success"] == 100)],
+        ["unseen motion: correlation ≥ 0.9", c["unseen_correlation"], met_mark(c["unseen_correlation"] >= 0.9)],
+        ["unseen motion: lag ≤ 40 ms", c["unseen_lag_ms"], met_mark(abs(c["unseen_lag_ms"]) <= 40)],
+        ["the whole demo ≤ 8 min (this machine, one run)", d["minutes"], met_mark(d["minutes"] <= 8)]])
     loop += "\n\n" + goals + demo_fresh_set()
     note = " ".join(f"![{what}](../benchmarks/results/demo_{plot}.png)" for plot, what in (
         ("test_follower", "The demo's follower on the test split"),
@@ -487,9 +491,7 @@ def sim_speed() -> str:
                  "machine differ by ±15 %; the ratio, measured in the same rounds, is the figure to compare across runs.")
     if "physics_ms_per_step" in d:
         physics = d["physics_ms_per_step"]
-        values = list(physics.values())
-        (bare, articulated), (full, spatula_off) = values[:2], values[-2:]
-        jointed = values[2] if len(values) == 5 else None  # a file from before the jointed wok's row has four
+        bare, articulated, jointed, full, spatula_off = physics.values()
         body += ("\n\nThe physics alone, where it goes (ms per control step, medians of alternating rounds):\n\n"
                  + table(["physics of", "ms per control step", "× the bare floor"],
                          [[k, v, round(v / bare, 2)] for k, v in physics.items()])
@@ -504,14 +506,13 @@ def sim_speed() -> str:
                     "wok), not the code around it." if bare / full < d["goal_ratio_to_bare_physics"] else
                     f"; the {d['goal_ratio_to_bare_physics']} goal would leave the code around the physics "
                     f"{bare / d['goal_ratio_to_bare_physics'] - full:.2f} ms a step."))
-        if jointed is not None:
-            held = full - (articulated - jointed)
-            body += (f" Held at the chain's end by a stiff joint instead, a body of its own whose contacts are "
-                     f"rigid-body contacts, the bare wok's physics takes {jointed} ms ({jointed / bare:.2f}× the floor), "
-                     f"{articulated - jointed:.2f} ms less than as the chain's last link. Were the Panda to hold the wok "
-                     f"so and nothing else change, StirFry-v1's physics would take about {held:.2f} ms, a bound on the "
-                     f"ratio of about {bare / held:.2f} (an estimate from these rows, not a run; the wok on a joint "
-                     "is a spring, so its physics would change with it).")
+        held = full - (articulated - jointed)
+        body += (f" Held at the chain's end by a stiff joint instead, a body of its own whose contacts are "
+                 f"rigid-body contacts, the bare wok's physics takes {jointed} ms ({jointed / bare:.2f}× the floor), "
+                 f"{articulated - jointed:.2f} ms less than as the chain's last link. Were the Panda to hold the wok "
+                 f"so and nothing else change, StirFry-v1's physics would take about {held:.2f} ms, a bound on the "
+                 f"ratio of about {bare / held:.2f} (an estimate from these rows, not a run; the wok on a joint "
+                 "is a spring, so its physics would change with it).")
     rollout = next((r for name, r in d["rows"].items() if "through TaskRollout" in name), None)
     if rollout is not None:
         body += (f"\n\nThrough `TaskRollout` with the camera at the rollouts' 10 Hz (what datasets, evaluation and the "
@@ -557,29 +558,22 @@ def throughput() -> str:
              f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
              f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n")
     col = lambda r, setting: r[setting_name(setting)]["episodes_per_min"]  # noqa: E731
-    rasteriser = all("speedup_calling_thread_vs_mesa_rasteriser" in r for r in d["rows"].values())
     rows = [[name(c), col(r, ONE_WORKER), col(r, NOW), col(r, SCANNED_HEAP), col(r, PER_SCENE_RENDERER),
-             *([col(r, MESA_RASTERISER)] if rasteriser else []), col(r, BEFORE if rasteriser else BEFORE[:4] + ("calling_thread",)),
-             r["speedup_2_vs_1"], r["speedup_frozen_vs_scanned_heap"], r["speedup_kept_vs_per_scene_renderer"],
-             *([r["speedup_calling_thread_vs_mesa_rasteriser"]] if rasteriser else []), f"**{r['speedup_vs_before']}**"]
-            for c, r in d["rows"].items()]
+             col(r, MESA_RASTERISER), col(r, BEFORE), r["speedup_2_vs_1"], r["speedup_frozen_vs_scanned_heap"],
+             r["speedup_kept_vs_per_scene_renderer"], r["speedup_calling_thread_vs_mesa_rasteriser"],
+             f"**{r['speedup_vs_before']}**"] for c, r in d["rows"].items()]
     body = table(["command", "episodes/min, 1 worker", "2 workers", "2 workers, the heap scanned by every collection",
                   "2 workers, renderer made per scene (before dabff6a)",
-                  *(["2 workers, lavapipe's rasteriser threads at Mesa's default"] if rasteriser else []),
-                  f"2 workers, all {'four' if rasteriser else 'three'} levers undone",
+                  "2 workers, lavapipe's rasteriser threads at Mesa's default", "2 workers, all four levers undone",
                   "2 vs 1 worker", "frozen vs scanned heap", "kept vs per-scene renderer",
-                  *(["calling-thread vs Mesa's rasteriser"] if rasteriser else []), "now vs before"], rows) + (
+                  "calling-thread vs Mesa's rasteriser", "now vs before"], rows) + (
         f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round: "
         + ("met" if min(r["speedup_vs_before"] for r in d["rows"].values()) >= 3 else "**not met**") + "; "
         "the last column's baseline is that code's rendering in the same run (`STIRFRY_VISUALS=full "
-        "STIRFRY_RENDERER=per_scene STIRFRY_HEAP=scanned`"
-        + (f" LP_NUM_THREADS={d['cpu_cores']}" if rasteriser else "") + ": the heap left to ManiSkill's collections, "
-        "`rollout.freeze_imported_heap`"
-        + ("; lavapipe's threads at Mesa's default, `render_meshes.RASTERISER_THREADS`" if rasteriser else "")
-        + "); the culled arm links and the dropped depth read-back (`camera_profile`) have "
-        "no switch and are in every row."
-        + ("" if rasteriser else " **Stale:** this run predates the suite's drawing in the calling thread "
-           "(`LP_NUM_THREADS=0`); its rows ran with Mesa's default threads. Rerun the command."))
+        f"STIRFRY_RENDERER=per_scene STIRFRY_HEAP=scanned LP_NUM_THREADS={d['cpu_cores']}`: the heap left to "
+        "ManiSkill's collections, `rollout.freeze_imported_heap`; lavapipe's threads at Mesa's default, "
+        "`render_meshes.RASTERISER_THREADS`); the culled arm links and the dropped depth read-back (`camera_profile`) "
+        "have no switch and are in every row.")
     return section("Throughput with worker processes", "python benchmarks/throughput.py" + (
         f" --rounds {d['rounds']}" if d.get("rounds", 1) != 1 else "") + (
         f" --policy {d['policy']} --dataset {d['dataset']}" if "policy" in d else ""), d["commit"],
@@ -659,25 +653,21 @@ def camera_profile() -> str:
             "against the full-detail images it differs at the pieces' edges and in the arm links' shading, within the "
             "tolerance `test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_move_nothing` "
             "states, and the physics is the same bit for bit (the collision shapes are untouched).")
-    if "rasteriser_threads" in d:
-        t = d["rasteriser_threads"]
-        body += ("\n\nEvery row above draws in the calling thread, as the suite does (`LP_NUM_THREADS=0`, "
-                 "`render_meshes`). The full-detail scenes, with 30-70 times the triangles, are the rows that would "
-                 "gain from rasteriser threads, so their ratios to now are larger than with Mesa's default (at "
-                 "8698473, with the threads, the full-detail culled frame took 44.1 ms at 300 particles). Against Mesa's default, in child processes alternating "
-                 f"({t['processes_per_setting']} a setting, {t['frames_per_process']} frames each, the scene of now at "
-                 f"{t['particles']} particles; medians of the processes' medians):\n\n"
-                 + table(["lavapipe's rasteriser", "ms per frame"], [[k, v] for k, v in t["ms_per_frame"].items()])
-                 + f"\n\nDrawing in the calling thread is {t['speedup']:.2f}× as fast, and the two drew "
-                 + ("the same images bit for bit. " if t["same_images"] else "**different** images. ")
-                 + "These processes hold one scene, as a rollout's does; the profile above holds five side by side, and "
-                 f"its frames of the same scene took {ms['top_image']:.2f} ms. In a process of one scene the goal, "
-                 f"{d['goal_ms_at_300_particles']:.0f} ms, is "
-                 + ("met." if next(v for k, v in t["ms_per_frame"].items() if k.startswith("in the calling thread"))
-                    <= d["goal_ms_at_300_particles"] else "**not met**."))
-    else:
-        body += ("\n\n**Stale:** this run predates the suite's drawing in the calling thread (`LP_NUM_THREADS=0`, "
-                 "`render_meshes`); rerun the command.")
+    t = d["rasteriser_threads"]
+    body += ("\n\nEvery row above draws in the calling thread, as the suite does (`LP_NUM_THREADS=0`, "
+             "`render_meshes`). The full-detail scenes, with 30-70 times the triangles, are the rows that would "
+             "gain from rasteriser threads, so their ratios to now are larger than with Mesa's default (at "
+             "8698473, with the threads, the full-detail culled frame took 44.1 ms at 300 particles). Against Mesa's default, in child processes alternating "
+             f"({t['processes_per_setting']} a setting, {t['frames_per_process']} frames each, the scene of now at "
+             f"{t['particles']} particles; medians of the processes' medians):\n\n"
+             + table(["lavapipe's rasteriser", "ms per frame"], [[k, v] for k, v in t["ms_per_frame"].items()])
+             + f"\n\nDrawing in the calling thread is {t['speedup']:.2f}× as fast, and the two drew "
+             + ("the same images bit for bit. " if t["same_images"] else "**different** images. ")
+             + "These processes hold one scene, as a rollout's does; the profile above holds five side by side, and "
+             f"its frames of the same scene took {ms['top_image']:.2f} ms. In a process of one scene the goal, "
+             f"{d['goal_ms_at_300_particles']:.0f} ms, is "
+             + ("met." if next(v for k, v in t["ms_per_frame"].items() if k.startswith("in the calling thread"))
+                <= d["goal_ms_at_300_particles"] else "**not met**."))
     return section("Top camera frame: where the time goes", "python benchmarks/camera_profile.py"
                    + (f" --rounds {d['rounds']}" if d["rounds"] != 10 else ""), d["commit"], body)
 
@@ -706,7 +696,7 @@ def gpu_check() -> str:
                         "final-error gap", "spill episodes", "pass"],
                        [[r["num_envs"], f"{r['material']}, {r['particles']}", r["env_steps_per_s"], r["cpu_env_steps_per_s"],
                          f"{r['success_pc']} %", f"{r['cpu_success_pc_ci95'][0]}–{r['cpu_success_pc_ci95'][1]} %",
-                         r["final_abs_error_gap"], r["spill_episodes"], "yes" if r["passed"] else "**no**"]
+                         r["final_abs_error_gap"], r["spill_episodes"], met_mark(r["passed"])]
                         for r in e["rows"]]))
     return section("GPU simulation", command, d["commit"], body)
 

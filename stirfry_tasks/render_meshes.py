@@ -28,7 +28,7 @@ Every episode that builds its env anew paid that (`TaskRollout` closes its env a
 lavapipe draws each frame in the thread that asks for it (`LP_NUM_THREADS=0`, set here unless the user set it;
 Mesa reads it when SAPIEN makes its render device, after this import). A 96² frame is too little work to split
 among rasteriser threads: with Mesa's default, one per core, their hand-offs cost more than they share, and on
-2 cores the frame took about 1.5x as long (`benchmarks/camera_profile.py`). The images are the same bit for bit.
+2 cores a 96² frame took 1.28x as long (`benchmarks/camera_profile.py`). The images are the same bit for bit.
 """
 
 from __future__ import annotations

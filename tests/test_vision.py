@@ -158,7 +158,6 @@ def test_a_scene_built_after_the_last_is_closed_draws_what_a_fresh_renderer_draw
         assert np.array_equal(a, b) and np.array_equal(a, c)
 
 
-
 FRAMES_DIGEST = """
 import hashlib
 from stirfry_tasks.motions import scripted_stir_fry
