@@ -29,6 +29,13 @@ lavapipe draws each frame in the thread that asks for it (`LP_NUM_THREADS=0`, se
 Mesa reads it when SAPIEN makes its render device, after this import). A 96² frame is too little work to split
 among rasteriser threads: with Mesa's default, one per core, their hand-offs cost more than they share, and on
 2 cores a 96² frame took 1.28x as long (`benchmarks/camera_profile.py`). The images are the same bit for bit.
+
+SAPIEN's default shader lights a surface by an environment map too, the split-sum way: the map's colour times
+a BRDF lookup table's terms. On a process's first frame SAPIEN integrates that table, 512², on the render
+device: 7 s of lavapipe's time in the calling thread, in every process that draws (each worker, each command).
+The suite's scenes have no environment map, so the map's colour is zero and the table's terms are multiplied by
+it: `skip_brdf_table` gives each camera a 1x1 zero table instead, and the images are the same bit for bit
+(tested). `STIRFRY_BRDF_LUT=sapien` lets SAPIEN integrate its own (a benchmark's baseline).
 """
 
 from __future__ import annotations
@@ -61,6 +68,11 @@ if RENDERER not in ("kept", "per_scene"):
                      "'per_scene' (its resources made again for each scene, the cost before; a benchmark's baseline)")
 RASTERISER_THREADS = os.environ.setdefault("LP_NUM_THREADS", "0")  # lavapipe's: "0" draws in the calling thread
 _kept_render_systems: dict[str, object] = {}  # render device name -> an empty render system that outlives the scenes
+BRDF_LUT = os.environ.get("STIRFRY_BRDF_LUT", "skipped")
+if BRDF_LUT not in ("skipped", "sapien"):
+    raise ValueError(f"STIRFRY_BRDF_LUT={BRDF_LUT!r}: use 'skipped' (the default: a zero table where no environment map "
+                     "lights the scene) or 'sapien' (SAPIEN integrates its own on the first frame; a benchmark's baseline)")
+_zero_brdf_table = None  # the 1x1 zero BRDF lookup table every camera of the process shares
 
 
 def keep_renderer(device) -> None:
@@ -71,6 +83,22 @@ def keep_renderer(device) -> None:
         import sapien
 
         _kept_render_systems[device.name] = sapien.render.RenderSystem(device)
+
+
+def skip_brdf_table(render_system) -> None:
+    """Gives every camera of `render_system` (a `sapien.render.RenderSystem` on the CPU renderer) a zero BRDF
+    lookup table, so that SAPIEN does not integrate its own on the first frame, where no environment map lights
+    the scene: the table's terms multiply the map's colour, zero without one. Nothing with an environment map, or
+    under `STIRFRY_BRDF_LUT=sapien`."""
+    global _zero_brdf_table
+    if BRDF_LUT != "skipped" or render_system.get_cubemap() is not None:
+        return
+    import sapien
+
+    if _zero_brdf_table is None:
+        _zero_brdf_table = sapien.render.RenderTexture(np.zeros((1, 1, 2), np.float32), 2, "R32G32Sfloat")
+    for camera in render_system.get_cameras():
+        camera.set_texture("BRDFLUT", _zero_brdf_table)  # svulkan2's name for the default shader's samplerBRDFLUT
 
 
 @contextmanager

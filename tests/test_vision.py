@@ -198,3 +198,31 @@ def test_lavapipe_draws_the_same_frames_in_the_calling_thread_as_with_its_raster
     child = subprocess.run([sys.executable, "-c", FRAMES_DIGEST], check=True, capture_output=True, text=True,
                            env={**os.environ, "LP_NUM_THREADS": other}).stdout.split()[-1]
     assert namespace["frames_digest"]() == child
+
+
+@pytest.mark.sim
+def test_the_zero_brdf_table_draws_the_frames_sapiens_own_table_draws_bit_for_bit(monkeypatch):
+    """Without an environment map SAPIEN's image-based light is zero whatever its BRDF table holds, so the suite
+    gives its cameras a zero table instead of letting SAPIEN integrate one (render_meshes.skip_brdf_table): the top
+    camera's and the human view's frames are those of SAPIEN's own table."""
+    from stirfry_tasks import render_meshes
+    from stirfry_tasks.rollout import TaskRollout
+
+    actions, *_ = scripted_stir_fry(n_cycles=1)
+
+    def frames():
+        out = []
+        with TaskRollout(content="vegetables", num_particles=60, camera_hz=10, render_size=96) as rollout:
+            out += [rollout.reset(seed=3)[0].image, rollout.render()]
+            for a in actions[:10]:
+                out += [rollout.step(a)[0].image, rollout.render()]
+        return out
+
+    monkeypatch.setattr(render_meshes, "BRDF_LUT", "skipped")
+    skipped = frames()
+    assert render_meshes._zero_brdf_table is not None  # the cameras were given it
+    monkeypatch.setattr(render_meshes, "BRDF_LUT", "sapien")
+    own = frames()
+    assert len(skipped) == len(own) == 22
+    for a, b in zip(skipped, own):
+        assert np.array_equal(a, b)

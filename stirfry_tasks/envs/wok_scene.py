@@ -40,7 +40,7 @@ from ..agents import LEFT_BASE, LEFT_REST_QPOS, RIGHT_BASE, RIGHT_REST_QPOS, WOK
 from ..contact import BoxSet, boxes_may_touch
 from ..content import CONTENT_TYPES, ContentParams, Particles
 from ..portions import bowl_pack
-from ..render_meshes import keep_renderer
+from ..render_meshes import keep_renderer, skip_brdf_table
 from ..poses import pose_to_xyzrpy, pose_to_xyzrpy_np, world_to_root_action, world_to_root_action_np
 from ..spec import CAMERA_SIZE, CONTROL_FREQ, DEFAULT_CONTROL_MODE, ENV_STATE_NAMES, QUALITY_KEYS, SIM_FREQ
 
@@ -200,6 +200,12 @@ class WokSceneEnv(BaseEnv):
         self.scene.add_directional_light([1, 1, -1], colour(1.0), shadow=self.enable_shadow, shadow_scale=5,
                                          shadow_map_size=2048)
         self.scene.add_directional_light([0, 0, -1], colour(1.0))
+
+    def _setup_sensors(self, options: dict):
+        super()._setup_sensors(options)
+        if self._render_device.is_cpu():  # on lavapipe SAPIEN's BRDF table costs seconds (render_meshes.skip_brdf_table)
+            for sub_scene in self.scene.sub_scenes:
+                skip_brdf_table(sub_scene.render_system)
 
     def _set_flat_action_space(self):
         dim = 12 if self.control_mode_name in POSE_MODES else 14
