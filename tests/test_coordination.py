@@ -131,6 +131,45 @@ def test_soft_dtw_matches_reference_and_tends_to_dtw():
     assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
 
 
+def soft_dtw_by_diagonals(x, y, gamma):
+    """The recursion gathering each anti-diagonal's costs in turn inside the loop (soft_dtw before its costs were
+    gathered at once): the reference the trained checkpoints were made with."""
+    cost = torch.cdist(x, y).pow(2)
+    b, n, m = cost.shape
+    big = torch.finfo(cost.dtype).max / 4
+    i = torch.arange(0, n + 1)
+    r_prev2 = torch.full((b, n + 1), big, dtype=cost.dtype)
+    r_prev2[:, 0] = 0.0
+    r_prev1 = torch.full((b, n + 1), big, dtype=cost.dtype)
+    pad = torch.full((b, 1), big, dtype=cost.dtype)
+    for k in range(2, n + m + 1):
+        j = k - i
+        valid = (i >= 1) & (j >= 1) & (j <= m)
+        c = cost[:, (i - 1).clamp(0, n - 1), (j - 1).clamp(0, m - 1)]
+        diag, up = torch.cat([pad, r_prev2[:, :-1]], 1), torch.cat([pad, r_prev1[:, :-1]], 1)
+        soft_min = -gamma * torch.logsumexp(torch.stack([diag, up, r_prev1]) / -gamma, dim=0)
+        r_prev2, r_prev1 = r_prev1, torch.where(valid, c + soft_min, torch.full_like(c, big))
+    return r_prev1[:, n]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])
+@pytest.mark.parametrize("shape", [(8, 64, 64), (3, 10, 17), (2, 17, 5)], ids=["window", "wide", "tall"])
+def test_soft_dtw_gives_the_value_and_gradient_of_the_diagonal_by_diagonal_recursion_bit_for_bit(shape, dtype):
+    """Gathering every diagonal's costs before the loop changes no float: checkpoints trained before stay
+    reproducible by the training of today."""
+    b, n, m = shape
+    generator = torch.Generator().manual_seed(n * m)
+    x = torch.randn(b, n, 6, dtype=dtype, generator=generator, requires_grad=True)
+    y = torch.randn(b, m, 6, dtype=dtype, generator=generator, requires_grad=True)
+    value = soft_dtw(x, y, 0.1)
+    reference = soft_dtw_by_diagonals(x, y, 0.1)
+    assert torch.equal(value, reference)
+    weights = torch.rand(b, dtype=dtype, generator=generator)
+    for got, want in zip(torch.autograd.grad((weights * value).sum(), (x, y)),
+                         torch.autograd.grad((weights * reference).sum(), (x, y))):
+        assert torch.equal(got, want)
+
+
 @pytest.mark.parametrize("layout", LAYOUTS, ids=list(LAYOUTS))
 def test_incremental_inference_equals_the_full_pass(layout):
     torch.manual_seed(0)
