@@ -15,6 +15,7 @@ SIM_FREQ = 100      # Hz physics: a particle's capped travel per step (15 mm) st
 CONTROL_FREQ = 50   # Hz: demonstrations, datasets, policies and the env's control step
 CAMERA_HZ = 10      # Hz: the top camera (the paper's); held in between control steps
 CAMERA_SIZE = 96    # px, square: the top camera of the datasets, the policy and the evaluation
+VIDEO_EVERY = 2     # control steps per frame of the evaluations' human-view videos (25 fps): a frame costs 2x a step
 
 # ---- control
 # The default control mode: 12-D world-frame tool poses, the spatula arm compliant (it tracks in free space and

@@ -114,6 +114,26 @@ def test_the_lerobot_env_config_takes_the_task_and_its_episode_length():
 
 
 @pytest.mark.sim
+def test_the_lerobot_envs_video_draws_a_frame_every_video_step_and_holds_it_in_between():
+    from stirfry_eval.lerobot_env import StirFryLeRobotEnv
+    from stirfry_tasks.spec import VIDEO_EVERY
+
+    env = StirFryLeRobotEnv(num_particles=40, image_size=32, render_size=64, episode_length=10)
+    try:
+        obs, _ = env.reset(seed=0)
+        frames = [env.render()]
+        for _ in range(2 * VIDEO_EVERY):
+            env.step(obs["agent_pos"])  # the tools held where they are
+            frames.append(env.render())
+        fresh = env.rollout.render()
+    finally:
+        env.close()
+    assert frames[1] is frames[0]  # held between video steps
+    assert frames[VIDEO_EVERY] is not frames[0] and frames[-1].shape == (64, 64, 3)
+    np.testing.assert_array_equal(frames[-1], fresh)  # a video step's frame is the scene as it is
+
+
+@pytest.mark.sim
 def test_generate_writes_a_serve_dataset_with_its_task_in_the_metadata_and_card(tmp_path, capsys):
     from huggingface_hub import DatasetCard
 

@@ -47,7 +47,11 @@ def lerobot_info(info: StepInfo) -> dict:
 
 class StirFryLeRobotEnv(gym.Env):
     """One env of the suite's task `task` (a `TaskRollout`) as a LeRobot gym env: numpy dict observations, `info["is_success"]`,
-    `metadata["render_fps"]`. The simulator is made on the first reset."""
+    `metadata["render_fps"]`. The simulator is made on the first reset.
+
+    lerobot-eval records a video frame after every control step, at `render_fps`; `render()` draws a new one
+    every `spec.VIDEO_EVERY` steps and gives the last one in between, so its videos show what stirfry-eval's
+    do (25 fps) in real time, at half the drawing: a 256² human-view frame costs about twice a control step."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": spec.CONTROL_FREQ}
 
@@ -66,9 +70,11 @@ class StirFryLeRobotEnv(gym.Env):
             "environment_state": gym.spaces.Box(-np.inf, np.inf, (ENV_STATE_DIM,), np.float32),
         })
         self.action_space = gym.spaces.Box(-np.inf, np.inf, (POSES,), np.float32)
+        self._frame: np.ndarray | None = None  # the video frame render() last drew
 
     def reset(self, seed=None, options=None):
         super().reset(seed=seed)
+        self._frame = None
         obs, info = self.rollout.reset(seed=seed, target_displacement=self.target)
         return lerobot_observation(obs), lerobot_info(info)
 
@@ -77,7 +83,9 @@ class StirFryLeRobotEnv(gym.Env):
         return lerobot_observation(obs), info.reward, info.terminated, info.truncated, lerobot_info(info)
 
     def render(self):
-        return self.rollout.render()
+        if self._frame is None or self.rollout.steps % spec.VIDEO_EVERY == 0:
+            self._frame = self.rollout.render()
+        return self._frame
 
     def close(self):
         self.rollout.close()

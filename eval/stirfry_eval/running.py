@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 
 from stirfry_tasks.rollout import RolloutBatch, torch_threads
-from stirfry_tasks.spec import SPATULA, WOK
+from stirfry_tasks.spec import SPATULA, VIDEO_EVERY, WOK
 
 from .cases import EvalCase
 from .methods import METHODS, Actor, replay_actions
 
-VIDEO_EVERY = 2  # render every 2nd control step: 25 fps videos
 RENDER_SIZE = 256
 EPISODE_TORCH_THREADS = 1  # every episode's, as in a worker process (run_batch)
 

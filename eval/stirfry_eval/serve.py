@@ -25,7 +25,7 @@ import numpy as np
 
 from stirfry_tasks.envs.wok_serve import SPILL_LIMIT, WokServeEnv
 from stirfry_tasks.render_meshes import VISUAL_MESHES
-from stirfry_tasks.spec import ACTION, CONTROL_FREQ
+from stirfry_tasks.spec import ACTION, CONTROL_FREQ, VIDEO_EVERY
 
 from .cases import MATERIALS, EvalCase
 from .methods import Actor, Method, follower_command
@@ -40,7 +40,6 @@ SERVE_METHODS = {  # the serve's own first: its closed loop runs with the blade 
     "act": Method("act"),
     "replay": Method("replay"),
 }
-VIDEO_EVERY = 2  # render every 2nd control step: 25 fps
 
 
 @dataclass(frozen=True)
