@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from bench_common import model_key, split_model_key
-from throughput import BEFORE, MESA_RASTERISER, NOW, ONE_WORKER, PER_SCENE_RENDERER, SCANNED_HEAP
+from throughput import BEFORE, MESA_RASTERISER, NOW, ONE_WORKER, PER_SCENE_RENDERER, SAPIEN_BRDF_TABLE, SCANNED_HEAP
 from throughput import name as setting_name
 
 RESULTS = Path(__file__).parent / "results"
@@ -559,20 +559,23 @@ def throughput() -> str:
              f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n")
     col = lambda r, setting: r[setting_name(setting)]["episodes_per_min"]  # noqa: E731
     rows = [[name(c), col(r, ONE_WORKER), col(r, NOW), col(r, SCANNED_HEAP), col(r, PER_SCENE_RENDERER),
-             col(r, MESA_RASTERISER), col(r, BEFORE), r["speedup_2_vs_1"], r["speedup_frozen_vs_scanned_heap"],
-             r["speedup_kept_vs_per_scene_renderer"], r["speedup_calling_thread_vs_mesa_rasteriser"],
+             col(r, MESA_RASTERISER), col(r, SAPIEN_BRDF_TABLE), col(r, BEFORE), r["speedup_2_vs_1"],
+             r["speedup_frozen_vs_scanned_heap"], r["speedup_kept_vs_per_scene_renderer"],
+             r["speedup_calling_thread_vs_mesa_rasteriser"], r["speedup_zero_vs_sapien_brdf_table"],
              f"**{r['speedup_vs_before']}**"] for c, r in d["rows"].items()]
     body = table(["command", "episodes/min, 1 worker", "2 workers", "2 workers, the heap scanned by every collection",
                   "2 workers, renderer made per scene (before dabff6a)",
-                  "2 workers, lavapipe's rasteriser threads at Mesa's default", "2 workers, all four levers undone",
+                  "2 workers, lavapipe's rasteriser threads at Mesa's default",
+                  "2 workers, SAPIEN's own BRDF table", "2 workers, all five levers undone",
                   "2 vs 1 worker", "frozen vs scanned heap", "kept vs per-scene renderer",
-                  "calling-thread vs Mesa's rasteriser", "now vs before"], rows) + (
+                  "calling-thread vs Mesa's rasteriser", "zero vs SAPIEN's BRDF table", "now vs before"], rows) + (
         f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round: "
         + ("met" if min(r["speedup_vs_before"] for r in d["rows"].values()) >= 3 else "**not met**") + "; "
         "the last column's baseline is that code's rendering in the same run (`STIRFRY_VISUALS=full "
-        f"STIRFRY_RENDERER=per_scene STIRFRY_HEAP=scanned LP_NUM_THREADS={d['cpu_cores']}`: the heap left to "
-        "ManiSkill's collections, `rollout.freeze_imported_heap`; lavapipe's threads at Mesa's default, "
-        "`render_meshes.RASTERISER_THREADS`); the culled arm links and the dropped depth read-back (`camera_profile`) "
+        f"STIRFRY_RENDERER=per_scene STIRFRY_HEAP=scanned LP_NUM_THREADS={d['cpu_cores']} STIRFRY_BRDF_LUT=sapien`: "
+        "the heap left to ManiSkill's collections, `rollout.freeze_imported_heap`; lavapipe's threads at Mesa's "
+        "default, `render_meshes.RASTERISER_THREADS`; SAPIEN's BRDF table integrated at each process's first frame, "
+        "`render_meshes.skip_brdf_table`); the culled arm links and the dropped depth read-back (`camera_profile`) "
         "have no switch and are in every row.")
     return section("Throughput with worker processes", "python benchmarks/throughput.py" + (
         f" --rounds {d['rounds']}" if d.get("rounds", 1) != 1 else "") + (

@@ -1,5 +1,5 @@
 """Episodes per minute where users feel the simulator: `stirfry-data generate` and `stirfry-eval`, at 1 and 2
-worker processes, and at 2 with each of the two rendering levers undone, in the same run:
+worker processes, and at 2 with each of the rendering levers undone, in the same run:
 - `STIRFRY_RENDERER=per_scene`: the renderer's shared resources made again for every scene, as before dabff6a
   (`render_meshes.keep_renderer`);
 - both that and `STIRFRY_VISUALS=full` (every scene at full detail, as before the low-polygon meshes of 52d11dc):
@@ -7,7 +7,9 @@ worker processes, and at 2 with each of the two rendering levers undone, in the 
 - `STIRFRY_HEAP=scanned`: every garbage collection scans the imported heap, as before the heap was frozen
   (`rollout.freeze_imported_heap`: ManiSkill collects three times an episode);
 - `LP_NUM_THREADS=<cores>`: lavapipe's rasteriser threads at Mesa's default, one per core, as before the suite drew
-  in the calling thread (`render_meshes.RASTERISER_THREADS`); with every other lever undone too, the baseline
+  in the calling thread (`render_meshes.RASTERISER_THREADS`);
+- `STIRFRY_BRDF_LUT=sapien`: SAPIEN integrates its BRDF table at each process's first frame, as before the suite
+  gave its cameras a zero one (`render_meshes.skip_brdf_table`); with every other lever undone too, the baseline
   of `speedup_vs_before`.
 
 Each command runs as a user runs it (its own process, start-up included) into a temporary folder; the
@@ -37,27 +39,34 @@ GENERATE = dict(demos=4, cycles=2, particles=200)
 EVAL = dict(contents=4, methods="replay,closed_loop", episode_length=300)
 
 
-# (STIRFRY_VISUALS, STIRFRY_RENDERER, STIRFRY_HEAP, workers, lavapipe's rasteriser: "calling_thread" or "mesa_default")
-Setting = tuple[str, str, str, int, str]
-NOW, BEFORE = ("low", "kept", "frozen", 2, "calling_thread"), ("full", "per_scene", "scanned", 2, "mesa_default")
-ONE_WORKER, SCANNED_HEAP = ("low", "kept", "frozen", 1, "calling_thread"), ("low", "kept", "scanned", 2, "calling_thread")
-PER_SCENE_RENDERER, MESA_RASTERISER = ("low", "per_scene", "frozen", 2, "calling_thread"), ("low", "kept", "frozen", 2, "mesa_default")
-SETTINGS: tuple[Setting, ...] = (ONE_WORKER, NOW, SCANNED_HEAP, PER_SCENE_RENDERER, MESA_RASTERISER, BEFORE)
+# (STIRFRY_VISUALS, STIRFRY_RENDERER, STIRFRY_HEAP, workers, lavapipe's rasteriser: "calling_thread" or
+#  "mesa_default", STIRFRY_BRDF_LUT)
+Setting = tuple[str, str, str, int, str, str]
+NOW = ("low", "kept", "frozen", 2, "calling_thread", "skipped")
+BEFORE = ("full", "per_scene", "scanned", 2, "mesa_default", "sapien")
+ONE_WORKER = ("low", "kept", "frozen", 1, "calling_thread", "skipped")
+SCANNED_HEAP = ("low", "kept", "scanned", 2, "calling_thread", "skipped")
+PER_SCENE_RENDERER = ("low", "per_scene", "frozen", 2, "calling_thread", "skipped")
+MESA_RASTERISER = ("low", "kept", "frozen", 2, "mesa_default", "skipped")
+SAPIEN_BRDF_TABLE = ("low", "kept", "frozen", 2, "calling_thread", "sapien")
+SETTINGS: tuple[Setting, ...] = (ONE_WORKER, NOW, SCANNED_HEAP, PER_SCENE_RENDERER, MESA_RASTERISER, SAPIEN_BRDF_TABLE,
+                                 BEFORE)
 
 
 def name(setting: Setting) -> str:
-    visuals, renderer, heap, workers, rasteriser = setting
+    visuals, renderer, heap, workers, rasteriser, brdf = setting
     return (f"{visuals}_visuals_{renderer}_renderer_{heap}_heap_{workers}_workers"
-            + ("_mesa_default_rasteriser" if rasteriser == "mesa_default" else ""))
+            + ("_mesa_default_rasteriser" if rasteriser == "mesa_default" else "")
+            + ("_sapien_brdf_table" if brdf == "sapien" else ""))
 
 
 def timed(cmd: list[str], setting: Setting) -> float:
-    visuals, renderer, heap, _, rasteriser = setting
+    visuals, renderer, heap, _, rasteriser, brdf = setting
     threads = "0" if rasteriser == "calling_thread" else str(os.cpu_count())
     start = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "TQDM_DISABLE": "1", "STIRFRY_VISUALS": visuals,
                                                                    "STIRFRY_RENDERER": renderer, "STIRFRY_HEAP": heap,
-                                                                   "LP_NUM_THREADS": threads})
+                                                                   "LP_NUM_THREADS": threads, "STIRFRY_BRDF_LUT": brdf})
     return time.perf_counter() - start
 
 
@@ -111,6 +120,7 @@ def main() -> None:
         r["speedup_kept_vs_per_scene_renderer"] = round(now / rate[name(PER_SCENE_RENDERER)], 2)
         r["speedup_frozen_vs_scanned_heap"] = round(now / rate[name(SCANNED_HEAP)], 2)
         r["speedup_calling_thread_vs_mesa_rasteriser"] = round(now / rate[name(MESA_RASTERISER)], 2)
+        r["speedup_zero_vs_sapien_brdf_table"] = round(now / rate[name(SAPIEN_BRDF_TABLE)], 2)
         r["speedup_vs_before"] = round(now / rate[name(BEFORE)], 2)
     save_result(RESULTS, dict(rounds=args.rounds, cpu_cores=os.cpu_count(), generate=GENERATE | dict(episodes=episodes["generate"]),
                               eval=EVAL | dict(episodes=episodes["eval"]), policy=str(args.policy), dataset=str(args.dataset),
