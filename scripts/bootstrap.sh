@@ -3,7 +3,9 @@
 # finds .venv up to date with pyproject.toml and a usable Vulkan device does nothing but check.
 #
 #   1. Python >= 3.12 (PATH first, then pyenv versions)    -> .venv
-#   2. pip install -e ".[dev]" (skipped while pyproject.toml is unchanged since the last install)
+#   2. install -e ".[dev]" with uv, or pip where uv cannot (skipped while pyproject.toml is unchanged since the last
+#      install); uv fetches the stack's wheels in parallel and compiles their bytecode on every core: about 1 min
+#      on 2 cores against pip's 1.8 min
 #   3. one owner for cv2: opencv-python-headless (see docs/design.md "Install decisions")
 #   4. a Vulkan device SAPIEN accepts; on Debian bookworm as root: Mesa 25 lavapipe from bookworm-backports
 #   5. ffmpeg shared libraries, so torchcodec (LeRobot's default video decoder) loads instead of pyav
@@ -50,7 +52,12 @@ fi
 want=$(sha256sum pyproject.toml | cut -d' ' -f1)
 if [ "$(cat "$STAMP" 2>/dev/null)" != "$want" ]; then
   say "installing stirfry (editable, dev extras) and its stack: lerobot, mani-skill, sapien, torch ... (first time: several GB, minutes)"
-  "$VENV/bin/python" -m pip install -q -e ".[dev]"
+  if "$VENV/bin/python" -m pip install -q uv && "$VENV/bin/uv" --version >/dev/null 2>&1; then
+    "$VENV/bin/uv" pip install -q --python "$VENV/bin/python" --compile-bytecode -e ".[dev]" \
+      || { say "uv could not install the stack; installing it with pip"; "$VENV/bin/python" -m pip install -q -e ".[dev]"; }
+  else
+    "$VENV/bin/python" -m pip install -q -e ".[dev]"
+  fi
   # 3. sapien depends on opencv-python; both wheels write the same cv2/ folder. Keep headless only.
   if "$VENV/bin/python" -m pip show -q opencv-python >/dev/null 2>&1; then
     "$VENV/bin/python" -m pip uninstall -q -y opencv-python
