@@ -797,6 +797,22 @@ def flip_limits_section(name: str) -> str:
     return section(title, d["command"], d["commit"], body, note)
 
 
+def clean_clone() -> str:
+    if not (RESULTS / "clean_clone.json").exists():
+        return ""
+    d = load("clean_clone")
+    body = table(["stage", "seconds"], [["bootstrap (`scripts/bootstrap.sh`: venv, the stack, Vulkan check)", d["bootstrap_s"]],
+                                        ["`make test`", d["make_test_s"]],
+                                        ["**all**", round(60 * d["total_min"], 1)]])
+    return section("make test from a clean clone", "python benchmarks/clean_clone.py" + (
+        " --warm-caches" if d["caches"] == "warm" else ""), d["commit"],
+        f"A clean clone of the commit, its own venv, {d['caches']} caches (cold: uv's and pip's wheels, the meshes, "
+        f"Mesa's shaders, Hugging Face's and matplotlib's all empty); the machine's system packages (Vulkan, FFmpeg) "
+        f"were there already. {d['cpu_cores']} cores. pytest: {d['pytest_summary']}.\n\n" + body + (
+            f"\n\nGoal (issue 35): `make test` in ≤ {d['goal_min']:g} min on a fresh 2-core machine, bootstrap "
+            f"included: {d['total_min']} min, " + ("met" if d["total_min"] <= d["goal_min"] else "**not met**") + "."))
+
+
 def dataset_speed() -> str:
     d = load("dataset_speed")
     body = table(["stage", "frames/s", "ratio to bare simulation"],
@@ -1283,7 +1299,8 @@ def render() -> str:
         what = VARIANTS.get(key) or (VARIANTS.get(base, base) + f", seed {seed}" if seed else key)
         parts.append(closed_loop(name, f"Closed loop: {what}"))
     parts += [portion_demonstrator(), portion_target(), closed_loop_portions(), retrained_followers(), blade_press(), demonstrator_contact(), force_peaks(), joint_speed(), serve_policy(), serve(), flip_limits(), coordination(), coordination_levers(), coordination_bound(), blade_in_wok_frame(), demo(), follower_latency(), spill_hazard(), push_sensitivity(), vision_accuracy(),
-              task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), gpu_check(), dataset_speed()]
+              task_physics(), compliant_spatula(), sim_speed(), camera_profile(), throughput(), clean_clone(), gpu_check(),
+              dataset_speed()]
     parts = [p for p in parts if p]
     return "\n".join(parts)
 

@@ -1,0 +1,69 @@
+"""`make test` as CI runs it (`.ci/run`): a clean clone of this commit, bootstrapped from nothing, then the suite.
+
+The clone gets its own venv and, by default, empty caches: uv's and pip's wheels, the generated meshes
+(`STIRFRY_CACHE`), Mesa's shader cache, Hugging Face's and matplotlib's, all under a temporary folder, so the
+stack is downloaded and every cache filled as on a fresh machine. What it cannot undo is the machine's own
+system packages: the Vulkan driver and FFmpeg the bootstrap would install with apt on a bare Debian are already
+there. Goal (issue 35): `make test` in <= 8 min on a fresh 2-core machine, bootstrap included.
+
+Usage: python benchmarks/clean_clone.py [--warm-caches]       Writes benchmarks/results/clean_clone.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from bench_common import save_result
+
+RESULTS = Path(__file__).parent / "results" / "clean_clone.json"
+REPO = Path(__file__).resolve().parents[1]
+GOAL_MINUTES = 8.0
+
+
+def timed(cmd: list[str], cwd: Path, env: dict, log: Path) -> float:
+    """Seconds `cmd` took; its output goes to `log`; a failure raises with the log's tail."""
+    start = time.perf_counter()
+    with log.open("w") as out:
+        done = subprocess.run(cmd, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT)
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        raise SystemExit(f"clean_clone: `{' '.join(cmd)}` failed ({done.returncode}); its output ends:\n"
+                         + log.read_text()[-3000:])
+    return seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--warm-caches", action="store_true", help="keep this machine's caches (the stack's wheels "
+                        "already downloaded, meshes generated): a clean clone on a used machine")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="stirfry-clean-clone-") as tmp:
+        tmp = Path(tmp)
+        clone = tmp / "stirfry"
+        subprocess.run(["git", "clone", "--quiet", str(REPO), str(clone)], check=True)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("VIRTUAL_ENV")}
+        if not args.warm_caches:
+            caches = tmp / "caches"
+            env.update(XDG_CACHE_HOME=str(caches), UV_CACHE_DIR=str(caches / "uv"), PIP_CACHE_DIR=str(caches / "pip"),
+                       STIRFRY_CACHE=str(caches / "stirfry"), MESA_SHADER_CACHE_DIR=str(caches / "mesa"),
+                       HF_HOME=str(caches / "huggingface"), MPLCONFIGDIR=str(caches / "matplotlib"))
+        bootstrap = timed(["bash", "scripts/bootstrap.sh"], clone, env, tmp / "bootstrap.log")
+        print(f"bootstrap: {bootstrap:.0f} s", flush=True)
+        test = timed(["make", "test"], clone, env, tmp / "test.log")
+        summary = re.findall(r"=+ (.*(?:passed|failed).*) in [\d.]+s", (tmp / "test.log").read_text())
+        print(f"make test: {test:.0f} s ({summary[-1] if summary else 'no pytest summary'})", flush=True)
+    total = bootstrap + test
+    save_result(RESULTS, dict(caches="warm" if args.warm_caches else "cold", cpu_cores=os.cpu_count(),
+                              bootstrap_s=round(bootstrap, 1), make_test_s=round(test, 1),
+                              total_min=round(total / 60, 2), goal_min=GOAL_MINUTES,
+                              pytest_summary=summary[-1] if summary else None))
+
+
+if __name__ == "__main__":
+    main()
