@@ -56,13 +56,14 @@ def main() -> None:
         bootstrap = timed(["bash", "scripts/bootstrap.sh"], clone, env, tmp / "bootstrap.log")
         print(f"bootstrap: {bootstrap:.0f} s", flush=True)
         test = timed(["make", "test"], clone, env, tmp / "test.log")
-        summary = re.findall(r"=+ (.*(?:passed|failed).*) in [\d.]+s", (tmp / "test.log").read_text())
-        print(f"make test: {test:.0f} s ({summary[-1] if summary else 'no pytest summary'})", flush=True)
+        summaries = re.findall(r"=+ (.*(?:passed|failed).*) in [\d.]+s", (tmp / "test.log").read_text())
+        summary = summaries[-1] if summaries else None
+        print(f"make test: {test:.0f} s ({summary or 'no pytest summary'})", flush=True)
     total = bootstrap + test
     save_result(RESULTS, dict(caches="warm" if args.warm_caches else "cold", cpu_cores=os.cpu_count(),
                               bootstrap_s=round(bootstrap, 1), make_test_s=round(test, 1),
                               total_min=round(total / 60, 2), goal_min=GOAL_MINUTES,
-                              pytest_summary=summary[-1] if summary else None))
+                              pytest_summary=summary))
 
 
 if __name__ == "__main__":

@@ -132,28 +132,36 @@ def test_the_low_polygon_meshes_draw_the_full_detail_image_within_tolerance_and_
     assert np.abs(deltas).max() < 0.015, deltas  # the camera's displacement (vision_accuracy's goal: MAE 0.03)
 
 
+def scripted_frames(render_size: int | None = None) -> list[np.ndarray]:
+    """The top camera's frames of ten scripted steps (vegetables, 60 pieces, seed 3), from the reset on; with a
+    `render_size`, each followed by the human view's frame."""
+    from stirfry_tasks.rollout import TaskRollout
+
+    actions, *_ = scripted_stir_fry(n_cycles=1)
+    with TaskRollout(content="vegetables", num_particles=60, camera_hz=10, render_size=render_size) as rollout:
+        images = [rollout.reset(seed=3)[0].image]
+        for a in actions[:10]:
+            if render_size is not None:
+                images.append(rollout.render())
+            images.append(rollout.step(a)[0].image)
+        if render_size is not None:
+            images.append(rollout.render())
+    return images
+
+
 @pytest.mark.sim
 def test_a_scene_built_after_the_last_is_closed_draws_what_a_fresh_renderer_draws(monkeypatch):
     """stirfry_tasks.render_meshes.keep_renderer: the renderer's shared resources outlive the scenes, so an episode
     whose env is built after the previous one was closed reuses them; its frames are those of a renderer made anew."""
     from stirfry_tasks import render_meshes
-    from stirfry_tasks.rollout import TaskRollout
-
-    actions, *_ = scripted_stir_fry(n_cycles=1)
-
-    def frames():
-        with TaskRollout(content="vegetables", num_particles=60, camera_hz=10) as rollout:
-            images = [rollout.reset(seed=3)[0].image]
-            images += [rollout.step(a)[0].image for a in actions[:10]]
-        return images
 
     monkeypatch.setattr(render_meshes, "RENDERER", "kept")  # whatever STIRFRY_RENDERER says
-    first = frames()  # the renderer kept by this scene (or an earlier test's)
-    kept = frames()   # built after `first`'s env was closed
+    first = scripted_frames()  # the renderer kept by this scene (or an earlier test's)
+    kept = scripted_frames()   # built after `first`'s env was closed
     assert render_meshes._kept_render_systems  # a render system outlives both envs
     monkeypatch.setattr(render_meshes, "RENDERER", "per_scene")
     render_meshes._kept_render_systems.clear()  # so the last render system alive goes with `fresh`'s env
-    fresh = frames()
+    fresh = scripted_frames()
     for a, b, c in zip(first, kept, fresh):
         assert np.array_equal(a, b) and np.array_equal(a, c)
 
@@ -206,23 +214,12 @@ def test_the_zero_brdf_table_draws_the_frames_sapiens_own_table_draws_bit_for_bi
     gives its cameras a zero table instead of letting SAPIEN integrate one (render_meshes.skip_brdf_table): the top
     camera's and the human view's frames are those of SAPIEN's own table."""
     from stirfry_tasks import render_meshes
-    from stirfry_tasks.rollout import TaskRollout
-
-    actions, *_ = scripted_stir_fry(n_cycles=1)
-
-    def frames():
-        out = []
-        with TaskRollout(content="vegetables", num_particles=60, camera_hz=10, render_size=96) as rollout:
-            out += [rollout.reset(seed=3)[0].image, rollout.render()]
-            for a in actions[:10]:
-                out += [rollout.step(a)[0].image, rollout.render()]
-        return out
 
     monkeypatch.setattr(render_meshes, "BRDF_LUT", "skipped")
-    skipped = frames()
+    skipped = scripted_frames(render_size=96)
     assert render_meshes._zero_brdf_table is not None  # the cameras were given it
     monkeypatch.setattr(render_meshes, "BRDF_LUT", "sapien")
-    own = frames()
+    own = scripted_frames(render_size=96)
     assert len(skipped) == len(own) == 22
     for a, b in zip(skipped, own):
         assert np.array_equal(a, b)
