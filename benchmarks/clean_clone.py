@@ -6,7 +6,10 @@ stack is downloaded and every cache filled as on a fresh machine. What it cannot
 system packages: the Vulkan driver and FFmpeg the bootstrap would install with apt on a bare Debian are already
 there. Goal (issue 35): `make test` in <= 8 min on a fresh 2-core machine, bootstrap included.
 
-Usage: python benchmarks/clean_clone.py [--warm-caches]       Writes benchmarks/results/clean_clone.json.
+`--baseline REV` times a clean clone of commit REV first, the same way, in the same run (each clone its own
+empty caches), so a change's effect is read beside the machine's state of the moment.
+
+Usage: python benchmarks/clean_clone.py [--warm-caches] [--baseline REV]   Writes benchmarks/results/clean_clone.json.
 """
 
 from __future__ import annotations
@@ -38,32 +41,46 @@ def timed(cmd: list[str], cwd: Path, env: dict, log: Path) -> float:
     return seconds
 
 
+def clean_run(tmp: Path, rev: str | None, warm_caches: bool) -> dict:
+    """A clean clone of `rev` (this commit when None) in `tmp`, bootstrapped, then `make test`: the seconds of each."""
+    clone = tmp / "stirfry"
+    subprocess.run(["git", "clone", "--quiet", str(REPO), str(clone)], check=True)
+    if rev is not None:
+        subprocess.run(["git", "checkout", "--quiet", rev], cwd=clone, check=True)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("VIRTUAL_ENV")}
+    if not warm_caches:
+        caches = tmp / "caches"
+        env.update(XDG_CACHE_HOME=str(caches), UV_CACHE_DIR=str(caches / "uv"), PIP_CACHE_DIR=str(caches / "pip"),
+                   STIRFRY_CACHE=str(caches / "stirfry"), MESA_SHADER_CACHE_DIR=str(caches / "mesa"),
+                   HF_HOME=str(caches / "huggingface"), MPLCONFIGDIR=str(caches / "matplotlib"))
+    name = rev or "this commit"
+    bootstrap = timed(["bash", "scripts/bootstrap.sh"], clone, env, tmp / "bootstrap.log")
+    print(f"{name}: bootstrap {bootstrap:.0f} s", flush=True)
+    test = timed(["make", "test"], clone, env, tmp / "test.log")
+    summaries = re.findall(r"=+ (.*(?:passed|failed).*) in [\d.]+s", (tmp / "test.log").read_text())
+    summary = summaries[-1] if summaries else None
+    print(f"{name}: make test {test:.0f} s ({summary or 'no pytest summary'})", flush=True)
+    return dict(bootstrap_s=round(bootstrap, 1), make_test_s=round(test, 1),
+                total_min=round((bootstrap + test) / 60, 2), pytest_summary=summary)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--warm-caches", action="store_true", help="keep this machine's caches (the stack's wheels "
                         "already downloaded, meshes generated): a clean clone on a used machine")
+    parser.add_argument("--baseline", metavar="REV", help="also time a clean clone of commit REV, first, the same way")
     args = parser.parse_args()
+    baseline = None
+    if args.baseline:
+        rev = subprocess.run(["git", "rev-parse", "--short", args.baseline], cwd=REPO, capture_output=True, text=True)
+        if rev.returncode != 0:
+            raise SystemExit(f"clean_clone: --baseline {args.baseline!r} is not a commit of {REPO} ({rev.stderr.strip()})")
+        with tempfile.TemporaryDirectory(prefix="stirfry-clean-clone-") as tmp:
+            baseline = dict(commit=rev.stdout.strip(), **clean_run(Path(tmp), rev.stdout.strip(), args.warm_caches))
     with tempfile.TemporaryDirectory(prefix="stirfry-clean-clone-") as tmp:
-        tmp = Path(tmp)
-        clone = tmp / "stirfry"
-        subprocess.run(["git", "clone", "--quiet", str(REPO), str(clone)], check=True)
-        env = {k: v for k, v in os.environ.items() if not k.startswith("VIRTUAL_ENV")}
-        if not args.warm_caches:
-            caches = tmp / "caches"
-            env.update(XDG_CACHE_HOME=str(caches), UV_CACHE_DIR=str(caches / "uv"), PIP_CACHE_DIR=str(caches / "pip"),
-                       STIRFRY_CACHE=str(caches / "stirfry"), MESA_SHADER_CACHE_DIR=str(caches / "mesa"),
-                       HF_HOME=str(caches / "huggingface"), MPLCONFIGDIR=str(caches / "matplotlib"))
-        bootstrap = timed(["bash", "scripts/bootstrap.sh"], clone, env, tmp / "bootstrap.log")
-        print(f"bootstrap: {bootstrap:.0f} s", flush=True)
-        test = timed(["make", "test"], clone, env, tmp / "test.log")
-        summaries = re.findall(r"=+ (.*(?:passed|failed).*) in [\d.]+s", (tmp / "test.log").read_text())
-        summary = summaries[-1] if summaries else None
-        print(f"make test: {test:.0f} s ({summary or 'no pytest summary'})", flush=True)
-    total = bootstrap + test
-    save_result(RESULTS, dict(caches="warm" if args.warm_caches else "cold", cpu_cores=os.cpu_count(),
-                              bootstrap_s=round(bootstrap, 1), make_test_s=round(test, 1),
-                              total_min=round(total / 60, 2), goal_min=GOAL_MINUTES,
-                              pytest_summary=summary))
+        now = clean_run(Path(tmp), None, args.warm_caches)
+    save_result(RESULTS, dict(caches="warm" if args.warm_caches else "cold", cpu_cores=os.cpu_count(), **now,
+                              goal_min=GOAL_MINUTES, baseline=baseline))
 
 
 if __name__ == "__main__":

@@ -70,7 +70,9 @@ else
 fi
 
 # 4. Vulkan for SAPIEN (needed even for state-only physics)
-vulkan_ok() { "$VENV/bin/python" -m stirfry_tasks.doctor --check-vulkan >/dev/null 2>&1; }
+# one Python process checks the Vulkan device and the video decoder (each check alone imports the stack, ~5 s)
+CHECK=""
+vulkan_ok() { CHECK=$("$VENV/bin/python" -m stirfry_tasks.doctor --check-install 2>/dev/null); }
 if ! vulkan_ok; then
   if is_bookworm && as_root true 2>/dev/null; then
     say "no Vulkan device SAPIEN accepts; installing Mesa lavapipe from bookworm-backports (bookworm's Mesa 22.3 is rejected)"
@@ -96,7 +98,7 @@ SRC
 fi
 
 # 5. ffmpeg shared libs for torchcodec (optional: LeRobot falls back to pyav without them)
-if ! "$VENV/bin/python" -c 'import torchcodec.decoders' >/dev/null 2>&1; then
+if ! grep -q '^video torchcodec' <<<"$CHECK"; then
   if command -v apt-get >/dev/null && as_root true 2>/dev/null; then
     say "installing ffmpeg shared libraries so torchcodec can decode videos"
     apt_install ffmpeg || say "WARNING: could not install ffmpeg; LeRobot will decode videos with pyav (slower)"
@@ -104,4 +106,4 @@ if ! "$VENV/bin/python" -c 'import torchcodec.decoders' >/dev/null 2>&1; then
     say "WARNING: torchcodec cannot load (no ffmpeg shared libs); LeRobot will decode videos with pyav. Install ffmpeg to fix."
   fi
 fi
-say "ready; Vulkan device: $("$VENV/bin/python" -m stirfry_tasks.doctor --check-vulkan 2>&1 || true)"
+say "ready; Vulkan device: $(sed -n 's/^vulkan //p' <<<"$CHECK")"

@@ -83,10 +83,15 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     doctor = sub.add_parser("doctor", help="print versions, the Vulkan device SAPIEN sees and CUDA presence")
     doctor.add_argument("--check-vulkan", action="store_true", help="only check Vulkan; exit 1 if unusable")
+    doctor.add_argument("--check-install", action="store_true",
+                        help="what scripts/bootstrap.sh checks, in one process: a 'vulkan DEVICE' line and a "
+                             "'video DECODER' line; exit 1 if Vulkan is unusable")
     args = parser.parse_args(argv)
-    if args.check_vulkan:
+    if args.check_vulkan or args.check_install:
         ok, device = vulkan_device()
-        print(device)
+        print(f"vulkan {device}" if args.check_install else device)
+        if args.check_install:
+            print(f"video {video_decoder()}")
         return 0 if ok else 1
     return report()
 

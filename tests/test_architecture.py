@@ -3,7 +3,6 @@ gathers policy and eval, benchmarks and tests import no private names, and the r
 from the committed results."""
 
 import ast
-import subprocess
 import sys
 from pathlib import Path
 
@@ -56,22 +55,32 @@ def test_benchmarks_and_tests_use_public_names(folder):
     assert not private, private
 
 
-def test_the_results_document_is_generated_from_the_committed_results():
-    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "make_results.py"), "--check"],
-                         capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
+BENCHMARKS = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py"))
+
+
+@pytest.fixture
+def benchmark_import(monkeypatch):
+    """Imports benchmarks/NAME.py as `python benchmarks/NAME.py` imports its siblings (by their own names), in this
+    process; the benchmark modules are forgotten when the test ends."""
+    import importlib
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    absent = [name for name in BENCHMARKS if name not in sys.modules]
+    yield importlib.import_module
+    for name in absent:
+        sys.modules.pop(name, None)
+
+
+def test_the_results_document_is_generated_from_the_committed_results(benchmark_import, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["make_results.py", "--check"])
+    assert benchmark_import("make_results").main() == 0, capsys.readouterr().err
 
 
 def test_the_readme_is_a_users_guide_of_about_200_lines():
     assert len((ROOT / "README.md").read_text().splitlines()) <= 200
 
 
-def test_every_benchmark_imports():
+def test_every_benchmark_imports(benchmark_import):
     """A benchmark is run rarely (gpu_check only where a GPU is lent): its module must at least import."""
-    import subprocess
-    import sys
-
-    names = sorted(p.stem for p in (ROOT / "benchmarks").glob("*.py"))
-    code = "import importlib, sys; sys.path.insert(0, 'benchmarks'); [importlib.import_module(n) for n in sys.argv[1:]]"
-    out = subprocess.run([sys.executable, "-c", code, *names], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-2000:]
+    for name in BENCHMARKS:
+        benchmark_import(name)

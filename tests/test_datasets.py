@@ -606,19 +606,6 @@ def test_lerobot_dataset_viz_saves_a_recording(small_dataset, tmp_path):
     assert (tmp_path / "local_stirfry_episode_0.rrd").stat().st_size > 10_000
 
 
-@pytest.mark.sim
-@pytest.mark.slow
-def test_stock_act_trains_a_few_steps(small_dataset, tmp_path):
-    root, *_ = small_dataset
-    out = subprocess.run([BIN / "lerobot-train", "--policy.type=act", "--dataset.repo_id=local/stirfry",
-                          f"--dataset.root={root}", "--steps=2", "--batch_size=2", f"--output_dir={tmp_path / 'act'}",
-                          "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
-                          "--wandb.enable=false", "--save_freq=2", "--num_workers=0"],
-                         capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert (tmp_path / "act" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").exists()
-
-
 DATA = "data/chunk-000/file-000.parquet"
 VIDEO = "videos/observation.images.top/chunk-000/file-000.mp4"
 

@@ -37,6 +37,17 @@ def test_bootstrap_is_idempotent():
     out = run("bash", "scripts/bootstrap.sh")
     assert out.returncode == 0, out.stderr
     assert "up to date" in out.stderr and "installing" not in out.stderr
+    ready = out.stderr.strip().splitlines()[-1]  # the device of the one check process (doctor --check-install)
+    assert ready.startswith("[bootstrap] ready; Vulkan device: ") and ("llvmpipe" in ready or "GPU" in ready)
+
+
+def test_the_install_check_names_the_vulkan_device_and_the_video_decoder(capsys):
+    from stirfry_tasks.doctor import main
+
+    assert main(["doctor", "--check-install"]) == 0
+    vulkan, video = capsys.readouterr().out.splitlines()
+    assert vulkan.startswith("vulkan ") and ("llvmpipe" in vulkan or "GPU" in vulkan)
+    assert video in ("video torchcodec", "video pyav (torchcodec cannot load: install ffmpeg shared libraries)")
 
 
 def test_the_commit_stamp_names_the_commit_and_flags_uncommitted_code_but_not_rewritten_results_or_documents(tmp_path):

@@ -209,6 +209,7 @@ def test_a_batched_policy_call_acts_for_each_env_as_a_call_of_its_own(trained):
 
 
 def test_act_baseline_trains_and_evaluates_on_stirfry(dataset, tmp_path):
+    """Stock ACT trains on a stirfry-data dataset (its camera video, state and actions) and lerobot-eval runs it."""
     run([BIN / "lerobot-train", "--policy.type=act", "--dataset.repo_id=local/stirfry", f"--dataset.root={dataset}",
          "--steps=2", f"--output_dir={tmp_path / 'act'}", "--save_freq=2", "--policy.push_to_hub=false",
          "--policy.pretrained_backbone_weights=null", "--policy.dim_model=64", "--policy.dim_feedforward=128",

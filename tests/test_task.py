@@ -359,26 +359,32 @@ def test_numpy_pose_conversions_of_the_cpu_path_match_the_batched_torch_ones():
         np.testing.assert_allclose(pose_to_xyzrpy_np(pose), pose_to_xyzrpy(Pose.create(pose))[0].numpy(), atol=2e-5)
 
 
+SEEDED_ROLLOUT = ("import hashlib, numpy as np, sys\n"
+                  "from stirfry_tasks.motions import scripted_stir_fry\n"
+                  "from stirfry_tasks.rollout import TaskRollout\n"
+                  "def digest(seed):\n"
+                  "    h = hashlib.sha256()\n"
+                  "    with TaskRollout(content='vegetables', num_particles=150, camera_hz=None, max_episode_steps=200) as r:\n"
+                  "        obs, info = r.reset(seed=seed)\n"
+                  "        for a in scripted_stir_fry(n_cycles=2)[0][:90]:\n"
+                  "            obs, info = r.step(a)\n"
+                  "            h.update(obs.tool_poses.tobytes()); h.update(obs.environment_state.tobytes())\n"
+                  "            h.update(np.float64([info.spatula_wok_force, info.content_reach]).tobytes())\n"
+                  "        h.update(r.joints()[0].tobytes())\n"
+                  "    return h.hexdigest()\n")
+
+
 def test_seeded_runs_are_bit_for_bit_reproducible_across_processes():
+    """A fresh process and this one (which has made and closed other envs before) give the same rollout for a
+    seed, and another seed gives another."""
     import subprocess
     import sys
 
-    script = ("import hashlib, numpy as np, sys\n"
-              "from stirfry_tasks.motions import scripted_stir_fry\n"
-              "from stirfry_tasks.rollout import TaskRollout\n"
-              "h = hashlib.sha256()\n"
-              "with TaskRollout(content='vegetables', num_particles=150, camera_hz=None, max_episode_steps=200) as r:\n"
-              "    obs, info = r.reset(seed=int(sys.argv[1]))\n"
-              "    for a in scripted_stir_fry(n_cycles=2)[0][:90]:\n"
-              "        obs, info = r.step(a)\n"
-              "        h.update(obs.tool_poses.tobytes()); h.update(obs.environment_state.tobytes())\n"
-              "        h.update(np.float64([info.spatula_wok_force, info.content_reach]).tobytes())\n"
-              "    h.update(r.joints()[0].tobytes())\n"
-              "print(h.hexdigest())\n")
-    run = lambda seed: subprocess.run([sys.executable, "-c", script, str(seed)], capture_output=True, text=True,  # noqa: E731
-                                      check=True).stdout.strip().splitlines()[-1]
-    first = run(3)
-    assert run(3) == first and run(4) != first
+    child = subprocess.run([sys.executable, "-c", SEEDED_ROLLOUT + "print(digest(int(sys.argv[1])))", "3"],
+                           capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
+    here = {}
+    exec(SEEDED_ROLLOUT, here)
+    assert here["digest"](3) == child and here["digest"](4) != child
 
 
 def test_envs_are_made_over_a_heap_frozen_once_and_each_closed_env_is_still_collected():
@@ -502,15 +508,15 @@ STIRFRY_FINGERPRINTS = {
 }
 
 
-@pytest.mark.parametrize("content, seed", list(STIRFRY_FINGERPRINTS))
-def test_stirfry_rollout_is_bit_identical_to_the_one_before_the_shared_wok_scene(content, seed):
+def test_stirfry_rollout_is_bit_identical_to_the_one_before_the_shared_wok_scene():
     import subprocess
     import sys
     from pathlib import Path
 
     script = Path(__file__).parent / "data" / "stirfry_fingerprint.py"
-    out = subprocess.run([sys.executable, str(script), content, str(seed)], capture_output=True, text=True, check=True)
-    assert out.stdout.strip().splitlines()[-1] == STIRFRY_FINGERPRINTS[content, seed]
+    pairs = [str(x) for pair in STIRFRY_FINGERPRINTS for x in pair]  # every rollout in one fresh process
+    out = subprocess.run([sys.executable, str(script), *pairs], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-len(STIRFRY_FINGERPRINTS):] == list(STIRFRY_FINGERPRINTS.values())
 
 
 def test_the_wok_holds_its_capacity_below_the_rim_in_every_material():
