@@ -428,8 +428,11 @@ def demo() -> str:
         return ""
     d = load("demo")
     c = d["coordination"]
-    stages = table(["stage", "seconds"], [[k.replace("_", " "), v] for k, v in d["stage_seconds"].items()]
-                   + [["**all**", round(60 * d["minutes"])]])
+    beside = {a: b for pair in d.get("side_by_side", []) for a, b in (pair, pair[::-1])}
+    stages = table(["stage", "seconds"], [[k.replace("_", " ") + (f" (side by side with {beside[k].replace('_', ' ')})"
+                                                                  if k in beside else ""), v]
+                                          for k, v in d["stage_seconds"].items()]
+                   + [["**all**" + (" (wall clock)" if beside else ""), round(60 * d["minutes"])]])
     follower = table(["follower (trained by the demo)", "value"], [
         ["test nDTW (scale 0.85)", c["test_ndtw"]], ["test aligned RMSE", f"{c['rmse_mm']} mm / {c['rmse_deg']}°"],
         [f"{c['unseen_hz']} Hz periodic wok motion (not in the training set): correlation with the demonstrator's "

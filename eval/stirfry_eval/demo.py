@@ -12,7 +12,9 @@
   5. evaluation in simulation                 lerobot-eval --env.type=stirfry (videos, success; the task's whole
                                               episode, the env's target the policy's learned one)
   6. displacement-success evaluation          stirfry-eval: closed loop vs open loop vs demo replay
-Stages 2, 3 and 5 run the stock command-line tools, exactly as a user would.
+Stages 2, 3 and 5 run the stock command-line tools, exactly as a user would. Stage 5 runs in the background,
+beside stage 6, on one torch thread (its output in lerobot_eval.log): one process simulating leaves a core of two
+to stage 6's workers, which are single-threaded too.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -82,12 +85,42 @@ class Stages:
             self.seconds[name] = round(time.time() - started, 1)
             self._current = None
 
+    def beside(self, i: int, name: str, text: str, proc: subprocess.Popen) -> threading.Thread:
+        """Announces stage `name`, run by `proc` in the background, and keeps how long `proc` took, from now until
+        it exits; join the returned thread before reading its seconds."""
+        print(f"[demo] {i}/{STAGES} {text}", flush=True)
+        started = time.time()
+
+        def wait() -> None:
+            proc.wait()
+            self.seconds[name] = round(time.time() - started, 1)
+
+        waiter = threading.Thread(target=wait, daemon=True)
+        waiter.start()
+        return waiter
+
 
 def sh(*cmd, threads: int | None = None) -> None:
     """Runs a command, failing the demo where it fails; `threads`: its torch threads (OMP_NUM_THREADS)."""
     env = None if threads is None else {**os.environ, "OMP_NUM_THREADS": str(threads)}
     print("  $ " + ("" if env is None else f"OMP_NUM_THREADS={threads} ") + " ".join(str(c) for c in cmd), flush=True)
     subprocess.run([str(c) for c in cmd], check=True, env=env)
+
+
+def sh_background(*cmd, log: Path, threads: int) -> subprocess.Popen:
+    """Starts a command with its output in `log`; `threads`: its torch threads (OMP_NUM_THREADS)."""
+    print(f"  $ OMP_NUM_THREADS={threads} " + " ".join(str(c) for c in cmd) + f" > {log} 2>&1 &", flush=True)
+    with log.open("w") as out:
+        return subprocess.Popen([str(c) for c in cmd], stdout=out, stderr=subprocess.STDOUT,
+                                env={**os.environ, "OMP_NUM_THREADS": str(threads)})
+
+
+def joined(proc: subprocess.Popen, waiter: threading.Thread, log: Path) -> None:
+    """Waits for a background command; where it failed, fails the demo with its log's tail."""
+    waiter.join()
+    if proc.returncode != 0:
+        raise SystemExit(f"[demo] `{' '.join(proc.args)}` failed ({proc.returncode}); {log} ends:\n"
+                         + log.read_text()[-3000:])
 
 
 def fresh(path: Path) -> Path:
@@ -210,24 +243,35 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  test nDTW {c['test_ndtw']} (paper 0.003); on a {c['unseen_hz']} Hz wok motion outside the training "
           f"set: {'in phase' if c['unseen_in_phase'] else 'NOT in phase'} (correlation {c['unseen_correlation']}, "
           f"lag {c['unseen_lag_ms']} ms)")
+    stages.finish()
 
-    stages.start(5, "lerobot_eval", f"lerobot-eval --env.type=stirfry ({args.eval_episodes} episodes, videos)")
     eval_dir = fresh(out / "eval")
+    eval_log = out / "lerobot_eval.log"  # beside eval/: lerobot-eval refuses an output folder that exists
     # the env's success reads the policy's learned target, over the task's whole episode: the closed loop
     # starts below the demonstrated push and needs its rounds (a 250-step episode ended before they did)
     target = load_policy(str(model), None)[0].target.simulator
-    sh(BIN / "lerobot-eval", f"--policy.path={model}", "--env.type=stirfry",
-       f"--env.episode_length={episode_length(DEFAULT_TASK)}", f"--env.target_displacement={target:.4f}",
-       f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_episodes}", "--policy.device=cpu",
-       f"--output_dir={eval_dir}", f"--seed={args.seed}")
-    summary["lerobot_eval"] = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
+    lerobot_eval = sh_background(
+        BIN / "lerobot-eval", f"--policy.path={model}", "--env.type=stirfry",
+        f"--env.episode_length={episode_length(DEFAULT_TASK)}", f"--env.target_displacement={target:.4f}",
+        f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_episodes}", "--policy.device=cpu",
+        f"--output_dir={eval_dir}", f"--seed={args.seed}", log=eval_log, threads=1)
+    lerobot_waiter = stages.beside(5, "lerobot_eval", f"lerobot-eval --env.type=stirfry ({args.eval_episodes} episodes, "
+                                   f"videos), in the background beside stage 6: its output in {eval_log}", lerobot_eval)
 
     stages.start(6, "stirfry_eval", f"stirfry-eval: closed loop vs open loop vs demo replay on {args.contents} randomised contents")
     loop_dir = fresh(out / "closed_loop")
-    sh(BIN / "stirfry-eval", f"--policy={model}", f"--dataset={dataset}", f"--contents={args.contents}",
-       "--methods=closed_loop,open_loop,replay", f"--seed={args.seed}", f"--out={loop_dir}", "--videos=1", "--workers=2")
+    try:
+        sh(BIN / "stirfry-eval", f"--policy={model}", f"--dataset={dataset}", f"--contents={args.contents}",
+           "--methods=closed_loop,open_loop,replay", f"--seed={args.seed}", f"--out={loop_dir}", "--videos=1",
+           "--workers=2")
+    except BaseException:  # the demo stops here: so does the background stage
+        lerobot_eval.terminate()
+        raise
     summary["closed_loop"] = json.loads((loop_dir / "results.json").read_text())["methods"]
     stages.finish()
+    joined(lerobot_eval, lerobot_waiter, eval_log)
+    summary["lerobot_eval"] = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
+    summary["side_by_side"] = [["lerobot_eval", "stirfry_eval"]]
     summary["stage_seconds"] = stages.seconds
     summary["minutes"] = round((time.time() - start) / 60, 1)
     save_json(summary, out / "metrics.json")
