@@ -429,10 +429,23 @@ def demo() -> str:
     d = load("demo")
     c = d["coordination"]
     beside = {a: b for pair in d.get("side_by_side", []) for a, b in (pair, pair[::-1])}
-    stages = table(["stage", "seconds"], [[k.replace("_", " ") + (f" (side by side with {beside[k].replace('_', ' ')})"
-                                                                  if k in beside else ""), v]
-                                          for k, v in d["stage_seconds"].items()]
-                   + [["**all**" + (" (wall clock)" if beside else ""), round(60 * d["minutes"])]])
+    # the same demo at an earlier commit, run just before this one (baseline), where one was recorded
+    before = load("demo_before") if (RESULTS / "demo_before.json").exists() else None
+    before = before if before and before["commit"] != d["commit"] else None
+    head = ["stage"] + ([f"seconds at `{before['commit']}` (baseline, run just before)"] if before else []) + \
+        [f"seconds at `{d['commit']}`" if before else "seconds"]
+    stages = table(head, [[k.replace("_", " ") + (f" (side by side with {beside[k].replace('_', ' ')})" if k in beside else "")]
+                          + ([before["stage_seconds"].get(k)] if before else []) + [v]
+                          for k, v in d["stage_seconds"].items()]
+                   + [["**all**" + (" (wall clock)" if beside else "")] + ([round(60 * before["minutes"])] if before else [])
+                      + [round(60 * d["minutes"])]])
+    if before:
+        same = all(before.get(k) == d[k] for k in ("scripted", "coordination", "closed_loop"))
+        b, e = before["lerobot_eval"], d["lerobot_eval"]
+        stages += (f"\n\nThe baseline's scripted runs, follower and stirfry-eval figures "
+                   f"{'are identical to these' if same else '**differ** from these'}; its lerobot-eval success "
+                   f"{b['pc_success']:.0f} % ({'the same' if b['pc_success'] == e['pc_success'] else '**not the same**'}), "
+                   f"mean episode reward {b['avg_sum_reward']:.1f} against {e['avg_sum_reward']:.1f} here.")
     follower = table(["follower (trained by the demo)", "value"], [
         ["test nDTW (scale 0.85)", c["test_ndtw"]], ["test aligned RMSE", f"{c['rmse_mm']} mm / {c['rmse_deg']}°"],
         [f"{c['unseen_hz']} Hz periodic wok motion (not in the training set): correlation with the demonstrator's "
