@@ -6,10 +6,12 @@ stack is downloaded and every cache filled as on a fresh machine. What it cannot
 system packages: the Vulkan driver and FFmpeg the bootstrap would install with apt on a bare Debian are already
 there. Goal (issue 35): `make test` in <= 8 min on a fresh 2-core machine, bootstrap included.
 
-`--baseline REV` times a clean clone of commit REV first, the same way, in the same run (each clone its own
-empty caches), so a change's effect is read beside the machine's state of the moment.
+`--baseline REV` also times a clean clone of commit REV, the same way, in the same run (each clone its own empty
+caches), so a change's effect is read beside the machine's state of the moment; `--rounds K` repeats the pair
+with the order alternating (REV first in rounds 1, 4, 5, 8, ...: ABBA), and the figures are the rounds' medians.
 
-Usage: python benchmarks/clean_clone.py [--warm-caches] [--baseline REV]   Writes benchmarks/results/clean_clone.json.
+Usage: python benchmarks/clean_clone.py [--warm-caches] [--baseline REV [--rounds K]]
+Writes benchmarks/results/clean_clone.json.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import statistics
 import subprocess
 import tempfile
 import time
@@ -68,19 +71,33 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--warm-caches", action="store_true", help="keep this machine's caches (the stack's wheels "
                         "already downloaded, meshes generated): a clean clone on a used machine")
-    parser.add_argument("--baseline", metavar="REV", help="also time a clean clone of commit REV, first, the same way")
+    parser.add_argument("--baseline", metavar="REV", help="also time a clean clone of commit REV, the same way")
+    parser.add_argument("--rounds", type=int, default=1, help="with --baseline: rounds of the pair, in ABBA order")
     args = parser.parse_args()
-    baseline = None
+    if args.rounds < 1 or (args.rounds > 1 and not args.baseline):
+        raise SystemExit("clean_clone: --rounds takes a count >= 1, and more than one round needs --baseline REV")
+    rev = None
     if args.baseline:
-        rev = subprocess.run(["git", "rev-parse", "--short", args.baseline], cwd=REPO, capture_output=True, text=True)
-        if rev.returncode != 0:
-            raise SystemExit(f"clean_clone: --baseline {args.baseline!r} is not a commit of {REPO} ({rev.stderr.strip()})")
-        with tempfile.TemporaryDirectory(prefix="stirfry-clean-clone-") as tmp:
-            baseline = dict(commit=rev.stdout.strip(), **clean_run(Path(tmp), rev.stdout.strip(), args.warm_caches))
-    with tempfile.TemporaryDirectory(prefix="stirfry-clean-clone-") as tmp:
-        now = clean_run(Path(tmp), None, args.warm_caches)
-    save_result(RESULTS, dict(caches="warm" if args.warm_caches else "cold", cpu_cores=os.cpu_count(), **now,
-                              goal_min=GOAL_MINUTES, baseline=baseline))
+        found = subprocess.run(["git", "rev-parse", "--short", args.baseline], cwd=REPO, capture_output=True, text=True)
+        if found.returncode != 0:
+            raise SystemExit(f"clean_clone: --baseline {args.baseline!r} is not a commit of {REPO} ({found.stderr.strip()})")
+        rev = found.stdout.strip()
+    runs: dict[str | None, list[dict]] = {rev: [], None: []} if rev else {None: []}
+    for r in range(args.rounds):
+        order = [rev, None] if rev and r % 4 in (0, 3) else [None, rev] if rev else [None]
+        for which in order:
+            with tempfile.TemporaryDirectory(prefix="stirfry-clean-clone-") as tmp:
+                runs[which].append(clean_run(Path(tmp), which, args.warm_caches))
+
+    def median(rows: list[dict]) -> dict:
+        keys = ("bootstrap_s", "make_test_s", "total_min")
+        return {k: round(statistics.median(row[k] for row in rows), 2 if k == "total_min" else 1) for k in keys} | dict(
+            pytest_summary=rows[-1]["pytest_summary"], rounds=[{k: row[k] for k in keys} for row in rows])
+
+    baseline = dict(commit=rev, **median(runs[rev])) if rev else None
+    save_result(RESULTS, dict(caches="warm" if args.warm_caches else "cold", cpu_cores=os.cpu_count(),
+                              **median(runs[None]), goal_min=GOAL_MINUTES, baseline=baseline,
+                              order="ABBA, the baseline first in round 1" if rev and args.rounds > 1 else None))
 
 
 if __name__ == "__main__":

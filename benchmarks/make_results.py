@@ -822,17 +822,27 @@ def clean_clone() -> str:
               ("`make test`", "make_test_s")]
     rows = [[label] + ([base[key]] if base else []) + [d[key]] for label, key in stages]
     rows.append(["**all**"] + ([round(60 * base["total_min"], 1)] if base else []) + [round(60 * d["total_min"], 1)])
-    head = ["stage"] + ([f"seconds at `{base['commit']}` (baseline, timed first)"] if base else []) + \
-        [f"seconds at `{d['commit']}`" if base else "seconds"]
+    rounds = len(d.get("rounds", [None]))
+    med = " (median)" if rounds > 1 else ""
+    head = ["stage"] + ([f"seconds at `{base['commit']}` (baseline{med or ', timed first'})"] if base else []) + \
+        [f"seconds at `{d['commit']}`{med}" if base else "seconds"]
     command = "python benchmarks/clean_clone.py" + (" --warm-caches" if d["caches"] == "warm" else "") + (
-        f" --baseline {base['commit']}" if base else "")
+        f" --baseline {base['commit']}" if base else "") + (f" --rounds {rounds}" if rounds > 1 else "")
+    if rounds > 1:
+        def per_round(x: dict) -> str:
+            return ", ".join(f"{r['total_min']}" for r in x["rounds"])
+
+        rows_note = (f"\n\n{rounds} rounds, {d['order']}; minutes by round: baseline {per_round(base)}, "
+                     f"this commit {per_round(d)}.")
+    else:
+        rows_note = ""
     pytest = f"pytest: {d['pytest_summary']}" + (f" (baseline: {base['pytest_summary']})" if base else "")
     return section("make test from a clean clone", command, d["commit"],
         f"A clean clone of the commit, its own venv, {d['caches']} caches (cold: uv's and pip's wheels, the meshes, "
         f"Mesa's shaders, Hugging Face's and matplotlib's all empty); the machine's system packages (Vulkan, FFmpeg) "
         f"were there already. {d['cpu_cores']} cores. {pytest}.\n\n" + table(head, rows) + (
-            f"\n\nGoal (issue 35): `make test` in ≤ {d['goal_min']:g} min on a fresh 2-core machine, bootstrap "
-            f"included: {d['total_min']} min, " + ("met" if d["total_min"] <= d["goal_min"] else "**not met**") + "."))
+            rows_note + f"\n\nGoal (issue 35): `make test` in ≤ {d['goal_min']:g} min on a fresh 2-core machine, "
+            f"bootstrap included: {d['total_min']} min, " + ("met" if d["total_min"] <= d["goal_min"] else "**not met**") + "."))
 
 
 def dataset_speed() -> str:
