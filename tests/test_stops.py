@@ -111,3 +111,22 @@ def test_two_runs_merging_into_one_results_file_at_once_keep_each_others_rows(tm
     table = json.loads(results.read_text())
     assert list(table["episodes"]) == ["closed_loop", "act"]
     assert table["commands"] == ["closed_loop", "act"]
+
+
+def test_a_background_stage_of_make_demo_keeps_its_time_and_fails_the_demo_with_its_log(tmp_path, capsys):
+    import sys
+
+    from stirfry_eval.demo import Stages, joined, sh_background
+
+    stages = Stages()
+    code = "import sys, time; time.sleep(0.3); print('the last words'); sys.exit({})"
+    ok_log, bad_log = tmp_path / "ok.log", tmp_path / "bad.log"
+    ok, ok_waiter = stages.beside(5, "fine", "a stage", lambda: sh_background(sys.executable, "-c", code.format(0),
+                                                                             log=ok_log, threads=1))
+    bad, bad_waiter = stages.beside(6, "broken", "another", lambda: sh_background(sys.executable, "-c", code.format(3),
+                                                                                 log=bad_log, threads=1))
+    joined(ok, ok_waiter, ok_log)
+    assert stages.seconds["fine"] >= 0.3 and ok_log.read_text() == "the last words\n"
+    with pytest.raises(SystemExit, match="failed \\(3\\); .*bad.log ends:\nthe last words"):
+        joined(bad, bad_waiter, bad_log)
+    assert "[demo] 5/6 a stage" in capsys.readouterr().out

@@ -85,11 +85,12 @@ class Stages:
             self.seconds[name] = round(time.time() - started, 1)
             self._current = None
 
-    def beside(self, i: int, name: str, text: str, proc: subprocess.Popen) -> threading.Thread:
-        """Announces stage `name`, run by `proc` in the background, and keeps how long `proc` took, from now until
-        it exits; join the returned thread before reading its seconds."""
+    def beside(self, i: int, name: str, text: str, start) -> tuple[subprocess.Popen, threading.Thread]:
+        """Announces stage `name`, starts it in the background (`start()` -> its process) and keeps how long that
+        process takes, until it exits; join the returned thread before reading its seconds."""
         print(f"[demo] {i}/{STAGES} {text}", flush=True)
         started = time.time()
+        proc = start()
 
         def wait() -> None:
             proc.wait()
@@ -97,7 +98,7 @@ class Stages:
 
         waiter = threading.Thread(target=wait, daemon=True)
         waiter.start()
-        return waiter
+        return proc, waiter
 
 
 def sh(*cmd, threads: int | None = None) -> None:
@@ -250,13 +251,13 @@ def main(argv: list[str] | None = None) -> int:
     # the env's success reads the policy's learned target, over the task's whole episode: the closed loop
     # starts below the demonstrated push and needs its rounds (a 250-step episode ended before they did)
     target = load_policy(str(model), None)[0].target.simulator
-    lerobot_eval = sh_background(
-        BIN / "lerobot-eval", f"--policy.path={model}", "--env.type=stirfry",
-        f"--env.episode_length={episode_length(DEFAULT_TASK)}", f"--env.target_displacement={target:.4f}",
-        f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_episodes}", "--policy.device=cpu",
-        f"--output_dir={eval_dir}", f"--seed={args.seed}", log=eval_log, threads=1)
-    lerobot_waiter = stages.beside(5, "lerobot_eval", f"lerobot-eval --env.type=stirfry ({args.eval_episodes} episodes, "
-                                   f"videos), in the background beside stage 6: its output in {eval_log}", lerobot_eval)
+    lerobot_eval, lerobot_waiter = stages.beside(
+        5, "lerobot_eval", f"lerobot-eval --env.type=stirfry ({args.eval_episodes} episodes, videos), in the background "
+        f"beside stage 6: its output in {eval_log}", lambda: sh_background(
+            BIN / "lerobot-eval", f"--policy.path={model}", "--env.type=stirfry",
+            f"--env.episode_length={episode_length(DEFAULT_TASK)}", f"--env.target_displacement={target:.4f}",
+            f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={args.eval_episodes}",
+            "--policy.device=cpu", f"--output_dir={eval_dir}", f"--seed={args.seed}", log=eval_log, threads=1))
 
     stages.start(6, "stirfry_eval", f"stirfry-eval: closed loop vs open loop vs demo replay on {args.contents} randomised contents")
     loop_dir = fresh(out / "closed_loop")
