@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shutil
 import statistics
 import subprocess
 import tempfile
@@ -39,8 +40,11 @@ def timed(cmd: list[str], cwd: Path, env: dict, log: Path) -> float:
         done = subprocess.run(cmd, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT)
     seconds = time.perf_counter() - start
     if done.returncode != 0:
-        raise SystemExit(f"clean_clone: `{' '.join(cmd)}` failed ({done.returncode}); its output ends:\n"
-                         + log.read_text()[-3000:])
+        kept = REPO / "outputs" / f"clean_clone_failed_{log.name}"  # the clone's folder goes with the run
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(log, kept)
+        raise SystemExit(f"clean_clone: `{' '.join(cmd)}` failed ({done.returncode}); its whole output is in {kept}, "
+                         "which ends:\n" + log.read_text()[-3000:])
     return seconds
 
 
