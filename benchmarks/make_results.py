@@ -823,9 +823,9 @@ def clean_clone() -> str:
     rows = [[label] + ([base[key]] if base else []) + [d[key]] for label, key in stages]
     rows.append(["**all**"] + ([round(60 * base["total_min"], 1)] if base else []) + [round(60 * d["total_min"], 1)])
     rounds = len(d.get("rounds", [None]))
-    med = " (median)" if rounds > 1 else ""
+    med = ", median" if rounds > 1 else ""
     head = ["stage"] + ([f"seconds at `{base['commit']}` (baseline{med or ', timed first'})"] if base else []) + \
-        [f"seconds at `{d['commit']}`{med}" if base else "seconds"]
+        [f"seconds at `{d['commit']}`" + (" (median)" if med else "") if base else "seconds"]
     command = "python benchmarks/clean_clone.py" + (" --warm-caches" if d["caches"] == "warm" else "") + (
         f" --baseline {base['commit']}" if base else "") + (f" --rounds {rounds}" if rounds > 1 else "")
     if rounds > 1:
