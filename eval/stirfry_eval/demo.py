@@ -101,19 +101,26 @@ class Stages:
         return proc, waiter
 
 
+def _shown(cmd, threads: int | None, redirect: str = "") -> tuple[list[str], dict | None]:
+    """Prints the command as a shell would run it; returns its arguments and its environment (`threads`: its
+    torch threads, OMP_NUM_THREADS; None: this process's environment)."""
+    env = None if threads is None else {**os.environ, "OMP_NUM_THREADS": str(threads)}
+    args = [str(c) for c in cmd]
+    print("  $ " + ("" if env is None else f"OMP_NUM_THREADS={threads} ") + " ".join(args) + redirect, flush=True)
+    return args, env
+
+
 def sh(*cmd, threads: int | None = None) -> None:
     """Runs a command, failing the demo where it fails; `threads`: its torch threads (OMP_NUM_THREADS)."""
-    env = None if threads is None else {**os.environ, "OMP_NUM_THREADS": str(threads)}
-    print("  $ " + ("" if env is None else f"OMP_NUM_THREADS={threads} ") + " ".join(str(c) for c in cmd), flush=True)
-    subprocess.run([str(c) for c in cmd], check=True, env=env)
+    args, env = _shown(cmd, threads)
+    subprocess.run(args, check=True, env=env)
 
 
 def sh_background(*cmd, log: Path, threads: int) -> subprocess.Popen:
     """Starts a command with its output in `log`; `threads`: its torch threads (OMP_NUM_THREADS)."""
-    print(f"  $ OMP_NUM_THREADS={threads} " + " ".join(str(c) for c in cmd) + f" > {log} 2>&1 &", flush=True)
+    args, env = _shown(cmd, threads, f" > {log} 2>&1 &")
     with log.open("w") as out:
-        return subprocess.Popen([str(c) for c in cmd], stdout=out, stderr=subprocess.STDOUT,
-                                env={**os.environ, "OMP_NUM_THREADS": str(threads)})
+        return subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, env=env)
 
 
 def joined(proc: subprocess.Popen, waiter: threading.Thread, log: Path) -> None:
