@@ -2,7 +2,9 @@
 
 Rows: StirFry-v1 (state obs, no rendering) at 100 / 300 / 1000 particles, StirFry-v1 at 300 particles with
 the top camera on (rgb obs, a frame every step), the same through `TaskRollout` with the camera at the
-rollouts' 10 Hz (what datasets, evaluation and the closed loop step), ManiSkill's TwoRobotPickCube-v1
+rollouts' 10 Hz (what datasets, evaluation and the closed loop step; its frame rendered beside the step and read
+after the next step, as datasets record, or at its step, as the closed loop reads; and the baseline, rendered
+within its step), ManiSkill's TwoRobotPickCube-v1
 (state obs), and the physics floor: the same
 wok and 300 particles in a bare SAPIEN scene with no robots, IK, cohesion or task logic, the wok moved
 kinematically along the same scripted motion, at the same physics step and substeps per control step.
@@ -49,6 +51,8 @@ from stirfry_tasks.spec import CAMERA_HZ, CAMERA_SIZE
 
 RESULTS = Path(__file__).parent / "results" / "sim_speed.json"
 BARE = "bare SAPIEN: wok + 300 particles, no robots"
+THROUGH = f"StirFry-v1 300 particles through TaskRollout, top camera at {CAMERA_HZ} Hz"
+WITHIN_STEP = f"{THROUGH}, the frame rendered within its step (baseline: before it rendered beside the step)"
 GOAL_STEPS_PER_S = 100  # 2x real time at 50 Hz control
 GOAL_RATIO = 0.4
 
@@ -87,21 +91,38 @@ class EnvRow:
 
 
 class RolloutRow(EnvRow):
-    """StirFry-v1 through `TaskRollout`, the top camera at its 10 Hz (a frame every fifth control step)."""
+    """StirFry-v1 through `TaskRollout`, the top camera at its 10 Hz (a frame every fifth control step), each frame's
+    image read as a caller reads it: `read="next_step"` after the next step (as `stirfry-data` records: the frame of
+    the observation before action t goes out once action t is stepped), `"at_step"` as soon as its step returns (as
+    the closed loop and `stirfry-eval` read it). `render_beside=False`: the frame rendered and read back within its
+    step (the baseline: TaskRollout before it rendered beside the step). A round ends with its last frame read."""
 
-    def __init__(self, num_particles: int = 300):
-        self.rollout = TaskRollout(num_particles=num_particles, camera_hz=CAMERA_HZ, max_episode_steps=10_000)
+    def __init__(self, num_particles: int = 300, read: str = "next_step", render_beside: bool = True):
+        self.rollout = TaskRollout(num_particles=num_particles, camera_hz=CAMERA_HZ, max_episode_steps=10_000,
+                                   render_beside=render_beside)
         self.rollout.reset(seed=0)
         self.env = self.rollout.env
         self.actions = list(scripted_stir_fry(n_cycles=8)[0][:400])
-        self.t = 0
+        self.read, self.unread, self.t = read, None, 0
 
     def reset(self) -> None:
         self.rollout.reset(seed=0)
-        self.t = 0
+        self.unread, self.t = None, 0
 
     def step(self, action) -> None:
-        self.rollout.step(action)
+        obs, _ = self.rollout.step(action)
+        if self.read == "next_step" and self.unread is not None:
+            self.unread.image
+        self.unread = obs if obs.new_frame else None
+        if self.read == "at_step" and obs.new_frame:
+            obs.image
+
+    def run(self, steps: int) -> float:
+        elapsed = super().run(steps)
+        start = time.perf_counter()
+        if self.unread is not None:
+            self.unread.image
+        return elapsed + time.perf_counter() - start
 
 
 class BarePhysicsRow:
@@ -332,7 +353,9 @@ def main() -> None:
     for n in (100, 300, 1000):
         rows[f"StirFry-v1 {n} particles"] = EnvRow(num_particles=n, obs_mode="state")
     rows[f"StirFry-v1 300 particles + top camera (rgb {camera}x{camera})"] = EnvRow(num_particles=300, obs_mode="rgb")
-    rows[f"StirFry-v1 300 particles through TaskRollout, top camera at {CAMERA_HZ} Hz"] = RolloutRow(300)
+    rows[f"{THROUGH}, each frame read after the next step (as stirfry-data records it)"] = RolloutRow(300)
+    rows[f"{THROUGH}, each frame read at its step (as the closed loop reads it)"] = RolloutRow(300, read="at_step")
+    rows[WITHIN_STEP] = RolloutRow(300, render_beside=False)
     rows["TwoRobotPickCube-v1 (ManiSkill baseline)"] = EnvRow("TwoRobotPickCube-v1", obs_mode="state")
     for row in rows.values():  # warm up: first steps allocate
         row.run(5)
@@ -348,6 +371,9 @@ def main() -> None:
         ratio = statistics.median(b / x for b, x in zip(times[BARE], t))
         table[name] = dict(steps_per_s=round(rate, 1), sim_s_per_wall_s=round(rate / control_freq, 2),
                            ratio_to_bare_physics=round(ratio, 3))
+        if "through TaskRollout" in name:  # against the frame rendered within its step, in the same rounds
+            table[name]["ratio_to_frame_within_step"] = round(statistics.median(
+                b / x for b, x in zip(times[WITHIN_STEP], t)), 3)
     parts = breakdown(args.steps * 2)
     physics = physics_attribution(rows[BARE], rows["StirFry-v1 300 particles"], args.steps, args.rounds)
     result = dict(control_freq_hz=control_freq, sim_freq_hz=stirfry_tasks.SIM_FREQ, steps_per_round=args.steps,

@@ -9,8 +9,10 @@ worker processes, and at 2 with each of the rendering levers undone, in the same
 - `LP_NUM_THREADS=<cores>`: lavapipe's rasteriser threads at Mesa's default, one per core, as before the suite drew
   in the calling thread (`render_meshes.RASTERISER_THREADS`);
 - `STIRFRY_BRDF_LUT=sapien`: SAPIEN integrates its BRDF table at each process's first frame, as before the suite
-  gave its cameras a zero one (`render_meshes.skip_brdf_table`); with every other lever undone too, the baseline
-  of `speedup_vs_before`.
+  gave its cameras a zero one (`render_meshes.skip_brdf_table`);
+- `STIRFRY_TOP_FRAME=within_step`: the top camera's frame rendered and read back within its step, as before it
+  rendered beside the step (`TaskRollout(render_beside=)`); with every other lever undone too, the baseline of
+  `speedup_vs_before`.
 
 Each command runs as a user runs it (its own process, start-up included) into a temporary folder; the
 settings alternate (forward, then backward) over `--rounds` so that a slow spell of this shared machine does
@@ -40,33 +42,37 @@ EVAL = dict(contents=4, methods="replay,closed_loop", episode_length=300)
 
 
 # (STIRFRY_VISUALS, STIRFRY_RENDERER, STIRFRY_HEAP, workers, lavapipe's rasteriser: "calling_thread" or
-#  "mesa_default", STIRFRY_BRDF_LUT)
-Setting = tuple[str, str, str, int, str, str]
-NOW = ("low", "kept", "frozen", 2, "calling_thread", "skipped")
-BEFORE = ("full", "per_scene", "scanned", 2, "mesa_default", "sapien")
-ONE_WORKER = ("low", "kept", "frozen", 1, "calling_thread", "skipped")
-SCANNED_HEAP = ("low", "kept", "scanned", 2, "calling_thread", "skipped")
-PER_SCENE_RENDERER = ("low", "per_scene", "frozen", 2, "calling_thread", "skipped")
-MESA_RASTERISER = ("low", "kept", "frozen", 2, "mesa_default", "skipped")
-SAPIEN_BRDF_TABLE = ("low", "kept", "frozen", 2, "calling_thread", "sapien")
+#  "mesa_default", STIRFRY_BRDF_LUT, STIRFRY_TOP_FRAME)
+Setting = tuple[str, str, str, int, str, str, str]
+NOW = ("low", "kept", "frozen", 2, "calling_thread", "skipped", "beside")
+BEFORE = ("full", "per_scene", "scanned", 2, "mesa_default", "sapien", "within_step")
+ONE_WORKER = ("low", "kept", "frozen", 1, "calling_thread", "skipped", "beside")
+SCANNED_HEAP = ("low", "kept", "scanned", 2, "calling_thread", "skipped", "beside")
+PER_SCENE_RENDERER = ("low", "per_scene", "frozen", 2, "calling_thread", "skipped", "beside")
+MESA_RASTERISER = ("low", "kept", "frozen", 2, "mesa_default", "skipped", "beside")
+SAPIEN_BRDF_TABLE = ("low", "kept", "frozen", 2, "calling_thread", "sapien", "beside")
+FRAME_WITHIN_STEP = ("low", "kept", "frozen", 2, "calling_thread", "skipped", "within_step")
+ONE_WORKER_FRAME_WITHIN_STEP = ("low", "kept", "frozen", 1, "calling_thread", "skipped", "within_step")
 SETTINGS: tuple[Setting, ...] = (ONE_WORKER, NOW, SCANNED_HEAP, PER_SCENE_RENDERER, MESA_RASTERISER, SAPIEN_BRDF_TABLE,
-                                 BEFORE)
+                                 FRAME_WITHIN_STEP, ONE_WORKER_FRAME_WITHIN_STEP, BEFORE)
 
 
 def name(setting: Setting) -> str:
-    visuals, renderer, heap, workers, rasteriser, brdf = setting
+    visuals, renderer, heap, workers, rasteriser, brdf, frame = setting
     return (f"{visuals}_visuals_{renderer}_renderer_{heap}_heap_{workers}_workers"
             + ("_mesa_default_rasteriser" if rasteriser == "mesa_default" else "")
-            + ("_sapien_brdf_table" if brdf == "sapien" else ""))
+            + ("_sapien_brdf_table" if brdf == "sapien" else "")
+            + ("_frame_within_step" if frame == "within_step" else ""))
 
 
 def timed(cmd: list[str], setting: Setting) -> float:
-    visuals, renderer, heap, _, rasteriser, brdf = setting
+    visuals, renderer, heap, _, rasteriser, brdf, frame = setting
     threads = "0" if rasteriser == "calling_thread" else str(os.cpu_count())
     start = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "TQDM_DISABLE": "1", "STIRFRY_VISUALS": visuals,
                                                                    "STIRFRY_RENDERER": renderer, "STIRFRY_HEAP": heap,
-                                                                   "LP_NUM_THREADS": threads, "STIRFRY_BRDF_LUT": brdf})
+                                                                   "LP_NUM_THREADS": threads, "STIRFRY_BRDF_LUT": brdf,
+                                                                   "STIRFRY_TOP_FRAME": frame})
     return time.perf_counter() - start
 
 
@@ -121,6 +127,9 @@ def main() -> None:
         r["speedup_frozen_vs_scanned_heap"] = round(now / rate[name(SCANNED_HEAP)], 2)
         r["speedup_calling_thread_vs_mesa_rasteriser"] = round(now / rate[name(MESA_RASTERISER)], 2)
         r["speedup_zero_vs_sapien_brdf_table"] = round(now / rate[name(SAPIEN_BRDF_TABLE)], 2)
+        r["speedup_frame_beside_vs_within_step"] = round(now / rate[name(FRAME_WITHIN_STEP)], 2)
+        r["speedup_frame_beside_vs_within_step_1_worker"] = round(rate[name(ONE_WORKER)]
+                                                                  / rate[name(ONE_WORKER_FRAME_WITHIN_STEP)], 2)
         r["speedup_vs_before"] = round(now / rate[name(BEFORE)], 2)
     save_result(RESULTS, dict(rounds=args.rounds, cpu_cores=os.cpu_count(), generate=GENERATE | dict(episodes=episodes["generate"]),
                               eval=EVAL | dict(episodes=episodes["eval"]), policy=str(args.policy), dataset=str(args.dataset),

@@ -23,14 +23,36 @@ import numpy as np
 from . import spec
 
 
+class TopFrame:
+    """A top-camera frame of a rollout's envs: its picture (`WokSceneEnv.start_top_image`), read back and made numpy
+    on first use, so that the rendering runs beside whatever the caller does until then."""
+
+    def __init__(self, picture):
+        self._picture, self._images = picture, None
+
+    def images(self) -> np.ndarray:
+        """(num_envs, H, W, 3) uint8, waiting for the rendering on the first call."""
+        if self._images is None:
+            self._images = self._picture.read().cpu().numpy()
+            self._picture = None
+        return self._images
+
+
 @dataclass
 class Observation:
     """What the robot and the privileged observer see before a control step."""
 
     tool_poses: np.ndarray          # (12,) float32 achieved [wok | spatula] poses (spec.WOK, spec.SPATULA)
     environment_state: np.ndarray   # (5,) float32, spec.ENV_STATE_NAMES
-    image: np.ndarray | None        # (H, W, 3) uint8 top camera (held between frames), None without a camera
-    new_frame: bool                 # the image was rendered for this step (not held from an earlier one)
+    frame: TopFrame | None          # the top camera's frame (held between frames), None without a camera
+    new_frame: bool                 # the frame was rendered for this step (not held from an earlier one)
+    env: int = 0                    # which of the frame's envs this observation is of
+
+    @property
+    def image(self) -> np.ndarray | None:
+        """(H, W, 3) uint8 top-camera image, None without a camera. The first read of a new frame waits for its
+        rendering: a caller that reads it later (after stepping on) lets it render beside its work."""
+        return None if self.frame is None else self.frame.images()[self.env]
 
 
 @dataclass
@@ -85,6 +107,11 @@ if HEAP not in ("frozen", "scanned"):
     raise ValueError(f"STIRFRY_HEAP={HEAP!r}: use 'frozen' (the default) or 'scanned' (the heap left to every "
                      "collection, as before: a benchmark's baseline)")
 _heap_frozen = False
+TOP_FRAME = os.environ.get("STIRFRY_TOP_FRAME", "beside")  # "within_step": TaskRollout's default render_beside=False
+if TOP_FRAME not in ("beside", "within_step"):
+    raise ValueError(f"STIRFRY_TOP_FRAME={TOP_FRAME!r}: use 'beside' (the default: the top camera renders beside the "
+                     "rest of its step and the caller's work until the image is read) or 'within_step' (rendered and "
+                     "read back within the step, as before; a benchmark's baseline)")
 
 
 def freeze_imported_heap() -> None:
@@ -108,7 +135,8 @@ class TaskRollout:
 
     def __init__(self, *, task: str = spec.DEFAULT_TASK, content: str = "rice", num_particles: int = 200, camera_size: int = spec.CAMERA_SIZE,
                  camera_hz: int | None = spec.CAMERA_HZ, max_episode_steps: int = spec.EPISODE_LENGTH,
-                 render_size: int | None = None, num_envs: int = 1, sim_backend: str = "physx_cpu", **env_kwargs):
+                 render_size: int | None = None, num_envs: int = 1, sim_backend: str = "physx_cpu",
+                 render_beside: bool | None = None, **env_kwargs):
         if camera_hz is not None and not 0 < camera_hz <= spec.CONTROL_FREQ:
             raise ValueError(f"camera_hz={camera_hz}: use 1..{spec.CONTROL_FREQ} (the control rate), or None for no camera")
         check_batch(num_envs, sim_backend)
@@ -121,9 +149,13 @@ class TaskRollout:
         self.task_id = task
         self.num_envs = num_envs
         self.hold = None if camera_hz is None else max(1, round(spec.CONTROL_FREQ / camera_hz))
+        # the top camera's frame starts rendering as soon as its step's physics is done, beside the rest of the
+        # step, and is read back when first used; False: rendered and read back after the step (a benchmark's
+        # baseline); None: STIRFRY_TOP_FRAME's (True unless it is "within_step")
+        self.render_beside = TOP_FRAME == "beside" if render_beside is None else render_beside
         self.env = None
         self.steps = 0
-        self._images = None
+        self._frame = None
 
     @property
     def task(self):
@@ -163,9 +195,13 @@ class TaskRollout:
         actions = np.asarray(actions, dtype=np.float32)
         if actions.ndim != 2 or len(actions) != self.num_envs:
             raise ValueError(f"actions of shape {actions.shape} for {self.num_envs} envs: give (num_envs, action dim)")
+        frame_due = self.render_beside and self.hold is not None and (self.steps + 1) % self.hold == 0
+        if frame_due:
+            self.task.request_top_image()
         _, reward, terminated, truncated, info = self.env.step(actions[0] if self.num_envs == 1 else actions)
         self.steps += 1
-        return self._observe(info), self._infos(info, reward, terminated, truncated)
+        infos = self._infos(info, reward, terminated, truncated)  # first: the frame renders meanwhile
+        return self._observe(info, self.task.last_top_picture if frame_due else None), infos
 
     def _infos(self, info: dict, *ends) -> list[StepInfo]:
         if self.num_envs > 1:  # one device-to-host copy per entry, not one per env
@@ -173,14 +209,16 @@ class TaskRollout:
             ends = tuple(np.atleast_1d(x.cpu().numpy() if hasattr(x, "cpu") else x) for x in ends)
         return [StepInfo.from_info(info, *ends, env=i) for i in range(self.num_envs)]
 
-    def _observe(self, info: dict) -> list[Observation]:
+    def _observe(self, info: dict, picture=None) -> list[Observation]:
+        """`picture`: this step's top-camera picture, started within the step (None: started here, if due)."""
         new_frame = self.hold is not None and self.steps % self.hold == 0
         if new_frame:
-            self._images = self.task.top_image().cpu().numpy()
+            self._frame = TopFrame(picture or self.task.start_top_image())
+            if not self.render_beside:
+                self._frame.images()
         poses = info["tool_poses"].cpu().numpy().astype(np.float32)
         state = self.task.environment_state(info).cpu().numpy().astype(np.float32)
-        return [Observation(tool_poses=poses[i], environment_state=state[i],
-                            image=None if self._images is None else self._images[i], new_frame=new_frame)
+        return [Observation(tool_poses=poses[i], environment_state=state[i], frame=self._frame, new_frame=new_frame, env=i)
                 for i in range(self.num_envs)]
 
     def joints(self, env: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -406,7 +406,8 @@ def test_envs_are_made_over_a_heap_frozen_once_and_each_closed_env_is_still_coll
     gc.collect()
     assert scene() is None
     made_and_closed()
-    assert gc.get_freeze_count() == frozen  # once a process
+    # once a process: a second freeze would add the objects made since; a frozen object that dies lowers the count
+    assert gc.get_freeze_count() <= frozen
 
 
 def test_scripted_motion_stays_within_the_committed_task_physics_table():

@@ -187,6 +187,54 @@ if __name__ == "__main__":
 """
 
 
+def frames_read(render_beside: bool, read: str) -> tuple[list[np.ndarray], np.ndarray]:
+    """The top camera's new frames (vegetables, 60 pieces, seed 3, 30 scripted steps, then a reset and 5 more) and
+    the tool poses, each frame read `"at_step"` (when its step returns), `"next_step"` (after the next step, as
+    stirfry-data records), or `"after_render"` (after a human-view frame, and the last one after the reset)."""
+    from stirfry_tasks.rollout import TaskRollout
+
+    actions, *_ = scripted_stir_fry(n_cycles=1)
+    frames, poses, unread = [], [], None
+    with TaskRollout(content="vegetables", num_particles=60, camera_hz=10, render_beside=render_beside,
+                     render_size=64 if read == "after_render" else None) as rollout:
+        obs, _ = rollout.reset(seed=3)
+        for t, a in enumerate([*actions[:30], None, *actions[:5]]):
+            if a is None:
+                obs, _ = rollout.reset(seed=3)  # with the last step's frame unread (after_render)
+            else:
+                obs, _ = rollout.step(a)
+            poses.append(obs.tool_poses)
+            if unread is not None:
+                frames.append(unread.image)
+                unread = None
+            if obs.new_frame:
+                if read == "at_step":
+                    frames.append(obs.image)
+                else:
+                    unread = obs
+                    if read == "after_render" and t < 29:
+                        rollout.render()
+        if unread is not None:
+            frames.append(unread.image)
+    return frames, np.array(poses)
+
+
+@pytest.mark.sim
+def test_a_frame_rendered_beside_its_step_is_the_frame_rendered_within_it_bit_for_bit():
+    """TaskRollout starts the top camera's frame once its step's physics is done, and reads it back on first use
+    (`render_beside`), so it renders beside the rest of the step and the caller's work: read when its step returns,
+    after the next step, after a human-view frame or after a reset, it is the frame rendered and read back within
+    its step, and the arms move the same."""
+    within, poses = frames_read(render_beside=False, read="at_step")
+    assert len(within) == 8  # 6 frames of the episode, the second reset's and 1 after it
+    for read in ("at_step", "next_step", "after_render"):
+        frames, beside_poses = frames_read(render_beside=True, read=read)
+        assert len(frames) == len(within), read
+        for a, b in zip(frames, within):
+            assert np.array_equal(a, b), read
+        assert np.array_equal(beside_poses, poses), read
+
+
 @pytest.mark.sim
 def test_lavapipe_draws_the_same_frames_in_the_calling_thread_as_with_its_rasteriser_threads():
     """stirfry_tasks.render_meshes draws in the calling thread (`LP_NUM_THREADS=0` unless the user set it), for

@@ -113,6 +113,8 @@ def execute(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: in
         obs, _ = rollout.reset(seed=spec.env_seed)
         for t, action in enumerate(spec.actions):
             qpos, qvel = rollout.joints()
+            # action t is stepped before obs's frame is read: the camera renders it beside the step's physics
+            next_obs, _ = rollout.step(action)
             yield {
                 STATE: obs.tool_poses,
                 IMAGE: obs.image,
@@ -125,7 +127,7 @@ def execute(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: in
                 "scale": np.array([spec.scale], dtype=np.float32),
                 "task": task_string(spec.content, spec.task),
             }
-            obs, _ = rollout.step(action)
+            obs = next_obs
 
 
 def execute_all(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: int) -> list[dict]:

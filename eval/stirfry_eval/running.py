@@ -97,14 +97,15 @@ def run_batch(method: str, cases: list[EvalCase], settings: RunSettings, record:
         actor.reset(cases[0].seed)
         for t in range(settings.length):
             actions = actor(t, observations)
-            for i, (obs, info) in enumerate(zip(observations, infos)):
+            seen = list(zip(observations, infos))
+            observations, infos = batch.step(actions)  # a frame the actor did not read renders beside this step
+            for i, (obs, info) in enumerate(seen):
                 if obs.new_frame:  # the vision measure beside the simulator's
                     m = measure(obs.image)
                     series[i]["vision"].append(np.nan if m is None else m.displacement)
                     series[i]["frame_displacement"].append(info.displacement)
                     if record[i]:
                         overlays[i].append(overlay(obs.image, m))
-            observations, infos = batch.step(actions)
             for i, (obs, info, action) in enumerate(zip(observations, infos, actions)):
                 s = series[i]
                 s["displacement"].append(info.displacement)

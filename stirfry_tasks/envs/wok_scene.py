@@ -62,6 +62,9 @@ class WokSceneEnv(BaseEnv):
     SUPPORTED_ROBOTS = [("panda_wok", "panda_spatula")]
     SUPPORTED_REWARD_MODES = ("normalized_dense", "dense", "sparse", "none")
     agent: MultiAgent[Tuple[PandaWok, PandaSpatula]]
+    _top_in_flight: "TopPicture | None" = None  # the top camera's picture being rendered (start_top_image)
+    last_top_picture: "TopPicture | None" = None  # the last one started
+    _top_image_due = False  # request_top_image: the next control step starts one
 
     def __init__(self, *args, robot_uids=("panda_wok", "panda_spatula"), content: str = "rice",
                  num_particles: int = 200, robot_init_qpos_noise: float = 0.0, settle_steps: int = 60,
@@ -240,6 +243,7 @@ class WokSceneEnv(BaseEnv):
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed=None, options=None):
+        self.finish_top_image()  # a reconfiguration would free the camera under the picture in flight
         # ManiSkill seeds its own RNGs; gymnasium's `np_random` (checked by its env checker) is seeded too.
         if seed is not None:
             gym.Env.reset(self, seed=int(np.atleast_1d(seed)[0]))
@@ -351,6 +355,9 @@ class WokSceneEnv(BaseEnv):
             self._action_clipped = torch.zeros_like(self._action_clipped)
         out = super()._step_action(action)
         self._ik_failed = self._ik_failures()
+        if self._top_image_due:  # the physics is done: the picture renders beside the rest of the step
+            self._top_image_due = False
+            self.start_top_image()
         return out
 
     def _both_arms(self, action: torch.Tensor) -> torch.Tensor:
@@ -588,17 +595,51 @@ class WokSceneEnv(BaseEnv):
         (`arm_links_out_of_view`; the scene casts no shadows, so they add nothing to the image) are hidden while
         it renders, and only the colour texture is read back, not the depth beside it. So is the ground, which the
         table hides from the camera (`bodies_under_the_table`)."""
+        return self.start_top_image().read()
+
+    def start_top_image(self) -> "TopPicture":
+        """Starts rendering `top_image` of the scene as it is now and returns its picture, read back on its first
+        `read()`. lavapipe renders in a queue thread of its own, so what the caller does until then (the rest of a
+        control step, the next step's physics) runs beside the rendering, on another core. The picture is of this
+        instant: stepping does not move the render scene, only `update_render` does, and that waits for the picture
+        in flight (`finish_top_image`), as do a reset, `render()`, the sensor path and `close()`."""
+        self.finish_top_image()  # one picture in flight at a time
         camera = self.scene.sensors["top"]
         hidden = [] if self.gpu_sim_enabled else self.arm_links_out_of_view() + self.bodies_under_the_table()
         for body in hidden:
             body.visibility = 0.0
         try:
             self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
-            camera.capture()
-            return camera.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"]
+            camera.capture()  # the draws are recorded with the visibility of now: restoring it after is safe
         finally:
             for body in hidden:
                 body.visibility = 1.0
+        self._top_in_flight = self.last_top_picture = TopPicture(self)
+        return self.last_top_picture
+
+    def finish_top_image(self) -> None:
+        """Waits for the picture in flight, if any, and keeps its image in it."""
+        picture, self._top_in_flight = self._top_in_flight, None
+        if picture is not None:
+            picture.image = self.scene.sensors["top"].get_obs(rgb=True, depth=False, position=False,
+                                                              segmentation=False)["rgb"]
+
+    def request_top_image(self) -> None:
+        """The next control step starts `top_image` (`start_top_image`, then `last_top_picture`) as soon as its
+        physics is done, so that the picture renders beside the step's evaluation and observation."""
+        self._top_image_due = True
+
+    def render(self):
+        self.finish_top_image()  # the human view's update_render and capture would race the picture in flight
+        return super().render()
+
+    def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
+        self.finish_top_image()
+        return super()._get_obs_sensor_data(apply_texture_transforms)
+
+    def close(self):
+        self.finish_top_image()
+        return super().close()
 
     @property
     def arm_render_bodies(self) -> list:
@@ -658,3 +699,16 @@ class WokSceneEnv(BaseEnv):
             return torch.cat([pose_to_xyzrpy(self.left_agent.tool.pose), pose_to_xyzrpy(self.right_agent.tool.pose)], -1)
         poses = [pose_to_xyzrpy_np(agent.tool._bodies[0].entity_pose) for agent in self.agent.agents]
         return torch.as_tensor(np.concatenate(poses)[None], dtype=torch.float32)
+
+
+class TopPicture:
+    """The top camera's picture of a `WokSceneEnv` at one instant (`start_top_image`): `read()` gives its (num_envs,
+    H, W, 3) uint8 image, waiting for the rendering on the first read."""
+
+    def __init__(self, env: WokSceneEnv):
+        self._env, self.image = env, None
+
+    def read(self) -> torch.Tensor:
+        if self.image is None:
+            self._env.finish_top_image()
+        return self.image
