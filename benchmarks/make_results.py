@@ -563,7 +563,8 @@ def sim_speed() -> str:
               else f"{d['steps_per_row']} steps per row")
     goal = (f" Goal: {d['goal_steps_per_s']} control steps/s (2× real time) and {d['goal_ratio_to_bare_physics']} of the "
             "bare physics at 300 particles." if "goal_steps_per_s" in d else "")
-    return section("Simulation speed", "python benchmarks/sim_speed.py", d["commit"],
+    return section("Simulation speed", "python benchmarks/sim_speed.py" + (
+        f" --rounds {d['rounds']}" if d.get("rounds", 6) != 6 else ""), d["commit"],
                    f"Sim {d['sim_freq_hz']} Hz, control {d['control_freq_hz']} Hz, {rounds}, {d['machine']}, all rows "
                    f"in one process.{goal}\n\n" + body, stale=camera_fed(d) or stale_unless_rerun("sim_speed", d))
 
