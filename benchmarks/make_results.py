@@ -546,10 +546,10 @@ def sim_speed() -> str:
         speedup = lambda r: r["ratio_to_frame_within_step"]  # noqa: E731
         camera_ms = lambda r: round(1000 / r["steps_per_s"] - 1000 / state, 2)  # noqa: E731
         body += ("\n\nThrough `TaskRollout` with the camera at the rollouts' 10 Hz (what datasets, evaluation and the "
-                 "closed loop step), the top camera's frame starts rendering as soon as its step's physics is done, and "
-                 "is read back when first used: lavapipe renders in a queue thread of its own, so the rest of the step, "
-                 "and whatever the caller does before it reads the image, run beside the rendering on the other core "
-                 "(`WokSceneEnv.start_top_image`). Each frame read after the next step, as `stirfry-data` records it: "
+                 "closed loop step), the top camera's frame is read back when first used: lavapipe renders in a queue "
+                 "thread of its own, so whatever the caller does before it reads the image runs beside the rendering "
+                 "on the other core (`WokSceneEnv.start_top_image`). Each frame read after the next step, as "
+                 "`stirfry-data` records it: "
                  f"**{recorded['sim_s_per_wall_s']}× real time**, {speedup(recorded)}× the baseline's rate in the same "
                  f"rounds (goal, issue 35: ≥ 2× real time: " + ("met" if recorded["sim_s_per_wall_s"] >= 2 else "**not met**")
                  + f"); read at its step, as the closed loop reads it: {closed_loop['sim_s_per_wall_s']}× real time, "

@@ -46,7 +46,7 @@ from stirfry_tasks.agents import WOK, WOK_REST_POSITION
 from stirfry_tasks.content import ContentParams, Particles
 from stirfry_tasks.motions import scripted_stir_fry
 from stirfry_tasks.poses import rpy_to_matrix
-from stirfry_tasks.rollout import TaskRollout
+from stirfry_tasks.rollout import TaskRollout, torch_threads
 from stirfry_tasks.spec import CAMERA_HZ, CAMERA_SIZE
 
 RESULTS = Path(__file__).parent / "results" / "sim_speed.json"
@@ -95,7 +95,8 @@ class RolloutRow(EnvRow):
     image read as a caller reads it: `read="next_step"` after the next step (as `stirfry-data` records: the frame of
     the observation before action t goes out once action t is stepped), `"at_step"` as soon as its step returns (as
     the closed loop and `stirfry-eval` read it). `render_beside=False`: the frame rendered and read back within its
-    step (the baseline: TaskRollout before it rendered beside the step). A round ends with its last frame read."""
+    step (the baseline: TaskRollout before it rendered beside the step). A round ends with its last frame read. One
+    torch thread, as the suite's commands run their rollouts."""
 
     def __init__(self, num_particles: int = 300, read: str = "next_step", render_beside: bool = True):
         self.rollout = TaskRollout(num_particles=num_particles, camera_hz=CAMERA_HZ, max_episode_steps=10_000,
@@ -117,6 +118,7 @@ class RolloutRow(EnvRow):
         if self.read == "at_step" and obs.new_frame:
             obs.image
 
+    @torch_threads(1)  # as stirfry-eval's episodes and stirfry-data's run their rollouts
     def run(self, steps: int) -> float:
         elapsed = super().run(steps)
         start = time.perf_counter()
@@ -378,7 +380,7 @@ def main() -> None:
     physics = physics_attribution(rows[BARE], rows["StirFry-v1 300 particles"], args.steps, args.rounds)
     result = dict(control_freq_hz=control_freq, sim_freq_hz=stirfry_tasks.SIM_FREQ, steps_per_round=args.steps,
                   rounds=args.rounds, goal_steps_per_s=GOAL_STEPS_PER_S, goal_ratio_to_bare_physics=GOAL_RATIO,
-                  machine=f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads",
+                  machine=f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads (1 for the TaskRollout rows)",
                   rows=table, breakdown_ms_per_step=parts,
                   physics_ms_per_step=physics)
     print(f"{'row':<55}{'steps/s':>9}{'sim s/wall s':>14}{'vs bare':>9}")

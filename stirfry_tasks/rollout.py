@@ -110,8 +110,8 @@ _heap_frozen = False
 TOP_FRAME = os.environ.get("STIRFRY_TOP_FRAME", "beside")  # "within_step": TaskRollout's default render_beside=False
 if TOP_FRAME not in ("beside", "within_step"):
     raise ValueError(f"STIRFRY_TOP_FRAME={TOP_FRAME!r}: use 'beside' (the default: the top camera renders beside the "
-                     "rest of its step and the caller's work until the image is read) or 'within_step' (rendered and "
-                     "read back within the step, as before; a benchmark's baseline)")
+                     "caller's work until the image is read) or 'within_step' (rendered and read back within the "
+                     "step, as before; a benchmark's baseline)")
 
 
 def freeze_imported_heap() -> None:
@@ -149,9 +149,9 @@ class TaskRollout:
         self.task_id = task
         self.num_envs = num_envs
         self.hold = None if camera_hz is None else max(1, round(spec.CONTROL_FREQ / camera_hz))
-        # the top camera's frame starts rendering as soon as its step's physics is done, beside the rest of the
-        # step, and is read back when first used; False: rendered and read back after the step (a benchmark's
-        # baseline); None: STIRFRY_TOP_FRAME's (True unless it is "within_step")
+        # the top camera's frame is read back when first used, so that it renders beside the caller's work until
+        # then (the next step's physics, say); False: read back within its step (a benchmark's baseline); None:
+        # STIRFRY_TOP_FRAME's (True unless it is "within_step")
         self.render_beside = TOP_FRAME == "beside" if render_beside is None else render_beside
         self.env = None
         self.steps = 0
@@ -195,13 +195,9 @@ class TaskRollout:
         actions = np.asarray(actions, dtype=np.float32)
         if actions.ndim != 2 or len(actions) != self.num_envs:
             raise ValueError(f"actions of shape {actions.shape} for {self.num_envs} envs: give (num_envs, action dim)")
-        frame_due = self.render_beside and self.hold is not None and (self.steps + 1) % self.hold == 0
-        if frame_due:
-            self.task.request_top_image()
         _, reward, terminated, truncated, info = self.env.step(actions[0] if self.num_envs == 1 else actions)
         self.steps += 1
-        infos = self._infos(info, reward, terminated, truncated)  # first: the frame renders meanwhile
-        return self._observe(info, self.task.last_top_picture if frame_due else None), infos
+        return self._observe(info), self._infos(info, reward, terminated, truncated)
 
     def _infos(self, info: dict, *ends) -> list[StepInfo]:
         if self.num_envs > 1:  # one device-to-host copy per entry, not one per env
@@ -209,11 +205,10 @@ class TaskRollout:
             ends = tuple(np.atleast_1d(x.cpu().numpy() if hasattr(x, "cpu") else x) for x in ends)
         return [StepInfo.from_info(info, *ends, env=i) for i in range(self.num_envs)]
 
-    def _observe(self, info: dict, picture=None) -> list[Observation]:
-        """`picture`: this step's top-camera picture, started within the step (None: started here, if due)."""
+    def _observe(self, info: dict) -> list[Observation]:
         new_frame = self.hold is not None and self.steps % self.hold == 0
         if new_frame:
-            self._frame = TopFrame(picture or self.task.start_top_image())
+            self._frame = TopFrame(self.task.start_top_image())
             if not self.render_beside:
                 self._frame.images()
         poses = info["tool_poses"].cpu().numpy().astype(np.float32)

@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from stirfry_tasks.files import LockedError, atomic_write, file_lock, raise_if_stopped, terminate_raises
 from stirfry_tasks.motions import TASK_PHASES
-from stirfry_tasks.rollout import TaskRollout, worker_pool
+from stirfry_tasks.rollout import TaskRollout, torch_threads, worker_pool
 from stirfry_tasks.spec import (ACTION, ARM_OF_TOOL, CONTROL_FREQ, DEFAULT_TASK, ENV_STATE, ENV_STATE_NAMES, IMAGE,
                                 POSE_NAMES, SIM_FREQ, SPATULA, STATE, WOK)
 
@@ -130,8 +130,11 @@ def execute(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: in
             obs = next_obs
 
 
+@torch_threads(1)
 def execute_all(spec: EpisodeSpec, image_size: int, image_hz: int, num_particles: int) -> list[dict]:
-    """`execute`'s frames as a list (what a worker process sends back)."""
+    """`execute`'s frames as a list (what a worker process sends back), on one torch thread in this process too, as
+    in a worker: ManiSkill's tensors are too small to split, and a second thread's OpenMP spinning holds the core the
+    camera draws on (the states are the same bit for bit with one thread or two)."""
     return list(execute(spec, image_size, image_hz, num_particles))
 
 

@@ -63,8 +63,6 @@ class WokSceneEnv(BaseEnv):
     SUPPORTED_REWARD_MODES = ("normalized_dense", "dense", "sparse", "none")
     agent: MultiAgent[Tuple[PandaWok, PandaSpatula]]
     _top_in_flight: "TopPicture | None" = None  # the top camera's picture being rendered (start_top_image)
-    last_top_picture: "TopPicture | None" = None  # the last one started
-    _top_image_due = False  # request_top_image: the next control step starts one
 
     def __init__(self, *args, robot_uids=("panda_wok", "panda_spatula"), content: str = "rice",
                  num_particles: int = 200, robot_init_qpos_noise: float = 0.0, settle_steps: int = 60,
@@ -355,9 +353,6 @@ class WokSceneEnv(BaseEnv):
             self._action_clipped = torch.zeros_like(self._action_clipped)
         out = super()._step_action(action)
         self._ik_failed = self._ik_failures()
-        if self._top_image_due:  # the physics is done: the picture renders beside the rest of the step
-            self._top_image_due = False
-            self.start_top_image()
         return out
 
     def _both_arms(self, action: torch.Tensor) -> torch.Tensor:
@@ -599,8 +594,8 @@ class WokSceneEnv(BaseEnv):
 
     def start_top_image(self) -> "TopPicture":
         """Starts rendering `top_image` of the scene as it is now and returns its picture, read back on its first
-        `read()`. lavapipe renders in a queue thread of its own, so what the caller does until then (the rest of a
-        control step, the next step's physics) runs beside the rendering, on another core. The picture is of this
+        `read()`. lavapipe renders in a queue thread of its own, so what the caller does until then (the next step's
+        physics, say) runs beside the rendering, on another core. The picture is of this
         instant: stepping does not move the render scene, only `update_render` does, and that waits for the picture
         in flight (`finish_top_image`), as do a reset, `render()`, the sensor path and `close()`."""
         self.finish_top_image()  # one picture in flight at a time
@@ -614,8 +609,8 @@ class WokSceneEnv(BaseEnv):
         finally:
             for body in hidden:
                 body.visibility = 1.0
-        self._top_in_flight = self.last_top_picture = TopPicture(self)
-        return self.last_top_picture
+        self._top_in_flight = TopPicture(self)
+        return self._top_in_flight
 
     def finish_top_image(self) -> None:
         """Waits for the picture in flight, if any, and keeps its image in it."""
@@ -623,11 +618,6 @@ class WokSceneEnv(BaseEnv):
         if picture is not None:
             picture.image = self.scene.sensors["top"].get_obs(rgb=True, depth=False, position=False,
                                                               segmentation=False)["rgb"]
-
-    def request_top_image(self) -> None:
-        """The next control step starts `top_image` (`start_top_image`, then `last_top_picture`) as soon as its
-        physics is done, so that the picture renders beside the step's evaluation and observation."""
-        self._top_image_due = True
 
     def render(self):
         self.finish_top_image()  # the human view's update_render and capture would race the picture in flight
