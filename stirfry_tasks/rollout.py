@@ -5,7 +5,8 @@
 tool poses and reads back one `Observation` and one `StepInfo` per control step, as numpy, for one env
 (`reset`/`step`) or for each env of a GPU-simulated batch (`reset_all`/`step_all`, `num_envs`,
 `sim_backend="physx_cuda"`). The top camera is rendered only at `camera_hz` and held in between (what a 10 Hz
-camera gives a 50 Hz controller); `camera_hz=None` renders none. `RolloutBatch` steps several contents
+camera gives a 50 Hz controller), and read back when `Observation.image` is first read, so that it renders beside
+the caller's work until then; `camera_hz=None` renders none. `RolloutBatch` steps several contents
 together: one GPU env of them all, or one CPU env each (ManiSkill's CPU simulation holds one env).
 `run_actions` executes a fixed action sequence with a `TaskRollout` and keeps the per-step series.
 """

@@ -595,9 +595,9 @@ class WokSceneEnv(BaseEnv):
     def start_top_image(self) -> "TopPicture":
         """Starts rendering `top_image` of the scene as it is now and returns its picture, read back on its first
         `read()`. lavapipe renders in a queue thread of its own, so what the caller does until then (the next step's
-        physics, say) runs beside the rendering, on another core. The picture is of this
-        instant: stepping does not move the render scene, only `update_render` does, and that waits for the picture
-        in flight (`finish_top_image`), as do a reset, `render()`, the sensor path and `close()`."""
+        physics, say) runs beside the rendering, on another core. The picture is of this instant: stepping does not
+        move the render scene, only `update_render` does, and that waits for the picture in flight
+        (`finish_top_image`), as do a reset, `render()`, the sensor path and `close()`."""
         self.finish_top_image()  # one picture in flight at a time
         camera = self.scene.sensors["top"]
         hidden = [] if self.gpu_sim_enabled else self.arm_links_out_of_view() + self.bodies_under_the_table()
