@@ -430,10 +430,10 @@ def demo() -> str:
     d = load("demo")
     c = d["coordination"]
     beside = {a: b for pair in d.get("side_by_side", []) for a, b in (pair, pair[::-1])}
-    # the same demo at an earlier commit, run just before this one (baseline): shown beside the run it was made for
+    # the same demo at an earlier commit, run beside this one (baseline): shown beside the run it was made for
     before = load("demo_before") if (RESULTS / "demo_before.json").exists() else None
     before = before if before and before.get("baseline_for") == d["commit"] else None
-    head = ["stage"] + ([f"seconds at `{before['commit']}` (baseline, run just before)"] if before else []) + \
+    head = ["stage"] + ([f"seconds at `{before['commit']}` (baseline, run beside it)"] if before else []) + \
         [f"seconds at `{d['commit']}`" if before else "seconds"]
     stages = table(head, [[k.replace("_", " ") + (f" (side by side with {beside[k].replace('_', ' ')})" if k in beside else "")]
                           + ([before["stage_seconds"].get(k)] if before else []) + [v]
