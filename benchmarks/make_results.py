@@ -530,35 +530,28 @@ def sim_speed() -> str:
                  f"so and nothing else change, StirFry-v1's physics would take about {held:.2f} ms, a bound on the "
                  f"ratio of about {bare / held:.2f} (an estimate from these rows, not a run; the wok on a joint "
                  "is a spring, so its physics would change with it).")
-    through = {name: r for name, r in d["rows"].items() if "through TaskRollout" in name}
+    through = {name: r for name, r in d["rows"].items() if "through TaskRollout" in name}  # sim_speed.RolloutRow's
     state_ratio = d["rows"]["StirFry-v1 300 particles"]["ratio_to_bare_physics"]
     ratio_text = (" The ratio to the bare physics at 300 particles, state only: " + str(state_ratio) + " (goal 0.4: "
                   + ("met" if state_ratio >= 0.4 else "**not met**") + ").")
-    if len(through) == 1:  # a run before the frame rendered beside its step
-        rollout, = through.values()
-        body += (f"\n\nThrough `TaskRollout` with the camera at the rollouts' 10 Hz (what datasets, evaluation and the "
-                 f"closed loop step): {rollout['sim_s_per_wall_s']}× real time at 300 particles (goal, issue 35: ≥ 2×: "
-                 + ("met" if rollout["sim_s_per_wall_s"] >= 2 else "**not met**") + ")." + ratio_text)
-    elif through:
-        recorded, closed_loop, within = (next(r for name, r in through.items() if key in name)
-                                         for key in ("after the next step", "at its step", "within its step"))
-        state = d["rows"]["StirFry-v1 300 particles"]["steps_per_s"]
-        speedup = lambda r: r["ratio_to_frame_within_step"]  # noqa: E731
-        camera_ms = lambda r: round(1000 / r["steps_per_s"] - 1000 / state, 2)  # noqa: E731
-        body += ("\n\nThrough `TaskRollout` with the camera at the rollouts' 10 Hz (what datasets, evaluation and the "
-                 "closed loop step), the top camera's frame is read back when first used: lavapipe renders in a queue "
-                 "thread of its own, so whatever the caller does before it reads the image runs beside the rendering "
-                 "on the other core (`WokSceneEnv.start_top_image`). Each frame read after the next step, as "
-                 "`stirfry-data` records it: "
-                 f"**{recorded['sim_s_per_wall_s']}× real time**, {speedup(recorded)}× the baseline's rate in the same "
-                 f"rounds (goal, issue 35: ≥ 2× real time: " + ("met" if recorded["sim_s_per_wall_s"] >= 2 else "**not met**")
-                 + f"); read at its step, as the closed loop reads it: {closed_loop['sim_s_per_wall_s']}× real time, "
-                 f"{speedup(closed_loop)}× the baseline (goal: " + ("met" if closed_loop["sim_s_per_wall_s"] >= 2 else "**not met**")
-                 + f"); rendered and read back within its step (the baseline, `render_beside=False`): "
-                 f"{within['sim_s_per_wall_s']}×. Over the state-only row, the camera costs {camera_ms(recorded)}, "
-                 f"{camera_ms(closed_loop)} and {camera_ms(within)} ms a control step in the three; the frames are the "
-                 "same bit for bit (`test_a_frame_rendered_beside_its_step_is_the_frame_rendered_within_it_bit_for_bit`)."
-                 + ratio_text)
+    recorded, closed_loop, within = (next(r for name, r in through.items() if key in name)
+                                     for key in ("after the next step", "at its step", "within its step"))
+    state = d["rows"]["StirFry-v1 300 particles"]["steps_per_s"]
+    camera_ms = lambda r: round(1000 / r["steps_per_s"] - 1000 / state, 2)  # noqa: E731
+    body += ("\n\nThrough `TaskRollout` with the camera at the rollouts' 10 Hz (what datasets, evaluation and the "
+             "closed loop step), the top camera's frame is read back when first used: lavapipe renders in a queue "
+             "thread of its own, so whatever the caller does before it reads the image runs beside the rendering "
+             "on the other core (`WokSceneEnv.start_top_image`). Each frame read after the next step, as "
+             "`stirfry-data` records it: "
+             f"**{recorded['sim_s_per_wall_s']}× real time**, {recorded['ratio_to_frame_within_step']}× the baseline's rate in the same "
+             f"rounds (goal, issue 35: ≥ 2× real time: " + ("met" if recorded["sim_s_per_wall_s"] >= 2 else "**not met**")
+             + f"); read at its step, as the closed loop reads it: {closed_loop['sim_s_per_wall_s']}× real time, "
+             f"{closed_loop['ratio_to_frame_within_step']}× the baseline (goal: " + ("met" if closed_loop["sim_s_per_wall_s"] >= 2 else "**not met**")
+             + f"); rendered and read back within its step (the baseline, `render_beside=False`): "
+             f"{within['sim_s_per_wall_s']}×. Over the state-only row, the camera costs {camera_ms(recorded)}, "
+             f"{camera_ms(closed_loop)} and {camera_ms(within)} ms a control step in the three; the frames are the "
+             "same bit for bit (`test_a_frame_rendered_beside_its_step_is_the_frame_rendered_within_it_bit_for_bit`)."
+             + ratio_text)
     rounds = (f"{d['rounds']} alternating rounds of {d['steps_per_round']} steps per row" if "rounds" in d
               else f"{d['steps_per_row']} steps per row")
     goal = (f" Goal: {d['goal_steps_per_s']} control steps/s (2× real time) and {d['goal_ratio_to_bare_physics']} of the "
@@ -596,36 +589,33 @@ def throughput() -> str:
     setup = (f"`stirfry-data generate`: {g['episodes']} demos of {g['cycles']} cycles, {g['particles']} particles, "
              f"camera on. `stirfry-eval`: {e['contents']} contents × {e['methods']}, {e['episode_length']} steps. "
              f"Whole commands with start-up, {d['cpu_cores']} cores.\n\n")
-    framed = setting_name(FRAME_WITHIN_STEP) in next(iter(d["rows"].values()))  # a run with the frame's lever
-    before = BEFORE if framed else BEFORE[:-1] + ("beside",)  # a run before it: its baseline drew the frame within the step
     col = lambda r, setting: r[setting_name(setting)]["episodes_per_min"]  # noqa: E731
     rows = [[name(c), col(r, ONE_WORKER), col(r, NOW), col(r, SCANNED_HEAP), col(r, PER_SCENE_RENDERER),
              col(r, MESA_RASTERISER), col(r, SAPIEN_BRDF_TABLE),
-             *([col(r, FRAME_WITHIN_STEP), col(r, ONE_WORKER_FRAME_WITHIN_STEP)] if framed else []), col(r, before),
+             col(r, FRAME_WITHIN_STEP), col(r, ONE_WORKER_FRAME_WITHIN_STEP), col(r, BEFORE),
              r["speedup_2_vs_1"], r["speedup_frozen_vs_scanned_heap"], r["speedup_kept_vs_per_scene_renderer"],
              r["speedup_calling_thread_vs_mesa_rasteriser"], r["speedup_zero_vs_sapien_brdf_table"],
-             *([r["speedup_frame_beside_vs_within_step"], r["speedup_frame_beside_vs_within_step_1_worker"]] if framed else []),
+             r["speedup_frame_beside_vs_within_step"], r["speedup_frame_beside_vs_within_step_1_worker"],
              f"**{r['speedup_vs_before']}**"] for c, r in d["rows"].items()]
     body = table(["command", "episodes/min, 1 worker", "2 workers", "2 workers, the heap scanned by every collection",
                   "2 workers, renderer made per scene (before dabff6a)",
                   "2 workers, lavapipe's rasteriser threads at Mesa's default",
                   "2 workers, SAPIEN's own BRDF table",
-                  *(["2 workers, the frame rendered within its step", "1 worker, the frame rendered within its step"]
-                    if framed else []),
-                  f"2 workers, all {'six' if framed else 'five'} levers undone",
+                  "2 workers, the frame rendered within its step", "1 worker, the frame rendered within its step",
+                  "2 workers, all six levers undone",
                   "2 vs 1 worker", "frozen vs scanned heap", "kept vs per-scene renderer",
                   "calling-thread vs Mesa's rasteriser", "zero vs SAPIEN's BRDF table",
-                  *(["frame beside vs within its step, 2 workers", "the same, 1 worker"] if framed else []),
+                  "frame beside vs within its step, 2 workers", "the same, 1 worker",
                   "now vs before"], rows) + (
         f"\n\nThe checkpoint: `{d['policy']}`. Goal (issue 35): 3× the episodes/min of the code before this round: "
         + ("met" if min(r["speedup_vs_before"] for r in d["rows"].values()) >= 3 else "**not met**") + "; "
         "the last column's baseline is that code's rendering in the same run (`STIRFRY_VISUALS=full "
-        f"STIRFRY_RENDERER=per_scene STIRFRY_HEAP=scanned LP_NUM_THREADS={d['cpu_cores']} STIRFRY_BRDF_LUT=sapien"
-        + (" STIRFRY_TOP_FRAME=within_step" if framed else "") + "`: "
+        f"STIRFRY_RENDERER=per_scene STIRFRY_HEAP=scanned LP_NUM_THREADS={d['cpu_cores']} STIRFRY_BRDF_LUT=sapien "
+        "STIRFRY_TOP_FRAME=within_step`: "
         "the heap left to ManiSkill's collections, `rollout.freeze_imported_heap`; lavapipe's threads at Mesa's "
         "default, `render_meshes.RASTERISER_THREADS`; SAPIEN's BRDF table integrated at each process's first frame, "
-        "`render_meshes.skip_brdf_table`" + ("; the top camera's frame rendered and read back within its step, "
-                                             "`TaskRollout(render_beside=)`" if framed else "") + "); the culled arm links and the dropped depth read-back (`camera_profile`) "
+        "`render_meshes.skip_brdf_table`; the top camera's frame rendered and read back within its step, "
+        "`TaskRollout(render_beside=)`); the culled arm links and the dropped depth read-back (`camera_profile`) "
         "have no switch and are in every row.")
     return section("Throughput with worker processes", "python benchmarks/throughput.py" + (
         f" --rounds {d['rounds']}" if d.get("rounds", 1) != 1 else "") + (

@@ -221,10 +221,10 @@ def frames_read(render_beside: bool, read: str) -> tuple[list[np.ndarray], np.nd
 
 @pytest.mark.sim
 def test_a_frame_rendered_beside_its_step_is_the_frame_rendered_within_it_bit_for_bit():
-    """TaskRollout starts the top camera's frame once its step's physics is done, and reads it back on first use
-    (`render_beside`), so it renders beside the rest of the step and the caller's work: read when its step returns,
-    after the next step, after a human-view frame or after a reset, it is the frame rendered and read back within
-    its step, and the arms move the same."""
+    """TaskRollout starts the top camera's frame after its step and reads it back on first use (`render_beside`),
+    so it renders beside the caller's work until then: read when its step returns, after the next step, after a
+    human-view frame or after a reset, it is the frame rendered and read back within its step, and the arms move
+    the same."""
     within, poses = frames_read(render_beside=False, read="at_step")
     assert len(within) == 8  # 6 frames of the episode, the second reset's and 1 after it
     for read in ("at_step", "next_step", "after_render"):
